@@ -1,0 +1,1 @@
+//! End-to-end tests across the sideslip crates live in `tests/tests/`.
