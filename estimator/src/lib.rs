@@ -1,1 +1,47 @@
-//! The vehicle model and the filters.
+//! The vehicle model and the robust filter family of sideslip: pure
+//! computation, no I/O.
+//!
+//! - [`vehicle`]: the 3-DOF single-track model of SPEC §1–2 ([`SingleTrack`]).
+//! - [`model`]: the [`Model`] trait every filter is written against.
+//! - [`cubature`]: CKF, SRCKF, MCC-CKF, IMCC-CKF, AICKF and IMCC-AICKF in
+//!   covariance and square-root form (SPEC §4.1–4.4).
+//! - [`baseline`]: EKF and UKF (SPEC §4.5).
+//! - [`tracker`]: one vehicle's filter with the sample semantics of SPEC §3
+//!   and §4.6 ([`Tracker`]).
+//! - [`config`]: filter kinds and every tuning option.
+//!
+//! ```
+//! use sideslip_estimator::{Sample, Tracker, TrackerConfig};
+//!
+//! let mut tracker = Tracker::new(TrackerConfig::default())?;
+//! for k in 0..100 {
+//!     let sample = Sample { t_us: k * 10_000, steer: 0.5, ax: 0.0,
+//!                           yaw_rate: Some(0.1), ay: Some(2.0), speed: Some(20.0) };
+//!     let estimate = tracker.step(&sample)?;
+//!     assert!(estimate.beta.is_finite());
+//! }
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+pub mod adaptation;
+pub mod baseline;
+pub mod config;
+pub mod cubature;
+pub mod filter;
+pub mod linalg;
+pub mod metrics;
+pub mod model;
+pub mod tracker;
+pub mod vehicle;
+
+pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
+pub use config::{
+    AdaptationConfig, ConfigError, CorrentropyConfig, FilterConfig, FilterKind, KernelShape, KernelWidth,
+    Memory, UnscentedConfig,
+};
+pub use cubature::{CubatureFilter, Form, UpdateRule};
+pub use filter::{Filter, FilterError, Measurement, UpdateReport};
+pub use metrics::{rmse, Rmse};
+pub use model::{LinearModel, Model};
+pub use tracker::{flags, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig};
+pub use vehicle::{Controls, Integrator, ParamError, SingleTrack, VehicleParams};

@@ -1,2 +1,46 @@
 //! What users exchange with sideslip: wire types, key expressions, codecs and
 //! the log file formats of SPEC.md §7. No Zenoh, no mathematics.
+//!
+//! - [`messages`]: the top-level messages ([`SampleBatch`], [`EstimateBatch`],
+//!   [`Event`], [`VehicleState`], [`ServiceStatus`], [`ErrorReply`]) and the
+//!   estimate [`flags`].
+//! - [`config`]: [`VehicleConfig`], the per-vehicle configuration.
+//! - [`keys`]: [`keys::VehicleId`], [`keys::Prefix`], key builders and parsers.
+//! - [`codec`]: postcard and JSON by encoding string, with size limits.
+//! - [`csvlog`]: sample and estimate CSV logs.
+//! - [`golden`]: the reference values of the golden vectors.
+//!
+//! The contract itself is `docs/PROTOCOL.md`.
+//!
+//! ```
+//! use sideslip_proto::{codec, keys::{Channel, Keys, VehicleId}, Sample, SampleBatch};
+//! let id = VehicleId::new("car-7").unwrap();
+//! let key = Keys::default().vehicle(&id, Channel::Samples);
+//! let batch = SampleBatch::new(vec![Sample {
+//!     t_us: 0, steer: 0.0, ax: 0.0, yaw_rate: None, ay: None, speed: Some(10.0),
+//! }]);
+//! let (payload, encoding) = codec::encode(&batch).unwrap();
+//! // … session.put(&key, payload).encoding(encoding) …
+//! assert_eq!(key, "sideslip/v1/vehicles/car-7/samples");
+//! assert_eq!(codec::decode::<SampleBatch>(&payload, &encoding).unwrap(), batch);
+//! ```
+
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod codec;
+pub mod config;
+pub mod csvlog;
+pub mod golden;
+pub mod keys;
+pub mod messages;
+
+pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
+pub use config::{
+    FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, VehicleConfig, VehicleParamsConfig,
+};
+pub use keys::{Channel, InstanceId, Keys, Prefix, VehicleId};
+pub use messages::{
+    flags, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, Message,
+    RejectReason, Sample, SampleBatch, ServiceStatus, VehicleState, MESSAGE_TYPES, PROTOCOL_VERSION,
+};

@@ -1,0 +1,105 @@
+//! A counting global allocator proves that a tracker step allocates nothing,
+//! for every filter kind and option, on every path (update, partial update,
+//! predict only, gap reset, low speed, rejection).
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use common::steering_manoeuvre;
+use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Memory, Sample, Tracker, TrackerConfig};
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(Cell::get)
+}
+
+/// Samples that visit every path of the tracker.
+fn varied_samples() -> Vec<Sample> {
+    let (mut samples, _) = steering_manoeuvre(1_000, 41);
+    for (k, s) in samples.iter_mut().enumerate() {
+        match k % 50 {
+            7 => s.ay = None,
+            13 => (s.yaw_rate, s.ay, s.speed) = (None, None, None),
+            21 => s.speed = Some(0.5),
+            29 => s.ay = s.ay.map(|v| v + 10.0),
+            31 => s.yaw_rate = Some(f64::NAN),
+            _ => {}
+        }
+    }
+    for s in &mut samples[600..] {
+        s.t_us += 2_000_000;
+    }
+    samples
+}
+
+fn assert_no_allocation(config: TrackerConfig, label: &str) {
+    let samples = varied_samples();
+    let mut tracker = Tracker::new(config).unwrap();
+    // Warm up: the first samples initialise the tracker.
+    for s in &samples[..100] {
+        tracker.step(s).unwrap();
+    }
+    let duplicate = samples[99];
+    let mut nan_input = samples[100];
+    nan_input.steer = f64::NAN;
+    let before = allocations();
+    for s in &samples[100..] {
+        let _ = tracker.step(&duplicate);
+        let _ = tracker.step(&nan_input);
+        tracker.step(s).unwrap();
+    }
+    let counted = allocations() - before;
+    assert_eq!(counted, 0, "{label}: {counted} allocations in 900 steps");
+}
+
+#[test]
+fn a_step_allocates_nothing() {
+    for kind in FilterKind::ALL {
+        assert_no_allocation(TrackerConfig::with_kind(kind), kind.name());
+    }
+    let mut config = TrackerConfig::default();
+    config.filter.correntropy.kernel = KernelShape::PerChannel;
+    config.filter.correntropy.kernel_width = KernelWidth::Adaptive {
+        scale: 2.0,
+        min_sigma: 1.0,
+    };
+    config.filter.adaptation.adapt_q = true;
+    assert_no_allocation(config, "adaptive kernel with Q adaptation");
+    config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
+    assert_no_allocation(config, "Sage–Husa");
+}
+
+/// The counter works: a real allocation is seen.
+#[test]
+fn the_counter_sees_allocations() {
+    let before = allocations();
+    let v = std::hint::black_box(vec![1u8; 64]);
+    assert!(allocations() > before);
+    drop(v);
+}

@@ -1,0 +1,224 @@
+//! Robustness of the filters: an outlier barely moves the robust filter, and
+//! a million hostile samples never produce a NaN, a broken covariance or a
+//! panic, for any filter (SPEC §4.6).
+
+mod common;
+
+use common::{steering_manoeuvre, Rng, SENSOR_STD};
+use nalgebra::Matrix3;
+use sideslip_estimator::linalg::cholesky;
+use sideslip_estimator::{flags, FilterKind, Sample, SampleError, Tracker, TrackerConfig};
+
+/// How far one 100σ a_y outlier moves a filter's estimate, as the norm of
+/// the state change (each state scaled by its nominal spread) at the outlier.
+fn outlier_displacement(kind: FilterKind, at: usize) -> (f64, u32) {
+    let (samples, _) = steering_manoeuvre(at + 1, 21);
+    let mut clean = Tracker::new(TrackerConfig::with_kind(kind)).unwrap();
+    let mut dirty = clean.clone();
+    for s in &samples[..at] {
+        clean.step(s).unwrap();
+        dirty.step(s).unwrap();
+    }
+    let mut outlier = samples[at];
+    outlier.ay = outlier.ay.map(|ay| ay + 100.0 * SENSOR_STD[1]);
+    let a = clean.step(&samples[at]).unwrap();
+    let b = dirty.step(&outlier).unwrap();
+    let scale = [0.005, 0.001, 0.05];
+    let moved = ((a.yaw_rate - b.yaw_rate) / scale[0])
+        .hypot((a.beta - b.beta) / scale[1])
+        .hypot((a.speed - b.speed) / scale[2]);
+    (moved, b.flags)
+}
+
+/// One 100σ outlier on a_y moves the IMCC-AICKF by less than 5 % of what it
+/// moves the CKF.
+#[test]
+fn an_outlier_barely_moves_the_robust_filter() {
+    for at in [150, 400, 777] {
+        let (ckf, _) = outlier_displacement(FilterKind::Ckf, at);
+        let (robust, robust_flags) = outlier_displacement(FilterKind::ImccAickf, at);
+        assert!(ckf > 1.0, "the outlier must move the CKF visibly, moved {ckf}");
+        assert!(
+            robust < 0.05 * ckf,
+            "at {at}: IMCC-AICKF moved {robust}, CKF {ckf}"
+        );
+        assert!(robust_flags & flags::OUTLIER != 0);
+        let (sqrt, _) = outlier_displacement(FilterKind::ImccAickfSqrt, at);
+        assert!(
+            sqrt < 0.05 * ckf,
+            "at {at}: square-root IMCC-AICKF moved {sqrt}, CKF {ckf}"
+        );
+    }
+}
+
+/// A hostile sample stream: plausible driving most of the time, with
+/// standstill, reversing, sign-flipping steering, absent channels, NaN and
+/// ±∞, huge values, huge and zero gaps, and time going backwards.
+struct Hostile {
+    rng: Rng,
+    t_us: i64,
+    speed: f64,
+}
+
+impl Hostile {
+    fn new(seed: u64) -> Self {
+        Self {
+            rng: Rng::new(seed),
+            t_us: 0,
+            speed: 20.0,
+        }
+    }
+
+    fn channel(&mut self, nominal: f64) -> Option<f64> {
+        let rng = &mut self.rng;
+        match rng.uniform() {
+            p if p < 0.05 => None,
+            p if p < 0.07 => Some(f64::NAN),
+            p if p < 0.08 => Some(f64::INFINITY),
+            p if p < 0.09 => Some(f64::NEG_INFINITY),
+            p if p < 0.095 => Some(rng.range(-1e12, 1e12)),
+            p if p < 0.10 => Some(f64::MAX * rng.range(-1.0, 1.0)),
+            _ => Some(nominal * (1.0 + 0.05 * rng.normal()) + 0.05 * rng.normal()),
+        }
+    }
+
+    fn next(&mut self) -> Sample {
+        let rng = &mut self.rng;
+        // The clock only moves forward; a few samples go back in time or
+        // repeat the last time, and must be rejected.
+        let t_us = match rng.uniform() {
+            p if p < 0.003 => self.t_us,
+            p if p < 0.006 => self.t_us - rng.range(1.0, 1e5) as i64,
+            p => {
+                self.t_us += match p {
+                    p if p < 0.01 => rng.range(5e5, 1e7) as i64,
+                    p if p < 0.0105 => rng.range(1e9, 1e12) as i64,
+                    _ => rng.range(1_000.0, 60_000.0) as i64,
+                };
+                self.t_us
+            }
+        };
+        self.speed = match rng.uniform() {
+            p if p < 0.001 => 0.0,
+            p if p < 0.002 => -rng.range(0.5, 5.0),
+            p if p < 0.01 => rng.range(0.0, 60.0),
+            _ => (self.speed + 0.01 * (20.0 - self.speed) + 0.2 * rng.normal()).clamp(-5.0, 70.0),
+        };
+        let steer = match rng.uniform() {
+            p if p < 0.002 => f64::NAN,
+            p if p < 0.05 => rng.range(-10.0, 10.0),
+            _ => rng.range(-0.3, 0.3) * if rng.chance(0.5) { 1.0 } else { -1.0 },
+        };
+        let ax = if rng.chance(0.002) {
+            f64::INFINITY
+        } else {
+            rng.range(-8.0, 8.0)
+        };
+        let (speed, yaw_rate, ay) = (
+            self.speed,
+            steer * self.speed / 40.0,
+            steer * self.speed * self.speed / 40.0,
+        );
+        Sample {
+            t_us,
+            steer,
+            ax,
+            yaw_rate: self.channel(yaw_rate),
+            ay: self.channel(ay),
+            speed: self.channel(speed),
+        }
+    }
+}
+
+fn hostile_run(kind: FilterKind, steps: usize, seed: u64) {
+    let mut tracker = Tracker::new(TrackerConfig::with_kind(kind)).unwrap();
+    let mut stream = Hostile::new(seed);
+    let (mut accepted, mut resets) = (0usize, 0usize);
+    let mut flag_counts = [0usize; 11];
+    for step in 0..steps {
+        let sample = stream.next();
+        let before = tracker.clone();
+        match tracker.step(&sample) {
+            Ok(estimate) => {
+                accepted += 1;
+                let state = estimate.state();
+                assert!(
+                    state.iter().all(|v| v.is_finite()),
+                    "{kind} step {step}: state {state}"
+                );
+                let p: Matrix3<f64> = tracker_covariance(&tracker);
+                assert!(
+                    p.iter().all(|v| v.is_finite()),
+                    "{kind} step {step}: covariance {p}"
+                );
+                assert!(
+                    (p - p.transpose()).abs().max() <= 1e-12 * p.abs().max(),
+                    "{kind} step {step}: asymmetric {p}"
+                );
+                assert!(
+                    cholesky(&p).is_some(),
+                    "{kind} step {step}: not positive definite {p}"
+                );
+                assert!(estimate.nis.is_none_or(|v| v.is_finite() && v >= 0.0));
+                for (bit, count) in flag_counts.iter_mut().enumerate() {
+                    *count += usize::from(estimate.flags & (1 << bit) != 0);
+                }
+                if estimate.flags & (flags::COV_RESET | flags::NONFINITE_RESET) != 0 {
+                    resets += 1;
+                }
+            }
+            Err(error) => {
+                assert!(matches!(
+                    error,
+                    SampleError::NonFiniteInput { .. }
+                        | SampleError::ImplausibleInput { .. }
+                        | SampleError::OutOfOrder { .. }
+                        | SampleError::Duplicate { .. }
+                ));
+                assert!(
+                    tracker == before,
+                    "{kind} step {step}: a rejected sample changed the tracker"
+                );
+            }
+        }
+    }
+    eprintln!("{kind}: accepted {accepted}, flag counts (bits 0..10) {flag_counts:?}");
+    assert!(
+        accepted > steps * 9 / 10,
+        "{kind}: only {accepted} of {steps} accepted"
+    );
+    // Resets are allowed under this abuse, but must stay the exception.
+    assert!(resets < steps / 20, "{kind}: {resets} resets in {steps} steps");
+}
+
+fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
+    use sideslip_estimator::Filter;
+    tracker.filter().covariance()
+}
+
+const HOSTILE_STEPS: usize = 1_000_000;
+
+macro_rules! hostile_tests {
+    ($($name:ident => $kind:expr),* $(,)?) => {
+        $(
+            /// 10⁶ hostile samples keep every covariance finite, symmetric and
+            /// positive definite and every estimate finite.
+            #[test]
+            fn $name() {
+                hostile_run($kind, HOSTILE_STEPS, 0x5eed ^ $kind as u64);
+            }
+        )*
+    };
+}
+
+hostile_tests! {
+    hostile_ckf => FilterKind::Ckf,
+    hostile_srckf => FilterKind::Srckf,
+    hostile_mcc_ckf => FilterKind::MccCkf,
+    hostile_imcc_ckf => FilterKind::ImccCkf,
+    hostile_aickf => FilterKind::Aickf,
+    hostile_imcc_aickf => FilterKind::ImccAickf,
+    hostile_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
+    hostile_ekf => FilterKind::Ekf,
+    hostile_ukf => FilterKind::Ukf,
+}

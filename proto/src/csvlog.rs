@@ -1,0 +1,754 @@
+//! The CSV log files of SPEC.md §7: sample logs (what vehicles sent, with
+//! optional ground truth) and estimate logs (what the filter produced).
+//!
+//! Format rules (both files):
+//!
+//! - UTF-8, one header line then one record per line; `\n` or `\r\n`; a
+//!   leading byte-order mark is ignored; blank lines are skipped.
+//! - Columns are found by header name, in any order; unknown columns are
+//!   ignored; a missing required column or a duplicated name is an error.
+//! - Fields are separated by `,` and trimmed; there is no quoting beyond
+//!   stripping one pair of enclosing `"` (no field of these files can
+//!   contain a comma).
+//! - `t` is seconds as a decimal (`12.345678`, `1e-3`), converted once, on
+//!   reading, to integer microseconds by rounding the *decimal text* to the
+//!   nearest microsecond, ties away from zero (see [`seconds_to_micros`]).
+//!   Writers print microseconds exactly (see [`micros_to_seconds`]).
+//! - Floats are printed in the shortest form that parses back to the same
+//!   bits (`0.1`, `-2.5e-7`), so a written log reads back exactly.
+//! - Sample logs: an empty measurement or truth field is an absent channel
+//!   (`None`); a non-finite one (`NaN`, `inf`) is read as absent too.
+//!   `steer` and `ax` are required and must be finite.
+//!
+//! Readers yield one `Result` per record, so one bad row does not stop the
+//! file; every error carries its line number and column.
+//!
+//! ```
+//! use sideslip_proto::csvlog::SampleLogReader;
+//! let text = "t,vehicle_id,steer,ax,yaw_rate,ay,speed\n\
+//!             0.01,car-1,0.02,0.1,0.003,,20.5\n\
+//!             0.02,car-1,abc,0.1,,,\n";
+//! let mut reader = SampleLogReader::new(text.as_bytes()).unwrap();
+//! let first = reader.next().unwrap().unwrap();
+//! assert_eq!(first.sample.t_us, 10_000);
+//! assert_eq!(first.sample.ay, None);
+//! let err = reader.next().unwrap().unwrap_err();
+//! assert_eq!(err.line, 3);
+//! assert!(err.to_string().contains("column `steer`"));
+//! assert!(reader.next().is_none());
+//! ```
+
+use std::collections::HashMap;
+use std::fmt;
+use std::io::{self, BufRead, Write};
+
+use crate::keys::{IdError, VehicleId};
+use crate::messages::{Estimate, Sample};
+
+/// The required columns of a sample log.
+pub const SAMPLE_COLUMNS: [&str; 7] = ["vehicle_id", "t", "steer", "ax", "yaw_rate", "ay", "speed"];
+/// The optional ground-truth columns of a sample log.
+pub const TRUTH_COLUMNS: [&str; 3] = ["true_yaw_rate", "true_beta", "true_speed"];
+/// The columns of an estimate log.
+pub const ESTIMATE_COLUMNS: [&str; 14] = [
+    "vehicle_id",
+    "t",
+    "yaw_rate",
+    "beta",
+    "speed",
+    "p11",
+    "p12",
+    "p13",
+    "p22",
+    "p23",
+    "p33",
+    "nis",
+    "iterations",
+    "flags",
+];
+
+/// Ground truth of one sample (from a simulator), each `None` if absent.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Truth {
+    /// True yaw rate, rad/s.
+    pub yaw_rate: Option<f64>,
+    /// True sideslip angle, rad.
+    pub beta: Option<f64>,
+    /// True longitudinal speed, m/s.
+    pub speed: Option<f64>,
+}
+
+/// One row of a sample log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleRecord {
+    /// The vehicle.
+    pub vehicle_id: VehicleId,
+    /// The sample (with `t_us` from the `t` column).
+    pub sample: Sample,
+    /// The truth columns (all `None` if the file has none).
+    pub truth: Truth,
+}
+
+/// One row of an estimate log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateRecord {
+    /// The vehicle.
+    pub vehicle_id: VehicleId,
+    /// The estimate (with `t_us` from the `t` column).
+    pub estimate: Estimate,
+}
+
+/// What is wrong in a CSV log.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CsvErrorKind {
+    /// Reading failed.
+    Io(String),
+    /// The file has no header line.
+    NoHeader,
+    /// The header lacks required columns.
+    MissingColumns(Vec<String>),
+    /// The header names a column twice.
+    DuplicateColumn(String),
+    /// The record has another number of fields than the header.
+    FieldCount {
+        /// Fields in the header.
+        expected: usize,
+        /// Fields in this record.
+        found: usize,
+    },
+    /// A required field is empty.
+    Empty,
+    /// The field is not a number.
+    NotANumber(String),
+    /// A required number is NaN or infinite.
+    NonFinite(String),
+    /// The field is not an unsigned integer in range (iterations: 0–255,
+    /// flags: 0–4294967295).
+    NotAnInteger(String),
+    /// The time is not a decimal number of seconds, or is out of range.
+    BadTime(String),
+    /// The vehicle id is invalid.
+    VehicleId(IdError),
+}
+
+/// An error in a CSV log, with its place.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CsvError {
+    /// 1-based line number (the header is line 1).
+    pub line: u64,
+    /// The column, if the error is about one field.
+    pub column: Option<String>,
+    /// What is wrong.
+    pub kind: CsvErrorKind,
+}
+
+impl fmt::Display for CsvError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "line {}", self.line)?;
+        if let Some(c) = &self.column {
+            write!(f, ", column `{c}`")?;
+        }
+        f.write_str(": ")?;
+        match &self.kind {
+            CsvErrorKind::Io(e) => write!(f, "read error: {e}"),
+            CsvErrorKind::NoHeader => f.write_str("no header line; the first line must name the columns"),
+            CsvErrorKind::MissingColumns(cols) => write!(
+                f,
+                "header lacks required column(s) {}; columns are found by name",
+                cols.join(", ")
+            ),
+            CsvErrorKind::DuplicateColumn(c) => write!(f, "header names column `{c}` twice"),
+            CsvErrorKind::FieldCount { expected, found } => write!(
+                f,
+                "{found} fields, but the header has {expected}; fields may not contain commas"
+            ),
+            CsvErrorKind::Empty => f.write_str("empty, but a value is required here"),
+            CsvErrorKind::NotANumber(t) => write!(f, "`{t}` is not a number"),
+            CsvErrorKind::NonFinite(t) => {
+                write!(f, "`{t}` is not finite; this input must be a finite number")
+            }
+            CsvErrorKind::NotAnInteger(t) => {
+                write!(f, "`{t}` is not an unsigned integer in range")
+            }
+            CsvErrorKind::BadTime(t) => write!(
+                f,
+                "`{t}` is not a time: give seconds as a decimal number such as 12.345678"
+            ),
+            CsvErrorKind::VehicleId(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for CsvError {}
+
+// ---------------------------------------------------------------------------
+// Time conversion
+
+/// Converts a decimal number of seconds to integer microseconds, rounding
+/// the decimal text exactly (not via a binary float) to the nearest
+/// microsecond, ties away from zero. Accepts an optional sign, digits with
+/// an optional `.`, and an optional exponent (`e-3`). `None` if the text is
+/// not such a number or the result does not fit an `i64`.
+///
+/// ```
+/// use sideslip_proto::csvlog::seconds_to_micros;
+/// assert_eq!(seconds_to_micros("1.2345675"), Some(1_234_568));
+/// assert_eq!(seconds_to_micros("0.0000005"), Some(1));
+/// assert_eq!(seconds_to_micros("0.00000049"), Some(0));
+/// assert_eq!(seconds_to_micros("-0.0000005"), Some(-1));
+/// assert_eq!(seconds_to_micros("1.5e-3"), Some(1_500));
+/// assert_eq!(seconds_to_micros("nan"), None);
+/// ```
+pub fn seconds_to_micros(text: &str) -> Option<i64> {
+    let s = text.trim();
+    let (neg, s) = match s.as_bytes().first() {
+        Some(b'-') => (true, &s[1..]),
+        Some(b'+') => (false, &s[1..]),
+        _ => (false, s),
+    };
+    let (mantissa, exp) = match s.find(['e', 'E']) {
+        Some(i) => {
+            let e: i64 = s[i + 1..].parse().ok()?;
+            (&s[..i], e)
+        }
+        None => (s, 0),
+    };
+    let (int_part, frac_part) = mantissa.split_once('.').unwrap_or((mantissa, ""));
+    if int_part.is_empty() && frac_part.is_empty() {
+        return None;
+    }
+    if !int_part
+        .bytes()
+        .chain(frac_part.bytes())
+        .all(|b| b.is_ascii_digit())
+    {
+        return None;
+    }
+    if !(-400..=400).contains(&exp) {
+        return None;
+    }
+    // value = digits × 10^(exp − frac_len); µs = digits × 10^shift.
+    let digits: Vec<u8> = int_part
+        .bytes()
+        .chain(frac_part.bytes())
+        .map(|b| b - b'0')
+        .skip_while(|&d| d == 0)
+        .collect();
+    let shift = exp - frac_part.len() as i64 + 6;
+    let mut magnitude: i128 = 0;
+    let push = |m: i128, d: u8| -> Option<i128> {
+        let v = m.checked_mul(10)?.checked_add(i128::from(d))?;
+        (v <= i128::from(i64::MAX) + 1).then_some(v)
+    };
+    if shift >= 0 {
+        for &d in &digits {
+            magnitude = push(magnitude, d)?;
+        }
+        if !digits.is_empty() {
+            for _ in 0..shift {
+                magnitude = push(magnitude, 0)?;
+            }
+        }
+    } else {
+        let drop = usize::try_from(-shift).ok()?;
+        let keep = digits.len().saturating_sub(drop);
+        for &d in &digits[..keep] {
+            magnitude = push(magnitude, d)?;
+        }
+        // The first dropped digit decides (ties away from zero); a dropped
+        // position before the first digit is a leading zero.
+        let first_dropped = if digits.len() >= drop { digits[keep] } else { 0 };
+        if first_dropped >= 5 {
+            magnitude += 1;
+        }
+    }
+    let v = if neg { -magnitude } else { magnitude };
+    i64::try_from(v).ok()
+}
+
+/// Formats integer microseconds as decimal seconds, exactly: `1234568` →
+/// `"1.234568"`, `2000000` → `"2.0"`, `-1` → `"-0.000001"`.
+///
+/// ```
+/// use sideslip_proto::csvlog::{micros_to_seconds, seconds_to_micros};
+/// assert_eq!(micros_to_seconds(1_234_568), "1.234568");
+/// assert_eq!(micros_to_seconds(-1), "-0.000001");
+/// assert_eq!(seconds_to_micros(&micros_to_seconds(i64::MIN)), Some(i64::MIN));
+/// ```
+pub fn micros_to_seconds(us: i64) -> String {
+    let sign = if us < 0 { "-" } else { "" };
+    let abs = us.unsigned_abs();
+    let secs = abs / 1_000_000;
+    let frac = abs % 1_000_000;
+    let mut frac_s = format!("{frac:06}");
+    while frac_s.len() > 1 && frac_s.ends_with('0') {
+        frac_s.pop();
+    }
+    format!("{sign}{secs}.{frac_s}")
+}
+
+/// Formats a float in the shortest form that parses back to the same value
+/// (Rust's `{:?}`: `0.1`, `1e-7`, `NaN`, `inf`).
+pub fn format_f64(x: f64) -> String {
+    format!("{x:?}")
+}
+
+fn format_opt(x: Option<f64>) -> String {
+    match x {
+        Some(v) if v.is_finite() => format_f64(v),
+        _ => String::new(),
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Shared reading machinery
+
+struct Lines<R> {
+    reader: R,
+    line_no: u64,
+    buf: String,
+    failed: bool,
+}
+
+impl<R: BufRead> Lines<R> {
+    fn new(reader: R) -> Self {
+        Self {
+            reader,
+            line_no: 0,
+            buf: String::new(),
+            failed: false,
+        }
+    }
+
+    /// The next non-blank line (without its line ending), or `None` at the
+    /// end; after an I/O error, `None` forever.
+    fn next_line(&mut self) -> Option<Result<(u64, String), CsvError>> {
+        if self.failed {
+            return None;
+        }
+        loop {
+            self.buf.clear();
+            match self.reader.read_line(&mut self.buf) {
+                Ok(0) => return None,
+                Ok(_) => {
+                    self.line_no += 1;
+                    let mut line = self.buf.trim_end_matches(['\n', '\r']);
+                    if self.line_no == 1 {
+                        line = line.strip_prefix('\u{feff}').unwrap_or(line);
+                    }
+                    if line.trim().is_empty() {
+                        continue;
+                    }
+                    return Some(Ok((self.line_no, line.to_owned())));
+                }
+                Err(e) => {
+                    self.failed = true;
+                    return Some(Err(CsvError {
+                        line: self.line_no + 1,
+                        column: None,
+                        kind: CsvErrorKind::Io(e.to_string()),
+                    }));
+                }
+            }
+        }
+    }
+}
+
+fn split_fields(line: &str) -> Vec<&str> {
+    line.split(',')
+        .map(|f| {
+            let f = f.trim();
+            f.strip_prefix('"').and_then(|g| g.strip_suffix('"')).unwrap_or(f)
+        })
+        .collect()
+}
+
+/// Column positions found from the header.
+struct Header {
+    width: usize,
+    index: HashMap<String, usize>,
+}
+
+impl Header {
+    fn read<R: BufRead>(lines: &mut Lines<R>, required: &[&str]) -> Result<Header, CsvError> {
+        let (line_no, line) = match lines.next_line() {
+            Some(r) => r?,
+            None => {
+                return Err(CsvError {
+                    line: 1,
+                    column: None,
+                    kind: CsvErrorKind::NoHeader,
+                })
+            }
+        };
+        let fields = split_fields(&line);
+        let mut index = HashMap::new();
+        for (i, name) in fields.iter().enumerate().filter(|(_, n)| !n.is_empty()) {
+            if index.insert((*name).to_owned(), i).is_some() {
+                return Err(CsvError {
+                    line: line_no,
+                    column: None,
+                    kind: CsvErrorKind::DuplicateColumn((*name).to_owned()),
+                });
+            }
+        }
+        let missing: Vec<String> = required
+            .iter()
+            .filter(|c| !index.contains_key(**c))
+            .map(|c| (*c).to_owned())
+            .collect();
+        if !missing.is_empty() {
+            return Err(CsvError {
+                line: line_no,
+                column: None,
+                kind: CsvErrorKind::MissingColumns(missing),
+            });
+        }
+        Ok(Header {
+            width: fields.len(),
+            index,
+        })
+    }
+
+    fn has(&self, name: &str) -> bool {
+        self.index.contains_key(name)
+    }
+}
+
+/// One record's fields, with helpers that turn a field into a typed value
+/// or an error naming its line and column.
+struct Row<'a> {
+    line: u64,
+    fields: Vec<&'a str>,
+    header: &'a Header,
+}
+
+impl<'a> Row<'a> {
+    fn new(line: u64, text: &'a str, header: &'a Header) -> Result<Row<'a>, CsvError> {
+        let fields = split_fields(text);
+        if fields.len() != header.width {
+            return Err(CsvError {
+                line,
+                column: None,
+                kind: CsvErrorKind::FieldCount {
+                    expected: header.width,
+                    found: fields.len(),
+                },
+            });
+        }
+        Ok(Row { line, fields, header })
+    }
+
+    fn err(&self, column: &str, kind: CsvErrorKind) -> CsvError {
+        CsvError {
+            line: self.line,
+            column: Some(column.to_owned()),
+            kind,
+        }
+    }
+
+    /// The field of `column`, `None` if the file has no such column.
+    fn get(&self, column: &str) -> Option<&'a str> {
+        self.header.index.get(column).map(|&i| self.fields[i])
+    }
+
+    fn required(&self, column: &str) -> Result<&'a str, CsvError> {
+        match self.get(column) {
+            Some(f) if !f.is_empty() => Ok(f),
+            _ => Err(self.err(column, CsvErrorKind::Empty)),
+        }
+    }
+
+    fn vehicle_id(&self) -> Result<VehicleId, CsvError> {
+        let f = self.required("vehicle_id")?;
+        VehicleId::new(f).map_err(|e| self.err("vehicle_id", CsvErrorKind::VehicleId(e)))
+    }
+
+    fn time(&self) -> Result<i64, CsvError> {
+        let f = self.required("t")?;
+        seconds_to_micros(f).ok_or_else(|| self.err("t", CsvErrorKind::BadTime(f.to_owned())))
+    }
+
+    fn number(&self, column: &str) -> Result<f64, CsvError> {
+        let f = self.required(column)?;
+        f.parse::<f64>()
+            .map_err(|_| self.err(column, CsvErrorKind::NotANumber(f.to_owned())))
+    }
+
+    fn finite(&self, column: &str) -> Result<f64, CsvError> {
+        let v = self.number(column)?;
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            let text = self.get(column).unwrap_or_default().to_owned();
+            Err(self.err(column, CsvErrorKind::NonFinite(text)))
+        }
+    }
+
+    /// Empty or missing column → `None`; non-finite → `None` (absent).
+    fn channel(&self, column: &str) -> Result<Option<f64>, CsvError> {
+        match self.get(column) {
+            None | Some("") => Ok(None),
+            Some(_) => Ok(Some(self.number(column)?).filter(|v| v.is_finite())),
+        }
+    }
+
+    /// Empty → `None`; any number (also non-finite) → `Some`.
+    fn optional(&self, column: &str) -> Result<Option<f64>, CsvError> {
+        match self.get(column) {
+            None | Some("") => Ok(None),
+            Some(_) => self.number(column).map(Some),
+        }
+    }
+
+    fn unsigned<T: std::str::FromStr>(&self, column: &str) -> Result<T, CsvError> {
+        let f = self.required(column)?;
+        f.parse::<T>()
+            .map_err(|_| self.err(column, CsvErrorKind::NotAnInteger(f.to_owned())))
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Sample logs
+
+/// Reads a sample log record by record.
+pub struct SampleLogReader<R> {
+    lines: Lines<R>,
+    header: Header,
+}
+
+impl<R: BufRead> SampleLogReader<R> {
+    /// Reads the header. Fails if there is none, a column is duplicated or a
+    /// required column (see [`SAMPLE_COLUMNS`]) is missing.
+    pub fn new(reader: R) -> Result<Self, CsvError> {
+        let mut lines = Lines::new(reader);
+        let header = Header::read(&mut lines, &SAMPLE_COLUMNS)?;
+        Ok(Self { lines, header })
+    }
+
+    /// Whether the file has any of the truth columns.
+    pub fn has_truth(&self) -> bool {
+        TRUTH_COLUMNS.iter().any(|c| self.header.has(c))
+    }
+
+    fn parse(&self, line: u64, text: &str) -> Result<SampleRecord, CsvError> {
+        let row = Row::new(line, text, &self.header)?;
+        let vehicle_id = row.vehicle_id()?;
+        let sample = Sample {
+            t_us: row.time()?,
+            steer: row.finite("steer")?,
+            ax: row.finite("ax")?,
+            yaw_rate: row.channel("yaw_rate")?,
+            ay: row.channel("ay")?,
+            speed: row.channel("speed")?,
+        };
+        let truth = Truth {
+            yaw_rate: row.channel("true_yaw_rate")?,
+            beta: row.channel("true_beta")?,
+            speed: row.channel("true_speed")?,
+        };
+        Ok(SampleRecord {
+            vehicle_id,
+            sample,
+            truth,
+        })
+    }
+}
+
+impl<R: BufRead> Iterator for SampleLogReader<R> {
+    type Item = Result<SampleRecord, CsvError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(
+            self.lines
+                .next_line()?
+                .and_then(|(line, text)| self.parse(line, &text)),
+        )
+    }
+}
+
+/// Writes a sample log.
+///
+/// ```
+/// use sideslip_proto::csvlog::{SampleLogReader, SampleLogWriter, SampleRecord, Truth};
+/// use sideslip_proto::Sample;
+/// let rec = SampleRecord {
+///     vehicle_id: "car-1".parse().unwrap(),
+///     sample: Sample { t_us: 1_500_000, steer: 0.1, ax: -0.25, yaw_rate: None, ay: Some(1.0), speed: Some(22.2) },
+///     truth: Truth::default(),
+/// };
+/// let mut w = SampleLogWriter::new(Vec::new(), false).unwrap();
+/// w.write(&rec).unwrap();
+/// let text = w.into_inner().unwrap();
+/// assert_eq!(String::from_utf8_lossy(&text),
+///            "vehicle_id,t,steer,ax,yaw_rate,ay,speed\ncar-1,1.5,0.1,-0.25,,1.0,22.2\n");
+/// let back = SampleLogReader::new(&text[..]).unwrap().next().unwrap().unwrap();
+/// assert_eq!(back, rec);
+/// ```
+pub struct SampleLogWriter<W: Write> {
+    out: W,
+    truth: bool,
+}
+
+impl<W: Write> SampleLogWriter<W> {
+    /// Writes the header; with `with_truth` also the truth columns.
+    pub fn new(mut out: W, with_truth: bool) -> io::Result<Self> {
+        let mut header = SAMPLE_COLUMNS.join(",");
+        if with_truth {
+            header.push(',');
+            header.push_str(&TRUTH_COLUMNS.join(","));
+        }
+        writeln!(out, "{header}")?;
+        Ok(Self {
+            out,
+            truth: with_truth,
+        })
+    }
+
+    /// Writes one record (absent or non-finite channels as empty fields;
+    /// the truth is written only if the writer was made `with_truth`).
+    pub fn write(&mut self, rec: &SampleRecord) -> io::Result<()> {
+        let s = &rec.sample;
+        write!(
+            self.out,
+            "{},{},{},{},{},{},{}",
+            rec.vehicle_id,
+            micros_to_seconds(s.t_us),
+            format_f64(s.steer),
+            format_f64(s.ax),
+            format_opt(s.yaw_rate),
+            format_opt(s.ay),
+            format_opt(s.speed)
+        )?;
+        if self.truth {
+            write!(
+                self.out,
+                ",{},{},{}",
+                format_opt(rec.truth.yaw_rate),
+                format_opt(rec.truth.beta),
+                format_opt(rec.truth.speed)
+            )?;
+        }
+        writeln!(self.out)
+    }
+
+    /// Flushes the output.
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    /// Flushes and returns the output.
+    pub fn into_inner(mut self) -> io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Estimate logs
+
+/// Reads an estimate log record by record.
+pub struct EstimateLogReader<R> {
+    lines: Lines<R>,
+    header: Header,
+}
+
+impl<R: BufRead> EstimateLogReader<R> {
+    /// Reads the header. Every column of [`ESTIMATE_COLUMNS`] is required
+    /// (a `nis` field may be empty).
+    pub fn new(reader: R) -> Result<Self, CsvError> {
+        let mut lines = Lines::new(reader);
+        let header = Header::read(&mut lines, &ESTIMATE_COLUMNS)?;
+        Ok(Self { lines, header })
+    }
+
+    fn parse(&self, line: u64, text: &str) -> Result<EstimateRecord, CsvError> {
+        let row = Row::new(line, text, &self.header)?;
+        let vehicle_id = row.vehicle_id()?;
+        let mut covariance = [0.0; 6];
+        for (c, name) in covariance.iter_mut().zip(&ESTIMATE_COLUMNS[5..11]) {
+            *c = row.number(name)?;
+        }
+        let estimate = Estimate {
+            t_us: row.time()?,
+            yaw_rate: row.number("yaw_rate")?,
+            beta: row.number("beta")?,
+            speed: row.number("speed")?,
+            covariance,
+            nis: row.optional("nis")?,
+            iterations: row.unsigned("iterations")?,
+            flags: row.unsigned("flags")?,
+        };
+        Ok(EstimateRecord { vehicle_id, estimate })
+    }
+}
+
+impl<R: BufRead> Iterator for EstimateLogReader<R> {
+    type Item = Result<EstimateRecord, CsvError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(
+            self.lines
+                .next_line()?
+                .and_then(|(line, text)| self.parse(line, &text)),
+        )
+    }
+}
+
+/// Writes an estimate log.
+///
+/// ```
+/// use sideslip_proto::csvlog::{EstimateLogReader, EstimateLogWriter};
+/// use sideslip_proto::Estimate;
+/// let id = "car-1".parse().unwrap();
+/// let e = Estimate { t_us: 20_000, yaw_rate: 0.1, beta: -0.002, speed: 20.0,
+///     covariance: [1e-4, 0.0, 0.0, 1e-6, 0.0, 0.01], nis: None, iterations: 3, flags: 0b100000 };
+/// let mut w = EstimateLogWriter::new(Vec::new()).unwrap();
+/// w.write(&id, &e).unwrap();
+/// let text = w.into_inner().unwrap();
+/// let back = EstimateLogReader::new(&text[..]).unwrap().next().unwrap().unwrap();
+/// assert_eq!(back.estimate, e);
+/// ```
+pub struct EstimateLogWriter<W: Write> {
+    out: W,
+}
+
+impl<W: Write> EstimateLogWriter<W> {
+    /// Writes the header.
+    pub fn new(mut out: W) -> io::Result<Self> {
+        writeln!(out, "{}", ESTIMATE_COLUMNS.join(","))?;
+        Ok(Self { out })
+    }
+
+    /// Writes one estimate of `vehicle_id`.
+    pub fn write(&mut self, vehicle_id: &VehicleId, e: &Estimate) -> io::Result<()> {
+        write!(
+            self.out,
+            "{},{},{},{},{}",
+            vehicle_id,
+            micros_to_seconds(e.t_us),
+            format_f64(e.yaw_rate),
+            format_f64(e.beta),
+            format_f64(e.speed)
+        )?;
+        for c in e.covariance {
+            write!(self.out, ",{}", format_f64(c))?;
+        }
+        let nis = e.nis.map(format_f64).unwrap_or_default();
+        writeln!(self.out, ",{nis},{},{}", e.iterations, e.flags)
+    }
+
+    /// Writes one [`EstimateRecord`].
+    pub fn write_record(&mut self, rec: &EstimateRecord) -> io::Result<()> {
+        self.write(&rec.vehicle_id, &rec.estimate)
+    }
+
+    /// Flushes the output.
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    /// Flushes and returns the output.
+    pub fn into_inner(mut self) -> io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}

@@ -1,0 +1,141 @@
+//! Golden vectors: the committed bytes in `proto/vectors/` must be exactly
+//! what the reference values of `sideslip_proto::golden` encode to, and must
+//! decode back to them. Regenerate with
+//! `SIDESLIP_BLESS=1 cargo test -p sideslip-proto --test golden`.
+
+use std::fmt::Debug;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use sideslip_proto::codec::{self, Codec};
+use sideslip_proto::{golden, Message};
+
+fn vectors_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("vectors")
+}
+
+fn blessing() -> bool {
+    std::env::var_os("SIDESLIP_BLESS").is_some_and(|v| v == "1")
+}
+
+fn json_text<T: Message>(value: &T) -> String {
+    let mut s = serde_json::to_string_pretty(value).expect("reference value encodes as JSON");
+    s.push('\n');
+    s
+}
+
+fn check<T: Message + PartialEq + Debug>(value: T) {
+    let name = T::TYPE_NAME;
+    let dir = vectors_dir();
+    let bin_path = dir.join(format!("{name}.bin"));
+    let json_path = dir.join(format!("{name}.json"));
+    let (bin, encoding) = codec::encode(&value).expect("reference value encodes");
+    assert_eq!(encoding, format!("application/x-postcard;sideslip.v1.{name}"));
+    if blessing() {
+        fs::create_dir_all(&dir).expect("create vectors dir");
+        fs::write(&bin_path, &bin).expect("write .bin");
+        fs::write(&json_path, json_text(&value)).expect("write .json");
+    }
+    let hint = "run `SIDESLIP_BLESS=1 cargo test -p sideslip-proto --test golden` to create it";
+    let bin_file = fs::read(&bin_path).unwrap_or_else(|e| panic!("{}: {e}; {hint}", bin_path.display()));
+    let json_file = fs::read(&json_path).unwrap_or_else(|e| panic!("{}: {e}; {hint}", json_path.display()));
+
+    // Encoding the reference value gives exactly the committed bytes …
+    assert_eq!(
+        bin, bin_file,
+        "{name}.bin differs from the encoding of golden::{name}"
+    );
+    // … and the committed JSON (as parsed JSON).
+    let ours: serde_json::Value =
+        serde_json::from_slice(&Codec::Json.encode(&value).expect("json")).expect("parse ours");
+    let theirs: serde_json::Value = serde_json::from_slice(&json_file).expect("vector JSON parses");
+    assert_eq!(
+        ours, theirs,
+        "{name}.json differs from the JSON of golden::{name}"
+    );
+
+    // Decoding the files gives the reference value.
+    let from_bin: T = codec::decode(&bin_file, &encoding).expect("decode .bin");
+    assert_eq!(from_bin, value);
+    let from_bare: T =
+        codec::decode(&bin_file, "application/x-postcard").expect("decode .bin, bare encoding");
+    assert_eq!(from_bare, value);
+    let from_json: T = codec::decode(&json_file, "application/json").expect("decode .json");
+    assert_eq!(from_json, value);
+}
+
+#[test]
+fn sample_batch() {
+    check(golden::sample_batch());
+}
+
+#[test]
+fn estimate_batch() {
+    check(golden::estimate_batch());
+}
+
+#[test]
+fn event() {
+    check(golden::event());
+}
+
+#[test]
+fn vehicle_state() {
+    check(golden::vehicle_state());
+}
+
+#[test]
+fn vehicle_config() {
+    check(golden::vehicle_config());
+}
+
+#[test]
+fn service_status() {
+    check(golden::service_status());
+}
+
+#[test]
+fn error_reply() {
+    check(golden::error_reply());
+}
+
+#[test]
+fn every_message_type_has_vectors() {
+    for name in sideslip_proto::MESSAGE_TYPES {
+        for ext in ["bin", "json"] {
+            let p = vectors_dir().join(format!("{name}.{ext}"));
+            assert!(p.is_file(), "missing golden vector {}", p.display());
+        }
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes
+        .chunks(16)
+        .map(|row| {
+            row.iter()
+                .map(|b| format!("{b:02x}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// The worked hex example in docs/PROTOCOL.md is the real golden vector.
+#[test]
+fn protocol_doc_hex_example_matches_vector() {
+    let doc_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/PROTOCOL.md");
+    let doc = fs::read_to_string(&doc_path).expect("docs/PROTOCOL.md exists");
+    let marker = "<!-- golden-hex: SampleBatch -->";
+    let start = doc.find(marker).expect("PROTOCOL.md has the golden-hex marker") + marker.len();
+    let block = &doc[start..];
+    let open = block
+        .find("```text\n")
+        .expect("a ```text block follows the marker")
+        + "```text\n".len();
+    let close = block[open..].find("```").expect("block closes") + open;
+    let in_doc = block[open..close].trim();
+    let (bin, _) = codec::encode(&golden::sample_batch()).expect("encodes");
+    assert_eq!(in_doc, hex(&bin), "update the hex dump in docs/PROTOCOL.md");
+}
