@@ -1,0 +1,100 @@
+//! `sideslip compare`: every filter of the family on one simulated
+//! manoeuvre over several noise seeds, with RMSE against the truth (SPEC §6)
+//! and the time per step.
+
+use std::time::Instant;
+
+use clap::Args as ClapArgs;
+use sideslip_estimator::{FilterKind, Rmse, Tracker, TrackerConfig};
+use sideslip_sim::{fleet_vehicle, simulate_truth};
+
+use super::ScenarioArgs;
+use crate::convert::sample_from_sim;
+
+/// Options of `sideslip compare`.
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Monte Carlo noise seeds per filter.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// Filters to run, comma separated (default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub filters: Vec<String>,
+}
+
+/// Mean and standard deviation of a list of values.
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<(), String> {
+    if args.seeds == 0 {
+        return Err("--seeds must be at least 1".into());
+    }
+    let kinds: Vec<FilterKind> = if args.filters.is_empty() {
+        FilterKind::ALL.to_vec()
+    } else {
+        args.filters
+            .iter()
+            .map(|f| f.parse().map_err(|e| format!("--filters: {e}")))
+            .collect::<Result<_, String>>()?
+    };
+    let (scenario, sensors) = args.scenario.build()?;
+    let truth = simulate_truth(&scenario).map_err(|e| e.to_string())?;
+    let runs = (0..args.seeds)
+        .map(|k| fleet_vehicle(&truth, &sensors, "compare", args.scenario.seed, k))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| e.to_string())?;
+    println!(
+        "{} at {:.0} km/h, μ = {}, {} noise, {} seeds × {} samples",
+        scenario.manoeuvre.name(),
+        scenario.manoeuvre.entry_speed() * 3.6,
+        scenario.friction,
+        sensors.model,
+        args.seeds,
+        runs[0].samples.len()
+    );
+    println!("RMSE mean ± std over the seeds; time per tracker step on this machine\n");
+    println!("| filter | r (rad/s) | β (rad) | u (m/s) | ns/step |\n|---|---|---|---|---|");
+    for kind in kinds {
+        let (mut yaw, mut beta, mut speed) = (Vec::new(), Vec::new(), Vec::new());
+        let mut steps = 0u64;
+        let mut elapsed = 0.0;
+        for run in &runs {
+            let mut tracker = Tracker::new(TrackerConfig::with_kind(kind)).map_err(|e| e.to_string())?;
+            let samples: Vec<_> = run.samples.iter().map(sample_from_sim).collect();
+            let start = Instant::now();
+            let estimates: Vec<_> = samples.iter().map(|s| tracker.step(s)).collect();
+            elapsed += start.elapsed().as_secs_f64();
+            steps += samples.len() as u64;
+            let (mut r, mut b, mut u) = (Rmse::default(), Rmse::default(), Rmse::default());
+            for (estimate, sim) in estimates.iter().zip(&run.samples) {
+                let Ok(e) = estimate else { continue };
+                r.add(e.yaw_rate, sim.true_yaw_rate);
+                b.add(e.beta, sim.true_beta);
+                u.add(e.speed, sim.true_speed);
+            }
+            yaw.push(r.value().unwrap_or(f64::NAN));
+            beta.push(b.value().unwrap_or(f64::NAN));
+            speed.push(u.value().unwrap_or(f64::NAN));
+        }
+        let cell = |v: &[f64]| {
+            let (m, s) = mean_std(v);
+            format!("{m:.5} ± {s:.5}")
+        };
+        println!(
+            "| {kind} | {} | {} | {} | {:.0} |",
+            cell(&yaw),
+            cell(&beta),
+            cell(&speed),
+            elapsed * 1e9 / steps as f64
+        );
+    }
+    Ok(())
+}
