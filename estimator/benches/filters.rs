@@ -13,7 +13,10 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use sideslip_estimator::{FilterKind, Sample, Tracker, TrackerConfig};
+use nalgebra::{Matrix3, Vector3};
+use sideslip_estimator::{
+    AnyFilter, Controls, Filter, FilterKind, Measurement, Sample, SingleTrack, Tracker, TrackerConfig,
+};
 
 /// Steps `tracker` through `samples` forever, shifting time on each lap so
 /// that samples stay in order.
@@ -60,7 +63,39 @@ fn bench_config(c: &mut Criterion, name: &str, config: TrackerConfig) {
     });
 }
 
+/// The bare filter cycle (predict + update) without the tracker around it,
+/// to show what the tracker's checks cost.
+fn bench_bare_ckf(c: &mut Criterion) {
+    let config = TrackerConfig::with_kind(FilterKind::Ckf);
+    let mut filter = AnyFilter::new(&config).expect("valid config");
+    let model = SingleTrack::new(config.vehicle);
+    let (samples, _) = common::steering_manoeuvre(20_000, 1);
+    let ratio = config.vehicle.steering_ratio;
+    let controls = |s: &Sample| Controls {
+        steer: s.steer / ratio,
+        ax: s.ax,
+    };
+    filter.reset(
+        Vector3::new(0.0, 0.0, 20.0),
+        Matrix3::from_diagonal(&Vector3::from(config.filter.initial_covariance)),
+    );
+    let mut k = 1;
+    c.bench_function("bare/ckf predict+update", |b| {
+        b.iter(|| {
+            if k == samples.len() {
+                k = 1;
+            }
+            let (previous, current) = (&samples[k - 1], &samples[k]);
+            let z = Measurement::from_options([current.yaw_rate, current.ay, current.speed]);
+            let _ = filter.predict(&model, &controls(previous), 0.01);
+            k += 1;
+            black_box(filter.update(&model, &controls(current), &z, 0.01).ok())
+        })
+    });
+}
+
 fn filters(c: &mut Criterion) {
+    bench_bare_ckf(c);
     for kind in FilterKind::ALL {
         bench_config(c, &format!("step/{kind}"), TrackerConfig::with_kind(kind));
     }

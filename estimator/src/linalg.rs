@@ -94,6 +94,7 @@ pub fn solve_lower<const N: usize, const C: usize>(
     lower: &SMatrix<f64, N, N>,
     rhs: &SMatrix<f64, N, C>,
 ) -> SMatrix<f64, N, C> {
+    let inverse_diagonal = SVector::<f64, N>::from_fn(|i, _| 1.0 / lower[(i, i)]);
     let mut y = *rhs;
     for c in 0..C {
         for i in 0..N {
@@ -101,7 +102,7 @@ pub fn solve_lower<const N: usize, const C: usize>(
             for k in 0..i {
                 sum -= lower[(i, k)] * y[(k, c)];
             }
-            y[(i, c)] = sum / lower[(i, i)];
+            y[(i, c)] = sum * inverse_diagonal[i];
         }
     }
     y
@@ -112,6 +113,7 @@ pub fn solve_lower_transpose<const N: usize, const C: usize>(
     lower: &SMatrix<f64, N, N>,
     rhs: &SMatrix<f64, N, C>,
 ) -> SMatrix<f64, N, C> {
+    let inverse_diagonal = SVector::<f64, N>::from_fn(|i, _| 1.0 / lower[(i, i)]);
     let mut y = *rhs;
     for c in 0..C {
         for i in (0..N).rev() {
@@ -119,7 +121,7 @@ pub fn solve_lower_transpose<const N: usize, const C: usize>(
             for k in (i + 1)..N {
                 sum -= lower[(k, i)] * y[(k, c)];
             }
-            y[(i, c)] = sum / lower[(i, i)];
+            y[(i, c)] = sum * inverse_diagonal[i];
         }
     }
     y
