@@ -59,10 +59,7 @@ impl<const N: usize, const M: usize> Filter<N, M> for ExtendedKalmanFilter<N, M>
         _dt: f64,
     ) -> Result<UpdateReport, FilterError> {
         if measurement.count() == 0 {
-            return Ok(UpdateReport {
-                inflation: 1.0,
-                ..UpdateReport::default()
-            });
+            return Ok(UpdateReport::predict_only());
         }
         let observation = measurement.mask_rows(model.measurement_jacobian(&self.state, input));
         let innovation = measurement.mask_vector(measurement.values - model.measure(&self.state, input));
@@ -75,13 +72,10 @@ impl<const N: usize, const M: usize> Filter<N, M> for ExtendedKalmanFilter<N, M>
         self.state += gain * innovation;
         self.covariance =
             symmetrised(&(joseph * self.covariance * joseph.transpose() + gain * noise * gain.transpose()));
-        Ok(UpdateReport {
-            nis: Some(mahalanobis_squared(&factor.lower, &innovation)),
-            iterations: 1,
-            inflation: 1.0,
-            jittered: factor.jittered,
-            adapting: false,
-        })
+        Ok(UpdateReport::kalman(
+            mahalanobis_squared(&factor.lower, &innovation),
+            factor.jittered,
+        ))
     }
 
     fn state(&self) -> SVector<f64, N> {
@@ -206,10 +200,7 @@ impl<const N: usize, const M: usize> Filter<N, M> for UnscentedKalmanFilter<N, M
         _dt: f64,
     ) -> Result<UpdateReport, FilterError> {
         if measurement.count() == 0 {
-            return Ok(UpdateReport {
-                inflation: 1.0,
-                ..UpdateReport::default()
-            });
+            return Ok(UpdateReport::predict_only());
         }
         let w = self.weights;
         let (points, jittered) = self.sigma_points()?;
@@ -232,13 +223,10 @@ impl<const N: usize, const M: usize> Filter<N, M> for UnscentedKalmanFilter<N, M
         let gain = right_cholesky_solve(&factor.lower, &cross);
         self.state += gain * innovation;
         self.covariance = symmetrised(&(self.covariance - gain * innovation_covariance * gain.transpose()));
-        Ok(UpdateReport {
-            nis: Some(mahalanobis_squared(&factor.lower, &innovation)),
-            iterations: 1,
-            inflation: 1.0,
-            jittered: jittered || factor.jittered,
-            adapting: false,
-        })
+        Ok(UpdateReport::kalman(
+            mahalanobis_squared(&factor.lower, &innovation),
+            jittered || factor.jittered,
+        ))
     }
 
     fn state(&self) -> SVector<f64, N> {

@@ -209,13 +209,10 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             gain,
             innovation,
             weight: 1.0,
-            report: UpdateReport {
-                nis: Some(mahalanobis_squared(&innovation_factor.lower, &innovation)),
-                iterations: 1,
-                inflation: 1.0,
-                jittered: jittered || innovation_factor.jittered,
-                adapting: false,
-            },
+            report: UpdateReport::kalman(
+                mahalanobis_squared(&innovation_factor.lower, &innovation),
+                jittered || innovation_factor.jittered,
+            ),
         })
     }
 
@@ -255,13 +252,10 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             gain,
             innovation,
             weight: 1.0,
-            report: UpdateReport {
-                nis: Some(mahalanobis_squared(&innovation_factor, &innovation)),
-                iterations: 1,
-                inflation: 1.0,
-                jittered: noise.jittered,
-                adapting: false,
-            },
+            report: UpdateReport::kalman(
+                mahalanobis_squared(&innovation_factor, &innovation),
+                noise.jittered,
+            ),
         })
     }
 
@@ -513,10 +507,7 @@ impl<const N: usize, const M: usize> Filter<N, M> for CubatureFilter<N, M> {
         dt: f64,
     ) -> Result<UpdateReport, FilterError> {
         if measurement.count() == 0 {
-            return Ok(UpdateReport {
-                inflation: 1.0,
-                ..UpdateReport::default()
-            });
+            return Ok(UpdateReport::predict_only());
         }
         let posterior = match (self.rule, self.form) {
             (UpdateRule::Kalman, Form::Covariance) => self.kalman_covariance(model, input, measurement)?,

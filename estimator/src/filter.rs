@@ -78,20 +78,6 @@ impl<const M: usize> Measurement<M> {
         m
     }
 
-    /// A measurement-space matrix with the rows and columns of absent
-    /// channels zeroed.
-    pub fn zero_square(&self, mut m: SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
-        for i in 0..M {
-            if !self.present[i] {
-                for j in 0..M {
-                    m[(i, j)] = 0.0;
-                    m[(j, i)] = 0.0;
-                }
-            }
-        }
-        m
-    }
-
     /// A matrix with one column per channel, the columns of absent channels
     /// zeroed.
     pub fn mask_columns<const R: usize>(&self, mut m: SMatrix<f64, R, M>) -> SMatrix<f64, R, M> {
@@ -129,6 +115,27 @@ pub struct UpdateReport {
     pub jittered: bool,
     /// Whether noise adaptation changed R or Q.
     pub adapting: bool,
+}
+
+impl UpdateReport {
+    /// The report of a step with no channel present: predict only.
+    pub fn predict_only() -> Self {
+        Self {
+            inflation: 1.0,
+            ..Self::default()
+        }
+    }
+
+    /// The report of a single, non-robust Kalman-type update.
+    pub fn kalman(nis: f64, jittered: bool) -> Self {
+        Self {
+            nis: Some(nis),
+            iterations: 1,
+            inflation: 1.0,
+            jittered,
+            adapting: false,
+        }
+    }
 }
 
 /// A filter step that could not be completed: a covariance was not positive

@@ -182,18 +182,6 @@ pub fn absorb_columns<const N: usize, const C: usize>(
     }
 }
 
-/// Makes the diagonal of a lower-triangular factor non-negative by flipping
-/// the sign of whole columns (which leaves `L·Lᵀ` unchanged).
-pub fn positive_diagonal<const N: usize>(lower: &mut SMatrix<f64, N, N>) {
-    for j in 0..N {
-        if lower[(j, j)] < 0.0 {
-            for i in j..N {
-                lower[(i, j)] = -lower[(i, j)];
-            }
-        }
-    }
-}
-
 /// Whether every entry is finite.
 pub fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
     m.iter().all(|v| v.is_finite())
