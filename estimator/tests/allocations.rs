@@ -8,7 +8,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use common::steering_manoeuvre;
-use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Memory, Sample, Tracker, TrackerConfig};
+use sideslip_estimator::{FilterKind, Memory, Sample, Tracker, TrackerConfig};
 
 struct Counting;
 
@@ -83,13 +83,7 @@ fn a_step_allocates_nothing() {
     for kind in FilterKind::ALL {
         assert_no_allocation(TrackerConfig::with_kind(kind), kind.name());
     }
-    let mut config = TrackerConfig::default();
-    config.filter.correntropy.kernel = KernelShape::PerChannel;
-    config.filter.correntropy.kernel_width = KernelWidth::Adaptive {
-        scale: 2.0,
-        min_sigma: 1.0,
-    };
-    config.filter.adaptation.adapt_q = true;
+    let mut config = common::all_options_config();
     assert_no_allocation(config, "adaptive kernel with Q adaptation");
     config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     assert_no_allocation(config, "Sage–Husa");

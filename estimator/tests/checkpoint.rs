@@ -5,7 +5,7 @@
 mod common;
 
 use common::steering_manoeuvre;
-use sideslip_estimator::{Estimate, FilterKind, KernelShape, KernelWidth, Memory, Tracker, TrackerConfig};
+use sideslip_estimator::{Estimate, FilterKind, Memory, Tracker, TrackerConfig};
 
 fn bits(e: &Estimate) -> Vec<u64> {
     let mut v = vec![
@@ -58,13 +58,7 @@ fn checkpoint_round_trip_continues_bit_identically() {
 
 #[test]
 fn checkpoint_round_trip_with_adaptive_options() {
-    let mut config = TrackerConfig::default();
-    config.filter.correntropy.kernel = KernelShape::PerChannel;
-    config.filter.correntropy.kernel_width = KernelWidth::Adaptive {
-        scale: 2.0,
-        min_sigma: 1.0,
-    };
-    config.filter.adaptation.adapt_q = true;
+    let mut config = common::all_options_config();
     round_trip(config, "adaptive kernel, per channel, Q adaptation");
     config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     config.filter.kind = FilterKind::ImccAickfSqrt;

@@ -3,7 +3,9 @@
 #![allow(dead_code)]
 
 use nalgebra::Vector3;
-use sideslip_estimator::{Controls, Model, Sample, SingleTrack, VehicleParams};
+use sideslip_estimator::{
+    Controls, KernelShape, KernelWidth, Model, Sample, SingleTrack, TrackerConfig, VehicleParams,
+};
 
 /// SplitMix64: a tiny, seedable, reproducible generator for tests.
 pub struct Rng(u64);
@@ -81,4 +83,17 @@ pub fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<
         states.push(truth);
     }
     (samples, states)
+}
+
+/// The default tracker with every optional mechanism switched on: the
+/// per-channel kernel, the adaptive kernel width and Q adaptation.
+pub fn all_options_config() -> TrackerConfig {
+    let mut config = TrackerConfig::default();
+    config.filter.correntropy.kernel = KernelShape::PerChannel;
+    config.filter.correntropy.kernel_width = KernelWidth::Adaptive {
+        scale: 2.0,
+        min_sigma: 1.0,
+    };
+    config.filter.adaptation.adapt_q = true;
+    config
 }
