@@ -263,7 +263,7 @@ impl<const R: usize, const N: usize> PointImages<R, N> {
             sum += self.plus.column(j);
             sum += self.minus.column(j);
         }
-        sum / (2 * N) as f64
+        sum * (1.0 / (2 * N) as f64)
     }
 
     /// Deviations from `centre`.
@@ -277,7 +277,7 @@ impl<const R: usize, const N: usize> PointImages<R, N> {
     /// `(1/2n)·Σ a_i·b_iᵀ` over the points: the centred covariance form of
     /// SPEC §4.1 when `self` and `other` are deviations.
     pub fn cross<const C: usize>(&self, other: &PointImages<C, N>) -> SMatrix<f64, R, C> {
-        (self.plus * other.plus.transpose() + self.minus * other.minus.transpose()) / (2 * N) as f64
+        (self.plus * other.plus.transpose() + self.minus * other.minus.transpose()) * (1.0 / (2 * N) as f64)
     }
 
     /// The deviations scaled by `1/√(2n)`, the weighted-deviation blocks of
