@@ -123,9 +123,17 @@ pub enum KernelWidth {
     },
 }
 
+/// Default: adaptive, c = 2, σ_min = 1 — chosen by the sweep in
+/// `results/sweep.md`. SPEC §4.3 names the paper's fixed σ; the sweep shows
+/// a fixed σ locking the filter out of every measurement near the friction
+/// limit (wet double lane change: yaw-rate RMSE ten times the CKF's), which
+/// the adaptive width, scaled to the recent innovations, avoids.
 impl Default for KernelWidth {
     fn default() -> Self {
-        KernelWidth::Fixed { sigma: 3.0 }
+        KernelWidth::Adaptive {
+            scale: 2.0,
+            min_sigma: 1.0,
+        }
     }
 }
 
@@ -188,14 +196,16 @@ pub struct AdaptationConfig {
     /// The window M, samples (default 30). Adaptation starts once this many
     /// samples have been seen, for either memory.
     pub window: u32,
-    /// Weight each sample by its final kernel value L_r (default); false is
-    /// the paper's unweighted form.
+    /// Weight each sample by its final kernel value L_r; false (default) is
+    /// the paper's unweighted form, which scored better in the sweep
+    /// (`results/sweep.md`) once R has a ceiling.
     pub weighted: bool,
     /// Sliding window (default) or Sage–Husa fading memory.
     pub memory: Memory,
     /// Absolute floors of the diagonal of R, per channel (unit²).
     pub r_floor: [f64; 3],
-    /// Absolute ceilings of the diagonal of R, per channel (unit²).
+    /// Absolute ceilings of the diagonal of R, per channel (unit²); default
+    /// twice the nominal variances.
     pub r_ceiling: [f64; 3],
     /// Absolute floors of the diagonal of the Q rate, per state (unit²/s).
     pub q_floor: [f64; 3],
@@ -209,10 +219,13 @@ impl Default for AdaptationConfig {
             adapt_r: true,
             adapt_q: false,
             window: 30,
-            weighted: true,
+            weighted: false,
             memory: Memory::Window,
             r_floor: [1e-8, 1e-5, 1e-5],
-            r_ceiling: [1.0, 100.0, 100.0],
+            // Twice the nominal R of SPEC §5: residual-based adaptation under
+            // model error otherwise inflates R without bound and the filter
+            // stops listening to its sensors (results/sweep.md).
+            r_ceiling: [5e-5, 5e-3, 5e-3],
             q_floor: [1e-8, 1e-8, 1e-8],
             q_ceiling: [10.0, 10.0, 100.0],
         }
@@ -248,7 +261,8 @@ pub struct FilterConfig {
     /// Which filter (default `imcc-aickf`).
     pub kind: FilterKind,
     /// Diagonal of the process noise rate Q_rate for [r, β, u], unit²/s;
-    /// `Q_k = Q_rate·dt` (SPEC §3).
+    /// `Q_k = Q_rate·dt` (SPEC §3). Default [2.5e-3, 1e-6, 1e-4], chosen by
+    /// the sweep that `sideslip experiments` writes to `results/sweep.md`.
     pub process_noise: [f64; 3],
     /// Diagonal of the measurement noise R for [r, a_y, u], unit² (the
     /// nominal sensor variances of SPEC §5 by default).
@@ -267,7 +281,7 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             kind: FilterKind::default(),
-            process_noise: [2.5e-3, 1e-4, 1e-2],
+            process_noise: [2.5e-3, 1e-6, 1e-4],
             measurement_noise: [0.005 * 0.005, 0.05 * 0.05, 0.05 * 0.05],
             initial_covariance: [1e-4, 2.5e-3, 1e-2],
             correntropy: CorrentropyConfig::default(),

@@ -7,47 +7,75 @@ mod common;
 use common::{steering_manoeuvre, Rng, SENSOR_STD};
 use nalgebra::Matrix3;
 use sideslip_estimator::linalg::cholesky;
-use sideslip_estimator::{flags, FilterKind, Sample, SampleError, Tracker, TrackerConfig};
+use sideslip_estimator::{flags, Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig};
 
-/// How far one 100σ a_y outlier moves a filter's estimate, as the norm of
-/// the state change (each state scaled by its nominal spread) at the outlier.
-fn outlier_displacement(kind: FilterKind, at: usize) -> (f64, u32) {
+/// The estimates at the outlier step of a clean run, of the same run with
+/// one 100σ a_y outlier there, and of a predict-only step there (no channel),
+/// for the default configuration of `kind`.
+fn with_and_without_outlier(kind: FilterKind, at: usize) -> (Estimate, Estimate, Estimate) {
     let (samples, _) = steering_manoeuvre(at + 1, 21);
     let mut clean = Tracker::new(TrackerConfig::with_kind(kind)).unwrap();
-    let mut dirty = clean.clone();
     for s in &samples[..at] {
         clean.step(s).unwrap();
-        dirty.step(s).unwrap();
     }
+    let mut dirty = clean.clone();
+    let mut blind = clean.clone();
     let mut outlier = samples[at];
     outlier.ay = outlier.ay.map(|ay| ay + 100.0 * SENSOR_STD[1]);
-    let a = clean.step(&samples[at]).unwrap();
-    let b = dirty.step(&outlier).unwrap();
-    let scale = [0.005, 0.001, 0.05];
-    let moved = ((a.yaw_rate - b.yaw_rate) / scale[0])
-        .hypot((a.beta - b.beta) / scale[1])
-        .hypot((a.speed - b.speed) / scale[2]);
-    (moved, b.flags)
+    let nothing = Sample {
+        yaw_rate: None,
+        ay: None,
+        speed: None,
+        ..samples[at]
+    };
+    (
+        clean.step(&samples[at]).unwrap(),
+        dirty.step(&outlier).unwrap(),
+        blind.step(&nothing).unwrap(),
+    )
 }
 
-/// One 100σ outlier on a_y moves the IMCC-AICKF by less than 5 % of what it
-/// moves the CKF.
+/// One 100σ outlier on a_y moves the IMCC-AICKF's sideslip estimate by less
+/// than 5 % of what it moves the CKF's.
+///
+/// Sideslip is the measure: it is what the outlier drags the CKF with, and
+/// what the service exists to estimate. The paper's joint kernel answers the
+/// outlier by setting the whole sample aside, so the yaw rate and speed of
+/// the robust filter lose that sample's (clean) gyro and wheel-speed
+/// correction instead: they may differ from the clean run by at most about
+/// that correction (the clean estimate's distance from the prediction), and
+/// are not dragged beyond it by the outlier.
 #[test]
 fn an_outlier_barely_moves_the_robust_filter() {
     for at in [150, 400, 777] {
-        let (ckf, _) = outlier_displacement(FilterKind::Ckf, at);
-        let (robust, robust_flags) = outlier_displacement(FilterKind::ImccAickf, at);
-        assert!(ckf > 1.0, "the outlier must move the CKF visibly, moved {ckf}");
+        let (ckf_clean, ckf_dirty, _) = with_and_without_outlier(FilterKind::Ckf, at);
+        let ckf_moved = (ckf_dirty.beta - ckf_clean.beta).abs();
         assert!(
-            robust < 0.05 * ckf,
-            "at {at}: IMCC-AICKF moved {robust}, CKF {ckf}"
+            ckf_moved > 10.0 * ckf_clean.covariance[3].sqrt(),
+            "the outlier must drag the CKF visibly"
         );
-        assert!(robust_flags & flags::OUTLIER != 0);
-        let (sqrt, _) = outlier_displacement(FilterKind::ImccAickfSqrt, at);
-        assert!(
-            sqrt < 0.05 * ckf,
-            "at {at}: square-root IMCC-AICKF moved {sqrt}, CKF {ckf}"
-        );
+        for kind in [FilterKind::ImccAickf, FilterKind::ImccAickfSqrt] {
+            let (clean, dirty, prediction) = with_and_without_outlier(kind, at);
+            let moved = (dirty.beta - clean.beta).abs();
+            assert!(
+                moved < 0.05 * ckf_moved,
+                "{kind} at {at}: β moved {moved:e}, CKF {ckf_moved:e}"
+            );
+            assert!(dirty.flags & flags::OUTLIER != 0);
+            for (name, moved, correction) in [
+                (
+                    "yaw rate",
+                    dirty.yaw_rate - clean.yaw_rate,
+                    prediction.yaw_rate - clean.yaw_rate,
+                ),
+                ("speed", dirty.speed - clean.speed, prediction.speed - clean.speed),
+            ] {
+                assert!(
+                    moved.abs() <= 1.5 * correction.abs() + 1e-9,
+                    "{kind} at {at}: {name} moved {moved:e}, the clean update's correction is {correction:e}"
+                );
+            }
+        }
     }
 }
 

@@ -2,10 +2,12 @@
 //!
 //! `sideslip compare` simulates a manoeuvre and runs every filter of the
 //! family on it; `sideslip simulate` writes a simulated fleet's sample log
-//! (SPEC §7). Every command has `--help`.
+//! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
+//! figures (SPEC §6). Every command has `--help`.
 
 mod commands;
 mod convert;
+mod experiments;
 
 use std::process::ExitCode;
 
@@ -25,6 +27,8 @@ enum Command {
     Compare(commands::compare::Args),
     /// Simulate a fleet and write its sample log (CSV, SPEC §7).
     Simulate(commands::simulate::Args),
+    /// Reproduce and extend the paper's experiments into results/ (SPEC §6).
+    Experiments(commands::experiments::Args),
 }
 
 fn main() -> ExitCode {
@@ -32,6 +36,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Compare(args) => commands::compare::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
+        Command::Experiments(args) => commands::experiments::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -35,7 +35,7 @@ use std::str::FromStr;
 const PATH_STEP_M: f64 = 0.25;
 
 /// Road surface, by name (SPEC.md §5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Road {
     /// Dry asphalt, μ = 0.9 (the default).
     #[default]

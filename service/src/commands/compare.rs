@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use clap::Args as ClapArgs;
-use sideslip_estimator::{FilterKind, Rmse, Tracker, TrackerConfig};
+use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig};
 use sideslip_sim::{fleet_vehicle, simulate_truth};
 
 use super::ScenarioArgs;
@@ -22,6 +22,36 @@ pub struct Args {
     /// Filters to run, comma separated (default: all).
     #[arg(long, value_delimiter = ',')]
     pub filters: Vec<String>,
+    /// A fixed correntropy kernel width σ instead of the default.
+    #[arg(long)]
+    pub sigma: Option<f64>,
+    /// Use the per-channel kernel instead of the paper's joint kernel.
+    #[arg(long)]
+    pub per_channel: bool,
+    /// Use the adaptive kernel width with this scale c (σ_min = 1).
+    #[arg(long)]
+    pub adaptive_sigma: Option<f64>,
+}
+
+impl Args {
+    /// The tracker configuration for `kind` with the kernel options applied.
+    fn config(&self, kind: FilterKind) -> TrackerConfig {
+        let mut config = TrackerConfig::with_kind(kind);
+        let correntropy = &mut config.filter.correntropy;
+        if let Some(sigma) = self.sigma {
+            correntropy.kernel_width = KernelWidth::Fixed { sigma };
+        }
+        if let Some(scale) = self.adaptive_sigma {
+            correntropy.kernel_width = KernelWidth::Adaptive {
+                scale,
+                min_sigma: 1.0,
+            };
+        }
+        if self.per_channel {
+            correntropy.kernel = KernelShape::PerChannel;
+        }
+        config
+    }
 }
 
 /// Mean and standard deviation of a list of values.
@@ -67,7 +97,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         let mut steps = 0u64;
         let mut elapsed = 0.0;
         for run in &runs {
-            let mut tracker = Tracker::new(TrackerConfig::with_kind(kind)).map_err(|e| e.to_string())?;
+            let mut tracker = Tracker::new(args.config(kind)).map_err(|e| e.to_string())?;
             let samples: Vec<_> = run.samples.iter().map(sample_from_sim).collect();
             let start = Instant::now();
             let estimates: Vec<_> = samples.iter().map(|s| tracker.step(s)).collect();

@@ -1,6 +1,7 @@
 //! One module per `sideslip` subcommand.
 
 pub mod compare;
+pub mod experiments;
 pub mod simulate;
 
 use clap::Args as ClapArgs;
