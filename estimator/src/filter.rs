@@ -20,6 +20,7 @@ pub struct Measurement<const M: usize> {
 
 impl<const M: usize> Measurement<M> {
     /// A measurement from optional channels: `None`, NaN and ±∞ are absent.
+    #[inline(always)]
     pub fn from_options(channels: [Option<f64>; M]) -> Self {
         let mut values = SVector::<f64, M>::zeros();
         let mut present = [false; M];
@@ -41,16 +42,19 @@ impl<const M: usize> Measurement<M> {
     }
 
     /// Number of present channels.
+    #[inline(always)]
     pub fn count(&self) -> usize {
         self.present.iter().filter(|p| **p).count()
     }
 
     /// Whether every channel is present.
+    #[inline(always)]
     pub fn is_complete(&self) -> bool {
         self.count() == M
     }
 
     /// `v` with absent channels set to zero.
+    #[inline(always)]
     pub fn mask_vector(&self, mut v: SVector<f64, M>) -> SVector<f64, M> {
         for i in 0..M {
             if !self.present[i] {
@@ -65,6 +69,7 @@ impl<const M: usize> Measurement<M> {
     /// makes the full-size update algebraically equal to the update with
     /// only the present channels: the gain's columns for absent channels
     /// come out exactly zero.
+    #[inline(always)]
     pub fn mask_square(&self, mut m: SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
         for i in 0..M {
             if !self.present[i] {
@@ -80,6 +85,7 @@ impl<const M: usize> Measurement<M> {
 
     /// A matrix with one column per channel, the columns of absent channels
     /// zeroed.
+    #[inline(always)]
     pub fn mask_columns<const R: usize>(&self, mut m: SMatrix<f64, R, M>) -> SMatrix<f64, R, M> {
         for i in 0..M {
             if !self.present[i] {
@@ -90,6 +96,7 @@ impl<const M: usize> Measurement<M> {
     }
 
     /// A matrix with one row per channel, the rows of absent channels zeroed.
+    #[inline(always)]
     pub fn mask_rows<const C: usize>(&self, mut m: SMatrix<f64, M, C>) -> SMatrix<f64, M, C> {
         for i in 0..M {
             if !self.present[i] {
@@ -214,6 +221,7 @@ pub(crate) struct CubaturePoints<const N: usize> {
 
 impl<const N: usize> CubaturePoints<N> {
     /// Points around `mean` with the lower factor `factor` of the covariance.
+    #[inline(always)]
     pub fn new(mean: &SVector<f64, N>, factor: &SMatrix<f64, N, N>) -> Self {
         let spread = factor * (N as f64).sqrt();
         let mut plus = spread;
@@ -228,6 +236,7 @@ impl<const N: usize> CubaturePoints<N> {
     }
 
     /// Each point mapped through `g`.
+    #[inline(always)]
     pub fn map<const R: usize>(&self, g: impl Fn(&SVector<f64, N>) -> SVector<f64, R>) -> PointImages<R, N> {
         let mut plus = SMatrix::<f64, R, N>::zeros();
         let mut minus = SMatrix::<f64, R, N>::zeros();
@@ -239,6 +248,7 @@ impl<const N: usize> CubaturePoints<N> {
     }
 
     /// The points' deviations from `centre`.
+    #[inline(always)]
     pub fn deviations(&self, centre: &SVector<f64, N>) -> PointImages<N, N> {
         PointImages {
             plus: subtract_columns(&self.plus, centre),
@@ -257,6 +267,7 @@ pub(crate) struct PointImages<const R: usize, const N: usize> {
 
 impl<const R: usize, const N: usize> PointImages<R, N> {
     /// The equal-weight mean (P13, P17).
+    #[inline(always)]
     pub fn mean(&self) -> SVector<f64, R> {
         let mut sum = SVector::<f64, R>::zeros();
         for j in 0..N {
@@ -267,6 +278,7 @@ impl<const R: usize, const N: usize> PointImages<R, N> {
     }
 
     /// Deviations from `centre`.
+    #[inline(always)]
     pub fn centred(&self, centre: &SVector<f64, R>) -> PointImages<R, N> {
         PointImages {
             plus: subtract_columns(&self.plus, centre),
@@ -276,12 +288,14 @@ impl<const R: usize, const N: usize> PointImages<R, N> {
 
     /// `(1/2n)·Σ a_i·b_iᵀ` over the points: the centred covariance form of
     /// SPEC §4.1 when `self` and `other` are deviations.
+    #[inline(always)]
     pub fn cross<const C: usize>(&self, other: &PointImages<C, N>) -> SMatrix<f64, R, C> {
         (self.plus * other.plus.transpose() + self.minus * other.minus.transpose()) * (1.0 / (2 * N) as f64)
     }
 
     /// The deviations scaled by `1/√(2n)`, the weighted-deviation blocks of
     /// the square-root filters (SPEC §4.2), as `(plus, minus)`.
+    #[inline(always)]
     pub fn weighted(&self) -> PointImages<R, N> {
         let w = 1.0 / ((2 * N) as f64).sqrt();
         PointImages {

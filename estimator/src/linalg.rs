@@ -18,6 +18,7 @@ pub const JITTER_START: f64 = 1e-10;
 /// Lower Cholesky factor `L` with `L·Lᵀ = A`, or `None` when `A` is not
 /// numerically positive definite (a non-positive or non-finite pivot).
 /// Only the lower triangle of `A` is read.
+#[inline(always)]
 pub fn cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>> {
     let mut l = SMatrix::<f64, N, N>::zeros();
     for j in 0..N {
@@ -56,6 +57,7 @@ pub struct Factor<const N: usize> {
 /// growing diagonal jitter relative to the mean diagonal, for
 /// [`JITTER_TRIES`] tries. `None` means the matrix is beyond repair (the
 /// caller resets the covariance to P₀).
+#[inline(always)]
 pub fn robust_cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<Factor<N>> {
     if let Some(lower) = cholesky(a) {
         return Some(Factor {
@@ -85,11 +87,13 @@ pub fn robust_cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<Factor<
 }
 
 /// `(A + Aᵀ)/2`.
+#[inline(always)]
 pub fn symmetrised<const N: usize>(a: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
     (a + a.transpose()) * 0.5
 }
 
 /// Solves `L·y = b` for lower-triangular `L` by forward substitution.
+#[inline(always)]
 pub fn solve_lower<const N: usize, const C: usize>(
     lower: &SMatrix<f64, N, N>,
     rhs: &SMatrix<f64, N, C>,
@@ -109,6 +113,7 @@ pub fn solve_lower<const N: usize, const C: usize>(
 }
 
 /// Solves `Lᵀ·y = b` for lower-triangular `L` by back substitution.
+#[inline(always)]
 pub fn solve_lower_transpose<const N: usize, const C: usize>(
     lower: &SMatrix<f64, N, N>,
     rhs: &SMatrix<f64, N, C>,
@@ -129,6 +134,7 @@ pub fn solve_lower_transpose<const N: usize, const C: usize>(
 
 /// Solves `(L·Lᵀ)·y = b` given the Cholesky factor `L`: the "Cholesky solve"
 /// that replaces every explicit inverse in the filters.
+#[inline(always)]
 pub fn cholesky_solve<const N: usize, const C: usize>(
     lower: &SMatrix<f64, N, N>,
     rhs: &SMatrix<f64, N, C>,
@@ -137,11 +143,13 @@ pub fn cholesky_solve<const N: usize, const C: usize>(
 }
 
 /// `bᵀ·(L·Lᵀ)⁻¹·b`, the squared Mahalanobis norm, as `‖L⁻¹·b‖²`.
+#[inline(always)]
 pub fn mahalanobis_squared<const N: usize>(lower: &SMatrix<f64, N, N>, b: &SVector<f64, N>) -> f64 {
     solve_lower(lower, b).norm_squared()
 }
 
 /// Solves `X·(L·Lᵀ) = B` for `X` (a right division, as `P_xz·P_zz⁻¹`).
+#[inline(always)]
 pub fn right_cholesky_solve<const R: usize, const N: usize>(
     lower: &SMatrix<f64, N, N>,
     rhs: &SMatrix<f64, R, N>,
@@ -156,6 +164,7 @@ pub fn right_cholesky_solve<const R: usize, const N: usize>(
 /// orthogonal triangularisation a QR of the stacked transpose performs, so
 /// this is the building block of `tria` (SPEC §4.2). The diagonal stays
 /// non-negative. Starting from a zero `lower` gives `tria(block)`.
+#[inline(always)]
 pub fn absorb_columns<const N: usize, const C: usize>(
     lower: &mut SMatrix<f64, N, N>,
     block: &SMatrix<f64, N, C>,
@@ -183,6 +192,7 @@ pub fn absorb_columns<const N: usize, const C: usize>(
 }
 
 /// Whether every entry is finite.
+#[inline(always)]
 pub fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
     m.iter().all(|v| v.is_finite())
 }
