@@ -10,6 +10,7 @@ use sideslip_sim::{fleet_vehicle, simulate_truth};
 
 use super::ScenarioArgs;
 use crate::convert::sample_from_sim;
+use crate::experiments::{tables, Stat};
 
 /// Options of `sideslip compare`.
 #[derive(ClapArgs, Debug)]
@@ -52,14 +53,6 @@ impl Args {
         }
         config
     }
-}
-
-/// Mean and standard deviation of a list of values.
-fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, var.sqrt())
 }
 
 /// Runs the command.
@@ -114,10 +107,7 @@ pub fn run(args: &Args) -> Result<(), String> {
             beta.push(b.value().unwrap_or(f64::NAN));
             speed.push(u.value().unwrap_or(f64::NAN));
         }
-        let cell = |v: &[f64]| {
-            let (m, s) = mean_std(v);
-            format!("{m:.5} ± {s:.5}")
-        };
+        let cell = |v: &[f64]| tables::stat(&Stat::of(v), 5);
         println!(
             "| {kind} | {} | {} | {} | {:.0} |",
             cell(&yaw),
