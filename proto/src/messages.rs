@@ -283,11 +283,17 @@ pub enum RejectReason {
     QueueFull,
     /// The message's `version` is not one this service speaks.
     UnsupportedVersion,
+    /// `steer` or `ax` was finite but outside its plausible range (the road
+    /// wheel angle beyond 1 rad, |ax| beyond 50 m/s²).
+    ImplausibleInput,
+    /// A new vehicle arrived while the service held its maximum number of
+    /// vehicles and none was idle long enough to evict.
+    VehicleLimit,
 }
 
 impl RejectReason {
     /// Every reason, in wire (discriminant) order.
-    pub const ALL: [RejectReason; 11] = [
+    pub const ALL: [RejectReason; 13] = [
         RejectReason::MalformedPayload,
         RejectReason::Truncated,
         RejectReason::Oversized,
@@ -299,6 +305,8 @@ impl RejectReason {
         RejectReason::InvalidConfig,
         RejectReason::QueueFull,
         RejectReason::UnsupportedVersion,
+        RejectReason::ImplausibleInput,
+        RejectReason::VehicleLimit,
     ];
 
     /// The snake_case wire name, e.g. `"out_of_order"`.
@@ -315,6 +323,8 @@ impl RejectReason {
             RejectReason::InvalidConfig => "invalid_config",
             RejectReason::QueueFull => "queue_full",
             RejectReason::UnsupportedVersion => "unsupported_version",
+            RejectReason::ImplausibleInput => "implausible_input",
+            RejectReason::VehicleLimit => "vehicle_limit",
         }
     }
 }
