@@ -1,0 +1,563 @@
+"""The sideslip client: publish samples, follow estimates and events, query
+state, configuration and status over Zenoh (docs/PROTOCOL.md).
+
+>>> from sideslip import Client, Sample                    # doctest: +SKIP
+>>> with Client(connect=["tcp/127.0.0.1:7447"]) as client:  # doctest: +SKIP
+...     client.publish("car-1", [Sample(t_us=0, steer=0.0, ax=0.0, speed=20.0)])
+...     for vehicle_id, batch in client.estimates("car-1", timeout=2.0, limit=1):
+...         print(vehicle_id, batch.estimates[0].beta)
+
+Every session this client opens disables multicast scouting and connects
+only to the endpoints given (mode ``client`` by default).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+from typing import Any, Callable, Generic, Iterable, Iterator, Mapping, Optional, Sequence, TypeVar, Union
+
+import zenoh
+
+from . import codec as wire
+from .codec import Codec, check_codec
+from .config import VehicleConfig
+from .errors import DecodeError, NoReply, ServiceError, SideslipError
+from .keys import ALL, Keys, check_vehicle_id
+from .messages import ErrorReply, EstimateBatch, Event, Sample, SampleBatch, ServiceStatus, VehicleState
+
+log = logging.getLogger("sideslip")
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
+"""Where the service listens by default."""
+
+MAX_BATCH = 10_000
+"""The service's default maximum number of samples in one batch."""
+
+
+class ConnectError(SideslipError, ConnectionError):
+    """The Zenoh session could not be opened (nothing listening on the endpoints)."""
+
+
+def _finite_or_none(value: Optional[float]) -> Optional[float]:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _as_t_us(value: Any, index: int) -> int:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    try:  # numpy integers and the like
+        as_int = int(value)
+    except (TypeError, ValueError):
+        as_int = None
+    if as_int is not None and as_int == value:
+        return as_int
+    raise ValueError(f"t_us[{index}] = {value!r} is not a whole number of microseconds")
+
+
+class Subscription(Generic[T]):
+    """A live subscription to estimates or events.
+
+    Iterate over it to receive ``(vehicle_id, message)`` pairs; iteration
+    ends when no message arrived for ``timeout`` seconds (None: wait
+    forever), after ``limit`` messages, or when :meth:`close` is called (from
+    any thread). With a callback, messages go to the callback instead (on a
+    Zenoh thread) and iterating is an error.
+
+    Payloads that cannot be decoded are skipped, logged on the ``sideslip``
+    logger and counted in :attr:`undecodable`.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_type: type[T],
+        keys: Keys,
+        callback: Optional[Callable[[str, T], Any]],
+        timeout: Optional[float],
+        limit: Optional[int],
+        queue_size: int,
+    ) -> None:
+        self.key = key
+        self.undecodable = 0
+        self._type = message_type
+        self._keys = keys
+        self._callback = callback
+        self._timeout = timeout
+        self._remaining = limit
+        self._closed = threading.Event()
+        self._queue: queue.Queue[tuple[str, T]] = queue.Queue(maxsize=queue_size)
+        self._subscriber = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._closed.is_set():
+            return
+        key = str(sample.key_expr)
+        try:
+            msg = wire.decode(self._type, sample.payload.to_bytes(), str(sample.encoding))
+        except DecodeError as exc:
+            self.undecodable += 1
+            log.warning("skipping an undecodable message on %s: %s", key, exc)
+            return
+        vehicle_id = self._keys.vehicle_of(key) or key
+        if self._callback is not None:
+            try:
+                self._callback(vehicle_id, msg)
+            except Exception:  # a failing callback must not kill Zenoh's thread
+                log.exception("the %s callback raised on %s", self._type.__name__, key)
+            return
+        # Lossless hand-off: wait for the consumer rather than drop, unless closed.
+        while not self._closed.is_set():
+            try:
+                self._queue.put((vehicle_id, msg), timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def recv(self, timeout: Optional[float] = None) -> Optional[tuple[str, T]]:
+        """The next ``(vehicle_id, message)``, or None after ``timeout`` seconds or when closed."""
+        if self._callback is not None:
+            raise TypeError("this subscription delivers to its callback; it cannot be read")
+        deadline_step = 0.1
+        waited = 0.0
+        while not self._closed.is_set():
+            step = deadline_step if timeout is None else min(deadline_step, max(timeout - waited, 0.0))
+            try:
+                return self._queue.get(timeout=step) if step > 0 else self._queue.get_nowait()
+            except queue.Empty:
+                waited += step
+                if timeout is not None and waited >= timeout:
+                    return None
+        try:  # closed: hand out what had already arrived
+            return self._queue.get_nowait()
+        except queue.Empty:
+            return None
+
+    def __iter__(self) -> Iterator[tuple[str, T]]:
+        return self
+
+    def __next__(self) -> tuple[str, T]:
+        if self._remaining is not None and self._remaining <= 0:
+            raise StopIteration
+        item = self.recv(self._timeout)
+        if item is None:
+            raise StopIteration
+        if self._remaining is not None:
+            self._remaining -= 1
+        return item
+
+    def close(self) -> None:
+        """Undeclares the subscriber; a blocked iteration ends."""
+        if not self._closed.is_set():
+            self._closed.set()
+            try:
+                self._subscriber.undeclare()  # type: ignore[no-untyped-call]
+            except zenoh.ZError as exc:  # the session may already be closed
+                log.debug("undeclaring %s: %s", self.key, exc)
+
+    def __enter__(self) -> Subscription[T]:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+ConfigLike = Union[VehicleConfig, Mapping[str, Any]]
+"""A config as a :class:`VehicleConfig` or its JSON form as a dict."""
+
+
+class Client:
+    """A connection to one or more sideslip services.
+
+    Args:
+        connect: Zenoh endpoints to connect to (a router or the service).
+        prefix: the key prefix the service uses (``--prefix``).
+        codec: ``"postcard"`` (default) or ``"json"`` for samples, config
+            payloads and the replies asked for.
+        timeout: seconds to wait for query replies.
+        mode: Zenoh session mode, ``"client"`` (default) or ``"peer"``.
+        batch_size: samples per ``SampleBatch`` when publishing lists or
+            columns (the service accepts at most 10 000).
+
+    Raises:
+        ConnectError: nothing answers on ``connect``.
+    """
+
+    def __init__(
+        self,
+        connect: Union[str, Sequence[str]] = DEFAULT_CONNECT,
+        *,
+        prefix: str = "sideslip",
+        codec: Codec = "postcard",
+        timeout: float = 5.0,
+        mode: str = "client",
+        batch_size: int = 100,
+    ) -> None:
+        endpoints = [connect] if isinstance(connect, str) else list(connect)
+        if not endpoints:
+            raise ValueError("give at least one endpoint to connect to, e.g. 'tcp/127.0.0.1:7447'")
+        if mode not in ("client", "peer"):
+            raise ValueError(f"mode must be 'client' or 'peer', not {mode!r}")
+        if not 1 <= batch_size <= MAX_BATCH:
+            raise ValueError(f"batch_size must be in 1..{MAX_BATCH}, not {batch_size}")
+        if timeout <= 0:
+            raise ValueError(f"timeout must be positive, not {timeout}")
+        self.keys = Keys(prefix)
+        self.codec: Codec = check_codec(codec)
+        self.timeout = float(timeout)
+        self.batch_size = batch_size
+        self.endpoints = endpoints
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("connect/endpoints", json.dumps(endpoints))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        if mode == "peer":
+            conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+        try:
+            self.session: zenoh.Session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            raise ConnectError(
+                f"cannot connect to {', '.join(endpoints)}: {exc}; is `sideslip serve` (or a zenoh "
+                "router) running and listening there?"
+            ) from None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscriptions: list[Subscription[Any]] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # -- lifecycle -------------------------------------------------------
+
+    def close(self) -> None:
+        """Closes every subscription and publisher and the session."""
+        if self._closed:
+            return
+        self._closed = True
+        for sub in self._subscriptions:
+            sub.close()
+        for pub in self._publishers.values():
+            pub.undeclare()  # type: ignore[no-untyped-call]
+        self._publishers.clear()
+        self.session.close()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- publishing ------------------------------------------------------
+
+    def _publisher(self, vehicle_id: str) -> zenoh.Publisher:
+        with self._lock:
+            pub = self._publishers.get(vehicle_id)
+            if pub is None:
+                pub = self.session.declare_publisher(
+                    self.keys.vehicle(vehicle_id, "samples"),
+                    encoding=zenoh.Encoding(wire.encoding_string(SampleBatch.TYPE_NAME, self.codec)),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
+                self._publishers[vehicle_id] = pub
+            return pub
+
+    def publish_batch(self, vehicle_id: str, batch: SampleBatch) -> None:
+        """Publishes one ``SampleBatch`` as it is (one put, no splitting)."""
+        check_vehicle_id(vehicle_id)
+        payload, encoding = wire.encode(batch, self.codec)
+        self._publisher(vehicle_id).put(payload, encoding=encoding)
+
+    def publish(
+        self, vehicle_id: str, samples: Union[Sample, SampleBatch, Iterable[Sample]], *, batch_size: Optional[int] = None
+    ) -> int:
+        """Publishes samples of one vehicle, oldest first, in batches of ``batch_size``
+        (default: the client's). Returns the number of batches put: the service
+        answers each with one ``EstimateBatch`` (if any sample in it was accepted).
+
+        A non-finite measurement channel is sent as absent.
+        """
+        check_vehicle_id(vehicle_id)
+        size = batch_size or self.batch_size
+        if not 1 <= size <= MAX_BATCH:
+            raise ValueError(f"batch_size must be in 1..{MAX_BATCH}, not {size}")
+        if isinstance(samples, Sample):
+            items: Iterable[Sample] = [samples]
+        elif isinstance(samples, SampleBatch):
+            items = samples.samples
+        else:
+            items = samples
+        batches = 0
+        chunk: list[Sample] = []
+        for s in items:
+            if not isinstance(s, Sample):
+                raise TypeError(f"expected Sample objects, got {type(s).__name__}")
+            chunk.append(s if _all_channels_ok(s) else _clean_channels(s))
+            if len(chunk) == size:
+                self.publish_batch(vehicle_id, SampleBatch(chunk))
+                batches += 1
+                chunk = []
+        if chunk:
+            self.publish_batch(vehicle_id, SampleBatch(chunk))
+            batches += 1
+        return batches
+
+    def publish_columns(
+        self,
+        vehicle_id: str,
+        *,
+        t_us: Sequence[Any],
+        steer: Sequence[float],
+        ax: Sequence[float],
+        yaw_rate: Optional[Sequence[Optional[float]]] = None,
+        ay: Optional[Sequence[Optional[float]]] = None,
+        speed: Optional[Sequence[Optional[float]]] = None,
+        batch_size: Optional[int] = None,
+    ) -> int:
+        """Publishes samples given as columns (lists, tuples, arrays …) of equal length.
+
+        ``t_us`` holds whole microseconds; a channel column of None means the
+        channel is absent throughout, and a None or NaN element means absent
+        in that sample. Returns the number of batches put, as :meth:`publish`.
+        """
+        n = len(t_us)
+        columns = {"steer": steer, "ax": ax, "yaw_rate": yaw_rate, "ay": ay, "speed": speed}
+        for name, col in columns.items():
+            if col is not None and len(col) != n:
+                raise ValueError(f"column {name} has {len(col)} values but t_us has {n}; give equal lengths")
+        none = [None] * n
+        samples = [
+            Sample(_as_t_us(t, i), float(s), float(a), _finite_or_none(r), _finite_or_none(y), _finite_or_none(u))
+            for i, (t, s, a, r, y, u) in enumerate(
+                zip(t_us, steer, ax, yaw_rate or none, ay or none, speed or none)
+            )
+        ]
+        return self.publish(vehicle_id, samples, batch_size=batch_size)
+
+    def put_raw(self, key: str, payload: bytes, encoding: Optional[str] = None) -> None:
+        """Puts ``payload`` on ``key`` as it is: no validation, no encoding.
+
+        For tests and tools that need to send what a broken publisher would
+        (garbage bytes, invalid ids, wrong encodings).
+        """
+        self.session.put(
+            key,
+            payload,
+            encoding=None if encoding is None else zenoh.Encoding(encoding),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
+    # -- subscribing -----------------------------------------------------
+
+    def _subscribe(
+        self,
+        channel: str,
+        message_type: type[T],
+        vehicle_id: str,
+        callback: Optional[Callable[[str, T], Any]],
+        timeout: Optional[float],
+        limit: Optional[int],
+        queue_size: int,
+    ) -> Subscription[T]:
+        if vehicle_id != ALL:
+            check_vehicle_id(vehicle_id)
+        key = self.keys.vehicle(vehicle_id, channel)  # type: ignore[arg-type]
+        sub = Subscription(self.session, key, message_type, self.keys, callback, timeout, limit, queue_size)
+        self._subscriptions.append(sub)
+        self.sync()
+        return sub
+
+    def estimates(
+        self,
+        vehicle_id: str = ALL,
+        *,
+        callback: Optional[Callable[[str, EstimateBatch], Any]] = None,
+        timeout: Optional[float] = None,
+        limit: Optional[int] = None,
+        queue_size: int = 1024,
+    ) -> Subscription[EstimateBatch]:
+        """Subscribes to the estimates of one vehicle, or of all (``"*"``).
+
+        Iterate for ``(vehicle_id, EstimateBatch)`` pairs, or pass
+        ``callback(vehicle_id, batch)``. See :class:`Subscription` for
+        ``timeout`` (idle seconds that end the iteration) and ``limit``.
+        """
+        return self._subscribe("estimates", EstimateBatch, vehicle_id, callback, timeout, limit, queue_size)
+
+    def events(
+        self,
+        vehicle_id: str = ALL,
+        *,
+        callback: Optional[Callable[[str, Event], Any]] = None,
+        timeout: Optional[float] = None,
+        limit: Optional[int] = None,
+        queue_size: int = 1024,
+    ) -> Subscription[Event]:
+        """Subscribes to the events of one vehicle, or of all (``"*"``); as :meth:`estimates`."""
+        return self._subscribe("events", Event, vehicle_id, callback, timeout, limit, queue_size)
+
+    def sync(self) -> None:
+        """A round trip to the router, so that declarations made before it
+        (e.g. a new subscription) are in place before what follows."""
+        for _ in self.session.liveliness().get(self.keys.liveliness(ALL), timeout=self.timeout):
+            pass
+
+    # -- queries ---------------------------------------------------------
+
+    def query(
+        self,
+        key: str,
+        reply_type: type[R],
+        *,
+        payload: Optional[Any] = None,
+        many: bool = False,
+        timeout: Optional[float] = None,
+    ) -> list[tuple[str, R]]:
+        """A raw query: ``get`` on ``key`` (no id validation) with an optional
+        message payload; returns ``(reply key, message)`` pairs.
+
+        Raises :class:`ServiceError` for an error reply and :class:`NoReply`
+        if nothing answered. ``many`` asks every matching queryable (for
+        wildcard keys).
+        """
+        selector = key if payload is not None or self.codec == "postcard" else f"{key}?encoding=json"
+        kwargs: dict[str, Any] = {"timeout": self.timeout if timeout is None else timeout}
+        if payload is not None:
+            data, encoding = wire.encode(payload, self.codec)
+            kwargs["payload"] = data
+            kwargs["encoding"] = zenoh.Encoding(encoding)
+        if many:
+            kwargs["target"] = zenoh.QueryTarget.ALL
+            kwargs["consolidation"] = zenoh.ConsolidationMode.NONE
+        results: list[tuple[str, R]] = []
+        for reply in self.session.get(selector, **kwargs):
+            ok = reply.ok
+            if ok is not None:
+                results.append(
+                    (str(ok.key_expr), wire.decode(reply_type, ok.payload.to_bytes(), str(ok.encoding)))
+                )
+                continue
+            err = reply.err
+            if err is None:
+                continue
+            raw = err.payload.to_bytes()
+            try:
+                error = wire.decode(ErrorReply, raw, str(err.encoding))
+            except DecodeError:
+                raise ServiceError("internal", raw.decode("utf-8", "replace"), key) from None
+            raise ServiceError(error.code.value, error.message, key)
+        if not results:
+            raise NoReply(
+                f"no reply to the query on {key} within {kwargs['timeout']} s; is a sideslip service "
+                f"running with prefix {self.keys.prefix!r} and reachable at {', '.join(self.endpoints)}?"
+            )
+        return results
+
+    def state(self, vehicle_id: str) -> VehicleState:
+        """The latest estimate and filter health of one vehicle.
+
+        Raises :class:`ServiceError` with code ``unknown_vehicle`` for a
+        vehicle the service has not seen.
+        """
+        check_vehicle_id(vehicle_id)
+        return self.query(self.keys.vehicle(vehicle_id, "state"), VehicleState)[0][1]
+
+    def states(self, vehicle_id: str = ALL) -> dict[str, VehicleState]:
+        """The state of every vehicle (matching ``vehicle_id``, default all), by id."""
+        if vehicle_id != ALL:
+            check_vehicle_id(vehicle_id)
+        try:
+            replies = self.query(self.keys.vehicle(vehicle_id, "state"), VehicleState, many=True)
+        except NoReply:
+            return {}
+        return {state.vehicle_id: state for _, state in replies}
+
+    def config(self, vehicle_id: str) -> VehicleConfig:
+        """The vehicle's effective configuration (every field set)."""
+        check_vehicle_id(vehicle_id)
+        return self.query(self.keys.vehicle(vehicle_id, "config"), VehicleConfig)[0][1]
+
+    def set_config(self, vehicle_id: str, config: ConfigLike) -> VehicleConfig:
+        """Merges ``config`` (partial allowed; a :class:`VehicleConfig` or its
+        JSON form as a dict) onto the vehicle's configuration and returns the
+        applied configuration.
+
+        Raises :class:`ServiceError` with code ``invalid_config`` and the
+        service's explanation if it is rejected; nothing is changed then.
+        """
+        check_vehicle_id(vehicle_id)
+        cfg = config if isinstance(config, VehicleConfig) else VehicleConfig.from_dict(config)
+        return self.query(self.keys.vehicle(vehicle_id, "config"), VehicleConfig, payload=cfg)[0][1]
+
+    def statuses(self) -> dict[str, ServiceStatus]:
+        """The status of every instance under the prefix, by instance name."""
+        try:
+            replies = self.query(self.keys.status(ALL), ServiceStatus, many=True)
+        except NoReply:
+            return {}
+        return {status.instance: status for _, status in replies}
+
+    def status(self, instance: Optional[str] = None) -> ServiceStatus:
+        """The status of ``instance``, or of the only instance running.
+
+        Raises :class:`NoReply` if none answers and :class:`SideslipError` if
+        several do and no ``instance`` was given.
+        """
+        if instance is not None:
+            check_vehicle_id(instance, "instance name")
+            return self.query(self.keys.status(instance), ServiceStatus)[0][1]
+        replies = self.query(self.keys.status(ALL), ServiceStatus, many=True)
+        names = sorted({status.instance for _, status in replies})
+        if len(names) > 1:
+            raise SideslipError(f"several instances answered ({', '.join(names)}); pass instance=…")
+        return replies[0][1]
+
+    def instances(self) -> list[str]:
+        """The names of the running service instances (their liveliness tokens)."""
+        names = []
+        for reply in self.session.liveliness().get(self.keys.liveliness(ALL), timeout=self.timeout):
+            if reply.ok is not None:
+                name = self.keys.instance_of(str(reply.ok.key_expr))
+                if name:
+                    names.append(name)
+        return sorted(names)
+
+    def wait_for_service(self, timeout: Optional[float] = None) -> list[str]:
+        """Waits until at least one instance is up; returns their names.
+
+        Raises :class:`NoReply` after ``timeout`` seconds (default: the client's).
+        """
+        deadline = threading.Event()
+        limit = self.timeout if timeout is None else timeout
+        timer = threading.Timer(limit, deadline.set)
+        timer.start()
+        try:
+            while True:
+                names = self.instances()
+                if names or deadline.wait(0.05):
+                    break
+        finally:
+            timer.cancel()
+        if not names:
+            raise NoReply(f"no sideslip instance under prefix {self.keys.prefix!r} appeared within {limit} s")
+        return names
+
+
+def _all_channels_ok(s: Sample) -> bool:
+    for v in (s.yaw_rate, s.ay, s.speed):
+        if v is not None and not math.isfinite(v):
+            return False
+    return True
+
+
+def _clean_channels(s: Sample) -> Sample:
+    return Sample(s.t_us, s.steer, s.ax, _finite_or_none(s.yaw_rate), _finite_or_none(s.ay), _finite_or_none(s.speed))
