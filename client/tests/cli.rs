@@ -1,0 +1,140 @@
+//! The `sideslip-client` binary against the fake service (`tests/fake/`):
+//! output, exit codes and the replay round trip.
+
+mod fake;
+
+use std::process::Output;
+
+use fake::FakeService;
+use sideslip_proto::csvlog::EstimateLogReader;
+use sideslip_proto::VehicleState;
+
+/// Runs the binary with `args` (off the async workers) and returns its output.
+async fn run(args: Vec<String>) -> Output {
+    tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_sideslip-client"))
+            .args(&args)
+            .output()
+            .expect("run sideslip-client")
+    })
+    .await
+    .expect("the runner thread")
+}
+
+fn args(endpoint: &str, rest: &[&str]) -> Vec<String> {
+    ["--connect", endpoint, "--timeout", "3"]
+        .iter()
+        .chain(rest)
+        .map(|s| (*s).to_owned())
+        .collect()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn state_prints_json_and_refusals_exit_with_4() {
+    let fake = FakeService::start().await;
+    let out = run(args(&fake.endpoint, &["--json", "state", "car-1"])).await;
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let state: VehicleState = serde_json::from_slice(&out.stdout).expect("JSON state");
+    assert_eq!(state, fake::state_of("car-1"));
+
+    let out = run(args(&fake.endpoint, &["state", "car-404"])).await;
+    assert_eq!(out.status.code(), Some(4));
+    assert!(stderr(&out).contains("no vehicle `car-404`"), "{}", stderr(&out));
+
+    let out = run(args(
+        &fake.endpoint,
+        &["config", "set", "car-1", "--set", "max_gap=-1"],
+    ))
+    .await;
+    assert_eq!(out.status.code(), Some(4));
+    assert!(stderr(&out).contains("invalid_config"), "{}", stderr(&out));
+
+    let out = run(args(&fake.endpoint, &["config", "set", "car-1", "--kind", "ckf"])).await;
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("\"kind\": \"ckf\""));
+    fake.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_service_exits_with_3_and_says_what_to_do() {
+    let endpoint = fake::free_endpoint();
+    let out = run(vec!["--connect".into(), endpoint.clone(), "status".into()]).await;
+    assert_eq!(out.status.code(), Some(3));
+    assert!(stderr(&out).contains(&endpoint), "{}", stderr(&out));
+
+    let router = fake::open_router(&endpoint).await;
+    let out = run(vec![
+        "--connect".into(),
+        endpoint.clone(),
+        "--timeout".into(),
+        "0.3".into(),
+        "state".into(),
+        "--all".into(),
+    ])
+    .await;
+    assert_eq!(out.status.code(), Some(3));
+    assert!(
+        stderr(&out).contains("is `sideslip serve` running"),
+        "{}",
+        stderr(&out)
+    );
+    let _ = router.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_fast_waits_for_the_estimates_and_writes_them() {
+    let fake = FakeService::start().await;
+    let dir = std::env::temp_dir().join(format!("sideslip-client-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let log = dir.join("log.csv");
+    let mut text = String::from("vehicle_id,t,steer,ax,yaw_rate,ay,speed\n");
+    for i in 0..40 {
+        for vehicle in ["car-a", "car-b", "car-c"] {
+            text.push_str(&format!(
+                "{vehicle},{}.{:02},0.01,0.1,0.02,,20\n",
+                i / 100,
+                i % 100
+            ));
+        }
+    }
+    text.push_str("car-a,9.0,not-a-number,0,,,\n");
+    std::fs::write(&log, text).expect("write log");
+    let est = dir.join("est.csv");
+    let out = run(args(
+        &fake.endpoint,
+        &[
+            "--json",
+            "replay",
+            log.to_str().expect("utf-8 path"),
+            "--fast",
+            "--batch",
+            "7",
+            "--output",
+            est.to_str().expect("utf-8 path"),
+        ],
+    ))
+    .await;
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(summary["samples_sent"], 120);
+    assert_eq!(summary["vehicles"], 3);
+    assert_eq!(summary["rows_skipped"], 1);
+    assert_eq!(summary["returned"]["estimates"], 120);
+    let records: Vec<_> = EstimateLogReader::new(std::fs::read(&est).expect("estimate log").as_slice())
+        .expect("header")
+        .collect::<Result<_, _>>()
+        .expect("valid rows");
+    assert_eq!(records.len(), 120);
+    let car_b: Vec<i64> = records
+        .iter()
+        .filter(|r| r.vehicle_id.as_str() == "car-b")
+        .map(|r| r.estimate.t_us)
+        .collect();
+    assert_eq!(car_b, (0..40).map(|i| i * 10_000).collect::<Vec<i64>>());
+    let _ = std::fs::remove_dir_all(&dir);
+    fake.stop().await;
+}
