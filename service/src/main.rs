@@ -1,12 +1,13 @@
-//! The `sideslip` command: the service's offline tools.
+//! The `sideslip` command: the Zenoh service and the offline tools.
 //!
-//! `sideslip compare` simulates a manoeuvre and runs every filter of the
+//! `sideslip serve` runs the estimation service (the library's
+//! [`sideslip::serve::Server`]) until SIGINT or SIGTERM; `sideslip compare` simulates a manoeuvre and runs every filter of the
 //! family on it; `sideslip simulate` writes a simulated fleet's sample log
 //! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
 //! figures (SPEC §6). Every command has `--help`.
 
 mod commands;
-mod convert;
+use sideslip::convert;
 mod experiments;
 
 use std::process::ExitCode;
@@ -23,6 +24,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the estimation service on Zenoh until SIGINT or SIGTERM.
+    Serve(commands::serve::Args),
     /// Simulate a manoeuvre and compare every filter's RMSE against the truth.
     Compare(commands::compare::Args),
     /// Simulate a fleet and write its sample log (CSV, SPEC §7).
@@ -34,6 +37,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Serve(args) => commands::serve::run(&args),
         Command::Compare(args) => commands::compare::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Experiments(args) => commands::experiments::run(&args),

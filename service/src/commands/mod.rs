@@ -2,6 +2,7 @@
 
 pub mod compare;
 pub mod experiments;
+pub mod serve;
 pub mod simulate;
 
 use clap::Args as ClapArgs;

@@ -1,0 +1,59 @@
+# One sideslip instance with its checkpoint volume, and a Service for
+# vehicles and clients (Zenoh over TCP 7447).
+# kubectl apply -f deploy/kubernetes/sideslip.yaml
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: sideslip-state
+spec:
+  accessModes: ["ReadWriteOnce"]
+  resources:
+    requests:
+      storage: 1Gi
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: sideslip
+  labels: { app: sideslip }
+spec:
+  replicas: 1            # one writer per database; partition with `intake` to scale out
+  strategy: { type: Recreate }
+  selector:
+    matchLabels: { app: sideslip }
+  template:
+    metadata:
+      labels: { app: sideslip }
+    spec:
+      terminationGracePeriodSeconds: 30   # SIGTERM: drain, checkpoint, exit 0
+      containers:
+        - name: sideslip
+          image: sideslip:0.1.0
+          args: ["--instance", "$(POD_NAME)"]
+          env:
+            - name: POD_NAME
+              valueFrom: { fieldRef: { fieldPath: metadata.name } }
+            - name: RUST_LOG
+              value: info
+          ports:
+            - { name: zenoh, containerPort: 7447, protocol: TCP }
+          readinessProbe:
+            tcpSocket: { port: zenoh }
+            periodSeconds: 5
+          resources:
+            requests: { cpu: "1", memory: 256Mi }
+            limits: { memory: 1Gi }
+          volumeMounts:
+            - { name: state, mountPath: /var/lib/sideslip }
+      volumes:
+        - name: state
+          persistentVolumeClaim: { claimName: sideslip-state }
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: sideslip
+spec:
+  selector: { app: sideslip }
+  ports:
+    - { name: zenoh, port: 7447, targetPort: zenoh, protocol: TCP }

@@ -1,0 +1,394 @@
+//! The service's configuration: every option of `sideslip serve`, its
+//! default, its TOML form (`deploy/sideslip.toml` shows them all) and its
+//! validation.
+//!
+//! Precedence (CONTRACT.md): command-line flags override the TOML file,
+//! which overrides these defaults. Unknown TOML keys are an error, so a typo
+//! is never silently ignored.
+//!
+//! ```
+//! use sideslip::serve::{Mode, ServeConfig};
+//! let config = ServeConfig::from_toml_str(r#"
+//!     mode = "router"
+//!     listen = ["tcp/127.0.0.1:7447"]
+//!     workers = 2
+//!     checkpoint_period = 5.0
+//!     [filter]
+//!     kind = "ckf"
+//! "#).unwrap();
+//! assert_eq!(config.mode, Mode::Router);
+//! assert_eq!(config.workers, 2);
+//! config.validate().unwrap();
+//! let typo = ServeConfig::from_toml_str("wokers = 2").unwrap_err();
+//! assert!(typo.to_string().contains("wokers"));
+//! ```
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use sideslip_proto::{FilterConfig, VehicleParamsConfig};
+
+/// How the service's Zenoh session joins the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// An embedded router listening on `listen` (the default): vehicles and
+    /// clients connect straight to the service, no `zenohd` needed.
+    #[default]
+    Router,
+    /// A peer: listens on `listen` and connects to `connect`.
+    Peer,
+    /// A client of the routers in `connect` (`listen` is not used).
+    Client,
+}
+
+impl Mode {
+    /// The Zenoh mode name: `router`, `peer` or `client`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Router => "router",
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+        }
+    }
+}
+
+impl fmt::Display for Mode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Mode {
+    type Err = ServeConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "router" => Ok(Mode::Router),
+            "peer" => Ok(Mode::Peer),
+            "client" => Ok(Mode::Client),
+            _ => Err(ServeConfigError::new(
+                "mode",
+                format!("unknown mode `{s}`; use router, peer or client"),
+            )),
+        }
+    }
+}
+
+/// What intake does when a worker's queue is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Overload {
+    /// Wait for room (the default): the Zenoh callback blocks, so Zenoh's
+    /// congestion control slows the publishers down. Nothing is lost.
+    #[default]
+    Block,
+    /// Drop the batch, count each of its samples as `queue_full` and put a
+    /// `sample_rejected` event: for deployments that prefer fresh data over
+    /// complete data. Never silent.
+    Drop,
+}
+
+/// Every option of the service. `Default` gives the same defaults as the
+/// command line; the fields are public and the TOML file uses the same
+/// names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServeConfig {
+    /// Zenoh session mode (default `router`: an embedded router).
+    pub mode: Mode,
+    /// Endpoints to listen on in router and peer mode (default
+    /// `["tcp/127.0.0.1:7447"]`); not used in client mode.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (routers or peers); required in client mode.
+    pub connect: Vec<String>,
+    /// Key prefix (default `sideslip`), see `docs/PROTOCOL.md` §2.
+    pub prefix: String,
+    /// Instance name for the status key and the liveliness token; default
+    /// `{hostname}-{pid}`.
+    pub instance: Option<String>,
+    /// Worker threads, each owning a shard of the vehicles (default: the
+    /// available cores).
+    pub workers: usize,
+    /// The redb database of filter checkpoints (default
+    /// `sideslip-state.redb` in the working directory).
+    pub db: PathBuf,
+    /// Seconds between checkpoints of every changed filter (default 5).
+    pub checkpoint_period: f64,
+    /// Largest number of vehicles held in memory (default 100 000).
+    pub max_vehicles: usize,
+    /// Seconds without a sample after which a vehicle is checkpointed and
+    /// dropped from memory (default 600; 0 = never).
+    pub idle_timeout: f64,
+    /// At `max_vehicles`, a new vehicle displaces its shard's least recently
+    /// active vehicle if that one has been idle at least this many seconds
+    /// (default 10); otherwise the new vehicle is rejected as
+    /// `vehicle_limit`.
+    pub displace_after: f64,
+    /// Intake key expression (default `{prefix}/v1/vehicles/*/samples`).
+    /// Set it to serve a partition, e.g. `sideslip/v1/vehicles/eu-$*/samples`;
+    /// the state and config queryables cover the same partition.
+    pub intake: Option<String>,
+    /// Sample batches queued per worker before intake waits (default 1024).
+    pub queue_capacity: usize,
+    /// What intake does when a worker's queue is full (default `block`).
+    pub overload: Overload,
+    /// Largest payload decoded, bytes (default 1 MiB).
+    pub max_payload: usize,
+    /// Largest number of samples in one batch (default 10 000).
+    pub max_batch: usize,
+    /// Seconds between two log lines for the same kind of rejected input;
+    /// the lines in between are counted and reported (default 1).
+    pub log_interval: f64,
+    /// Default vehicle parameters for vehicles without their own config
+    /// (unset fields: the estimator's defaults).
+    pub vehicle: VehicleParamsConfig,
+    /// Default filter settings for vehicles without their own config
+    /// (unset fields: the estimator's defaults).
+    pub filter: FilterConfig,
+}
+
+/// The default number of workers: the available cores.
+pub fn default_workers() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Router,
+            listen: vec!["tcp/127.0.0.1:7447".to_owned()],
+            connect: Vec::new(),
+            prefix: sideslip_proto::keys::DEFAULT_PREFIX.to_owned(),
+            instance: None,
+            workers: default_workers(),
+            db: PathBuf::from("sideslip-state.redb"),
+            checkpoint_period: 5.0,
+            max_vehicles: 100_000,
+            idle_timeout: 600.0,
+            displace_after: 10.0,
+            intake: None,
+            queue_capacity: 1024,
+            overload: Overload::Block,
+            max_payload: sideslip_proto::codec::DEFAULT_MAX_PAYLOAD,
+            max_batch: sideslip_proto::codec::DEFAULT_MAX_BATCH,
+            log_interval: 1.0,
+            vehicle: VehicleParamsConfig::default(),
+            filter: FilterConfig::default(),
+        }
+    }
+}
+
+/// An option with a value that cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServeConfigError {
+    /// The option, as named in the TOML file (`checkpoint_period`, …).
+    pub option: String,
+    /// What is wrong and what is allowed.
+    pub message: String,
+}
+
+impl ServeConfigError {
+    /// A new error for `option`.
+    pub fn new(option: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            option: option.into(),
+            message: message.into(),
+        }
+    }
+}
+
+impl fmt::Display for ServeConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.option.is_empty() {
+            f.write_str(&self.message)
+        } else {
+            write!(f, "option `{}`: {}", self.option, self.message)
+        }
+    }
+}
+
+impl std::error::Error for ServeConfigError {}
+
+fn seconds(option: &str, value: f64, min: f64, max: f64) -> Result<(), ServeConfigError> {
+    if value.is_finite() && (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(ServeConfigError::new(
+            option,
+            format!("{value} s is out of range; give seconds between {min} and {max}"),
+        ))
+    }
+}
+
+fn count(option: &str, value: usize, min: usize, max: usize) -> Result<(), ServeConfigError> {
+    if (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(ServeConfigError::new(
+            option,
+            format!("{value} is out of range; give a number between {min} and {max}"),
+        ))
+    }
+}
+
+impl ServeConfig {
+    /// Parses a TOML document (every field optional; unknown keys are an
+    /// error). The result is not validated yet: see [`ServeConfig::validate`].
+    pub fn from_toml_str(text: &str) -> Result<Self, ServeConfigError> {
+        toml::from_str(text).map_err(|e| ServeConfigError::new("", format!("invalid config: {e}")))
+    }
+
+    /// Reads and parses a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ServeConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ServeConfigError::new("", format!("cannot read {}: {e}", path.display())))?;
+        toml::from_str(&text)
+            .map_err(|e| ServeConfigError::new("", format!("invalid config file {}: {e}", path.display())))
+    }
+
+    /// Checks every option; the error names the first bad one and its
+    /// allowed range. Key expressions and the default vehicle config are
+    /// checked when the server starts (they need the key and estimator
+    /// rules), with the same kind of message.
+    pub fn validate(&self) -> Result<(), ServeConfigError> {
+        if self.mode == Mode::Client && self.connect.is_empty() {
+            return Err(ServeConfigError::new(
+                "connect",
+                "client mode needs at least one endpoint to connect to, e.g. tcp/127.0.0.1:7447",
+            ));
+        }
+        if self.mode != Mode::Client && self.listen.is_empty() && self.connect.is_empty() {
+            return Err(ServeConfigError::new(
+                "listen",
+                "give at least one endpoint to listen on or to connect to, e.g. tcp/127.0.0.1:7447",
+            ));
+        }
+        for (option, endpoints) in [("listen", &self.listen), ("connect", &self.connect)] {
+            if let Some(bad) = endpoints
+                .iter()
+                .find(|e| !e.contains('/') || e.trim() != e.as_str())
+            {
+                return Err(ServeConfigError::new(
+                    option,
+                    format!("`{bad}` is not an endpoint; write PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"),
+                ));
+            }
+        }
+        count("workers", self.workers, 1, 1024)?;
+        seconds("checkpoint_period", self.checkpoint_period, 0.01, 86_400.0)?;
+        count("max_vehicles", self.max_vehicles, 1, 100_000_000)?;
+        if self.idle_timeout != 0.0 {
+            seconds("idle_timeout", self.idle_timeout, 0.01, 31_536_000.0)?;
+        }
+        seconds("displace_after", self.displace_after, 0.0, 31_536_000.0)?;
+        count("queue_capacity", self.queue_capacity, 1, 1_000_000)?;
+        count("max_payload", self.max_payload, 64, 1 << 30)?;
+        count("max_batch", self.max_batch, 1, 10_000_000)?;
+        seconds("log_interval", self.log_interval, 0.0, 3600.0)?;
+        if self.db.as_os_str().is_empty() {
+            return Err(ServeConfigError::new(
+                "db",
+                "give a file path for the checkpoint database",
+            ));
+        }
+        Ok(())
+    }
+
+    /// `checkpoint_period` as a duration.
+    pub fn checkpoint_interval(&self) -> Duration {
+        Duration::from_secs_f64(self.checkpoint_period)
+    }
+
+    /// `idle_timeout` as a duration; `None` if vehicles are never evicted
+    /// for idleness.
+    pub fn idle_duration(&self) -> Option<Duration> {
+        (self.idle_timeout > 0.0).then(|| Duration::from_secs_f64(self.idle_timeout))
+    }
+}
+
+/// The default instance name: `{hostname}-{pid}`, with every character
+/// outside `[A-Za-z0-9._-]` replaced by `-`.
+pub fn default_instance() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_owned())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "sideslip".to_owned());
+    let host: String = host
+        .chars()
+        .take(100)
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    format!("{host}-{}", std::process::id())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_match_the_contract() {
+        let c = ServeConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.mode, Mode::Router);
+        assert_eq!(c.listen, ["tcp/127.0.0.1:7447"]);
+        assert_eq!(c.prefix, "sideslip");
+        assert_eq!(c.db, PathBuf::from("sideslip-state.redb"));
+        assert!(sideslip_proto::InstanceId::new(default_instance()).is_ok());
+    }
+
+    #[test]
+    fn every_option_round_trips_through_toml() {
+        let mut c = ServeConfig {
+            instance: Some("node-1".into()),
+            intake: Some("sideslip/v1/vehicles/eu-$*/samples".into()),
+            overload: Overload::Drop,
+            ..ServeConfig::default()
+        };
+        c.filter.window = Some(40);
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(ServeConfig::from_toml_str(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn the_deployed_example_file_parses_and_is_the_defaults() {
+        let text = include_str!("../../../deploy/sideslip.toml");
+        let c = ServeConfig::from_toml_str(text).unwrap();
+        c.validate().unwrap();
+        assert_eq!(
+            c,
+            ServeConfig::default(),
+            "deploy/sideslip.toml documents the defaults"
+        );
+    }
+
+    #[test]
+    fn validation_names_the_option_and_range() {
+        let c = ServeConfig {
+            checkpoint_period: 0.0,
+            ..ServeConfig::default()
+        };
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.option, "checkpoint_period");
+        assert!(e.message.contains("between 0.01 and 86400"), "{e}");
+        let c = ServeConfig {
+            workers: 0,
+            ..ServeConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("`workers`"));
+        let c = ServeConfig {
+            mode: Mode::Client,
+            ..ServeConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().option, "connect");
+    }
+}

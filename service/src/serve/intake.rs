@@ -1,0 +1,120 @@
+//! Intake: the subscriber callback on `{prefix}/v1/vehicles/*/samples` (or
+//! the configured partition). For each put it checks the vehicle id in the
+//! key, decodes the `SampleBatch` under the size limits, and queues it for
+//! the vehicle's worker.
+//!
+//! A bad input is counted by reason, logged at a rate limit and, when the
+//! id is valid, reported as a `sample_rejected` event (`docs/PROTOCOL.md`
+//! §8); it never reaches a tracker. When the worker's queue is full the
+//! callback waits ([`Overload::Block`]): Zenoh stops reading from the
+//! publishers' links and their `Block` congestion control slows them down.
+//! Under [`Overload::Drop`] the batch is dropped and counted as
+//! `queue_full` instead.
+
+use std::sync::Arc;
+
+use sideslip_proto::keys::KeyTarget;
+use sideslip_proto::{Channel, Codec, EventKind, Limits, RejectReason, SampleBatch};
+use zenoh::sample::Sample;
+
+use super::config::Overload;
+use super::publish::Outbox;
+use super::shards::{Shards, TrySend};
+use super::stats::Stats;
+use super::worker::Command;
+
+/// The intake side of the service.
+pub struct Intake {
+    /// Routing to the workers.
+    pub shards: Shards,
+    /// Decoding limits.
+    pub limits: Limits,
+    /// Full-queue policy.
+    pub overload: Overload,
+    /// Counters.
+    pub stats: Arc<Stats>,
+    /// For `sample_rejected` events.
+    pub outbox: Outbox,
+}
+
+impl Intake {
+    /// Handles one put on the intake key expression.
+    pub fn on_sample(&self, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let id = match self.outbox.keys().parse(key) {
+            Ok(KeyTarget::Vehicle {
+                id,
+                channel: Channel::Samples,
+            }) => id,
+            Ok(_) => {
+                let message = format!(
+                    "`{key}` is not a samples key; samples go to {{prefix}}/v1/vehicles/{{id}}/samples"
+                );
+                return self.stats.reject(RejectReason::InvalidVehicleId, 1, &message);
+            }
+            Err(e) => {
+                return self
+                    .stats
+                    .reject(RejectReason::InvalidVehicleId, 1, &e.to_string())
+            }
+        };
+        let encoding = sample.encoding().to_string();
+        let codec = sideslip_proto::codec::Encoding::parse(&encoding).map_or(Codec::Postcard, |e| e.codec);
+        let payload = sample.payload().to_bytes();
+        let batch: SampleBatch = match self.limits.decode(&payload, &encoding) {
+            Ok(batch) => batch,
+            Err(e) => {
+                let reason = e.reject_reason();
+                let message = e.to_string();
+                self.stats
+                    .reject(reason, 1, &format!("vehicle `{id}`: {message}"));
+                return self
+                    .outbox
+                    .event(&id, None, EventKind::SampleRejected { reason }, message, codec);
+            }
+        };
+        let n = batch.samples.len() as u64;
+        Stats::add(&self.stats.samples_in, n);
+        if n == 0 {
+            return;
+        }
+        let command = Command::Samples {
+            id: id.clone(),
+            batch,
+            codec,
+        };
+        match self.overload {
+            Overload::Block => {
+                if self.shards.send(&id, command).is_err() {
+                    tracing::warn!(
+                        "vehicle `{id}`: batch of {n} samples arrived during shutdown and was not processed"
+                    );
+                }
+            }
+            Overload::Drop => {
+                match self.shards.try_send(&id, command) {
+                    Ok(()) => {}
+                    Err(TrySend::Full(_)) => {
+                        let message = format!(
+                            "worker queue full: batch of {n} samples dropped by the overload policy `drop`"
+                        );
+                        self.stats
+                            .reject(RejectReason::QueueFull, n, &format!("vehicle `{id}`: {message}"));
+                        self.outbox.event(
+                            &id,
+                            None,
+                            EventKind::SampleRejected {
+                                reason: RejectReason::QueueFull,
+                            },
+                            message,
+                            codec,
+                        );
+                    }
+                    Err(TrySend::Closed) => {
+                        tracing::warn!("vehicle `{id}`: batch of {n} samples arrived during shutdown and was not processed");
+                    }
+                }
+            }
+        }
+    }
+}

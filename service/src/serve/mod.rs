@@ -1,0 +1,35 @@
+//! The Zenoh service (SPEC §8, `docs/PROTOCOL.md`): one robust filter per
+//! vehicle, fed by sample batches on Zenoh, publishing estimates and
+//! events, answering state, config and status queries, with durable
+//! checkpoints.
+//!
+//! One concern per module, in the order data flows:
+//!
+//! | module | role |
+//! |---|---|
+//! | [`config`] | [`ServeConfig`]: every option, TOML, validation |
+//! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
+//! | [`intake`] | the samples subscriber: key check, decode, route |
+//! | [`shards`] | stable FNV-1a routing of vehicles to bounded worker queues |
+//! | [`worker`] | a shard of vehicles: trackers, checkpoints, eviction, queries |
+//! | [`vehicle`] | one vehicle: tracker, counters, batch → estimates and events |
+//! | [`vehicle_config`] | wire `VehicleConfig` ↔ estimator `TrackerConfig`, validation |
+//! | [`queries`] | the state, config and status queryables |
+//! | [`publish`] | estimates, events and replies in the caller's codec |
+//! | [`store`] | redb checkpoints, one transaction per worker per period |
+//! | [`stats`] | counters behind `ServiceStatus`, rate-limited warnings |
+
+pub mod config;
+pub mod intake;
+pub mod publish;
+pub mod queries;
+pub mod server;
+pub mod shards;
+pub mod stats;
+pub mod store;
+pub mod vehicle;
+pub mod vehicle_config;
+pub mod worker;
+
+pub use config::{Mode, Overload, ServeConfig, ServeConfigError};
+pub use server::{ServeError, Server};

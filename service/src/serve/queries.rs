@@ -1,0 +1,177 @@
+//! The queryables: vehicle state, vehicle config (get and set) and service
+//! status (`docs/PROTOCOL.md` §9). State and config queries go through the
+//! vehicle's worker queue, so a query sees every sample put before it; a
+//! wildcard state query goes to every worker, each replying once per
+//! matching vehicle on that vehicle's own key. Status is answered from the
+//! shared counters directly.
+//!
+//! The reply codec is the selector's `encoding=json|postcard` if given,
+//! else the query payload's codec, else postcard (`docs/PROTOCOL.md` §3).
+
+use std::sync::Arc;
+
+use sideslip_proto::keys::KeyTarget;
+use sideslip_proto::{Channel, Codec, ErrorCode, Limits, RejectReason, VehicleConfig, VehicleId};
+use zenoh::query::Query;
+
+use super::publish::Outbox;
+use super::shards::Shards;
+use super::stats::Stats;
+use super::worker::Command;
+
+/// The query side of the service.
+pub struct Queries {
+    /// Routing to the workers.
+    pub shards: Shards,
+    /// Decoding limits for config payloads.
+    pub limits: Limits,
+    /// Counters.
+    pub stats: Arc<Stats>,
+    /// Replies.
+    pub outbox: Outbox,
+    /// The status key of this instance.
+    pub status_key: String,
+}
+
+/// The codec to answer `query` in, or the error message for a bad
+/// `encoding` parameter.
+pub fn reply_codec(query: &Query) -> Result<Codec, String> {
+    if let Some(value) = query.parameters().get("encoding") {
+        return Codec::from_parameter(value).ok_or_else(|| {
+            format!("unknown selector parameter encoding={value}; use encoding=json or encoding=postcard")
+        });
+    }
+    Ok(query
+        .encoding()
+        .and_then(|e| sideslip_proto::codec::Encoding::parse(&e.to_string()).ok())
+        .map_or(Codec::Postcard, |e| e.codec))
+}
+
+impl Queries {
+    /// The codec, or an error reply already sent.
+    fn codec(&self, query: &Query) -> Option<Codec> {
+        match reply_codec(query) {
+            Ok(codec) => Some(codec),
+            Err(message) => {
+                self.outbox
+                    .reply_err(query, ErrorCode::InvalidKey, message, Codec::Postcard);
+                None
+            }
+        }
+    }
+
+    /// The vehicle of a concrete `…/{id}/{channel}` query key, or an error
+    /// reply already sent.
+    fn vehicle(&self, query: &Query, channel: Channel, codec: Codec) -> Option<VehicleId> {
+        let key = query.key_expr().as_str();
+        match self.outbox.keys().parse(key) {
+            Ok(KeyTarget::Vehicle { id, channel: c }) if c == channel => Some(id),
+            Ok(_) => {
+                let message = format!("`{key}` is not a {channel} key");
+                self.outbox
+                    .reply_err(query, ErrorCode::InvalidKey, message, codec);
+                None
+            }
+            Err(e @ sideslip_proto::keys::KeyError::InvalidId { .. }) => {
+                self.stats
+                    .reject(RejectReason::InvalidVehicleId, 1, &e.to_string());
+                self.outbox
+                    .reply_err(query, ErrorCode::InvalidVehicleId, e.to_string(), codec);
+                None
+            }
+            Err(e) => {
+                self.outbox
+                    .reply_err(query, ErrorCode::InvalidKey, e.to_string(), codec);
+                None
+            }
+        }
+    }
+
+    fn unavailable(&self, query: &Query, codec: Codec) {
+        self.outbox.reply_err(
+            query,
+            ErrorCode::Unavailable,
+            "the service is shutting down; retry later".to_owned(),
+            codec,
+        );
+    }
+
+    /// A query on the state queryable.
+    pub fn on_state(&self, query: Query) {
+        let Some(codec) = self.codec(&query) else { return };
+        if query.key_expr().is_wild() {
+            let sent = self.shards.broadcast(|| Command::State {
+                id: None,
+                query: query.clone(),
+                codec,
+            });
+            if sent.is_err() {
+                self.unavailable(&query, codec);
+            }
+            return;
+        }
+        let Some(id) = self.vehicle(&query, Channel::State, codec) else {
+            return;
+        };
+        let command = Command::State {
+            id: Some(id.clone()),
+            query: query.clone(),
+            codec,
+        };
+        if self.shards.send(&id, command).is_err() {
+            self.unavailable(&query, codec);
+        }
+    }
+
+    /// A query on the config queryable: a get without payload, a set with a
+    /// `VehicleConfig` payload.
+    pub fn on_config(&self, query: Query) {
+        let Some(codec) = self.codec(&query) else { return };
+        if query.key_expr().is_wild() {
+            let message = format!(
+                "`{}`: a config query names one vehicle: {}/v1/vehicles/{{id}}/config",
+                query.key_expr(),
+                self.outbox.keys().prefix()
+            );
+            return self
+                .outbox
+                .reply_err(&query, ErrorCode::InvalidKey, message, codec);
+        }
+        let Some(id) = self.vehicle(&query, Channel::Config, codec) else {
+            return;
+        };
+        let change = match query.payload() {
+            None => None,
+            Some(payload) => {
+                let encoding = query.encoding().map(|e| e.to_string()).unwrap_or_default();
+                match self
+                    .limits
+                    .decode::<VehicleConfig>(&payload.to_bytes(), &encoding)
+                {
+                    Ok(change) => Some(Box::new(change)),
+                    Err(e) => {
+                        self.stats
+                            .reject(e.reject_reason(), 1, &format!("config of vehicle `{id}`: {e}"));
+                        return self.outbox.reply_error(&query, &e.to_error_reply(), codec);
+                    }
+                }
+            }
+        };
+        let command = Command::Config {
+            id: id.clone(),
+            change,
+            query: query.clone(),
+            codec,
+        };
+        if self.shards.send(&id, command).is_err() {
+            self.unavailable(&query, codec);
+        }
+    }
+
+    /// A query on the status queryable.
+    pub fn on_status(&self, query: Query) {
+        let Some(codec) = self.codec(&query) else { return };
+        self.outbox
+            .reply(&query, &self.status_key, &self.stats.snapshot(), codec);
+    }
+}

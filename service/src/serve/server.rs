@@ -1,0 +1,385 @@
+//! The server: opens the Zenoh session (an embedded router by default, or a
+//! peer or client of `--connect` endpoints; multicast scouting always off),
+//! opens the checkpoint store, starts the workers, declares the intake
+//! subscriber, the queryables and the liveliness token, and on shutdown
+//! takes it all down in the order that loses nothing.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::sync::mpsc::sync_channel;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use sideslip_estimator::TrackerConfig;
+use sideslip_proto::{
+    InstanceId, Keys, Limits, Prefix, ServiceStatus, VehicleConfig, VehicleId, PROTOCOL_VERSION,
+};
+use zenoh::key_expr::KeyExpr;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
+use zenoh::query::Queryable;
+use zenoh::Session;
+
+use super::config::{default_instance, Mode, ServeConfig, ServeConfigError};
+use super::intake::Intake;
+use super::publish::Outbox;
+use super::queries::Queries;
+use super::shards::{shard_of, Shards};
+use super::stats::Stats;
+use super::store::Store;
+use super::vehicle_config::resolve;
+use super::worker::{Command, Context, Worker};
+
+/// Why the server could not start or stop cleanly.
+#[derive(Debug)]
+pub struct ServeError(String);
+
+impl fmt::Display for ServeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ServeError {}
+
+impl From<ServeConfigError> for ServeError {
+    fn from(e: ServeConfigError) -> Self {
+        ServeError(e.to_string())
+    }
+}
+
+/// A running service instance. Dropping it without [`Server::shutdown`]
+/// stops nothing gracefully: call `shutdown`.
+pub struct Server {
+    session: Session,
+    stats: Arc<Stats>,
+    shards: Shards,
+    workers: Vec<JoinHandle<()>>,
+    subscriber: Subscriber<()>,
+    queryables: Vec<Queryable<()>>,
+    token: LivelinessToken,
+    instance: InstanceId,
+    keys: Keys,
+    endpoints: String,
+}
+
+/// The checked, derived form of a [`ServeConfig`].
+struct Plan {
+    keys: Keys,
+    instance: InstanceId,
+    default_config: TrackerConfig,
+    intake: String,
+    state: String,
+    config: String,
+}
+
+fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
+    config.validate()?;
+    let prefix =
+        Prefix::new(config.prefix.clone()).map_err(|e| ServeConfigError::new("prefix", e.to_string()))?;
+    let keys = Keys::new(prefix);
+    let instance = config.instance.clone().unwrap_or_else(default_instance);
+    let instance = InstanceId::new(instance).map_err(|e| ServeConfigError::new("instance", e.to_string()))?;
+    let defaults = VehicleConfig {
+        version: PROTOCOL_VERSION,
+        vehicle: config.vehicle,
+        filter: config.filter,
+    };
+    let default_config = resolve(&defaults, &TrackerConfig::default()).map_err(|e| {
+        ServeConfigError::new(
+            e.field,
+            format!("{}; fix the default in the config file", e.message),
+        )
+    })?;
+    let intake = config
+        .intake
+        .clone()
+        .unwrap_or_else(|| keys.all_vehicles(sideslip_proto::Channel::Samples));
+    let vehicles = format!("{}/v1/vehicles/", keys.prefix());
+    let base = intake
+        .strip_suffix("/samples")
+        .filter(|b| b.starts_with(&vehicles) && KeyExpr::try_from(intake.as_str()).is_ok())
+        .ok_or_else(|| {
+            ServeConfigError::new(
+                "intake",
+                format!(
+                    "`{intake}` is not a samples key expression under the prefix; write {vehicles}<ids>/samples, e.g. {vehicles}eu-$*/samples"
+                ),
+            )
+        })?
+        .to_owned();
+    Ok(Plan {
+        keys,
+        instance,
+        default_config,
+        state: format!("{base}/state"),
+        config: format!("{base}/config"),
+        intake,
+    })
+}
+
+fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
+    let mut z = zenoh::Config::default();
+    let list = |endpoints: &[String]| {
+        serde_json::to_string(endpoints)
+            .map_err(|e| ServeError(format!("cannot write the endpoint list: {e}")))
+    };
+    let mut settings = vec![
+        ("mode", format!("\"{}\"", config.mode)),
+        ("scouting/multicast/enabled", "false".to_owned()),
+        ("connect/endpoints", list(&config.connect)?),
+    ];
+    if config.mode != Mode::Client {
+        settings.push(("listen/endpoints", list(&config.listen)?));
+    }
+    for (key, value) in settings {
+        z.insert_json5(key, &value)
+            .map_err(|e| ServeError(format!("invalid Zenoh setting {key} = {value}: {e}")))?;
+    }
+    Ok(z)
+}
+
+impl Server {
+    /// Starts the service and returns once it is ready: every subscriber and
+    /// queryable and the liveliness token are declared.
+    pub async fn start(config: ServeConfig) -> Result<Server, ServeError> {
+        let plan = plan(&config)?;
+        let store = Store::open(&config.db).map_err(|e| ServeError(e.to_string()))?;
+        let workers = config.workers;
+        let mut stored: Vec<BTreeSet<VehicleId>> = vec![BTreeSet::new(); workers];
+        let ids = store.vehicle_ids().map_err(|e| ServeError(e.to_string()))?;
+        let n_stored = ids.len();
+        for id in ids {
+            match VehicleId::new(id.clone()) {
+                Ok(id) => {
+                    stored[shard_of(id.as_str(), workers)].insert(id);
+                }
+                Err(e) => tracing::warn!("ignoring stored record `{id}`: {e}"),
+            }
+        }
+        let session = zenoh::open(zenoh_config(&config)?).await.map_err(|e| {
+            ServeError(format!(
+                "cannot open the Zenoh session ({} mode): {e}",
+                config.mode
+            ))
+        })?;
+
+        let stats = Arc::new(Stats::new(
+            plan.instance.to_string(),
+            workers as u32,
+            Duration::from_secs_f64(config.log_interval),
+        ));
+        Stats::add(&stats.vehicles_checkpointed, n_stored as u64);
+        let outbox = Outbox::new(session.clone(), plan.keys.clone(), stats.clone());
+        let context = Arc::new(Context {
+            outbox: outbox.clone(),
+            stats: stats.clone(),
+            store: Arc::new(store),
+            default_config: plan.default_config,
+            max_vehicles: config.max_vehicles as u64,
+            idle_timeout: config.idle_duration(),
+            displace_after: Duration::from_secs_f64(config.displace_after),
+            checkpoint_period: config.checkpoint_interval(),
+        });
+        let mut senders = Vec::with_capacity(workers);
+        let mut handles = Vec::with_capacity(workers);
+        for (index, checkpointed) in stored.into_iter().enumerate() {
+            let (tx, rx) = sync_channel(config.queue_capacity);
+            let worker = Worker::new(index, context.clone(), checkpointed);
+            let handle = std::thread::Builder::new()
+                .name(format!("sideslip-worker-{index}"))
+                .spawn(move || worker.run(rx))
+                .map_err(|e| ServeError(format!("cannot start worker thread {index}: {e}")))?;
+            senders.push(tx);
+            handles.push(handle);
+        }
+        drop(context);
+        let shards = Shards::new(senders);
+        let limits = Limits {
+            max_payload: config.max_payload,
+            max_batch: config.max_batch,
+        };
+        let declared = Self::declare(&session, &plan, &shards, limits, &config, &stats, &outbox).await;
+        let (subscriber, queryables, token) = match declared {
+            Ok(d) => d,
+            Err(e) => {
+                let _ = shards.broadcast(|| Command::Shutdown);
+                for h in handles {
+                    let _ = h.join();
+                }
+                let _ = session.close().await;
+                return Err(e);
+            }
+        };
+        let endpoints = if config.mode != Mode::Client && !config.listen.is_empty() {
+            config.listen.join(", ")
+        } else {
+            format!("{} connected to {}", config.mode, config.connect.join(", "))
+        };
+        tracing::info!(
+            instance = %plan.instance,
+            workers,
+            stored = n_stored,
+            intake = %plan.intake,
+            db = %config.db.display(),
+            "serving"
+        );
+        Ok(Server {
+            session,
+            stats,
+            shards,
+            workers: handles,
+            subscriber,
+            queryables,
+            token,
+            instance: plan.instance,
+            keys: plan.keys,
+            endpoints,
+        })
+    }
+
+    async fn declare(
+        session: &Session,
+        plan: &Plan,
+        shards: &Shards,
+        limits: Limits,
+        config: &ServeConfig,
+        stats: &Arc<Stats>,
+        outbox: &Outbox,
+    ) -> Result<(Subscriber<()>, Vec<Queryable<()>>, LivelinessToken), ServeError> {
+        let zerr = |what: &str, key: &str| {
+            let what = what.to_owned();
+            let key = key.to_owned();
+            move |e: zenoh::Error| ServeError(format!("cannot declare the {what} on {key}: {e}"))
+        };
+        let intake = Intake {
+            shards: shards.clone(),
+            limits,
+            overload: config.overload,
+            stats: stats.clone(),
+            outbox: outbox.clone(),
+        };
+        let subscriber = session
+            .declare_subscriber(plan.intake.clone())
+            .callback(move |sample| intake.on_sample(&sample))
+            .await
+            .map_err(zerr("intake subscriber", &plan.intake))?;
+        let queries = Arc::new(Queries {
+            shards: shards.clone(),
+            limits,
+            stats: stats.clone(),
+            outbox: outbox.clone(),
+            status_key: plan.keys.status(&plan.instance),
+        });
+        let mut queryables = Vec::new();
+        let q = queries.clone();
+        queryables.push(
+            session
+                .declare_queryable(plan.state.clone())
+                .complete(true)
+                .callback(move |query| q.on_state(query))
+                .await
+                .map_err(zerr("state queryable", &plan.state))?,
+        );
+        let q = queries.clone();
+        queryables.push(
+            session
+                .declare_queryable(plan.config.clone())
+                .complete(true)
+                .callback(move |query| q.on_config(query))
+                .await
+                .map_err(zerr("config queryable", &plan.config))?,
+        );
+        let status_key = queries.status_key.clone();
+        let q = queries.clone();
+        queryables.push(
+            session
+                .declare_queryable(status_key.clone())
+                .complete(true)
+                .callback(move |query| q.on_status(query))
+                .await
+                .map_err(zerr("status queryable", &status_key))?,
+        );
+        let token_key = plan.keys.liveliness(&plan.instance);
+        let token = session
+            .liveliness()
+            .declare_token(token_key.clone())
+            .await
+            .map_err(zerr("liveliness token", &token_key))?;
+        Ok((subscriber, queryables, token))
+    }
+
+    /// The current status, as the status queryable would answer.
+    pub fn status(&self) -> ServiceStatus {
+        self.stats.snapshot()
+    }
+
+    /// The instance name.
+    pub fn instance(&self) -> &InstanceId {
+        &self.instance
+    }
+
+    /// The key builder of this instance's prefix.
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// The readiness line of CONTRACT.md, e.g. `sideslip: serving instance
+    /// host-1234 on tcp/127.0.0.1:7447, prefix sideslip`.
+    pub fn readiness_line(&self) -> String {
+        format!(
+            "sideslip: serving instance {} on {}, prefix {}",
+            self.instance,
+            self.endpoints,
+            self.keys.prefix()
+        )
+    }
+
+    /// Graceful shutdown: withdraw the liveliness token, stop intake and
+    /// the queryables, let every worker finish its queue (publishing the
+    /// pending estimates), checkpoint every tracker, close the database and
+    /// the session.
+    pub async fn shutdown(self) -> Result<(), ServeError> {
+        let Server {
+            session,
+            shards,
+            workers,
+            subscriber,
+            queryables,
+            token,
+            ..
+        } = self;
+        if let Err(e) = token.undeclare().await {
+            tracing::warn!("cannot withdraw the liveliness token: {e}");
+        }
+        if let Err(e) = subscriber.undeclare().await {
+            tracing::warn!("cannot undeclare the intake subscriber: {e}");
+        }
+        for q in queryables {
+            if let Err(e) = q.undeclare().await {
+                tracing::warn!("cannot undeclare a queryable: {e}");
+            }
+        }
+        let joined = tokio::task::spawn_blocking(move || {
+            let _ = shards.broadcast(|| Command::Shutdown);
+            // Join every worker, even after one failed.
+            let joined: Vec<bool> = workers.into_iter().map(|h| h.join().is_ok()).collect();
+            joined.into_iter().all(|ok| ok)
+        })
+        .await
+        .unwrap_or(false);
+        session
+            .close()
+            .await
+            .map_err(|e| ServeError(format!("cannot close the Zenoh session: {e}")))?;
+        if joined {
+            tracing::info!("stopped; every vehicle checkpointed");
+            Ok(())
+        } else {
+            Err(ServeError(
+                "a worker thread panicked; its last checkpoint is the one on disk".to_owned(),
+            ))
+        }
+    }
+}

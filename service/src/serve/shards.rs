@@ -1,0 +1,115 @@
+//! Routing of vehicles to workers: a **stable** hash of the vehicle id
+//! (64-bit FNV-1a, the same in every process and every build, unlike std's
+//! randomly seeded `RandomState`) picks one of the N worker queues. Every
+//! message about a vehicle goes to the same worker, so its samples are
+//! processed in order, by one thread, without locks (SPEC §8).
+//!
+//! The queues are bounded: [`Shards::send`] waits for room, which is how
+//! a slow worker pushes back on intake and, through Zenoh's congestion
+//! control, on the publishers.
+
+use std::sync::mpsc::{SyncSender, TrySendError};
+
+use sideslip_proto::VehicleId;
+
+use super::worker::Command;
+
+/// 64-bit FNV-1a of `bytes`.
+///
+/// ```
+/// use sideslip::serve::shards::fnv1a;
+/// assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+/// assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
+/// ```
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    bytes
+        .iter()
+        .fold(OFFSET, |hash, &b| (hash ^ u64::from(b)).wrapping_mul(PRIME))
+}
+
+/// The worker (0..workers) that owns vehicle `id`.
+pub fn shard_of(id: &str, workers: usize) -> usize {
+    (fnv1a(id.as_bytes()) % workers.max(1) as u64) as usize
+}
+
+/// The senders of the worker queues.
+#[derive(Clone)]
+pub struct Shards {
+    senders: Vec<SyncSender<Command>>,
+}
+
+/// A worker queue that is gone (the service is shutting down).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Closed;
+
+/// Why [`Shards::try_send`] did not queue a command.
+pub enum TrySend {
+    /// The worker's queue is full; the command is handed back.
+    Full(Box<Command>),
+    /// The worker is gone.
+    Closed,
+}
+
+impl Shards {
+    /// Shards over these queues, one per worker.
+    pub fn new(senders: Vec<SyncSender<Command>>) -> Self {
+        Self { senders }
+    }
+
+    /// The number of workers.
+    pub fn len(&self) -> usize {
+        self.senders.len()
+    }
+
+    /// Whether there is no worker.
+    pub fn is_empty(&self) -> bool {
+        self.senders.is_empty()
+    }
+
+    fn sender(&self, id: &VehicleId) -> &SyncSender<Command> {
+        &self.senders[shard_of(id.as_str(), self.senders.len())]
+    }
+
+    /// Queues `command` for the worker of `id`, waiting while its queue is
+    /// full.
+    pub fn send(&self, id: &VehicleId, command: Command) -> Result<(), Closed> {
+        self.sender(id).send(command).map_err(|_| Closed)
+    }
+
+    /// Queues `command` for the worker of `id` if its queue has room.
+    pub fn try_send(&self, id: &VehicleId, command: Command) -> Result<(), TrySend> {
+        self.sender(id).try_send(command).map_err(|e| match e {
+            TrySendError::Full(c) => TrySend::Full(Box::new(c)),
+            TrySendError::Disconnected(_) => TrySend::Closed,
+        })
+    }
+
+    /// Queues `make()` for every worker (waiting for room); fails if any
+    /// worker is gone.
+    pub fn broadcast(&self, make: impl Fn() -> Command) -> Result<(), Closed> {
+        for sender in &self.senders {
+            sender.send(make()).map_err(|_| Closed)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn routing_is_stable_and_spreads_vehicles() {
+        // Fixed values: the routing must not change between builds or runs.
+        assert_eq!(fnv1a(b"car-42"), fnv1a(b"car-42"));
+        assert_eq!(fnv1a(b"foobar"), 0x85944171f73967e8);
+        let mut counts = [0usize; 4];
+        for k in 0..4000 {
+            counts[shard_of(&format!("sim-{k:04}"), 4)] += 1;
+        }
+        assert!(counts.iter().all(|&n| (800..1200).contains(&n)), "{counts:?}");
+        assert_eq!(shard_of("anything", 1), 0);
+    }
+}

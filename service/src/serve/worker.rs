@@ -1,0 +1,495 @@
+//! A worker: one thread that owns a shard of the vehicles (SPEC §8). It
+//! takes commands from its bounded queue in order — sample batches, state
+//! and config queries — runs the trackers, publishes estimates and events,
+//! and every checkpoint period writes its changed vehicles to the store in
+//! one transaction and evicts the idle ones.
+//!
+//! Vehicles known only from the store (evicted, or from before a restart)
+//! are restored on their next sample or config set, and answered from the
+//! store by state and config queries.
+
+use std::collections::{BTreeSet, HashMap};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use sideslip_estimator::TrackerConfig;
+use sideslip_proto::{
+    Codec, ErrorCode, EventKind, Keys, RejectReason, SampleBatch, VehicleConfig, VehicleId, VehicleState,
+};
+use zenoh::key_expr::KeyExpr;
+use zenoh::query::Query;
+
+use super::publish::Outbox;
+use super::stats::Stats;
+use super::store::Store;
+use super::vehicle::Vehicle;
+use super::vehicle_config::{resolve, to_wire};
+
+/// What a worker is asked to do.
+pub enum Command {
+    /// Run a decoded batch through the vehicle's tracker.
+    Samples {
+        /// The vehicle (from the key).
+        id: VehicleId,
+        /// The batch.
+        batch: SampleBatch,
+        /// The codec it came in (estimates and events answer in it).
+        codec: Codec,
+    },
+    /// Answer a state query for one vehicle, or (`id: None`) for every
+    /// vehicle of this shard whose state key matches the query.
+    State {
+        /// The vehicle, or `None` for a wildcard query.
+        id: Option<VehicleId>,
+        /// The query to answer.
+        query: Query,
+        /// The reply codec.
+        codec: Codec,
+    },
+    /// Answer a config get (`change: None`) or apply a config set.
+    Config {
+        /// The vehicle.
+        id: VehicleId,
+        /// The decoded (partial) config of a set.
+        change: Option<Box<VehicleConfig>>,
+        /// The query to answer.
+        query: Query,
+        /// The reply codec.
+        codec: Codec,
+    },
+    /// Finish the queue, checkpoint every vehicle and stop.
+    Shutdown,
+}
+
+/// What every worker shares.
+pub struct Context {
+    /// The sending side.
+    pub outbox: Outbox,
+    /// The counters.
+    pub stats: Arc<Stats>,
+    /// The checkpoint database.
+    pub store: Arc<Store>,
+    /// The config of a vehicle that has none of its own.
+    pub default_config: TrackerConfig,
+    /// Most vehicles in memory, over all workers.
+    pub max_vehicles: u64,
+    /// Idle time after which a vehicle is evicted; `None` = never.
+    pub idle_timeout: Option<Duration>,
+    /// At the vehicle limit, idle time after which a vehicle may be
+    /// displaced by a new one.
+    pub displace_after: Duration,
+    /// Time between checkpoints.
+    pub checkpoint_period: Duration,
+}
+
+/// One vehicle in memory.
+struct Slot {
+    vehicle: Vehicle,
+    last_active: Instant,
+    /// Changed since the last checkpoint.
+    dirty: bool,
+    /// The codec of the vehicle's last batch (for events not caused by one).
+    codec: Codec,
+}
+
+/// A worker and its shard.
+pub struct Worker {
+    index: usize,
+    context: Arc<Context>,
+    vehicles: HashMap<VehicleId, Slot>,
+    /// Vehicles of this shard known only from the store.
+    checkpointed: BTreeSet<VehicleId>,
+    next_tick: Instant,
+}
+
+impl Worker {
+    /// Worker `index` with the stored vehicles `checkpointed` of its shard.
+    pub fn new(index: usize, context: Arc<Context>, checkpointed: BTreeSet<VehicleId>) -> Self {
+        let next_tick = Instant::now() + context.checkpoint_period;
+        Self {
+            index,
+            context,
+            vehicles: HashMap::new(),
+            checkpointed,
+            next_tick,
+        }
+    }
+
+    /// Runs until [`Command::Shutdown`] (or until every sender is gone),
+    /// then checkpoints every vehicle in memory.
+    pub fn run(mut self, queue: Receiver<Command>) {
+        loop {
+            let wait = self.next_tick.saturating_duration_since(Instant::now());
+            match queue.recv_timeout(wait) {
+                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => break,
+                Ok(command) => self.handle(command),
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            if Instant::now() >= self.next_tick {
+                self.tick();
+                self.next_tick = Instant::now() + self.context.checkpoint_period;
+            }
+        }
+        let all: Vec<VehicleId> = self.vehicles.keys().cloned().collect();
+        self.checkpoint(&all);
+        tracing::debug!(worker = self.index, vehicles = all.len(), "worker stopped");
+    }
+
+    fn handle(&mut self, command: Command) {
+        match command {
+            Command::Samples { id, batch, codec } => self.samples(id, batch, codec),
+            Command::State {
+                id: Some(id),
+                query,
+                codec,
+            } => self.state_one(&id, &query, codec),
+            Command::State {
+                id: None,
+                query,
+                codec,
+            } => self.state_all(&query, codec),
+            Command::Config {
+                id,
+                change,
+                query,
+                codec,
+            } => self.config(&id, change, &query, codec),
+            Command::Shutdown => {}
+        }
+    }
+
+    /// Checkpoints changed vehicles and evicts idle ones.
+    fn tick(&mut self) {
+        let now = Instant::now();
+        let idle: Vec<VehicleId> = match self.context.idle_timeout {
+            Some(limit) => self
+                .vehicles
+                .iter()
+                .filter(|(_, s)| now.duration_since(s.last_active) >= limit)
+                .map(|(id, _)| id.clone())
+                .collect(),
+            None => Vec::new(),
+        };
+        let dirty: Vec<VehicleId> = self
+            .vehicles
+            .iter()
+            .filter(|(_, s)| s.dirty)
+            .map(|(id, _)| id.clone())
+            .collect();
+        if self.checkpoint(&dirty) {
+            for id in idle {
+                self.evict(&id, "idle longer than idle_timeout");
+            }
+        }
+    }
+
+    /// Writes these vehicles in one transaction; false if the write failed
+    /// (they stay dirty and in memory).
+    fn checkpoint(&mut self, ids: &[VehicleId]) -> bool {
+        let records = ids
+            .iter()
+            .filter_map(|id| self.vehicles.get(id).map(|s| (id.as_str(), &s.vehicle)));
+        match self.context.store.save(records) {
+            Ok(n) => {
+                let mut newest_t_us = None;
+                for id in ids {
+                    if let Some(slot) = self.vehicles.get_mut(id) {
+                        slot.dirty = false;
+                        newest_t_us = newest_t_us.max(slot.vehicle.last.map(|e| e.t_us));
+                    }
+                }
+                if n > 0 {
+                    tracing::debug!(
+                        worker = self.index,
+                        vehicles = n,
+                        newest_t_us = newest_t_us.unwrap_or(i64::MIN),
+                        "checkpoint written"
+                    );
+                }
+                true
+            }
+            Err(e) => {
+                tracing::error!(worker = self.index, "checkpoint failed, will retry: {e}");
+                false
+            }
+        }
+    }
+
+    /// Drops a checkpointed (not dirty) vehicle from memory and says so.
+    fn evict(&mut self, id: &VehicleId, why: &str) {
+        if self.vehicles.get(id).is_some_and(|s| s.dirty) && !self.checkpoint(std::slice::from_ref(id)) {
+            return;
+        }
+        let Some(slot) = self.vehicles.remove(id) else {
+            return;
+        };
+        self.checkpointed.insert(id.clone());
+        self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+        self.context
+            .stats
+            .vehicles_checkpointed
+            .fetch_add(1, Ordering::Relaxed);
+        self.context.outbox.event(
+            id,
+            None,
+            EventKind::VehicleEvicted,
+            format!("{why}: filter checkpointed and dropped from memory; it is restored on the next sample"),
+            slot.codec,
+        );
+    }
+
+    /// Takes room for one more vehicle in memory, displacing this shard's
+    /// least recently active vehicle if the limit is reached and that one
+    /// has been idle at least `displace_after`.
+    fn reserve(&mut self) -> bool {
+        let stats = &self.context.stats;
+        if stats.vehicles.fetch_add(1, Ordering::Relaxed) < self.context.max_vehicles {
+            return true;
+        }
+        stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+        let now = Instant::now();
+        let oldest = self
+            .vehicles
+            .iter()
+            .min_by_key(|(_, s)| s.last_active)
+            .filter(|(_, s)| now.duration_since(s.last_active) >= self.context.displace_after)
+            .map(|(id, _)| id.clone());
+        let Some(oldest) = oldest else {
+            return false;
+        };
+        self.evict(&oldest, "displaced by a new vehicle at max_vehicles");
+        let stats = &self.context.stats;
+        if stats.vehicles.fetch_add(1, Ordering::Relaxed) < self.context.max_vehicles {
+            true
+        } else {
+            stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+            false
+        }
+    }
+
+    /// Makes sure `id` is in memory: restored from the store, or created.
+    /// Fails (with the vehicle-limit reason) when there is no room.
+    fn ensure(&mut self, id: &VehicleId, codec: Codec) -> Result<(), RejectReason> {
+        if self.vehicles.contains_key(id) {
+            return Ok(());
+        }
+        if !self.reserve() {
+            return Err(RejectReason::VehicleLimit);
+        }
+        let stored = if self.checkpointed.remove(id) {
+            self.context
+                .stats
+                .vehicles_checkpointed
+                .fetch_sub(1, Ordering::Relaxed);
+            match self.context.store.load(id.as_str()) {
+                Ok(v) => v,
+                Err(e) => {
+                    tracing::error!("{e}; starting a new filter for it");
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        let restored = stored.is_some();
+        let vehicle = match stored {
+            Some(v) => v,
+            None => match Vehicle::new(self.context.default_config) {
+                Ok(v) => v,
+                Err(e) => {
+                    self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+                    tracing::error!("the default vehicle config is invalid: {e}");
+                    return Err(RejectReason::InvalidConfig);
+                }
+            },
+        };
+        self.vehicles.insert(
+            id.clone(),
+            Slot {
+                vehicle,
+                last_active: Instant::now(),
+                dirty: !restored,
+                codec,
+            },
+        );
+        if restored {
+            self.context.outbox.event(
+                id,
+                None,
+                EventKind::VehicleRestored,
+                "filter restored from its checkpoint".to_owned(),
+                codec,
+            );
+        }
+        Ok(())
+    }
+
+    fn samples(&mut self, id: VehicleId, batch: SampleBatch, codec: Codec) {
+        let n = batch.samples.len() as u64;
+        if let Err(reason) = self.ensure(&id, codec) {
+            let message = format!(
+                "vehicle `{id}`: batch of {n} samples rejected: {} vehicles in memory (max_vehicles) and none idle to displace",
+                self.context.max_vehicles
+            );
+            self.context.stats.reject(reason, n, &message);
+            let t_us = batch.samples.first().map(|s| s.t_us);
+            self.context
+                .outbox
+                .event(&id, t_us, EventKind::SampleRejected { reason }, message, codec);
+            return;
+        }
+        let Some(slot) = self.vehicles.get_mut(&id) else {
+            return;
+        };
+        let context = &self.context;
+        if slot.vehicle.is_fresh() {
+            context.outbox.event(
+                &id,
+                batch.samples.first().map(|s| s.t_us),
+                EventKind::FilterCreated,
+                format!(
+                    "new vehicle: {} filter created",
+                    slot.vehicle.config().filter.kind
+                ),
+                codec,
+            );
+        }
+        let outcome = slot.vehicle.process(&batch.samples);
+        slot.last_active = Instant::now();
+        slot.dirty = true;
+        slot.codec = codec;
+        context.outbox.estimates(&id, outcome.estimates, codec);
+        for (reason, message) in &outcome.rejected {
+            context
+                .stats
+                .reject(*reason, 1, &format!("vehicle `{id}`: {message}"));
+        }
+        for (t_us, kind, message) in outcome.events {
+            context.outbox.event(&id, t_us, kind, message, codec);
+        }
+    }
+
+    /// The state of `id` from memory or from the store.
+    fn state_of(&self, id: &VehicleId) -> Option<VehicleState> {
+        if let Some(slot) = self.vehicles.get(id) {
+            return Some(slot.vehicle.state(id.as_str()));
+        }
+        if self.checkpointed.contains(id) {
+            match self.context.store.load(id.as_str()) {
+                Ok(v) => return v.map(|v| v.state(id.as_str())),
+                Err(e) => tracing::error!("{e}"),
+            }
+        }
+        None
+    }
+
+    fn state_one(&mut self, id: &VehicleId, query: &Query, codec: Codec) {
+        let outbox = &self.context.outbox;
+        match self.state_of(id) {
+            Some(state) => outbox.reply(query, &outbox.keys().state(id), &state, codec),
+            None => outbox.reply_err(
+                query,
+                ErrorCode::UnknownVehicle,
+                format!("vehicle `{id}` is not known to this instance (no sample seen, no checkpoint)"),
+                codec,
+            ),
+        }
+    }
+
+    fn state_all(&mut self, query: &Query, codec: Codec) {
+        let keys: &Keys = self.context.outbox.keys();
+        let wanted: &KeyExpr<'_> = query.key_expr();
+        let ids: Vec<VehicleId> = self
+            .vehicles
+            .keys()
+            .chain(self.checkpointed.iter())
+            .filter(|id| {
+                KeyExpr::try_from(keys.state(id)).is_ok_and(|k: KeyExpr<'static>| k.intersects(wanted))
+            })
+            .cloned()
+            .collect();
+        for id in ids {
+            if let Some(state) = self.state_of(&id) {
+                self.context.outbox.reply(query, &keys.state(&id), &state, codec);
+            }
+        }
+    }
+
+    /// The config in force for `id` (its own, or the default).
+    fn config_of(&self, id: &VehicleId) -> TrackerConfig {
+        if let Some(slot) = self.vehicles.get(id) {
+            return *slot.vehicle.config();
+        }
+        if self.checkpointed.contains(id) {
+            if let Ok(Some(v)) = self.context.store.load(id.as_str()) {
+                return *v.config();
+            }
+        }
+        self.context.default_config
+    }
+
+    fn config(&mut self, id: &VehicleId, change: Option<Box<VehicleConfig>>, query: &Query, codec: Codec) {
+        let key = self.context.outbox.keys().config(id);
+        let Some(change) = change else {
+            let current = to_wire(&self.config_of(id));
+            return self.context.outbox.reply(query, &key, &current, codec);
+        };
+        let applied = match resolve(&change, &self.config_of(id)) {
+            Ok(applied) => applied,
+            Err(e) => {
+                let message = e.to_string();
+                self.context.stats.reject(
+                    RejectReason::InvalidConfig,
+                    1,
+                    &format!("vehicle `{id}`: {message}"),
+                );
+                return self
+                    .context
+                    .outbox
+                    .reply_err(query, ErrorCode::InvalidConfig, message, codec);
+            }
+        };
+        if self.ensure(id, codec).is_err() {
+            let message = format!(
+                "vehicle `{id}` cannot be added: {} vehicles in memory (max_vehicles) and none idle to displace; retry later",
+                self.context.max_vehicles
+            );
+            self.context.stats.reject(RejectReason::VehicleLimit, 1, &message);
+            return self
+                .context
+                .outbox
+                .reply_err(query, ErrorCode::Unavailable, message, codec);
+        }
+        let Some(slot) = self.vehicles.get_mut(id) else {
+            return;
+        };
+        let changed = *slot.vehicle.config() != applied;
+        if changed {
+            if let Err(e) = slot.vehicle.set_config(applied) {
+                // `resolve` built a tracker with this config already.
+                return self
+                    .context
+                    .outbox
+                    .reply_err(query, ErrorCode::Internal, e.to_string(), codec);
+            }
+            slot.dirty = true;
+            // A config set is persisted before it is acknowledged.
+            self.checkpoint(std::slice::from_ref(id));
+        }
+        self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
+        if changed {
+            self.context.outbox.event(
+                id,
+                None,
+                EventKind::ConfigChanged,
+                format!(
+                    "config changed ({} filter); the filter restarts from the next sample",
+                    applied.filter.kind
+                ),
+                codec,
+            );
+        }
+    }
+}

@@ -1,0 +1,68 @@
+//! Bounded memory: at `max_vehicles` a new vehicle is rejected as
+//! `vehicle_limit` while nobody is idle; an idle vehicle is checkpointed and
+//! evicted, and restored warm on its next sample, continuing bit for bit.
+
+use sideslip::serve::Server;
+use sideslip_estimator::TrackerConfig;
+use sideslip_proto::{Codec, EventKind, RejectReason, SampleBatch};
+
+use crate::common::*;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_vehicles_are_evicted_and_restored_warm_and_the_limit_rejects_new_ones() {
+    let dir = TempDir::new("eviction");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.workers = 1;
+    config.max_vehicles = 1;
+    config.idle_timeout = 1.0;
+    config.checkpoint_period = 0.1;
+    config.displace_after = 3600.0;
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let mut estimates = client.subscribe("sideslip/v1/vehicles/*/estimates").await;
+    let mut events_a = client.subscribe("sideslip/v1/vehicles/sim-0000/events").await;
+    let mut events_b = client.subscribe("sideslip/v1/vehicles/late-1/events").await;
+    let (id, samples) = simulated_fleet(1).remove(0);
+    let half = samples.len() / 2;
+
+    client.put_all(&id, &samples[..half], 50, Codec::Postcard).await;
+    let mut got = estimates.estimates(half).await.remove(0).1;
+
+    // The limit is reached and the only vehicle is not idle: refused.
+    client
+        .put_batch(
+            "late-1",
+            &SampleBatch::new(samples[..5].to_vec()),
+            Codec::Postcard,
+        )
+        .await;
+    let refused = events_b
+        .event_where("vehicle_limit", |e| {
+            matches!(e.kind, EventKind::SampleRejected { .. })
+        })
+        .await;
+    assert_eq!(
+        refused.kind,
+        EventKind::SampleRejected {
+            reason: RejectReason::VehicleLimit
+        }
+    );
+
+    // Idle for idle_timeout: checkpointed and dropped from memory.
+    events_a
+        .event_where("vehicle_evicted", |e| e.kind == EventKind::VehicleEvicted)
+        .await;
+    let status = client.status().await;
+    assert_eq!((status.vehicles, status.vehicles_checkpointed), (0, 1));
+    assert_eq!(status.counters.get(&RejectReason::VehicleLimit), Some(&5));
+
+    // It returns: restored warm, the estimates continue bit for bit.
+    client.put_all(&id, &samples[half..], 50, Codec::Postcard).await;
+    events_a
+        .event_where("vehicle_restored", |e| e.kind == EventKind::VehicleRestored)
+        .await;
+    got.extend(estimates.estimates(samples.len() - half).await.remove(0).1);
+    assert_bit_identical(&got, &reference(&samples, TrackerConfig::default()), &id);
+    server.shutdown().await.expect("shutdown");
+}

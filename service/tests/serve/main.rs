@@ -1,0 +1,13 @@
+//! The service over real Zenoh sessions on loopback: estimates equal the
+//! in-process tracker's bit for bit, config get/set and validation, every
+//! kind of bad input counted by reason while other vehicles are served,
+//! and restarts that resume from the checkpoint bit-identically (in-process
+//! and as a process, after SIGTERM and after `kill -9`).
+
+mod common;
+mod config;
+mod estimates;
+mod eviction;
+mod inputs;
+mod process;
+mod restart;
