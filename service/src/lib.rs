@@ -23,3 +23,4 @@
 
 pub mod convert;
 pub mod serve;
+pub mod zenoh_config;

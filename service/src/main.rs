@@ -1,8 +1,10 @@
 //! The `sideslip` command: the Zenoh service and the offline tools.
 //!
 //! `sideslip serve` runs the estimation service (the library's
-//! [`sideslip::serve::Server`]) until SIGINT or SIGTERM; `sideslip compare` simulates a manoeuvre and runs every filter of the
-//! family on it; `sideslip simulate` writes a simulated fleet's sample log
+//! [`sideslip::serve::Server`]) until SIGINT or SIGTERM; `sideslip demo`
+//! runs it with a simulated fleet publishing over Zenoh; `sideslip bench` is
+//! its load benchmark; `sideslip compare` simulates a manoeuvre and runs
+//! every filter of the family on it; `sideslip simulate` writes a simulated fleet's sample log
 //! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
 //! figures (SPEC §6). Every command has `--help`.
 
@@ -26,6 +28,10 @@ struct Cli {
 enum Command {
     /// Run the estimation service on Zenoh until SIGINT or SIGTERM.
     Serve(commands::serve::Args),
+    /// Start the service and a simulated fleet that publishes over Zenoh; show live figures.
+    Demo(commands::demo::Args),
+    /// Load benchmark of the service: throughput, latency, and their references.
+    Bench(commands::bench::Args),
     /// Simulate a manoeuvre and compare every filter's RMSE against the truth.
     Compare(commands::compare::Args),
     /// Simulate a fleet and write its sample log (CSV, SPEC §7).
@@ -38,6 +44,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => commands::serve::run(&args),
+        Command::Demo(args) => commands::demo::run(&args),
+        Command::Bench(args) => commands::bench::run(&args),
         Command::Compare(args) => commands::compare::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Experiments(args) => commands::experiments::run(&args),

@@ -1,6 +1,8 @@
 //! One module per `sideslip` subcommand.
 
+pub mod bench;
 pub mod compare;
+pub mod demo;
 pub mod experiments;
 pub mod serve;
 pub mod simulate;

@@ -120,24 +120,8 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
 }
 
 fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
-    let mut z = zenoh::Config::default();
-    let list = |endpoints: &[String]| {
-        serde_json::to_string(endpoints)
-            .map_err(|e| ServeError(format!("cannot write the endpoint list: {e}")))
-    };
-    let mut settings = vec![
-        ("mode", format!("\"{}\"", config.mode)),
-        ("scouting/multicast/enabled", "false".to_owned()),
-        ("connect/endpoints", list(&config.connect)?),
-    ];
-    if config.mode != Mode::Client {
-        settings.push(("listen/endpoints", list(&config.listen)?));
-    }
-    for (key, value) in settings {
-        z.insert_json5(key, &value)
-            .map_err(|e| ServeError(format!("invalid Zenoh setting {key} = {value}: {e}")))?;
-    }
-    Ok(z)
+    crate::zenoh_config::session(&config.mode.to_string(), &config.listen, &config.connect)
+        .map_err(|e| ServeError(e.to_string()))
 }
 
 impl Server {

@@ -1,0 +1,488 @@
+//! `sideslip bench`: the service's load benchmark (issue 4, item 7).
+//!
+//! Everything runs in this process, on this machine's cores: the embedded
+//! service (a Zenoh router), and a Zenoh client session that publishes samples
+//! over loopback TCP and subscribes to the estimates, as a fleet gateway
+//! would. It measures, in one run:
+//!
+//! - **service throughput**: samples/s from the first put to the last
+//!   estimate received, with 1 and with 100 samples per message, for 1, 100
+//!   and 10,000 vehicles;
+//! - **latency** from put to estimate received, p50 and p99, with the fleet
+//!   paced at 10,000 samples/s (100 vehicles at 100 Hz, one sample a message);
+//! - two **references**: the raw Zenoh put → subscriber message rate between
+//!   the same two sessions (the subscriber only counts), and the in-process
+//!   [`Tracker`] rate with rayon over the same vehicles on the same cores.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clap::Args as ClapArgs;
+use rayon::prelude::*;
+use sideslip::serve::{ServeConfig, Server};
+use sideslip::zenoh_config;
+use sideslip_estimator::{Tracker, TrackerConfig};
+use sideslip_proto::{encode_with, Channel, Codec, EstimateBatch, Keys, Prefix, SampleBatch, VehicleId};
+use sideslip_sim::{fleet_vehicle, simulate_truth, Scenario, SensorConfig};
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+
+use crate::convert::sample_from_sim;
+
+/// Options of `sideslip bench`.
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    /// Samples per throughput case with one sample per message.
+    #[arg(long, default_value_t = 200_000)]
+    pub samples_single: u64,
+    /// Samples per throughput case with 100 samples per message.
+    #[arg(long, default_value_t = 2_000_000)]
+    pub samples_batched: u64,
+    /// Seconds of the paced latency run.
+    #[arg(long, default_value_t = 5.0)]
+    pub latency_seconds: f64,
+    /// A small, fast run (for tests): 20,000 samples per case, 1 s latency run.
+    #[arg(long)]
+    pub quick: bool,
+    /// Service worker threads (default: the cores).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Also write the results table (markdown) to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Distinct simulated cars whose samples the benchmark fleet reuses (car `v`
+/// sends car `v % DISTINCT_RUNS`'s samples, on its own key).
+const DISTINCT_RUNS: u64 = 16;
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<(), String> {
+    let (single, batched, latency_seconds) = if args.quick {
+        (20_000, 20_000, 1.0)
+    } else {
+        (args.samples_single, args.samples_batched, args.latency_seconds)
+    };
+    let runs = simulated_runs()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    let mut report = String::new();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let _ = writeln!(
+        report,
+        "sideslip bench: {cores} cores, filter {}, {}",
+        TrackerConfig::default().filter.kind,
+        if args.quick { "quick run" } else { "full run" }
+    );
+    eprintln!("{}", report.trim_end());
+
+    let raw = runtime.block_on(raw_zenoh_rate(single.max(10_000)))?;
+    let _ = writeln!(report, "\nraw Zenoh put → subscriber: {raw:.0} messages/s (1-sample payloads)");
+    eprintln!("raw Zenoh put → subscriber: {raw:.0} messages/s");
+
+    let _ = writeln!(
+        report,
+        "\n| vehicles | samples/message | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
+    );
+    let _ = writeln!(report, "|---|---|---|---|---|---|");
+    for vehicles in [1u64, 100, 10_000] {
+        for per_message in [1u64, 100] {
+            let total = if per_message == 1 { single } else { batched };
+            // Every vehicle gets whole messages.
+            let rounds = (total / (vehicles * per_message)).max(1);
+            let case = Case {
+                vehicles,
+                per_message,
+                rounds,
+            };
+            let tracker = tracker_rate(&runs, &case);
+            let service = runtime.block_on(service_rate(&runs, &case, args.workers))?;
+            let messages_per_s = service / per_message as f64;
+            let line = format!(
+                "| {vehicles} | {per_message} | {service:.0} | {tracker:.0} | {:.2} | {:.2} |",
+                messages_per_s / raw,
+                service / tracker
+            );
+            eprintln!("{line}");
+            let _ = writeln!(report, "{line}");
+        }
+    }
+
+    let (p50, p99, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers))?;
+    let line = format!(
+        "\nlatency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message): p50 {:.3} ms, p99 {:.3} ms",
+        p50 * 1e3,
+        p99 * 1e3
+    );
+    eprintln!("{}", line.trim_start());
+    let _ = writeln!(report, "{line}");
+    println!("{report}");
+    if let Some(path) = &args.out {
+        std::fs::write(path, &report).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// One throughput case: `vehicles` cars, `rounds` messages each of
+/// `per_message` samples.
+struct Case {
+    vehicles: u64,
+    per_message: u64,
+    rounds: u64,
+}
+
+impl Case {
+    fn samples(&self) -> u64 {
+        self.vehicles * self.per_message * self.rounds
+    }
+}
+
+/// The benchmark's distinct cars: 20 s double lane changes at 100 Hz with
+/// contaminated noise.
+fn simulated_runs() -> Result<Vec<Vec<sideslip_estimator::Sample>>, String> {
+    let scenario = Scenario::default();
+    let truth = simulate_truth(&scenario).map_err(|e| e.to_string())?;
+    let sensors = SensorConfig::new(sideslip_sim::NoiseModel::contaminated());
+    (0..DISTINCT_RUNS)
+        .map(|k| {
+            fleet_vehicle(&truth, &sensors, "bench", 7, k)
+                .map(|run| run.samples.iter().map(sample_from_sim).collect())
+                .map_err(|e| e.to_string())
+        })
+        .collect()
+}
+
+/// Sample `k` of car `vehicle`: the run's samples repeated, on a clock that
+/// keeps going 10 ms a sample.
+fn sample(runs: &[Vec<sideslip_estimator::Sample>], vehicle: u64, k: u64) -> sideslip_estimator::Sample {
+    let run = &runs[(vehicle % DISTINCT_RUNS) as usize];
+    let mut s = run[(k % run.len() as u64) as usize];
+    s.t_us = k as i64 * 10_000;
+    s
+}
+
+fn to_wire(s: &sideslip_estimator::Sample) -> sideslip_proto::Sample {
+    sideslip_proto::Sample {
+        t_us: s.t_us,
+        steer: s.steer,
+        ax: s.ax,
+        yaw_rate: s.yaw_rate,
+        ay: s.ay,
+        speed: s.speed,
+    }
+}
+
+/// In-process reference: one [`Tracker`] per vehicle, rayon across vehicles,
+/// the case's samples; samples/s.
+fn tracker_rate(runs: &[Vec<sideslip_estimator::Sample>], case: &Case) -> f64 {
+    let per_vehicle = case.per_message * case.rounds;
+    let inputs: Vec<Vec<sideslip_estimator::Sample>> = (0..case.vehicles)
+        .map(|v| (0..per_vehicle).map(|k| sample(runs, v, k)).collect())
+        .collect();
+    let start = Instant::now();
+    let checksum: f64 = inputs
+        .par_iter()
+        .map(|samples| {
+            let Ok(mut tracker) = Tracker::new(TrackerConfig::default()) else {
+                return f64::NAN;
+            };
+            samples.iter().filter_map(|s| tracker.step(s).ok()).map(|e| e.beta).sum::<f64>()
+        })
+        .sum();
+    let seconds = start.elapsed().as_secs_f64();
+    std::hint::black_box(checksum);
+    case.samples() as f64 / seconds
+}
+
+/// The embedded service and a client session connected to it.
+struct Rig {
+    server: Server,
+    session: zenoh::Session,
+    keys: Keys,
+    _db: tempdir::TempDb,
+}
+
+impl Rig {
+    async fn start(workers: Option<usize>) -> Result<Self, String> {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+        let db = tempdir::TempDb::new("bench")?;
+        let mut config = ServeConfig::default();
+        config.listen = vec![endpoint.clone()];
+        config.db = db.path.clone();
+        if let Some(workers) = workers {
+            config.workers = workers;
+        }
+        let server = Server::start(config).await.map_err(|e| format!("cannot start the service: {e}"))?;
+        let session = zenoh::open(zenoh_config::client(&[endpoint.clone()]).map_err(|e| e.to_string())?)
+            .await
+            .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
+        Ok(Self {
+            server,
+            session,
+            keys: Keys::new(Prefix::default()),
+            _db: db,
+        })
+    }
+
+    async fn stop(self) -> Result<(), String> {
+        let _ = self.session.close().await;
+        self.server.shutdown().await.map_err(|e| format!("service shutdown failed: {e}"))
+    }
+}
+
+/// Service throughput of one case, samples/s from the first put to the last
+/// estimate received.
+async fn service_rate(
+    runs: &[Vec<sideslip_estimator::Sample>],
+    case: &Case,
+    workers: Option<usize>,
+) -> Result<f64, String> {
+    let rig = Rig::start(workers).await?;
+    let received = Arc::new(AtomicU64::new(0));
+    let subscriber = {
+        let received = Arc::clone(&received);
+        rig.session
+            .declare_subscriber(rig.keys.all_vehicles(Channel::Estimates))
+            .callback(move |sample| {
+                let encoding = sample.encoding().to_string();
+                if let Ok(batch) =
+                    sideslip_proto::decode::<EstimateBatch>(&sample.payload().to_bytes(), &encoding)
+                {
+                    received.fetch_add(batch.estimates.len() as u64, Ordering::Relaxed);
+                }
+            })
+            .await
+            .map_err(|e| format!("cannot subscribe: {e}"))?
+    };
+    let publishers = declare_publishers(&rig, case.vehicles).await?;
+    let total = case.samples();
+    let start = Instant::now();
+    for round in 0..case.rounds {
+        for (v, publisher) in publishers.iter().enumerate() {
+            let first = round * case.per_message;
+            let batch = SampleBatch::new(
+                (first..first + case.per_message)
+                    .map(|k| to_wire(&sample(runs, v as u64, k)))
+                    .collect(),
+            );
+            let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
+            publisher.put(payload).await.map_err(|e| format!("cannot publish: {e}"))?;
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while received.load(Ordering::Relaxed) < total {
+        if Instant::now() > deadline {
+            return Err(format!(
+                "only {} of {total} estimates arrived within 60 s",
+                received.load(Ordering::Relaxed)
+            ));
+        }
+        tokio::time::sleep(Duration::from_micros(200)).await;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    drop(subscriber);
+    drop(publishers);
+    rig.stop().await?;
+    Ok(total as f64 / seconds)
+}
+
+/// Declares one blocking publisher per vehicle `bench-v{n}`.
+async fn declare_publishers(rig: &Rig, vehicles: u64) -> Result<Vec<zenoh::pubsub::Publisher<'static>>, String> {
+    let mut publishers = Vec::with_capacity(vehicles as usize);
+    for v in 0..vehicles {
+        let id = VehicleId::new(format!("bench-v{v}")).map_err(|e| e.to_string())?;
+        publishers.push(
+            rig.session
+                .declare_publisher(rig.keys.samples(&id))
+                .congestion_control(CongestionControl::Block)
+                .encoding(Encoding::from(Codec::Postcard.encoding_for::<SampleBatch>()))
+                .await
+                .map_err(|e| format!("cannot declare a publisher: {e}"))?,
+        );
+    }
+    Ok(publishers)
+}
+
+/// Reference: messages/s from a client session's blocking publisher to a
+/// counting subscriber in the embedded router's session, 1-sample payloads.
+async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let router = zenoh::open(zenoh_config::router(&[endpoint.clone()]).map_err(|e| e.to_string())?)
+        .await
+        .map_err(|e| format!("cannot open a router on {endpoint}: {e}"))?;
+    let received = Arc::new(AtomicU64::new(0));
+    let subscriber = {
+        let received = Arc::clone(&received);
+        router
+            .declare_subscriber("bench/raw/**")
+            .callback(move |sample| {
+                std::hint::black_box(sample.payload().len());
+                received.fetch_add(1, Ordering::Relaxed);
+            })
+            .await
+            .map_err(|e| format!("cannot subscribe: {e}"))?
+    };
+    let client = zenoh::open(zenoh_config::client(&[endpoint.clone()]).map_err(|e| e.to_string())?)
+        .await
+        .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
+    let publisher = client
+        .declare_publisher("bench/raw/v0")
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| format!("cannot declare a publisher: {e}"))?;
+    // A 1-sample SampleBatch's size in postcard.
+    let payload = encode_with(&SampleBatch::new(vec![to_wire(&sideslip_estimator::Sample {
+        t_us: 123_456_789,
+        steer: 0.1,
+        ax: 0.2,
+        yaw_rate: Some(0.3),
+        ay: Some(0.4),
+        speed: Some(20.0),
+    })]), Codec::Postcard)
+    .map_err(|e| e.to_string())?
+    .0;
+    // Wait until the subscriber is reachable.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while received.load(Ordering::Relaxed) == 0 {
+        publisher.put(payload.clone()).await.map_err(|e| e.to_string())?;
+        if Instant::now() > deadline {
+            return Err("the raw-Zenoh subscriber never received a message".into());
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let before = received.load(Ordering::Relaxed);
+    let start = Instant::now();
+    for _ in 0..messages {
+        publisher.put(payload.clone()).await.map_err(|e| e.to_string())?;
+    }
+    while received.load(Ordering::Relaxed) < before + messages {
+        if start.elapsed() > Duration::from_secs(60) {
+            return Err("raw-Zenoh messages went missing".into());
+        }
+        tokio::time::sleep(Duration::from_micros(200)).await;
+    }
+    let rate = messages as f64 / start.elapsed().as_secs_f64();
+    drop(publisher);
+    drop(subscriber);
+    let _ = client.close().await;
+    let _ = router.close().await;
+    Ok(rate)
+}
+
+/// Latency, put → estimate received, with 100 vehicles at 100 Hz (10,000
+/// samples/s); returns (p50 s, p99 s, the achieved samples/s).
+async fn latency(
+    runs: &[Vec<sideslip_estimator::Sample>],
+    seconds: f64,
+    workers: Option<usize>,
+) -> Result<(f64, f64, f64), String> {
+    const VEHICLES: u64 = 100;
+    const PERIOD: Duration = Duration::from_millis(10);
+    let steps = (seconds * 100.0).ceil() as u64;
+    let rig = Rig::start(workers).await?;
+    let start = Instant::now();
+    // Put instants, ns since start, per vehicle and step.
+    let sent: Arc<Vec<AtomicU64>> = Arc::new((0..VEHICLES * steps).map(|_| AtomicU64::new(0)).collect());
+    let latencies = Arc::new(std::sync::Mutex::new(Vec::with_capacity((VEHICLES * steps) as usize)));
+    let received = Arc::new(AtomicU64::new(0));
+    let index_of: std::collections::HashMap<String, u64> = (0..VEHICLES)
+        .filter_map(|v| VehicleId::new(format!("bench-v{v}")).ok().map(|id| (rig.keys.estimates(&id), v)))
+        .collect();
+    let subscriber = {
+        let (sent, latencies, received) = (Arc::clone(&sent), Arc::clone(&latencies), Arc::clone(&received));
+        rig.session
+            .declare_subscriber(rig.keys.all_vehicles(Channel::Estimates))
+            .callback(move |sample| {
+                let now = start.elapsed().as_nanos() as u64;
+                let Some(&v) = index_of.get(sample.key_expr().as_str()) else {
+                    return;
+                };
+                let encoding = sample.encoding().to_string();
+                let Ok(batch) = sideslip_proto::decode::<EstimateBatch>(&sample.payload().to_bytes(), &encoding)
+                else {
+                    return;
+                };
+                let Ok(mut latencies) = latencies.lock() else {
+                    return;
+                };
+                for estimate in &batch.estimates {
+                    let step = (estimate.t_us / 10_000) as u64;
+                    if let Some(put) = sent.get((v * steps + step) as usize) {
+                        let put = put.load(Ordering::Relaxed);
+                        if put > 0 {
+                            latencies.push(now.saturating_sub(put) as f64 * 1e-9);
+                        }
+                    }
+                    received.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await
+            .map_err(|e| format!("cannot subscribe: {e}"))?
+    };
+    let publishers = declare_publishers(&rig, VEHICLES).await?;
+    let mut ticker = tokio::time::interval(PERIOD);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let paced = Instant::now();
+    for step in 0..steps {
+        ticker.tick().await;
+        for (v, publisher) in publishers.iter().enumerate() {
+            let batch = SampleBatch::new(vec![to_wire(&sample(runs, v as u64, step))]);
+            let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
+            sent[(v as u64 * steps + step) as usize]
+                .store(start.elapsed().as_nanos().max(1) as u64, Ordering::Relaxed);
+            publisher.put(payload).await.map_err(|e| format!("cannot publish: {e}"))?;
+        }
+    }
+    let rate = (VEHICLES * steps) as f64 / paced.elapsed().as_secs_f64();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while received.load(Ordering::Relaxed) < VEHICLES * steps && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    drop(subscriber);
+    drop(publishers);
+    rig.stop().await?;
+    let mut latencies = latencies.lock().map_err(|_| "latency lock poisoned".to_string())?.clone();
+    if latencies.len() as u64 != VEHICLES * steps {
+        return Err(format!("{} of {} estimates arrived", latencies.len(), VEHICLES * steps));
+    }
+    latencies.sort_by(f64::total_cmp);
+    let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+    Ok((at(0.50), at(0.99), rate))
+}
+
+/// A free TCP port on the loopback interface.
+fn free_port() -> Result<u16, String> {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|listener| listener.local_addr())
+        .map(|addr| addr.port())
+        .map_err(|e| format!("cannot find a free loopback port: {e}"))
+}
+
+/// A database path in the temp directory, removed on drop.
+mod tempdir {
+    use std::path::PathBuf;
+
+    pub struct TempDb {
+        pub path: PathBuf,
+    }
+
+    impl TempDb {
+        pub fn new(label: &str) -> Result<Self, String> {
+            static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let path = std::env::temp_dir().join(format!("sideslip-{label}-{}-{n}.redb", std::process::id()));
+            Ok(Self { path })
+        }
+    }
+
+    impl Drop for TempDb {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
