@@ -9,6 +9,8 @@
 //! - [`tracker`]: one vehicle's filter with the sample semantics of SPEC §3
 //!   and §4.6 ([`Tracker`]).
 //! - [`config`]: filter kinds and every tuning option.
+//! - [`smoother`]: offline RTS and correntropy Gauss–Newton smoothing of a whole log.
+//! - [`identify`]: robust re-identification of the cornering stiffnesses from a log.
 //!
 //! ```
 //! use sideslip_estimator::{Sample, Tracker, TrackerConfig};
@@ -28,9 +30,11 @@ pub mod baseline;
 pub mod config;
 pub mod cubature;
 pub mod filter;
+pub mod identify;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+pub mod smoother;
 pub mod tracker;
 pub mod vehicle;
 

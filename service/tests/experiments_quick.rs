@@ -19,7 +19,13 @@ fn quick_experiments_write_sane_results() {
         .expect("the sideslip binary runs");
     assert!(status.success(), "experiments --quick failed: {status}");
 
-    for name in ["table1.md", "table2.md", "extended.md", "sweep.md"] {
+    for name in [
+        "table1.md",
+        "table2.md",
+        "extended.md",
+        "sweep.md",
+        "reidentification.md",
+    ] {
         let text = read(&dir, name);
         let lower = text.to_lowercase();
         assert!(
@@ -56,8 +62,80 @@ fn quick_experiments_write_sane_results() {
         }
         rows += 1;
     }
-    // 9 filters × 2 manoeuvres × 2 noises on the dry road.
-    assert_eq!(rows, 36);
+    // (9 filters + 2 smoothers) × 2 manoeuvres × 2 noises on the dry road.
+    assert_eq!(rows, 44);
+
+    // On the double lane change, Gaussian and contaminated: the RTS smoother
+    // beats every causal filter's β and the smoothers beat every causal
+    // filter's speed (Gauss–Newton its yaw rate too); the Gauss–Newton smoother's β is within
+    // 1 % of the best causal one (β is bounded by the linear tyre model's
+    // error against the Pacejka truth, which smoothing cannot remove; see
+    // reidentification.md for what does).
+    let rmse = |noise: &str, label: &str, column: usize| -> f64 {
+        csv.lines()
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .find(|f| f[0] == "double-lane-change" && f[2] == noise && f[3] == label)
+            .unwrap_or_else(|| panic!("no row {noise} {label}"))[column]
+            .parse()
+            .expect("a number")
+    };
+    let causal = [
+        "ckf",
+        "srckf",
+        "mcc-ckf",
+        "imcc-ckf",
+        "aickf",
+        "imcc-aickf",
+        "imcc-aickf-sqrt",
+        "ekf",
+        "ukf",
+    ];
+    let (yaw_rate, beta, speed) = (5, 7, 9);
+    for noise in ["gaussian", "contaminated"] {
+        let best = |column| {
+            causal
+                .iter()
+                .map(|k| rmse(noise, k, column))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let rts = rmse(noise, "rts", beta);
+        assert!(
+            rts < best(beta),
+            "{noise}: rts β {rts} vs best causal {}",
+            best(beta)
+        );
+        let gn = rmse(noise, "gauss-newton", beta);
+        assert!(
+            gn < 1.01 * best(beta),
+            "{noise}: gauss-newton β {gn} vs best causal {}",
+            best(beta)
+        );
+        // Speed from both smoothers, yaw rate from Gauss–Newton (the RTS
+        // inherits the IMCC-AICKF's adapted R and stays above the MCC-CKF on r).
+        for (smoother, column) in [
+            ("rts", speed),
+            ("gauss-newton", speed),
+            ("gauss-newton", yaw_rate),
+        ] {
+            let smoothed = rmse(noise, smoother, column);
+            assert!(
+                smoothed < best(column),
+                "{noise}: {smoother} column {column}: {smoothed}"
+            );
+        }
+    }
+    let extended = read(&dir, "extended.md");
+    assert!(extended.contains("| rts |") && extended.contains("| gauss-newton |"));
+
+    let reidentification = read(&dir, "reidentification.md");
+    for track in ["double lane change", "slalom"] {
+        for scale in ["0.7", "1.3"] {
+            assert!(
+                reidentification.contains(&format!("| {track} | contaminated | {scale} |")),
+                "reidentification.md lacks {track} {scale}"
+            );
+        }
+    }
 
     for name in ["fig2_dlc.png", "fig3_slalom.png"] {
         let bytes = std::fs::read(dir.join(name)).expect("figure written");

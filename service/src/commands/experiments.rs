@@ -8,11 +8,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args as ClapArgs;
+use sideslip_estimator::smoother::{use_sequential_linear_algebra, SmootherMethod};
 use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Memory, TrackerConfig};
 use sideslip_sim::Road;
 
 use crate::experiments::tables;
-use crate::experiments::{figures, run_cases, Case, CaseResult, Track, Truths, NOISES};
+use crate::experiments::{figures, reidentify, run_cases, Case, CaseResult, Track, Truths, NOISES};
 
 /// Options of `sideslip experiments`.
 #[derive(ClapArgs, Debug)]
@@ -258,6 +259,9 @@ fn sweep_report(
 /// Runs the command.
 pub fn run(args: &Args) -> Result<(), String> {
     let started = Instant::now();
+    // rayon spreads the runs over the cores; faer must not split each
+    // factorisation over the same cores again.
+    use_sequential_linear_algebra();
     let seeds = if args.quick { 5 } else { args.seeds.max(2) };
     let roads: &[Road] = if args.quick {
         &[Road::Dry]
@@ -274,6 +278,11 @@ pub fn run(args: &Args) -> Result<(), String> {
             for &noise in noises {
                 for kind in FilterKind::ALL {
                     extended_cases.push(Case::new(track, road, noise, with_kind(kind)));
+                }
+                // The offline smoothers behind the default IMCC-AICKF.
+                for method in [SmootherMethod::Rts, SmootherMethod::gauss_newton()] {
+                    let default = with_kind(FilterKind::ImccAickf);
+                    extended_cases.push(Case::new(track, road, noise, default).smoothed(method));
                 }
             }
         }
@@ -370,6 +379,9 @@ pub fn run(args: &Args) -> Result<(), String> {
     let sweep_results = run_cases(&sweep_cases, seeds, "sweep")?;
     let sweep = sweep_report(&rows, &sweep_results, seeds);
 
+    // Re-identification from wrong cornering stiffnesses.
+    let reidentified = reidentify::run(&["gaussian", "contaminated"], seeds)?;
+
     // Figures 2 and 3: seed 0 of contaminated noise on the dry road.
     let figure_cases: Vec<Case> = Track::ALL
         .iter()
@@ -394,9 +406,14 @@ pub fn run(args: &Args) -> Result<(), String> {
     write(&args.out, "extended.md", &tables::extended(&extended, seeds))?;
     write(&args.out, "cases.csv", &tables::cases_csv(&extended))?;
     write(&args.out, "sweep.md", &sweep)?;
+    write(
+        &args.out,
+        "reidentification.md",
+        &reidentify::table(&reidentified, seeds),
+    )?;
     println!("{table1}\n{table2}");
     eprintln!(
-        "wrote table1.md, table2.md, extended.md, cases.csv, sweep.md, fig2_dlc.png, fig3_slalom.png to {} in {:.1} s",
+        "wrote table1.md, table2.md, extended.md, cases.csv, sweep.md, reidentification.md, fig2_dlc.png, fig3_slalom.png to {} in {:.1} s",
         args.out.display(),
         started.elapsed().as_secs_f64()
     );

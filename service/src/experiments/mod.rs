@@ -8,6 +8,7 @@
 //! over all cores with rayon, one (case, seed) pair per task.
 
 pub mod figures;
+pub mod reidentify;
 pub mod tables;
 
 use std::collections::HashMap;
@@ -16,6 +17,7 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
+use sideslip_estimator::smoother::{Smoother, SmootherMethod};
 use sideslip_estimator::{Rmse, Tracker, TrackerConfig};
 use sideslip_sim::{
     fleet_vehicle, simulate_truth, Manoeuvre, NoiseModel, Road, Run, Scenario, SensorConfig, Truth,
@@ -82,6 +84,9 @@ pub struct Case {
     pub config: TrackerConfig,
     /// What the tables call this configuration (e.g. `imcc-aickf`).
     pub label: String,
+    /// `Some`: the offline smoother of the whole run instead of the causal
+    /// tracker.
+    pub smoother: Option<SmootherMethod>,
 }
 
 impl Case {
@@ -93,7 +98,15 @@ impl Case {
             noise,
             label: config.filter.kind.name().to_string(),
             config,
+            smoother: None,
         }
+    }
+
+    /// The same case smoothed offline with `method`, labelled by its name.
+    pub fn smoothed(mut self, method: SmootherMethod) -> Self {
+        self.label = method.name().to_string();
+        self.smoother = Some(method);
+        self
     }
 
     /// The same case with another label.
@@ -177,12 +190,27 @@ impl Truths {
     }
 }
 
-/// RMSE of (r, β, u) of one tracker over one run, and the stepping time.
-pub fn run_one(config: TrackerConfig, run: &Run) -> Result<([f64; 3], f64), String> {
-    let mut tracker = Tracker::new(config).map_err(|e| e.to_string())?;
+/// RMSE of (r, β, u) of one tracker (or, with `smoother`, one offline
+/// smoothing) over one run, and the time it took.
+pub fn run_one(
+    config: TrackerConfig,
+    smoother: Option<SmootherMethod>,
+    run: &Run,
+) -> Result<([f64; 3], f64), String> {
     let samples: Vec<_> = run.samples.iter().map(sample_from_sim).collect();
     let start = Instant::now();
-    let estimates: Vec<_> = samples.iter().map(|s| tracker.step(s)).collect();
+    let estimates: Vec<_> = match smoother {
+        None => {
+            let mut tracker = Tracker::new(config).map_err(|e| e.to_string())?;
+            samples.iter().map(|s| tracker.step(s)).collect()
+        }
+        Some(method) => {
+            Smoother::new(config, method)
+                .and_then(|mut s| s.smooth(&samples))
+                .map_err(|e| e.to_string())?
+                .estimates
+        }
+    };
     let seconds = start.elapsed().as_secs_f64();
     let mut rmse = [Rmse::default(); 3];
     for (estimate, truth) in estimates.iter().zip(&run.samples) {
@@ -214,7 +242,7 @@ pub fn run_cases(cases: &[Case], seeds: u64, stage: &str) -> Result<Vec<CaseResu
         .flat_map(|c| (0..seeds).into_par_iter().map(move |s| (c, s)))
         .map(|(c, seed)| {
             let run = truths.sensor_run(&cases[c], seed)?;
-            let (rmse, seconds) = run_one(cases[c].config, &run)?;
+            let (rmse, seconds) = run_one(cases[c].config, cases[c].smoother, &run)?;
             steps.fetch_add(run.samples.len() as u64, Ordering::Relaxed);
             bar.inc(1);
             Ok((c, rmse, seconds / run.samples.len() as f64))

@@ -180,7 +180,10 @@ pub fn extended(results: &[CaseResult], seeds: u64) -> String {
         "# Extended results\n\n\
          Every filter × manoeuvre × noise × road; RMSE mean ± std over {seeds} seeds; ns per tracker step \
          measured inside the Monte Carlo workers (wall clock, both cores busy — orientation only; \
-         `docs/PERFORMANCE.md` has the benchmark). The same data is in `cases.csv`.\n"
+         `docs/PERFORMANCE.md` has the benchmark). The same data is in `cases.csv`. Rows `rts` and \
+         `gauss-newton` are the offline smoothers of the whole run (`sideslip_estimator::smoother`, not causal: \
+         every estimate uses the future too), behind the default IMCC-AICKF; their ns/step is smoothing time per \
+         sample.\n"
     );
     let _ = writeln!(
         md,
