@@ -90,7 +90,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         "\n| vehicles | samples/message | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
     );
     let _ = writeln!(report, "|---|---|---|---|---|---|");
-    for vehicles in [1u64, 100, 10_000] {
+    for vehicles in [1u64, 100, 1_000, 10_000] {
         for per_message in [1u64, 100] {
             let total = if per_message == 1 { single } else { batched };
             // Every vehicle gets whole messages.
@@ -101,10 +101,15 @@ pub fn run(args: &Args) -> Result<(), String> {
                 rounds,
             };
             let tracker = tracker_rate(&runs, &case);
-            let service = runtime.block_on(service_rate(&runs, &case, args.workers))?;
+            let (service, delivered) = runtime.block_on(service_rate(&runs, &case, args.workers))?;
             let messages_per_s = service / per_message as f64;
+            let note = if delivered < case.samples() {
+                format!(" (incomplete: {delivered} of {} estimates in {CASE_TIMEOUT_S} s)", case.samples())
+            } else {
+                String::new()
+            };
             let line = format!(
-                "| {vehicles} | {per_message} | {service:.0} | {tracker:.0} | {:.2} | {:.2} |",
+                "| {vehicles} | {per_message} | {service:.0}{note} | {tracker:.0} | {:.2} | {:.2} |",
                 messages_per_s / raw,
                 service / tracker
             );
@@ -235,13 +240,17 @@ impl Rig {
     }
 }
 
+/// How long one throughput case may take before it is reported incomplete.
+const CASE_TIMEOUT_S: u64 = 30;
+
 /// Service throughput of one case, samples/s from the first put to the last
-/// estimate received.
+/// estimate received, and the number of estimates received (all of them, or
+/// fewer if the case ran out of time: then the rate is of those received).
 async fn service_rate(
     runs: &[Vec<sideslip_estimator::Sample>],
     case: &Case,
     workers: Option<usize>,
-) -> Result<f64, String> {
+) -> Result<(f64, u64), String> {
     let rig = Rig::start(workers).await?;
     let received = Arc::new(AtomicU64::new(0));
     let subscriber = {
@@ -274,21 +283,16 @@ async fn service_rate(
             publisher.put(payload).await.map_err(|e| format!("cannot publish: {e}"))?;
         }
     }
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while received.load(Ordering::Relaxed) < total {
-        if Instant::now() > deadline {
-            return Err(format!(
-                "only {} of {total} estimates arrived within 60 s",
-                received.load(Ordering::Relaxed)
-            ));
-        }
+    let deadline = start + Duration::from_secs(CASE_TIMEOUT_S);
+    while received.load(Ordering::Relaxed) < total && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_micros(200)).await;
     }
     let seconds = start.elapsed().as_secs_f64();
+    let delivered = received.load(Ordering::Relaxed);
     drop(subscriber);
     drop(publishers);
     rig.stop().await?;
-    Ok(total as f64 / seconds)
+    Ok((delivered as f64 / seconds, delivered))
 }
 
 /// Declares one blocking publisher per vehicle `bench-v{n}`.
