@@ -68,11 +68,11 @@ pub struct NoiseAdaptation<const N: usize, const M: usize> {
     pub r_bounds: DiagonalBounds<M>,
     /// Bounds of the adapted Q rate.
     pub q_bounds: DiagonalBounds<N>,
-    innovations: Vec<SVector<f64, M>>,
-    residuals: Vec<SVector<f64, M>>,
-    weights: Vec<f64>,
-    next: usize,
-    seen: u64,
+    pub(crate) innovations: Vec<SVector<f64, M>>,
+    pub(crate) residuals: Vec<SVector<f64, M>>,
+    pub(crate) weights: Vec<f64>,
+    pub(crate) next: usize,
+    pub(crate) seen: u64,
     fading_innovation: SMatrix<f64, M, M>,
     fading_residual: SMatrix<f64, M, M>,
     fading_weight: f64,
@@ -175,9 +175,9 @@ impl<const N: usize, const M: usize> NoiseAdaptation<N, M> {
 /// adaptive kernel width `σ_k = max(σ_min, c·√median(d_r²))` (SPEC §4.3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KernelHistory {
-    distances: Vec<f64>,
-    next: usize,
-    filled: usize,
+    pub(crate) distances: Vec<f64>,
+    pub(crate) next: usize,
+    pub(crate) filled: usize,
     /// Scratch space for the median; rebuilt after a restore.
     #[serde(skip)]
     scratch: Vec<f64>,

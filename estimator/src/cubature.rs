@@ -64,19 +64,19 @@ pub enum UpdateRule {
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CubatureFilter<const N: usize, const M: usize> {
-    state: SVector<f64, N>,
+    pub(crate) state: SVector<f64, N>,
     /// P in covariance form, S in square-root form.
-    spread: SMatrix<f64, N, N>,
+    pub(crate) spread: SMatrix<f64, N, N>,
     form: Form,
     rule: UpdateRule,
     /// The current process noise rate Q_rate (adapted or nominal).
-    process_noise_rate: SMatrix<f64, N, N>,
+    pub(crate) process_noise_rate: SMatrix<f64, N, N>,
     /// The current measurement noise R (adapted or nominal).
-    measurement_noise: SMatrix<f64, M, M>,
+    pub(crate) measurement_noise: SMatrix<f64, M, M>,
     nominal_process_noise_rate: SMatrix<f64, N, N>,
     nominal_measurement_noise: SMatrix<f64, M, M>,
-    kernel_history: Option<KernelHistory>,
-    adaptation: Option<NoiseAdaptation<N, M>>,
+    pub(crate) kernel_history: Option<KernelHistory>,
+    pub(crate) adaptation: Option<NoiseAdaptation<N, M>>,
 }
 
 /// The result of an update before it is committed.

@@ -9,6 +9,10 @@
 //! - [`tracker`]: one vehicle's filter with the sample semantics of SPEC §3
 //!   and §4.6 ([`Tracker`]).
 //! - [`config`]: filter kinds and every tuning option.
+//! - [`batch`]: many vehicles at once — any filter kind in structure-of-arrays
+//!   lanes with the tracker's exact semantics (SPEC §3, §4, §4.6):
+//!   [`batch::Lanes`] steps one sample per lane per call, [`batch::run_fleet`]
+//!   runs whole tracks across rayon.
 //!
 //! ```
 //! use sideslip_estimator::{Sample, Tracker, TrackerConfig};
@@ -25,6 +29,7 @@
 
 pub mod adaptation;
 pub mod baseline;
+pub mod batch;
 pub mod config;
 pub mod cubature;
 pub mod filter;

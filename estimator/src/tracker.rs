@@ -273,7 +273,7 @@ impl TrackerConfig {
         SingleTrack::new(self.vehicle).with_discretisation(self.max_substep, self.min_speed, self.integrator)
     }
 
-    fn initial_covariance(&self) -> Matrix3<f64> {
+    pub(crate) fn initial_covariance(&self) -> Matrix3<f64> {
         Matrix3::from_diagonal(&Vector3::from(self.filter.initial_covariance))
     }
 }
@@ -408,19 +408,19 @@ impl Filter<STATES, CHANNELS> for AnyFilter {
 /// The last accepted sample's time and inputs (the zero-order hold of the
 /// next prediction).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-struct LastSample {
-    t_us: i64,
-    controls: Controls,
+pub(crate) struct LastSample {
+    pub(crate) t_us: i64,
+    pub(crate) controls: Controls,
 }
 
 /// One vehicle's filter with the sample semantics of SPEC §3 and §4.6.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Tracker {
     config: TrackerConfig,
-    model: SingleTrack,
-    filter: AnyFilter,
-    last: Option<LastSample>,
-    low_speed: bool,
+    pub(crate) model: SingleTrack,
+    pub(crate) filter: AnyFilter,
+    pub(crate) last: Option<LastSample>,
+    pub(crate) low_speed: bool,
     last_estimate: Option<Estimate>,
 }
 

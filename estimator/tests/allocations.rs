@@ -1,6 +1,7 @@
 //! A counting global allocator proves that a tracker step allocates nothing,
 //! for every filter kind and option, on every path (update, partial update,
-//! predict only, gap reset, low speed, rejection).
+//! predict only, gap reset, low speed, rejection); and that a batch lanes
+//! step allocates nothing either, fast path and scalar fallbacks alike.
 
 mod common;
 
@@ -8,6 +9,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use common::steering_manoeuvre;
+use sideslip_estimator::batch::Lanes;
 use sideslip_estimator::{FilterKind, Memory, Sample, Tracker, TrackerConfig};
 
 struct Counting;
@@ -87,6 +89,46 @@ fn a_step_allocates_nothing() {
     assert_no_allocation(config, "adaptive kernel with Q adaptation");
     config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     assert_no_allocation(config, "Sage–Husa");
+}
+
+/// A `Lanes::step_sequential` over a fleet of mixed kinds (lanes kernel and
+/// scalar lanes) on the varied samples allocates nothing.
+#[test]
+fn a_lanes_step_allocates_nothing() {
+    let samples = varied_samples();
+    let mut configs: Vec<TrackerConfig> = FilterKind::ALL
+        .iter()
+        .map(|k| TrackerConfig::with_kind(*k))
+        .collect();
+    configs.extend([TrackerConfig::default(); 12]);
+    configs.push(common::all_options_config());
+    let mut lanes = Lanes::new(&configs).unwrap();
+    let mut out = vec![None; configs.len()];
+    let mut row = vec![None; configs.len()];
+    for s in &samples[..100] {
+        row.fill(Some(*s));
+        lanes.step_sequential(&row, &mut out);
+    }
+    let mut nan_input = samples[100];
+    nan_input.steer = f64::NAN;
+    let before = allocations();
+    for (k, s) in samples[100..].iter().enumerate() {
+        for (l, slot) in row.iter_mut().enumerate() {
+            *slot = match (k + l) % 13 {
+                0 => None,
+                1 => Some(nan_input),
+                _ => Some(*s),
+            };
+        }
+        lanes.step_sequential(&row, &mut out);
+    }
+    let counted = allocations() - before;
+    assert_eq!(counted, 0, "{counted} allocations in 900 lanes steps");
+    assert!(
+        lanes.counts().lanes > 10_000,
+        "the kernel ran: {:?}",
+        lanes.counts()
+    );
 }
 
 /// The counter works: a real allocation is seen.

@@ -1,0 +1,698 @@
+//! A block of up to `WIDTH` lanes: their filter state in structure-of-arrays
+//! form, the per-lane checks of SPEC §3 that send a sample to the fast path
+//! or to the scalar [`Tracker`] (and so to its §4.6 recovery), and the gather
+//! and scatter between the two.
+//!
+//! Every lane keeps a [`Tracker`] built from its configuration. For a lane
+//! in the block's kernel ([`Mode::Lanes`]) it is only a template: its
+//! configuration, model and buffers are right, and its dynamic state is
+//! gathered from the arrays before a scalar step and scattered back after
+//! it. For a lane the kernel does not cover ([`Mode::Scalar`]) it is the
+//! state itself.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::kernel::{
+    self, sym_index, AdaptationPlan, CorrentropyPlan, FilterLanes, Outcome, ParamLanes, Plan, StepLanes,
+    Symmetric, VehicleLanes, WindowLanes,
+};
+use super::pack::{Mask, Pack, WIDTH};
+use crate::config::{ConfigError, FilterKind, KernelShape, KernelWidth, Memory};
+use crate::tracker::{flags, AnyFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig};
+use crate::vehicle::{Controls, Integrator, SingleTrack};
+
+/// How a lane is stepped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// In the block's structure-of-arrays kernel; rare steps go through
+    /// the scalar tracker, gathered and scattered.
+    Lanes,
+    /// Always by its own scalar [`Tracker`] (a kind or option the kernel
+    /// does not cover, or a plan other than its block's).
+    Scalar,
+}
+
+/// How many lane steps (accepted or rejected samples) took each path.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StepCounts {
+    /// Steps done by the lanes kernel.
+    pub lanes: u64,
+    /// Steps done by a scalar tracker: rare branches of lanes-mode lanes,
+    /// and every step of scalar-mode lanes.
+    pub scalar: u64,
+}
+
+impl std::ops::AddAssign for StepCounts {
+    fn add_assign(&mut self, other: Self) {
+        self.lanes += other.lanes;
+        self.scalar += other.scalar;
+    }
+}
+
+/// The kernel plan of a configuration, or `None` when the lanes kernel
+/// does not cover it: the square-root forms, the EKF and the UKF, RK4,
+/// Sage–Husa memory.
+pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
+    if config.integrator != Integrator::Euler {
+        return None;
+    }
+    let f = &config.filter;
+    let adaptation = AdaptationPlan {
+        window: f.adaptation.window as usize,
+        adapt_r: f.adaptation.adapt_r,
+        adapt_q: f.adaptation.adapt_q,
+        weighted: f.adaptation.weighted,
+    };
+    let correntropy = |max_iterations: u32, adapting: bool| CorrentropyPlan {
+        max_iterations: max_iterations.max(1),
+        per_channel: f.correntropy.kernel == KernelShape::PerChannel,
+        history_window: match f.correntropy.kernel_width {
+            KernelWidth::Fixed { .. } => None,
+            KernelWidth::Adaptive { .. } => Some(if adapting { adaptation.window.max(1) } else { 30 }),
+        },
+    };
+    let iterations = f.correntropy.max_iterations;
+    let (correntropy, adaptation) = match f.kind {
+        FilterKind::Ckf => (None, None),
+        FilterKind::MccCkf => (Some(correntropy(1, false)), None),
+        FilterKind::ImccCkf => (Some(correntropy(iterations, false)), None),
+        FilterKind::Aickf => (None, Some(adaptation)),
+        FilterKind::ImccAickf => (Some(correntropy(iterations, true)), Some(adaptation)),
+        FilterKind::Srckf | FilterKind::ImccAickfSqrt | FilterKind::Ekf | FilterKind::Ukf => return None,
+    };
+    if adaptation.is_some() && f.adaptation.memory != Memory::Window {
+        return None;
+    }
+    Some(Plan {
+        correntropy,
+        adaptation,
+    })
+}
+
+/// The window of kernel distances behind the adaptive kernel width, per
+/// lane: the ring (as `KernelHistory` keeps it) and, per lane, its values
+/// sorted, so that the median is one read instead of a selection per step.
+#[derive(Clone, Debug)]
+struct HistoryLanes {
+    /// The ring of distances d_r², slot by slot.
+    distances: Vec<Pack>,
+    /// Next slot to write, per lane.
+    next: [usize; WIDTH],
+    /// Recorded distances, per lane.
+    filled: [usize; WIDTH],
+    /// Lane `l`'s recorded distances in ascending order at
+    /// `sorted[l·len .. l·len + filled[l]]`.
+    sorted: Vec<f64>,
+}
+
+impl HistoryLanes {
+    fn new(len: usize) -> Self {
+        Self {
+            distances: vec![Pack::zero(); len],
+            next: [0; WIDTH],
+            filled: [0; WIDTH],
+            sorted: vec![0.0; len * WIDTH],
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.distances.len()
+    }
+
+    /// `KernelHistory::median`: the order statistic `filled/2`.
+    fn median(&self, lane: usize) -> Option<f64> {
+        let filled = self.filled[lane];
+        (filled > 0).then(|| self.sorted[lane * self.len() + filled / 2])
+    }
+
+    /// `KernelHistory::push` of a finite distance.
+    fn push(&mut self, lane: usize, distance_squared: f64) {
+        let len = self.len();
+        let filled = self.filled[lane];
+        let sorted = &mut self.sorted[lane * len..(lane + 1) * len];
+        let mut count = filled;
+        if filled == len {
+            // Drop the distance the ring overwrites.
+            let old = self.distances[self.next[lane]].0[lane];
+            let at = sorted[..count].partition_point(|v| v.total_cmp(&old).is_lt());
+            for i in at..count - 1 {
+                sorted[i] = sorted[i + 1];
+            }
+            count -= 1;
+        }
+        let at = sorted[..count].partition_point(|v| v.total_cmp(&distance_squared).is_lt());
+        for i in (at..count).rev() {
+            sorted[i + 1] = sorted[i];
+        }
+        sorted[at] = distance_squared;
+        self.distances[self.next[lane]].0[lane] = distance_squared;
+        self.next[lane] = (self.next[lane] + 1) % len;
+        self.filled[lane] = (filled + 1).min(len);
+    }
+
+    /// Re-sorts lane `lane` after its ring was written.
+    fn rebuild(&mut self, lane: usize) {
+        let len = self.len();
+        let filled = self.filled[lane];
+        let sorted = &mut self.sorted[lane * len..lane * len + filled];
+        for (s, value) in sorted.iter_mut().enumerate() {
+            *value = self.distances[s].0[lane];
+        }
+        sorted.sort_unstable_by(f64::total_cmp);
+    }
+}
+
+/// The numbers of a lane's configuration that the per-sample checks read,
+/// kept in the block so that the fast path never touches the trackers.
+#[derive(Clone, Copy, Debug)]
+struct Checks {
+    /// Hand-wheel per road-wheel angle.
+    steering_ratio: f64,
+    /// Largest plausible |δ| and |a_x|.
+    input_limits: [f64; 2],
+    /// Largest plausible |r|, |a_y|, |u|.
+    measurement_limits: [f64; 3],
+    /// Longest interval before a gap reset, s.
+    max_gap: f64,
+    /// Low-speed threshold, m/s.
+    low_speed: f64,
+    /// The lane's model, for its sub-steps.
+    model: SingleTrack,
+    /// The kernel width σ.
+    kernel_width: KernelWidth,
+}
+
+impl Checks {
+    fn of(tracker: &Tracker) -> Self {
+        let config = tracker.config();
+        Self {
+            steering_ratio: config.vehicle.steering_ratio,
+            input_limits: config.input_limits,
+            measurement_limits: config.measurement_limits,
+            max_gap: config.max_gap,
+            low_speed: config.low_speed,
+            model: tracker.model,
+            kernel_width: config.filter.correntropy.kernel_width,
+        }
+    }
+}
+
+/// One lane's tracker and mode.
+#[derive(Clone, Debug)]
+struct Slot {
+    /// The lane's tracker: a template in lanes mode, the state in scalar
+    /// mode.
+    tracker: Tracker,
+    /// The kernel plan of its configuration, if the kernel covers it.
+    plan: Option<Plan>,
+    /// How the lane is stepped.
+    mode: Mode,
+}
+
+/// Up to `WIDTH` lanes and their state.
+#[derive(Clone, Debug)]
+pub(crate) struct Block {
+    /// The kernel of this block's lanes-mode lanes.
+    plan: Option<Plan>,
+    /// The lanes, at most `WIDTH`.
+    slots: Vec<Slot>,
+    /// Each lane's numeric options.
+    params: ParamLanes,
+    /// Each lane's state, covariance and noise.
+    filter: FilterLanes,
+    /// Each lane's adaptation window, for plans that adapt.
+    window: Option<WindowLanes>,
+    /// Each lane's kernel distances, for an adaptive kernel width.
+    history: Option<HistoryLanes>,
+    /// The last accepted sample's time, per lane.
+    last_t_us: [i64; WIDTH],
+    /// The last accepted sample's δ, per lane.
+    last_steer: Pack,
+    /// The last accepted sample's a_x, per lane.
+    last_ax: Pack,
+    /// Whether the lane has accepted a sample.
+    initialised: [bool; WIDTH],
+    /// Whether the lane is in low-speed mode (its adaptation paused).
+    low_speed: [bool; WIDTH],
+    /// Each lane's mode (a copy of its slot's).
+    modes: [Mode; WIDTH],
+    /// Each lane's per-sample checks.
+    checks: [Checks; WIDTH],
+    /// Steps by path.
+    counts: StepCounts,
+}
+
+/// A lane whose sample takes the scalar path this step.
+type Fallbacks = [bool; WIDTH];
+
+impl Block {
+    /// A block of `configs.len() ≤ WIDTH` fresh lanes; `first_lane` numbers
+    /// the errors.
+    pub(crate) fn new(configs: &[TrackerConfig], first_lane: usize) -> Result<Self, ConfigError> {
+        debug_assert!(!configs.is_empty() && configs.len() <= WIDTH);
+        let mut slots = Vec::with_capacity(configs.len());
+        for (i, config) in configs.iter().enumerate() {
+            slots.push(Slot {
+                tracker: lane_tracker(*config, first_lane + i)?,
+                plan: plan_of(config),
+                mode: Mode::Scalar,
+            });
+        }
+        let template = &slots[0].tracker;
+        let mut block = Self {
+            plan: None,
+            params: broadcast_params(template.config()),
+            filter: broadcast_filter(template),
+            window: None,
+            history: None,
+            last_t_us: [0; WIDTH],
+            last_steer: Pack::zero(),
+            last_ax: Pack::zero(),
+            initialised: [false; WIDTH],
+            low_speed: [false; WIDTH],
+            counts: StepCounts::default(),
+            modes: [Mode::Scalar; WIDTH],
+            checks: [Checks::of(&slots[0].tracker); WIDTH],
+            slots,
+        };
+        block.replan(block.slots.iter().find_map(|s| s.plan));
+        Ok(block)
+    }
+
+    /// How many steps took each path so far.
+    pub(crate) fn counts(&self) -> StepCounts {
+        self.counts
+    }
+
+    /// Lane `lane`'s mode.
+    pub(crate) fn mode(&self, lane: usize) -> Mode {
+        self.modes[lane]
+    }
+
+    /// Replaces lane `lane` with a fresh tracker for `config`.
+    pub(crate) fn reseat(
+        &mut self,
+        lane: usize,
+        config: TrackerConfig,
+        index: usize,
+    ) -> Result<(), ConfigError> {
+        let tracker = lane_tracker(config, index)?;
+        let plan = plan_of(&config);
+        self.slots[lane] = Slot {
+            tracker,
+            plan,
+            mode: Mode::Scalar,
+        };
+        self.modes[lane] = Mode::Scalar;
+        let others_in_lanes = self
+            .slots
+            .iter()
+            .enumerate()
+            .any(|(i, s)| i != lane && s.mode == Mode::Lanes);
+        if plan.is_some() && plan == self.plan {
+            self.enter_lanes(lane);
+        } else if !others_in_lanes {
+            self.replan(plan.or_else(|| self.slots.iter().find_map(|s| s.plan)));
+        }
+        Ok(())
+    }
+
+    /// Sets the block's kernel plan and moves every lane with that plan
+    /// into lanes mode (all lanes are scalar when this is called).
+    fn replan(&mut self, plan: Option<Plan>) {
+        self.plan = plan;
+        self.window = plan
+            .and_then(|p| p.adaptation)
+            .map(|a| WindowLanes::new(a.window));
+        self.history = plan
+            .and_then(|p| p.correntropy)
+            .and_then(|c| c.history_window)
+            .map(HistoryLanes::new);
+        for lane in 0..self.slots.len() {
+            if plan.is_some() && self.slots[lane].plan == plan {
+                self.enter_lanes(lane);
+            }
+        }
+    }
+
+    /// Moves a lane with the block's plan from its tracker into the arrays.
+    fn enter_lanes(&mut self, lane: usize) {
+        self.slots[lane].mode = Mode::Lanes;
+        self.modes[lane] = Mode::Lanes;
+        self.set_params(lane);
+        self.scatter(lane);
+    }
+
+    fn set_params(&mut self, lane: usize) {
+        self.checks[lane] = Checks::of(&self.slots[lane].tracker);
+        let c = self.slots[lane].tracker.config();
+        let p = &mut self.params;
+        let v = &c.vehicle;
+        let set = |pack: &mut Pack, value: f64| pack.0[lane] = value;
+        set(&mut p.vehicle.cg_to_front, v.cg_to_front);
+        set(&mut p.vehicle.cg_to_rear, v.cg_to_rear);
+        set(&mut p.vehicle.negative_cornering_front, -v.cornering_front);
+        set(&mut p.vehicle.negative_cornering_rear, -v.cornering_rear);
+        set(&mut p.vehicle.inverse_mass, 1.0 / v.mass);
+        set(&mut p.vehicle.inverse_yaw_inertia, 1.0 / v.yaw_inertia);
+        set(&mut p.vehicle.min_speed, c.min_speed);
+        let k = &c.filter.correntropy;
+        set(&mut p.tolerance, k.tolerance);
+        set(&mut p.lambda_min, k.lambda_min);
+        set(&mut p.lambda_max, k.lambda_max);
+        set(&mut p.log_lambda_max, k.lambda_max.ln());
+        let a = &c.filter.adaptation;
+        for i in 0..3 {
+            set(&mut p.r_floor[i], a.r_floor[i]);
+            set(&mut p.r_ceiling[i], a.r_ceiling[i]);
+            set(&mut p.q_floor[i], a.q_floor[i]);
+            set(&mut p.q_ceiling[i], a.q_ceiling[i]);
+        }
+    }
+
+    /// Copies lane `lane`'s dynamic state from the arrays into its tracker.
+    fn gather(&mut self, lane: usize) {
+        let tracker = &mut self.slots[lane].tracker;
+        tracker.last = self.initialised[lane].then(|| LastSample {
+            t_us: self.last_t_us[lane],
+            controls: Controls {
+                steer: self.last_steer.0[lane],
+                ax: self.last_ax.0[lane],
+            },
+        });
+        tracker.low_speed = self.low_speed[lane];
+        let AnyFilter::Cubature(filter) = &mut tracker.filter else {
+            unreachable!("lanes mode holds cubature filters only");
+        };
+        let lanes = &self.filter;
+        filter.state = Vector3::from_fn(|i, _| lanes.state[i].0[lane]);
+        filter.spread = matrix(&lanes.covariance, lane);
+        filter.process_noise_rate = matrix(&lanes.process_noise_rate, lane);
+        filter.measurement_noise = matrix(&lanes.measurement_noise, lane);
+        if let (Some(adaptation), Some(window)) = (filter.adaptation.as_mut(), self.window.as_ref()) {
+            for (s, (v, e)) in adaptation
+                .innovations
+                .iter_mut()
+                .zip(&mut adaptation.residuals)
+                .enumerate()
+            {
+                *v = Vector3::from_fn(|i, _| window.innovations[s][i].0[lane]);
+                *e = Vector3::from_fn(|i, _| window.residuals[s][i].0[lane]);
+                adaptation.weights[s] = window.weights[s].0[lane];
+            }
+            adaptation.next = window.next[lane];
+            adaptation.seen = window.seen[lane];
+            adaptation.set_paused(self.low_speed[lane]);
+        }
+        if let (Some(kernel), Some(history)) = (filter.kernel_history.as_mut(), self.history.as_ref()) {
+            for (s, d) in kernel.distances.iter_mut().enumerate() {
+                *d = history.distances[s].0[lane];
+            }
+            kernel.next = history.next[lane];
+            kernel.filled = history.filled[lane];
+        }
+    }
+
+    /// Copies lane `lane`'s dynamic state from its tracker into the arrays.
+    fn scatter(&mut self, lane: usize) {
+        let tracker = &self.slots[lane].tracker;
+        match tracker.last {
+            Some(last) => {
+                self.initialised[lane] = true;
+                self.last_t_us[lane] = last.t_us;
+                self.last_steer.0[lane] = last.controls.steer;
+                self.last_ax.0[lane] = last.controls.ax;
+            }
+            None => self.initialised[lane] = false,
+        }
+        self.low_speed[lane] = tracker.low_speed;
+        let AnyFilter::Cubature(filter) = &tracker.filter else {
+            unreachable!("lanes mode holds cubature filters only");
+        };
+        let lanes = &mut self.filter;
+        for i in 0..3 {
+            lanes.state[i].0[lane] = filter.state[i];
+        }
+        store(&mut lanes.covariance, &filter.spread, lane);
+        store(&mut lanes.process_noise_rate, &filter.process_noise_rate, lane);
+        store(&mut lanes.measurement_noise, &filter.measurement_noise, lane);
+        if let (Some(adaptation), Some(window)) = (filter.adaptation.as_ref(), self.window.as_mut()) {
+            for (s, (v, e)) in adaptation
+                .innovations
+                .iter()
+                .zip(&adaptation.residuals)
+                .enumerate()
+            {
+                for i in 0..3 {
+                    window.innovations[s][i].0[lane] = v[i];
+                    window.residuals[s][i].0[lane] = e[i];
+                }
+                window.weights[s].0[lane] = adaptation.weights[s];
+            }
+            window.next[lane] = adaptation.next;
+            window.seen[lane] = adaptation.seen;
+        }
+        if let (Some(kernel), Some(history)) = (filter.kernel_history.as_ref(), self.history.as_mut()) {
+            for (s, d) in kernel.distances.iter().enumerate() {
+                history.distances[s].0[lane] = *d;
+            }
+            history.next[lane] = kernel.next;
+            history.filled[lane] = kernel.filled;
+            history.rebuild(lane);
+        }
+    }
+
+    /// One sample (or none) per lane; `out[l]` gets lane `l`'s result.
+    pub(crate) fn step(
+        &mut self,
+        samples: &[Option<Sample>],
+        out: &mut [Option<Result<Estimate, SampleError>>],
+    ) {
+        let mut fallbacks: Fallbacks = [false; WIDTH];
+        let mut input = StepLanes {
+            fast: Mask::splat(false),
+            dt: Pack::splat(0.01),
+            substep: Pack::splat(0.01),
+            substeps: [1; WIDTH],
+            most_substeps: 1,
+            previous_steer: Pack::zero(),
+            previous_ax: Pack::zero(),
+            steer: Pack::zero(),
+            measured: self.filter.state,
+            two_sigma_squared: Pack::splat(2.0),
+        };
+        for (lane, (sample, result)) in samples.iter().zip(out.iter_mut()).enumerate() {
+            *result = None;
+            let Some(sample) = sample else { continue };
+            if self.modes[lane] == Mode::Scalar {
+                self.counts.scalar += 1;
+                *result = Some(self.slots[lane].tracker.step(sample));
+                continue;
+            }
+            if !self.prepare(lane, sample, &mut input) {
+                fallbacks[lane] = true;
+            }
+        }
+        if input.fast.any() {
+            if let Some(plan) = self.plan {
+                let outcome = kernel::step(
+                    &plan,
+                    &self.params,
+                    &mut self.filter,
+                    self.window.as_mut(),
+                    &input,
+                );
+                self.commit(&outcome, &input, samples, out, &mut fallbacks);
+            }
+        }
+        for lane in 0..self.slots.len() {
+            if !fallbacks[lane] {
+                continue;
+            }
+            let Some(sample) = &samples[lane] else { continue };
+            self.counts.scalar += 1;
+            self.gather(lane);
+            let result = self.slots[lane].tracker.step(sample);
+            if result.is_ok() {
+                self.scatter(lane);
+            }
+            out[lane] = Some(result);
+        }
+    }
+
+    /// The checks of `Tracker::step`, in its order: whether `sample` takes
+    /// the fast path (a complete, plausible update with valid inputs, no
+    /// initialisation, gap or low speed), and its inputs if so.
+    fn prepare(&self, lane: usize, sample: &Sample, input: &mut StepLanes) -> bool {
+        let config = &self.checks[lane];
+        if !self.initialised[lane]
+            || self.low_speed[lane]
+            || !sample.steer.is_finite()
+            || !sample.ax.is_finite()
+        {
+            return false;
+        }
+        let dt_us = i128::from(sample.t_us) - i128::from(self.last_t_us[lane]);
+        if dt_us <= 0 {
+            return false;
+        }
+        // i64 → f64 rounds like i128 → f64 (both correctly), without the
+        // software conversion of a 128-bit integer.
+        let dt = match i64::try_from(dt_us) {
+            Ok(dt_us) => dt_us as f64 / 1e6,
+            Err(_) => dt_us as f64 / 1e6,
+        };
+        if dt > config.max_gap {
+            return false;
+        }
+        let steer = sample.steer / config.steering_ratio;
+        if steer.abs() > config.input_limits[0] || sample.ax.abs() > config.input_limits[1] {
+            return false;
+        }
+        let mut measured = [0.0; 3];
+        for ((value, channel), limit) in measured
+            .iter_mut()
+            .zip([sample.yaw_rate, sample.ay, sample.speed])
+            .zip(config.measurement_limits)
+        {
+            match channel {
+                Some(v) if v.is_finite() && v.abs() <= limit => *value = v,
+                _ => return false,
+            }
+        }
+        if measured[2] < config.low_speed {
+            return false;
+        }
+        let two_sigma_squared = match config.kernel_width {
+            KernelWidth::Fixed { sigma } => 2.0 * sigma * sigma,
+            KernelWidth::Adaptive { scale, min_sigma } => {
+                let median = self.history.as_ref().and_then(|h| h.median(lane));
+                let sigma = median.map_or(min_sigma, |m| (scale * m.sqrt()).max(min_sigma));
+                2.0 * sigma * sigma
+            }
+        };
+        let substeps = config.model.substeps(dt);
+        input.fast.0[lane] = true;
+        input.dt.0[lane] = dt;
+        input.substep.0[lane] = dt / substeps as f64;
+        input.substeps[lane] = substeps as u32;
+        input.most_substeps = input.most_substeps.max(substeps as u32);
+        input.previous_steer.0[lane] = self.last_steer.0[lane];
+        input.previous_ax.0[lane] = self.last_ax.0[lane];
+        input.steer.0[lane] = steer;
+        for (i, value) in measured.iter().enumerate() {
+            input.measured[i].0[lane] = *value;
+        }
+        input.two_sigma_squared.0[lane] = two_sigma_squared;
+        true
+    }
+
+    /// Records the committed lanes' estimates and their last sample; the
+    /// fast lanes the kernel did not commit become fallbacks.
+    fn commit(
+        &mut self,
+        outcome: &Outcome,
+        input: &StepLanes,
+        samples: &[Option<Sample>],
+        out: &mut [Option<Result<Estimate, SampleError>>],
+        fallbacks: &mut Fallbacks,
+    ) {
+        for lane in 0..self.slots.len() {
+            if !input.fast.0[lane] {
+                continue;
+            }
+            let Some(sample) = &samples[lane] else { continue };
+            if !outcome.committed.0[lane] {
+                fallbacks[lane] = true;
+                continue;
+            }
+            self.counts.lanes += 1;
+            if let Some(history) = self.history.as_mut() {
+                history.push(lane, outcome.first_distance_squared.0[lane]);
+            }
+            self.last_t_us[lane] = sample.t_us;
+            self.last_steer.0[lane] = input.steer.0[lane];
+            self.last_ax.0[lane] = sample.ax;
+            let mut flags = 0;
+            if outcome.inflation.0[lane] >= crate::tracker::OUTLIER_INFLATION {
+                flags |= flags::OUTLIER;
+            }
+            if outcome.adapting.0[lane] {
+                flags |= flags::ADAPTING;
+            }
+            let f = &self.filter;
+            let nis = outcome.nis.0[lane];
+            out[lane] = Some(Ok(Estimate {
+                t_us: sample.t_us,
+                yaw_rate: f.state[0].0[lane],
+                beta: f.state[1].0[lane],
+                speed: f.state[2].0[lane],
+                covariance: f.covariance.map(|p| p.0[lane]),
+                nis: nis.is_finite().then_some(nis),
+                iterations: outcome.iterations[lane],
+                flags,
+            }));
+        }
+    }
+}
+
+/// A lane's tracker, its configuration error naming the lane.
+fn lane_tracker(config: TrackerConfig, index: usize) -> Result<Tracker, ConfigError> {
+    Tracker::new(config).map_err(|e| ConfigError::new(format!("lanes[{index}].{}", e.field), e.message))
+}
+
+fn matrix(m: &Symmetric, lane: usize) -> Matrix3<f64> {
+    Matrix3::from_fn(|i, j| m[sym_index(i, j)].0[lane])
+}
+
+fn store(m: &mut Symmetric, value: &Matrix3<f64>, lane: usize) {
+    for i in 0..3 {
+        for j in i..3 {
+            m[sym_index(i, j)].0[lane] = value[(i, j)];
+        }
+    }
+}
+
+/// Every lane's parameters set to `config`'s (the unused lanes of a block
+/// keep them, so that the kernel's arithmetic on them stays harmless).
+fn broadcast_params(config: &TrackerConfig) -> ParamLanes {
+    let v = &config.vehicle;
+    let k = &config.filter.correntropy;
+    let a = &config.filter.adaptation;
+    let splat3 = |x: [f64; 3]| x.map(Pack::splat);
+    ParamLanes {
+        vehicle: VehicleLanes {
+            cg_to_front: Pack::splat(v.cg_to_front),
+            cg_to_rear: Pack::splat(v.cg_to_rear),
+            negative_cornering_front: Pack::splat(-v.cornering_front),
+            negative_cornering_rear: Pack::splat(-v.cornering_rear),
+            inverse_mass: Pack::splat(1.0 / v.mass),
+            inverse_yaw_inertia: Pack::splat(1.0 / v.yaw_inertia),
+            min_speed: Pack::splat(config.min_speed),
+        },
+        tolerance: Pack::splat(k.tolerance),
+        lambda_min: Pack::splat(k.lambda_min),
+        lambda_max: Pack::splat(k.lambda_max),
+        log_lambda_max: Pack::splat(k.lambda_max.ln()),
+        r_floor: splat3(a.r_floor),
+        r_ceiling: splat3(a.r_ceiling),
+        q_floor: splat3(a.q_floor),
+        q_ceiling: splat3(a.q_ceiling),
+    }
+}
+
+/// Every lane's filter state set to a fresh `tracker`'s: the initial state,
+/// P₀ and the nominal noise (harmless arithmetic in unused lanes).
+fn broadcast_filter(tracker: &Tracker) -> FilterLanes {
+    use crate::filter::Filter;
+    let x = tracker.filter().state();
+    let p = tracker.config().initial_covariance();
+    let f = &tracker.config().filter;
+    let diagonal = |d: [f64; 3]| [d[0], 0.0, 0.0, d[1], 0.0, d[2]].map(Pack::splat);
+    FilterLanes {
+        state: [x[0], x[1], x[2].max(1.0)].map(Pack::splat),
+        covariance: [p[(0, 0)], 0.0, 0.0, p[(1, 1)], 0.0, p[(2, 2)]].map(Pack::splat),
+        process_noise_rate: diagonal(f.process_noise),
+        measurement_noise: diagonal(f.measurement_noise),
+    }
+}

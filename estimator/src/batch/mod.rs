@@ -1,0 +1,285 @@
+//! The batch engine: any filter of the family over many vehicles at once, in
+//! structure-of-arrays lanes, with rayon across blocks of lanes.
+//!
+//! [`Lanes`] holds one lane per vehicle, each built from its own
+//! [`TrackerConfig`] (vehicle parameters, noise and tuning may differ lane by
+//! lane), and steps every lane with one sample (or none) per call.
+//! [`run_fleet`] runs whole tracks of many vehicles, chunked across rayon.
+//!
+//! # Same results as the per-vehicle tracker
+//!
+//! A lane's estimates and errors are the ones a [`Tracker`](crate::Tracker) with the lane's
+//! configuration returns for the same samples, with the sample semantics of
+//! SPEC §3 and §4.6: initialisation, rejections (the lane is left exactly as
+//! it was), gap resets, low-speed mode, partial updates and predict-only
+//! steps, jitter, covariance and non-finite resets, flags, iterations and
+//! NIS. The tests (`tests/batch.rs`) check every estimate of randomised
+//! fleets against per-vehicle trackers.
+//!
+//! # Design
+//!
+//! Lanes come in blocks of [`WIDTH`] vehicles. In a block, each state entry,
+//! covariance entry, noise entry and adaptation-window entry is one
+//! contiguous array over the block's vehicles, and the common step — a
+//! predict and a complete, plausible measurement update (SPEC §4.1, §4.3,
+//! §4.4) — runs as one kernel over all of them, written operation by
+//! operation as the scalar filter computes it (compiled for AVX2/FMA where
+//! the CPU has them, detected at run time). A sample whose step takes a rare
+//! branch — the first sample, a gap, low speed, a rejection, an absent or
+//! implausible channel, a Cholesky that needs jitter, a non-finite result —
+//! is handled by exactly the scalar code: the lane's state is gathered into
+//! its own [`Tracker`](crate::Tracker), stepped, and scattered back.
+//!
+//! The kernel covers the covariance-form cubature filters: `ckf`, `mcc-ckf`,
+//! `imcc-ckf`, `aickf` and `imcc-aickf` (windowed adaptation, joint or
+//! per-channel kernel, fixed or adaptive width). The square-root forms
+//! (`srckf`, `imcc-aickf-sqrt`: Givens rotations with a `hypot` per entry),
+//! the baselines `ekf` and `ukf`, RK4 integration and Sage–Husa memory run
+//! per lane through their scalar tracker ([`Mode::Scalar`]): same results,
+//! without the lanes speed-up.
+//!
+//! A step allocates nothing.
+//!
+//! ```
+//! use sideslip_estimator::batch::{run_fleet, Lanes};
+//! use sideslip_estimator::{FilterKind, Sample, Tracker, TrackerConfig};
+//!
+//! // Three vehicles of different mass.
+//! let configs: Vec<TrackerConfig> = [1400.0, 1500.0, 1900.0]
+//!     .into_iter()
+//!     .map(|mass| {
+//!         let mut config = TrackerConfig::with_kind(FilterKind::ImccAickf);
+//!         config.vehicle.mass = mass;
+//!         config
+//!     })
+//!     .collect();
+//! let sample = |k: i64| Sample {
+//!     t_us: k * 10_000,
+//!     steer: 0.3,
+//!     ax: 0.0,
+//!     yaw_rate: Some(0.05),
+//!     ay: Some(1.0),
+//!     speed: Some(20.0),
+//! };
+//!
+//! // Step all lanes together, one sample (or none) per lane per call.
+//! let mut lanes = Lanes::new(&configs)?;
+//! let mut out = vec![None; lanes.len()];
+//! for k in 0..50 {
+//!     let samples = [Some(sample(k)), None, Some(sample(k))];
+//!     lanes.step(&samples, &mut out);
+//!     assert!(out[1].is_none(), "an idle lane has no result");
+//! }
+//! let mut reference = Tracker::new(configs[0])?;
+//! let expected = (0..50).map(|k| reference.step(&sample(k))).last().unwrap()?;
+//! assert_eq!(out[0], Some(Ok(expected)));
+//!
+//! // Or whole tracks, chunked across rayon.
+//! let track: Vec<Sample> = (0..50).map(sample).collect();
+//! let results = run_fleet(&configs, &[&track, &track[..10], &[]])?;
+//! assert_eq!(results[0].last(), Some(&Ok(expected)));
+//! assert_eq!((results[1].len(), results[2].len()), (10, 0));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod block;
+mod kernel;
+mod pack;
+
+use rayon::prelude::*;
+
+pub use block::{Mode, StepCounts};
+pub use pack::WIDTH;
+
+use crate::config::ConfigError;
+use crate::tracker::{Estimate, Sample, SampleError, TrackerConfig};
+use block::Block;
+
+/// Blocks per rayon task in [`Lanes::step`].
+const BLOCKS_PER_TASK: usize = 8;
+
+/// Lanes per rayon task in [`run_fleet`].
+const LANES_PER_CHUNK: usize = 64;
+
+/// One filter per lane, all stepped together (see the [module docs](self)).
+#[derive(Clone, Debug)]
+pub struct Lanes {
+    blocks: Vec<Block>,
+    len: usize,
+}
+
+impl Lanes {
+    /// One fresh lane per configuration. Fails with the first invalid
+    /// field, named with its lane (`lanes[3].vehicle.mass`).
+    pub fn new(configs: &[TrackerConfig]) -> Result<Self, ConfigError> {
+        let blocks = configs
+            .chunks(WIDTH)
+            .enumerate()
+            .map(|(b, chunk)| Block::new(chunk, b * WIDTH))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            blocks,
+            len: configs.len(),
+        })
+    }
+
+    /// Number of lanes.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether there are no lanes.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// How lane `lane` is stepped: in the lanes kernel, or by its scalar
+    /// tracker. Panics if `lane ≥ len()`.
+    pub fn mode(&self, lane: usize) -> Mode {
+        self.blocks[lane / WIDTH].mode(lane % WIDTH)
+    }
+
+    /// How many lane steps took the lanes kernel and how many a scalar
+    /// tracker, since the lanes were built.
+    pub fn counts(&self) -> StepCounts {
+        let mut total = StepCounts::default();
+        for block in &self.blocks {
+            total += block.counts();
+        }
+        total
+    }
+
+    /// Re-seats lane `lane` for a new vehicle: a fresh filter with `config`,
+    /// as if built by [`Lanes::new`]; its next sample initialises it. On a
+    /// configuration error the lane is unchanged. Panics if `lane ≥ len()`.
+    pub fn reseat(&mut self, lane: usize, config: TrackerConfig) -> Result<(), ConfigError> {
+        assert!(
+            lane < self.len,
+            "lane {lane} is out of range: there are {} lanes",
+            self.len
+        );
+        self.blocks[lane / WIDTH].reseat(lane % WIDTH, config, lane)
+    }
+
+    /// Steps every lane with its sample: `samples[l]` is lane `l`'s sample
+    /// or `None` (an idle lane, left as it is), and `out[l]` becomes lane
+    /// `l`'s estimate or error (`None` for an idle lane). A rejected sample
+    /// leaves its lane exactly as it was. Blocks run in parallel on rayon's
+    /// pool when there are many.
+    ///
+    /// Panics unless `samples` and `out` both have [`Lanes::len`] entries.
+    pub fn step(&mut self, samples: &[Option<Sample>], out: &mut [Option<Result<Estimate, SampleError>>]) {
+        self.check_lengths(samples, out);
+        if self.blocks.len() > BLOCKS_PER_TASK {
+            self.blocks
+                .par_iter_mut()
+                .zip(samples.par_chunks(WIDTH))
+                .zip(out.par_chunks_mut(WIDTH))
+                .with_min_len(BLOCKS_PER_TASK)
+                .for_each(|((block, samples), out)| block.step(samples, out));
+        } else {
+            self.step_sequential(samples, out);
+        }
+    }
+
+    /// [`Lanes::step`] on the calling thread only.
+    pub fn step_sequential(
+        &mut self,
+        samples: &[Option<Sample>],
+        out: &mut [Option<Result<Estimate, SampleError>>],
+    ) {
+        self.check_lengths(samples, out);
+        for ((block, samples), out) in self
+            .blocks
+            .iter_mut()
+            .zip(samples.chunks(WIDTH))
+            .zip(out.chunks_mut(WIDTH))
+        {
+            block.step(samples, out);
+        }
+    }
+
+    fn check_lengths(&self, samples: &[Option<Sample>], out: &[Option<Result<Estimate, SampleError>>]) {
+        assert!(
+            samples.len() == self.len && out.len() == self.len,
+            "Lanes::step needs one sample slot and one output slot per lane: {} lanes, {} samples, {} outputs",
+            self.len,
+            samples.len(),
+            out.len()
+        );
+    }
+}
+
+/// The estimates and errors of a whole fleet: `tracks[v]` is vehicle `v`'s
+/// samples in order, run with `configs[v]`; the result's entry `v` has one
+/// result per sample, as [`Tracker::step`](crate::Tracker::step) returns them. Vehicles run in
+/// chunks of lanes across rayon's pool.
+///
+/// Fails when a configuration is invalid or when `configs` and `tracks`
+/// differ in length.
+pub fn run_fleet(
+    configs: &[TrackerConfig],
+    tracks: &[&[Sample]],
+) -> Result<Vec<Vec<Result<Estimate, SampleError>>>, ConfigError> {
+    if configs.len() != tracks.len() {
+        return Err(ConfigError::new(
+            "tracks",
+            format!(
+                "{} configurations for {} tracks; give one configuration per vehicle",
+                configs.len(),
+                tracks.len()
+            ),
+        ));
+    }
+    let chunks = configs
+        .par_chunks(LANES_PER_CHUNK)
+        .zip(tracks.par_chunks(LANES_PER_CHUNK))
+        .enumerate()
+        .map(|(c, (configs, tracks))| {
+            run_chunk(configs, tracks).map_err(|e| {
+                // Lane numbers in the error are the fleet's.
+                let offset = c * LANES_PER_CHUNK;
+                renumber(e, offset)
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(chunks.into_iter().flatten().collect())
+}
+
+/// One chunk of [`run_fleet`] on the calling thread.
+fn run_chunk(
+    configs: &[TrackerConfig],
+    tracks: &[&[Sample]],
+) -> Result<Vec<Vec<Result<Estimate, SampleError>>>, ConfigError> {
+    let mut lanes = Lanes::new(configs)?;
+    let mut results: Vec<Vec<_>> = tracks.iter().map(|t| Vec::with_capacity(t.len())).collect();
+    let longest = tracks.iter().map(|t| t.len()).max().unwrap_or(0);
+    let mut samples = vec![None; configs.len()];
+    let mut out = vec![None; configs.len()];
+    for k in 0..longest {
+        for (slot, track) in samples.iter_mut().zip(tracks) {
+            *slot = track.get(k).copied();
+        }
+        lanes.step_sequential(&samples, &mut out);
+        for (result, vehicle) in out.iter_mut().zip(&mut results) {
+            if let Some(result) = result.take() {
+                vehicle.push(result);
+            }
+        }
+    }
+    Ok(results)
+}
+
+/// `e` with a chunk-local lane number `lanes[i]` turned into `lanes[offset + i]`.
+fn renumber(e: ConfigError, offset: usize) -> ConfigError {
+    let Some(rest) = e.field.strip_prefix("lanes[") else {
+        return e;
+    };
+    match rest.split_once(']') {
+        Some((index, tail)) => match index.parse::<usize>() {
+            Ok(i) => ConfigError::new(format!("lanes[{}]{tail}", i + offset), e.message),
+            Err(_) => e,
+        },
+        None => e,
+    }
+}

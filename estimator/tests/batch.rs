@@ -1,0 +1,485 @@
+//! The batch engine against the per-vehicle tracker: randomised fleets with
+//! every hazard of SPEC §3 and §4.6 (mixed lengths, gaps beyond max_gap,
+//! low-speed stretches, absent channels, NaN, implausible, out-of-order and
+//! duplicate samples, outliers, long intervals with sub-steps, idle lanes)
+//! give, at every step and for every filter kind, the estimate or error a
+//! `Tracker` with the lane's configuration gives.
+
+mod common;
+
+use common::{steering_manoeuvre, Rng, SENSOR_STD};
+use sideslip_estimator::batch::{run_fleet, Lanes, Mode, WIDTH};
+use sideslip_estimator::{
+    flags, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Sample, SampleError, Tracker,
+    TrackerConfig,
+};
+
+/// Largest relative difference allowed between a lane and its tracker.
+const RELATIVE: f64 = 1e-12;
+/// Absolute difference allowed for values that are about zero.
+const ABSOLUTE: f64 = 1e-18;
+
+fn close(a: f64, b: f64) -> bool {
+    a == b || (a - b).abs() <= RELATIVE * a.abs().max(b.abs()) || (a - b).abs() <= ABSOLUTE
+}
+
+/// Why two results differ, or `None` when they agree.
+fn difference(
+    lanes: &Result<Estimate, SampleError>,
+    tracker: &Result<Estimate, SampleError>,
+) -> Option<String> {
+    match (lanes, tracker) {
+        (Ok(a), Ok(b)) => {
+            let values = [a.yaw_rate, a.beta, a.speed].into_iter().chain(a.covariance);
+            let expected = [b.yaw_rate, b.beta, b.speed].into_iter().chain(b.covariance);
+            let nis = match (a.nis, b.nis) {
+                (Some(x), Some(y)) => close(x, y),
+                (x, y) => x == y,
+            };
+            let same = a.t_us == b.t_us
+                && a.flags == b.flags
+                && a.iterations == b.iterations
+                && nis
+                && values.zip(expected).all(|(x, y)| close(x, y));
+            (!same).then(|| format!("lanes {a:?}\ntracker {b:?}"))
+        }
+        // Errors carry the rejected value, possibly NaN: compare their text.
+        (a, b) => (format!("{a:?}") != format!("{b:?}")).then(|| format!("lanes {a:?}\ntracker {b:?}")),
+    }
+}
+
+/// A vehicle's samples: a steering manoeuvre with hazards at random.
+fn hazardous_track(seed: u64, len: usize) -> Vec<Sample> {
+    let (mut samples, _) = steering_manoeuvre(len, seed);
+    let mut rng = Rng::new(seed ^ 0xBA7C4);
+    let mut shift = 0i64;
+    let mut low_speed_left = 0;
+    let mut previous_t = 0;
+    for (k, s) in samples.iter_mut().enumerate() {
+        // Irregular clocks: long intervals (sub-steps) and gaps > max_gap.
+        if rng.chance(0.03) {
+            shift += rng.range(10_000.0, 40_000.0) as i64;
+        }
+        if rng.chance(0.004) {
+            shift += rng.range(600_000.0, 2_000_000.0) as i64;
+        }
+        s.t_us += shift;
+        if low_speed_left == 0 && rng.chance(0.005) {
+            low_speed_left = rng.range(5.0, 40.0) as usize;
+        }
+        if low_speed_left > 0 {
+            low_speed_left -= 1;
+            s.speed = Some(rng.range(0.2, 1.99));
+        }
+        let hazard = rng.uniform();
+        match hazard {
+            h if h < 0.02 => s.ay = None,
+            h if h < 0.03 => s.yaw_rate = Some(f64::NAN),
+            h if h < 0.035 => (s.yaw_rate, s.ay, s.speed) = (None, None, None),
+            h if h < 0.04 => s.speed = Some(f64::INFINITY),
+            h if h < 0.045 => s.ay = Some(1e3),
+            h if h < 0.06 => s.ay = s.ay.map(|ay| ay + 100.0 * SENSOR_STD[1]),
+            h if h < 0.065 => s.yaw_rate = s.yaw_rate.map(|r| r - 50.0 * SENSOR_STD[0]),
+            h if h < 0.07 => s.steer = f64::NAN,
+            h if h < 0.073 => s.ax = f64::INFINITY,
+            h if h < 0.076 => s.steer = 40.0,
+            h if h < 0.08 && k > 0 => s.t_us = previous_t,
+            h if h < 0.085 && k > 0 => s.t_us = previous_t - 3_000,
+            _ => {}
+        }
+        previous_t = s.t_us.max(previous_t);
+    }
+    samples
+}
+
+/// `base` with this lane's vehicle and noise varied.
+fn varied_config(base: TrackerConfig, rng: &mut Rng) -> TrackerConfig {
+    let mut config = base;
+    let v = &mut config.vehicle;
+    v.mass *= rng.range(0.8, 1.3);
+    v.yaw_inertia *= rng.range(0.8, 1.3);
+    v.cg_to_front *= rng.range(0.9, 1.1);
+    v.cornering_front *= rng.range(0.8, 1.2);
+    v.cornering_rear *= rng.range(0.8, 1.2);
+    config.filter.measurement_noise[1] *= rng.range(0.5, 2.0);
+    config
+}
+
+/// Steps `lanes` and per-lane trackers through `tracks` with random idle
+/// lanes; returns the first disagreement, how many results were compared
+/// and how many of them came from the lanes kernel.
+fn compare(
+    configs: &[TrackerConfig],
+    reference: &[TrackerConfig],
+    tracks: &[Vec<Sample>],
+    seed: u64,
+) -> (Option<String>, usize, u64) {
+    let mut lanes = Lanes::new(configs).expect("valid configs");
+    let mut trackers: Vec<Tracker> = reference.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+    let mut cursors = vec![0usize; tracks.len()];
+    let mut rng = Rng::new(seed);
+    let mut samples = vec![None; tracks.len()];
+    let mut out = vec![None; tracks.len()];
+    let mut compared = 0;
+    while cursors.iter().zip(tracks).any(|(c, t)| *c < t.len()) {
+        for (l, slot) in samples.iter_mut().enumerate() {
+            *slot = None;
+            if cursors[l] < tracks[l].len() && !rng.chance(0.1) {
+                *slot = Some(tracks[l][cursors[l]]);
+                cursors[l] += 1;
+            }
+        }
+        lanes.step(&samples, &mut out);
+        for (l, sample) in samples.iter().enumerate() {
+            match (sample, &out[l]) {
+                (None, None) => {}
+                (Some(sample), Some(result)) => {
+                    let expected = trackers[l].step(sample);
+                    compared += 1;
+                    if let Some(why) = difference(result, &expected) {
+                        let why = format!("lane {l}, sample {}:\n{why}", cursors[l] - 1);
+                        return (Some(why), compared, lanes.counts().lanes);
+                    }
+                }
+                (sample, result) => {
+                    let why = format!("lane {l}: sample {sample:?} gave {result:?}");
+                    return (Some(why), compared, lanes.counts().lanes);
+                }
+            }
+        }
+    }
+    (None, compared, lanes.counts().lanes)
+}
+
+/// A fleet of `lanes` vehicles with `base`'s filter, varied vehicles and
+/// tracks of mixed lengths.
+fn fleet(base: TrackerConfig, lanes: usize, seed: u64) -> (Vec<TrackerConfig>, Vec<Vec<Sample>>) {
+    let mut rng = Rng::new(seed);
+    let configs = (0..lanes).map(|_| varied_config(base, &mut rng)).collect();
+    let tracks = (0..lanes)
+        .map(|l| {
+            let len = rng.range(50.0, 700.0) as usize;
+            hazardous_track(seed * 1000 + l as u64, len)
+        })
+        .collect();
+    (configs, tracks)
+}
+
+fn assert_fleet_agrees(base: TrackerConfig, lanes: usize, seed: u64, label: &str) {
+    let (configs, tracks) = fleet(base, lanes, seed);
+    let (difference, compared, in_lanes) = compare(&configs, &configs, &tracks, seed);
+    if let Some(why) = difference {
+        panic!("{label}, {lanes} lanes: {why}");
+    }
+    let expected: usize = tracks.iter().map(Vec::len).sum();
+    assert_eq!(compared, expected, "{label}: every sample compared");
+    let kernel = Lanes::new(&configs[..1]).unwrap().mode(0) == Mode::Lanes;
+    if kernel {
+        // The hazards send about a fifth of the samples to the scalar path;
+        // the kernel must have done most of the rest.
+        assert!(
+            in_lanes as f64 > 0.6 * compared as f64,
+            "{label}: only {in_lanes} of {compared} steps in lanes"
+        );
+    } else {
+        assert_eq!(in_lanes, 0, "{label}");
+    }
+}
+
+#[test]
+fn every_kind_agrees_with_the_tracker_at_every_step() {
+    for (i, kind) in FilterKind::ALL.into_iter().enumerate() {
+        // 13 lanes: one full block and a partial one.
+        assert_fleet_agrees(TrackerConfig::with_kind(kind), 13, 100 + i as u64, kind.name());
+    }
+}
+
+#[test]
+fn lane_counts_that_are_not_a_multiple_of_the_width_agree() {
+    for lanes in [1, WIDTH - 1, WIDTH + 1, 3 * WIDTH + 5] {
+        for kind in [FilterKind::Ckf, FilterKind::ImccAickf] {
+            assert_fleet_agrees(
+                TrackerConfig::with_kind(kind),
+                lanes,
+                7 + lanes as u64,
+                kind.name(),
+            );
+        }
+    }
+}
+
+#[test]
+fn every_option_of_the_lanes_kernel_agrees() {
+    let mut options = common::all_options_config();
+    options.filter.adaptation.weighted = true;
+    assert_fleet_agrees(
+        options,
+        11,
+        31,
+        "per-channel kernel, adaptive width, Q adaptation, weighted",
+    );
+    let mut fixed = TrackerConfig::with_kind(FilterKind::ImccCkf);
+    fixed.filter.correntropy.kernel_width = KernelWidth::Fixed { sigma: 2.0 };
+    assert_fleet_agrees(fixed, 9, 32, "imcc-ckf with a fixed kernel width");
+    let mut joint_q = TrackerConfig::with_kind(FilterKind::Aickf);
+    joint_q.filter.adaptation.adapt_q = true;
+    joint_q.filter.adaptation.window = 5;
+    assert_fleet_agrees(joint_q, 10, 33, "aickf with Q adaptation, window 5");
+    let mut many = TrackerConfig::with_kind(FilterKind::ImccAickf);
+    many.filter.correntropy.max_iterations = 6;
+    many.filter.correntropy.tolerance = 1e-12;
+    many.filter.correntropy.kernel = KernelShape::PerChannel;
+    assert_fleet_agrees(many, 10, 34, "imcc-aickf, J = 6");
+    let mut substeps = TrackerConfig::with_kind(FilterKind::ImccAickf);
+    substeps.max_substep = 0.004;
+    assert_fleet_agrees(substeps, 10, 35, "imcc-aickf with sub-steps on every sample");
+}
+
+#[test]
+fn scalar_lanes_agree_too() {
+    let mut sage_husa = TrackerConfig::with_kind(FilterKind::ImccAickf);
+    sage_husa.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
+    assert_fleet_agrees(sage_husa, 9, 41, "Sage–Husa");
+    let mut rk4 = TrackerConfig::with_kind(FilterKind::Ckf);
+    rk4.integrator = sideslip_estimator::Integrator::Rk4;
+    assert_fleet_agrees(rk4, 9, 42, "RK4");
+}
+
+#[test]
+fn a_fleet_of_mixed_kinds_agrees() {
+    let mut rng = Rng::new(51);
+    let configs: Vec<TrackerConfig> = (0..29)
+        .map(|_| {
+            let kind = FilterKind::ALL[(rng.next_u64() % 9) as usize];
+            varied_config(TrackerConfig::with_kind(kind), &mut rng)
+        })
+        .collect();
+    let tracks: Vec<Vec<Sample>> = (0..29).map(|l| hazardous_track(5100 + l, 400)).collect();
+    let (difference, _, _) = compare(&configs, &configs, &tracks, 52);
+    assert_eq!(difference, None);
+}
+
+#[test]
+fn the_kernel_covers_the_cubature_covariance_forms() {
+    let kinds = FilterKind::ALL;
+    let configs: Vec<TrackerConfig> = kinds.iter().map(|k| TrackerConfig::with_kind(*k)).collect();
+    // One lane per block, so that each block takes its lane's plan.
+    let spread: Vec<TrackerConfig> = configs
+        .iter()
+        .flat_map(|c| std::iter::repeat_n(*c, WIDTH))
+        .collect();
+    let lanes = Lanes::new(&spread).unwrap();
+    for (i, kind) in kinds.iter().enumerate() {
+        let expected = match kind {
+            FilterKind::Srckf | FilterKind::ImccAickfSqrt | FilterKind::Ekf | FilterKind::Ukf => Mode::Scalar,
+            _ => Mode::Lanes,
+        };
+        assert_eq!(lanes.mode(i * WIDTH), expected, "{kind}");
+    }
+    // In a block of mixed plans, the lanes with the first plan are lanes.
+    let mixed = Lanes::new(&configs).unwrap();
+    assert_eq!(mixed.mode(0), Mode::Lanes);
+    assert_eq!(mixed.mode(1), Mode::Scalar, "srckf");
+    assert_eq!(mixed.mode(2), Mode::Scalar, "mcc-ckf: another plan than ckf");
+}
+
+#[test]
+fn clean_samples_stay_on_the_fast_path() {
+    let (track, _) = steering_manoeuvre(500, 61);
+    let configs = vec![TrackerConfig::default(); 2 * WIDTH];
+    let mut lanes = Lanes::new(&configs).unwrap();
+    let samples: Vec<Option<Sample>> = vec![None; configs.len()];
+    let mut out = vec![None; configs.len()];
+    let mut current = samples;
+    for s in &track {
+        current.fill(Some(*s));
+        lanes.step(&current, &mut out);
+    }
+    let counts = lanes.counts();
+    // The first sample initialises through the scalar code; the others are
+    // lanes steps.
+    assert_eq!(counts.scalar, configs.len() as u64);
+    assert_eq!(counts.lanes, (track.len() as u64 - 1) * configs.len() as u64);
+}
+
+/// The kernel repeats the scalar arithmetic operation by operation: on
+/// clean data (every step in lanes after the first) the estimates are not
+/// just close but identical, bit for bit.
+#[test]
+fn clean_fleets_are_bit_identical() {
+    for kind in [
+        FilterKind::Ckf,
+        FilterKind::ImccAickf,
+        FilterKind::Aickf,
+        FilterKind::MccCkf,
+    ] {
+        let mut rng = Rng::new(65);
+        let configs: Vec<TrackerConfig> = (0..WIDTH + 3)
+            .map(|_| varied_config(TrackerConfig::with_kind(kind), &mut rng))
+            .collect();
+        let tracks: Vec<Vec<Sample>> = (0..configs.len())
+            .map(|l| steering_manoeuvre(400, 650 + l as u64).0)
+            .collect();
+        let mut lanes = Lanes::new(&configs).unwrap();
+        let mut trackers: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+        let mut out = vec![None; configs.len()];
+        for k in 0..400 {
+            let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
+            lanes.step(&samples, &mut out);
+            for (l, tracker) in trackers.iter_mut().enumerate() {
+                let expected = tracker.step(&tracks[l][k]).unwrap();
+                assert_eq!(out[l], Some(Ok(expected)), "{kind}, lane {l}, sample {k}");
+            }
+        }
+        assert_eq!(
+            lanes.counts().scalar,
+            configs.len() as u64,
+            "{kind}: only the first samples"
+        );
+    }
+}
+
+/// The comparison can fail: a lane whose reference has a 0.1 % heavier
+/// vehicle, or a 1e-9 larger initial variance, is caught.
+#[test]
+fn a_perturbed_lane_is_caught() {
+    for kind in [FilterKind::Ckf, FilterKind::ImccAickf, FilterKind::Ekf] {
+        let (configs, tracks) = fleet(TrackerConfig::with_kind(kind), 10, 71);
+        let mut heavier = configs.clone();
+        heavier[6].vehicle.mass *= 1.001;
+        let (difference, _, _) = compare(&configs, &heavier, &tracks, 71);
+        let why = difference.expect("a heavier reference vehicle must differ");
+        assert!(why.starts_with("lane 6"), "{why}");
+        let mut wider = configs.clone();
+        wider[3].filter.initial_covariance[1] *= 1.0 + 1e-9;
+        let (difference, _, _) = compare(&configs, &wider, &tracks, 71);
+        assert!(difference.expect("must differ").starts_with("lane 3"));
+    }
+}
+
+#[test]
+fn run_fleet_equals_per_vehicle_trackers() {
+    let kind_configs = [FilterKind::ImccAickf, FilterKind::Ckf, FilterKind::Ukf];
+    let mut rng = Rng::new(81);
+    // More than one rayon chunk, mixed kinds, an empty track.
+    let configs: Vec<TrackerConfig> = (0..150)
+        .map(|i| varied_config(TrackerConfig::with_kind(kind_configs[i % 3]), &mut rng))
+        .collect();
+    let tracks: Vec<Vec<Sample>> = (0..150)
+        .map(|l| {
+            if l == 17 {
+                Vec::new()
+            } else {
+                hazardous_track(8100 + l as u64, 30 + (l * 7) % 300)
+            }
+        })
+        .collect();
+    let views: Vec<&[Sample]> = tracks.iter().map(Vec::as_slice).collect();
+    let results = run_fleet(&configs, &views).unwrap();
+    assert_eq!(results.len(), configs.len());
+    for (v, (config, track)) in configs.iter().zip(&tracks).enumerate() {
+        let mut tracker = Tracker::new(*config).unwrap();
+        assert_eq!(results[v].len(), track.len());
+        for (k, (sample, result)) in track.iter().zip(&results[v]).enumerate() {
+            if let Some(why) = difference(result, &tracker.step(sample)) {
+                panic!("vehicle {v}, sample {k}: {why}");
+            }
+        }
+    }
+}
+
+#[test]
+fn run_fleet_reports_bad_input() {
+    let mut bad = TrackerConfig::default();
+    bad.vehicle.mass = -1.0;
+    let configs = vec![TrackerConfig::default(); 70]
+        .into_iter()
+        .chain([bad])
+        .collect::<Vec<_>>();
+    let tracks: Vec<&[Sample]> = vec![&[]; 71];
+    let err = run_fleet(&configs, &tracks).unwrap_err();
+    assert_eq!(err.field, "lanes[70].vehicle.mass");
+    let err = run_fleet(&configs, &tracks[..3]).unwrap_err();
+    assert!(err.to_string().contains("71 configurations for 3 tracks"));
+}
+
+#[test]
+fn a_reseated_lane_starts_a_new_vehicle() {
+    let (configs, tracks) = fleet(TrackerConfig::default(), 12, 91);
+    let mut lanes = Lanes::new(&configs).unwrap();
+    let mut samples = vec![None; 12];
+    let mut out = vec![None; 12];
+    for k in 0..40 {
+        for (slot, track) in samples.iter_mut().zip(&tracks) {
+            *slot = track.get(k).copied();
+        }
+        lanes.step(&samples, &mut out);
+    }
+    // Lane 5 becomes an EKF vehicle, lane 9 a lighter IMCC-AICKF vehicle.
+    let mut ekf = TrackerConfig::with_kind(FilterKind::Ekf);
+    ekf.vehicle.mass = 1200.0;
+    let mut light = TrackerConfig::default();
+    light.vehicle.mass = 1100.0;
+    lanes.reseat(5, ekf).unwrap();
+    lanes.reseat(9, light).unwrap();
+    assert_eq!(lanes.mode(5), Mode::Scalar);
+    assert_eq!(lanes.mode(9), Mode::Lanes);
+    let mut bad = light;
+    bad.max_gap = -1.0;
+    assert_eq!(lanes.reseat(9, bad).unwrap_err().field, "lanes[9].max_gap");
+    let mut fresh = [Tracker::new(ekf).unwrap(), Tracker::new(light).unwrap()];
+    let (new_track, _) = steering_manoeuvre(200, 92);
+    for sample in &new_track {
+        samples.fill(None);
+        samples[5] = Some(*sample);
+        samples[9] = Some(*sample);
+        lanes.step(&samples, &mut out);
+        for (tracker, lane) in fresh.iter_mut().zip([5, 9]) {
+            let expected = tracker.step(sample);
+            let got = out[lane].as_ref().expect("a result for a stepped lane");
+            assert_eq!(difference(got, &expected), None, "lane {lane}");
+        }
+        assert!(out
+            .iter()
+            .enumerate()
+            .all(|(l, o)| o.is_some() == (l == 5 || l == 9)));
+    }
+}
+
+#[test]
+fn rejections_leave_the_lane_unchanged() {
+    let (track, _) = steering_manoeuvre(120, 95);
+    let configs = vec![TrackerConfig::default(); 3];
+    let mut lanes = Lanes::new(&configs).unwrap();
+    let mut tracker = Tracker::new(configs[0]).unwrap();
+    let mut out = vec![None; 3];
+    for (k, s) in track.iter().enumerate() {
+        let mut bad = *s;
+        bad.ax = f64::NAN;
+        let mut old = *s;
+        old.t_us = -1;
+        lanes.step(
+            &[Some(*s), Some(bad), Some(if k > 0 { old } else { *s })],
+            &mut out,
+        );
+        let expected = tracker.step(s).unwrap();
+        assert_eq!(out[0], Some(Ok(expected)));
+        assert!(matches!(
+            out[1],
+            Some(Err(SampleError::NonFiniteInput { field: "ax", .. }))
+        ));
+        if k > 0 {
+            assert_eq!(
+                out[2],
+                Some(Err(SampleError::OutOfOrder {
+                    t_us: -1,
+                    last_t_us: 0
+                }))
+            );
+        }
+    }
+    // Lane 1 never accepted a sample: its next good one initialises it.
+    lanes.step(&[None, Some(track[0]), None], &mut out);
+    let first = out[1].unwrap().unwrap();
+    assert!(first.flags & flags::INITIALISED != 0);
+}
