@@ -11,6 +11,10 @@
 //! - [`config`]: filter kinds and every tuning option.
 //! - [`smoother`]: offline RTS and correntropy Gauss–Newton smoothing of a whole log.
 //! - [`identify`]: robust re-identification of the cornering stiffnesses from a log.
+//! - [`batch`]: many vehicles at once — any filter kind in structure-of-arrays
+//!   lanes with the tracker's exact semantics (SPEC §3, §4, §4.6):
+//!   [`batch::Lanes`] steps one sample per lane per call, [`batch::run_fleet`]
+//!   runs whole tracks across rayon.
 //!
 //! ```
 //! use sideslip_estimator::{Sample, Tracker, TrackerConfig};
@@ -27,6 +31,7 @@
 
 pub mod adaptation;
 pub mod baseline;
+pub mod batch;
 pub mod config;
 pub mod cubature;
 pub mod filter;
