@@ -142,14 +142,9 @@ pub struct CsvError {
     pub kind: CsvErrorKind,
 }
 
-impl fmt::Display for CsvError {
+impl fmt::Display for CsvErrorKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "line {}", self.line)?;
-        if let Some(c) = &self.column {
-            write!(f, ", column `{c}`")?;
-        }
-        f.write_str(": ")?;
-        match &self.kind {
+        match self {
             CsvErrorKind::Io(e) => write!(f, "read error: {e}"),
             CsvErrorKind::NoHeader => f.write_str("no header line; the first line must name the columns"),
             CsvErrorKind::MissingColumns(cols) => write!(
@@ -176,6 +171,16 @@ impl fmt::Display for CsvError {
             ),
             CsvErrorKind::VehicleId(e) => write!(f, "{e}"),
         }
+    }
+}
+
+impl fmt::Display for CsvError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "line {}", self.line)?;
+        if let Some(c) = &self.column {
+            write!(f, ", column `{c}`")?;
+        }
+        write!(f, ": {}", self.kind)
     }
 }
 
@@ -524,6 +529,12 @@ impl<R: BufRead> SampleLogReader<R> {
         let mut lines = Lines::new(reader);
         let header = Header::read(&mut lines, &SAMPLE_COLUMNS)?;
         Ok(Self { lines, header })
+    }
+
+    /// The line number of the record (or error) returned last; the header
+    /// is line 1 and blank lines count.
+    pub fn line(&self) -> u64 {
+        self.lines.line_no
     }
 
     /// Whether the file has any of the truth columns.

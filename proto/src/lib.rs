@@ -8,6 +8,7 @@
 //! - [`keys`]: [`keys::VehicleId`], [`keys::Prefix`], key builders and parsers.
 //! - [`codec`]: postcard and JSON by encoding string, with size limits.
 //! - [`csvlog`]: sample and estimate CSV logs.
+//! - `parquetlog` (feature `parquet`): the same logs as Parquet files.
 //! - [`golden`]: the reference values of the golden vectors.
 //!
 //! The contract itself is `docs/PROTOCOL.md`.
@@ -34,6 +35,8 @@ pub mod csvlog;
 pub mod golden;
 pub mod keys;
 pub mod messages;
+#[cfg(feature = "parquet")]
+pub mod parquetlog;
 
 pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
 pub use config::{

@@ -5,6 +5,7 @@
 //! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
 //! figures (SPEC §6). Every command has `--help`.
 
+mod batch;
 mod commands;
 mod convert;
 mod experiments;
@@ -29,6 +30,8 @@ enum Command {
     Simulate(commands::simulate::Args),
     /// Reproduce and extend the paper's experiments into results/ (SPEC §6).
     Experiments(commands::experiments::Args),
+    /// Re-estimate a fleet from sample logs into one estimate log (SPEC §7).
+    Batch(commands::batch::Args),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +40,7 @@ fn main() -> ExitCode {
         Command::Compare(args) => commands::compare::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Experiments(args) => commands::experiments::run(&args),
+        Command::Batch(args) => commands::batch::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,5 +1,6 @@
 //! One module per `sideslip` subcommand.
 
+pub mod batch;
 pub mod compare;
 pub mod experiments;
 pub mod simulate;

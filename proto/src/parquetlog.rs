@@ -1,0 +1,955 @@
+//! The logs of SPEC.md §7 as Parquet files (feature `parquet`): the same
+//! columns, under the same names, as the CSV logs of [`crate::csvlog`].
+//!
+//! | column | Arrow type | null |
+//! |---|---|---|
+//! | `vehicle_id` | `Utf8` | never |
+//! | `t` | `Decimal128(18, 6)`: seconds as an exact decimal, i.e. integer microseconds | never |
+//! | `steer`, `ax` | `Float64` | never |
+//! | `yaw_rate`, `ay`, `speed` | `Float64` | absent channel |
+//! | `true_yaw_rate`, `true_beta`, `true_speed` (optional) | `Float64` | absent |
+//!
+//! and for estimate logs `vehicle_id`, `t` as above, `yaw_rate` … `p33`
+//! `Float64`, `nis` `Float64` (null: no update), `iterations` `UInt8`,
+//! `flags` `UInt32`.
+//!
+//! Readers are as forgiving as the CSV readers: columns are found by name,
+//! in any order, unknown columns are not even read, `t` may be a decimal of
+//! any scale (rounded exactly to the microsecond, ties away from zero),
+//! strings may be `Utf8`, `LargeUtf8` or `Utf8View`, floats `Float64` or
+//! `Float32`. A non-finite measurement is read as absent. A bad row yields a
+//! [`CsvError`] whose `line` is the 1-based row number and does not stop the
+//! file. Readers decode one batch of rows at a time and writers buffer one
+//! row group, so memory does not grow with the file.
+//!
+//! ```
+//! use sideslip_proto::csvlog::{SampleRecord, Truth};
+//! use sideslip_proto::parquetlog::{SampleParquetReader, SampleParquetWriter};
+//! use sideslip_proto::Sample;
+//! let rec = SampleRecord {
+//!     vehicle_id: "car-1".parse().unwrap(),
+//!     sample: Sample { t_us: -250, steer: 0.1, ax: 0.0, yaw_rate: None, ay: Some(1.5), speed: Some(22.5) },
+//!     truth: Truth::default(),
+//! };
+//! let mut writer = SampleParquetWriter::new(Vec::new(), false).unwrap();
+//! writer.write(&rec).unwrap();
+//! let bytes = writer.finish().unwrap();
+//! let mut reader = SampleParquetReader::new(bytes::Bytes::from(bytes)).unwrap();
+//! assert_eq!(reader.next().unwrap().unwrap(), rec);
+//! assert!(reader.next().is_none());
+//! ```
+
+use std::fmt;
+use std::io::Write;
+use std::sync::Arc;
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{
+    Decimal128Type, Decimal32Type, Decimal64Type, Float32Type, Float64Type, UInt32Type, UInt8Type,
+};
+use arrow_array::{
+    Array, ArrayRef, Decimal128Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt8Array,
+};
+use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::{ArrowWriter, ProjectionMask};
+use parquet::basic::Compression;
+use parquet::file::properties::WriterProperties;
+use parquet::file::reader::ChunkReader;
+
+use crate::csvlog::{
+    CsvError, CsvErrorKind, EstimateRecord, SampleRecord, Truth, ESTIMATE_COLUMNS, SAMPLE_COLUMNS,
+    TRUTH_COLUMNS,
+};
+use crate::keys::VehicleId;
+use crate::messages::{Estimate, Sample};
+
+/// Rows per row group the writers produce (and rows per decoded batch of
+/// the readers).
+pub const ROW_GROUP_ROWS: usize = 64 * 1024;
+const READ_BATCH_ROWS: usize = 8 * 1024;
+/// Precision and scale of the `t` column: seconds with six decimals, up to
+/// ±10¹² s.
+const TIME_PRECISION: u8 = 18;
+const TIME_SCALE: i8 = 6;
+
+/// Why a Parquet log cannot be read or written as a whole.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ParquetLogError {
+    /// The Parquet or Arrow library failed (not a Parquet file, corrupt
+    /// data, an I/O error).
+    Parquet(String),
+    /// The schema lacks required columns.
+    MissingColumns(Vec<String>),
+    /// A column has a type this reader does not take.
+    ColumnType {
+        /// The column.
+        column: String,
+        /// Its type in the file.
+        found: String,
+        /// What it should be.
+        expected: &'static str,
+    },
+    /// A time does not fit the `Decimal128(18, 6)` column (|t| ≥ 10¹² s).
+    TimeOutOfRange(i64),
+}
+
+impl fmt::Display for ParquetLogError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ParquetLogError::Parquet(e) => write!(f, "parquet: {e}"),
+            ParquetLogError::MissingColumns(cols) => write!(
+                f,
+                "schema lacks required column(s) {}; columns are found by name",
+                cols.join(", ")
+            ),
+            ParquetLogError::ColumnType {
+                column,
+                found,
+                expected,
+            } => write!(f, "column `{column}` is {found}; it must be {expected}"),
+            ParquetLogError::TimeOutOfRange(t) => {
+                write!(f, "time {t} µs does not fit the t column (|t| < 10^12 s)")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ParquetLogError {}
+
+impl From<parquet::errors::ParquetError> for ParquetLogError {
+    fn from(e: parquet::errors::ParquetError) -> Self {
+        ParquetLogError::Parquet(e.to_string())
+    }
+}
+
+impl From<arrow_schema::ArrowError> for ParquetLogError {
+    fn from(e: arrow_schema::ArrowError) -> Self {
+        ParquetLogError::Parquet(e.to_string())
+    }
+}
+
+/// The schema of a sample log, with or without the truth columns.
+pub fn sample_schema(with_truth: bool) -> SchemaRef {
+    let mut fields = vec![
+        Field::new("vehicle_id", DataType::Utf8, false),
+        Field::new("t", DataType::Decimal128(TIME_PRECISION, TIME_SCALE), false),
+        Field::new("steer", DataType::Float64, false),
+        Field::new("ax", DataType::Float64, false),
+        Field::new("yaw_rate", DataType::Float64, true),
+        Field::new("ay", DataType::Float64, true),
+        Field::new("speed", DataType::Float64, true),
+    ];
+    if with_truth {
+        fields.extend(TRUTH_COLUMNS.map(|c| Field::new(c, DataType::Float64, true)));
+    }
+    Arc::new(Schema::new(fields))
+}
+
+/// The schema of an estimate log.
+pub fn estimate_schema() -> SchemaRef {
+    let mut fields = vec![
+        Field::new("vehicle_id", DataType::Utf8, false),
+        Field::new("t", DataType::Decimal128(TIME_PRECISION, TIME_SCALE), false),
+    ];
+    fields.extend(
+        ESTIMATE_COLUMNS[2..11]
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
+    fields.push(Field::new("nis", DataType::Float64, true));
+    fields.push(Field::new("iterations", DataType::UInt8, false));
+    fields.push(Field::new("flags", DataType::UInt32, false));
+    Arc::new(Schema::new(fields))
+}
+
+// ---------------------------------------------------------------------------
+// Reading
+
+/// What a column may hold, checked once per file.
+#[derive(Clone, Copy, PartialEq)]
+enum Expect {
+    Text,
+    Time,
+    Float,
+    U8,
+    U32,
+}
+
+impl Expect {
+    fn accepts(self, t: &DataType) -> bool {
+        match self {
+            Expect::Text => matches!(t, DataType::Utf8 | DataType::LargeUtf8 | DataType::Utf8View),
+            Expect::Time => matches!(
+                t,
+                DataType::Decimal32(..) | DataType::Decimal64(..) | DataType::Decimal128(..)
+            ),
+            Expect::Float => matches!(t, DataType::Float64 | DataType::Float32),
+            Expect::U8 => matches!(t, DataType::UInt8),
+            Expect::U32 => matches!(t, DataType::UInt32),
+        }
+    }
+
+    fn describe(self) -> &'static str {
+        match self {
+            Expect::Text => "a string (Utf8)",
+            Expect::Time => "seconds as a decimal (Decimal128(18, 6))",
+            Expect::Float => "Float64",
+            Expect::U8 => "UInt8",
+            Expect::U32 => "UInt32",
+        }
+    }
+}
+
+/// A Parquet file decoded batch by batch, with the rows' columns looked up
+/// by name.
+struct Rows {
+    reader: ParquetRecordBatchReader,
+    batch: Option<RecordBatch>,
+    /// For each wanted column, its index in the decoded batches (`None`:
+    /// an optional column the file does not have).
+    columns: Vec<Option<usize>>,
+    /// Next row in `batch`.
+    pos: usize,
+    /// Rows consumed before `batch`.
+    row_base: u64,
+    /// Rows in the file, from its footer.
+    total: u64,
+    failed: bool,
+}
+
+impl Rows {
+    fn open<T: ChunkReader + 'static>(
+        input: T,
+        wanted: &[(&str, Expect, bool)],
+    ) -> Result<Rows, ParquetLogError> {
+        let builder = ParquetRecordBatchReaderBuilder::try_new(input)?;
+        let schema = builder.schema().clone();
+        let total = u64::try_from(builder.metadata().file_metadata().num_rows()).unwrap_or(0);
+        let mut missing = Vec::new();
+        let mut roots = Vec::new();
+        for (name, expect, required) in wanted {
+            match schema.index_of(name) {
+                Ok(i) => {
+                    let found = schema.field(i).data_type();
+                    if !expect.accepts(found) {
+                        return Err(ParquetLogError::ColumnType {
+                            column: (*name).to_owned(),
+                            found: found.to_string(),
+                            expected: expect.describe(),
+                        });
+                    }
+                    roots.push(i);
+                }
+                Err(_) if *required => missing.push((*name).to_owned()),
+                Err(_) => {}
+            }
+        }
+        if !missing.is_empty() {
+            return Err(ParquetLogError::MissingColumns(missing));
+        }
+        // The projected batches hold the selected columns in file order.
+        roots.sort_unstable();
+        let columns = wanted
+            .iter()
+            .map(|(name, _, _)| {
+                let i = schema.index_of(name).ok()?;
+                roots.iter().position(|&r| r == i)
+            })
+            .collect();
+        let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+        let reader = builder
+            .with_projection(mask)
+            .with_batch_size(READ_BATCH_ROWS)
+            .build()?;
+        Ok(Rows {
+            reader,
+            batch: None,
+            columns,
+            pos: 0,
+            row_base: 0,
+            total,
+            failed: false,
+        })
+    }
+
+    /// Advances to the next row: `Some(Ok(row number))` (1-based) with the
+    /// row readable through [`Rows::cell`], or an error once.
+    fn advance(&mut self) -> Option<Result<u64, CsvError>> {
+        if self.failed {
+            return None;
+        }
+        loop {
+            if let Some(b) = &self.batch {
+                if self.pos < b.num_rows() {
+                    self.pos += 1;
+                    return Some(Ok(self.row_base + self.pos as u64));
+                }
+                self.row_base += b.num_rows() as u64;
+            }
+            self.batch = None;
+            self.pos = 0;
+            match self.reader.next()? {
+                Ok(b) => self.batch = Some(b),
+                Err(e) => {
+                    self.failed = true;
+                    return Some(Err(CsvError {
+                        line: self.row_base + 1,
+                        column: None,
+                        kind: CsvErrorKind::Io(e.to_string()),
+                    }));
+                }
+            }
+        }
+    }
+
+    /// The current row's cell of wanted column `k`, `None` if the file lacks
+    /// the column.
+    fn cell(&self, k: usize) -> Option<Cell<'_>> {
+        let batch = self.batch.as_ref()?;
+        let column = batch.column(self.columns[k]?);
+        Some(Cell {
+            array: column,
+            row: self.pos - 1,
+        })
+    }
+}
+
+/// One cell of a decoded batch.
+struct Cell<'a> {
+    array: &'a ArrayRef,
+    row: usize,
+}
+
+impl Cell<'_> {
+    fn is_null(&self) -> bool {
+        self.array.is_null(self.row)
+    }
+
+    fn text(&self) -> Option<&str> {
+        if self.is_null() {
+            return None;
+        }
+        let a = self.array;
+        a.as_string_opt::<i32>()
+            .map(|s| s.value(self.row))
+            .or_else(|| a.as_string_opt::<i64>().map(|s| s.value(self.row)))
+            .or_else(|| a.as_string_view_opt().map(|s| s.value(self.row)))
+    }
+
+    fn float(&self) -> Option<f64> {
+        if self.is_null() {
+            return None;
+        }
+        let a = self.array;
+        a.as_primitive_opt::<Float64Type>()
+            .map(|x| x.value(self.row))
+            .or_else(|| {
+                a.as_primitive_opt::<Float32Type>()
+                    .map(|x| f64::from(x.value(self.row)))
+            })
+    }
+
+    /// The decimal's unscaled value and scale.
+    fn decimal(&self) -> Option<(i128, i8)> {
+        if self.is_null() {
+            return None;
+        }
+        let a = self.array;
+        let scale = match a.data_type() {
+            DataType::Decimal32(_, s) | DataType::Decimal64(_, s) | DataType::Decimal128(_, s) => *s,
+            _ => return None,
+        };
+        let v = a
+            .as_primitive_opt::<Decimal128Type>()
+            .map(|x| x.value(self.row))
+            .or_else(|| {
+                a.as_primitive_opt::<Decimal64Type>()
+                    .map(|x| i128::from(x.value(self.row)))
+            })
+            .or_else(|| {
+                a.as_primitive_opt::<Decimal32Type>()
+                    .map(|x| i128::from(x.value(self.row)))
+            })?;
+        Some((v, scale))
+    }
+}
+
+/// Converts a decimal `value × 10^−scale` seconds to microseconds, exactly,
+/// rounding to the nearest microsecond, ties away from zero.
+fn decimal_to_micros(value: i128, scale: i8) -> Option<i64> {
+    let shift = 6 - i32::from(scale);
+    let micros = if shift >= 0 {
+        value.checked_mul(10i128.checked_pow(shift.unsigned_abs())?)?
+    } else {
+        let Some(div) = 10i128.checked_pow(shift.unsigned_abs()) else {
+            return Some(0);
+        };
+        let (q, r) = (value / div, value % div);
+        if r.unsigned_abs() * 2 >= div.unsigned_abs() {
+            q + value.signum()
+        } else {
+            q
+        }
+    };
+    i64::try_from(micros).ok()
+}
+
+/// A row being turned into a record, with errors naming row and column.
+struct RowView<'a> {
+    rows: &'a Rows,
+    row: u64,
+    names: &'a [(&'static str, Expect, bool)],
+}
+
+impl RowView<'_> {
+    fn err(&self, k: usize, kind: CsvErrorKind) -> CsvError {
+        CsvError {
+            line: self.row,
+            column: Some(self.names[k].0.to_owned()),
+            kind,
+        }
+    }
+
+    fn vehicle_id(&self, k: usize) -> Result<VehicleId, CsvError> {
+        let text = self.rows.cell(k).and_then(|c| c.text().map(str::to_owned));
+        let text = text.ok_or_else(|| self.err(k, CsvErrorKind::Empty))?;
+        VehicleId::new(text).map_err(|e| self.err(k, CsvErrorKind::VehicleId(e)))
+    }
+
+    fn time(&self, k: usize) -> Result<i64, CsvError> {
+        let (value, scale) = self
+            .rows
+            .cell(k)
+            .and_then(|c| c.decimal())
+            .ok_or_else(|| self.err(k, CsvErrorKind::Empty))?;
+        decimal_to_micros(value, scale)
+            .ok_or_else(|| self.err(k, CsvErrorKind::BadTime(format!("{value}e-{scale}"))))
+    }
+
+    fn finite(&self, k: usize) -> Result<f64, CsvError> {
+        let v = self
+            .rows
+            .cell(k)
+            .and_then(|c| c.float())
+            .ok_or_else(|| self.err(k, CsvErrorKind::Empty))?;
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.err(k, CsvErrorKind::NonFinite(format!("{v}"))))
+        }
+    }
+
+    /// Null, missing or non-finite → `None`.
+    fn channel(&self, k: usize) -> Option<f64> {
+        self.rows
+            .cell(k)
+            .and_then(|c| c.float())
+            .filter(|v| v.is_finite())
+    }
+
+    /// Null or missing → `None`; any number → `Some`.
+    fn optional(&self, k: usize) -> Option<f64> {
+        self.rows.cell(k).and_then(|c| c.float())
+    }
+
+    fn unsigned(&self, k: usize) -> Result<u64, CsvError> {
+        let cell = self.rows.cell(k).filter(|c| !c.is_null());
+        let cell = cell.ok_or_else(|| self.err(k, CsvErrorKind::Empty))?;
+        let a = cell.array;
+        a.as_primitive_opt::<UInt8Type>()
+            .map(|x| u64::from(x.value(cell.row)))
+            .or_else(|| {
+                a.as_primitive_opt::<UInt32Type>()
+                    .map(|x| u64::from(x.value(cell.row)))
+            })
+            .ok_or_else(|| self.err(k, CsvErrorKind::NotAnInteger(a.data_type().to_string())))
+    }
+}
+
+const SAMPLE_READ: [(&str, Expect, bool); 10] = [
+    ("vehicle_id", Expect::Text, true),
+    ("t", Expect::Time, true),
+    ("steer", Expect::Float, true),
+    ("ax", Expect::Float, true),
+    ("yaw_rate", Expect::Float, true),
+    ("ay", Expect::Float, true),
+    ("speed", Expect::Float, true),
+    ("true_yaw_rate", Expect::Float, false),
+    ("true_beta", Expect::Float, false),
+    ("true_speed", Expect::Float, false),
+];
+
+/// Reads a Parquet sample log row by row (see the module docs).
+pub struct SampleParquetReader {
+    rows: Rows,
+    total: u64,
+}
+
+impl SampleParquetReader {
+    /// Opens the file (a [`std::fs::File`] or [`bytes::Bytes`]) and checks
+    /// its schema: the columns of [`SAMPLE_COLUMNS`] are required, the truth
+    /// columns optional.
+    pub fn new<T: ChunkReader + 'static>(input: T) -> Result<Self, ParquetLogError> {
+        debug_assert_eq!(SAMPLE_READ.map(|c| c.0)[..7], SAMPLE_COLUMNS);
+        let rows = Rows::open(input, &SAMPLE_READ)?;
+        Ok(Self {
+            total: rows.total,
+            rows,
+        })
+    }
+
+    /// The number of rows in the file (from its footer).
+    pub fn num_rows(&self) -> u64 {
+        self.total
+    }
+
+    /// The row number (from 1) of the record (or error) returned last.
+    pub fn row(&self) -> u64 {
+        self.rows.row_base + self.rows.pos as u64
+    }
+
+    fn record(&self, row: u64) -> Result<SampleRecord, CsvError> {
+        let v = RowView {
+            rows: &self.rows,
+            row,
+            names: &SAMPLE_READ,
+        };
+        Ok(SampleRecord {
+            vehicle_id: v.vehicle_id(0)?,
+            sample: Sample {
+                t_us: v.time(1)?,
+                steer: v.finite(2)?,
+                ax: v.finite(3)?,
+                yaw_rate: v.channel(4),
+                ay: v.channel(5),
+                speed: v.channel(6),
+            },
+            truth: Truth {
+                yaw_rate: v.channel(7),
+                beta: v.channel(8),
+                speed: v.channel(9),
+            },
+        })
+    }
+}
+
+impl Iterator for SampleParquetReader {
+    type Item = Result<SampleRecord, CsvError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(self.rows.advance()?.and_then(|row| self.record(row)))
+    }
+}
+
+fn estimate_read() -> Vec<(&'static str, Expect, bool)> {
+    ESTIMATE_COLUMNS
+        .iter()
+        .map(|&c| {
+            let expect = match c {
+                "vehicle_id" => Expect::Text,
+                "t" => Expect::Time,
+                "iterations" => Expect::U8,
+                "flags" => Expect::U32,
+                _ => Expect::Float,
+            };
+            (c, expect, true)
+        })
+        .collect()
+}
+
+/// Reads a Parquet estimate log row by row.
+pub struct EstimateParquetReader {
+    rows: Rows,
+    names: Vec<(&'static str, Expect, bool)>,
+}
+
+impl EstimateParquetReader {
+    /// Opens the file and checks that every column of [`ESTIMATE_COLUMNS`]
+    /// is there with its type.
+    pub fn new<T: ChunkReader + 'static>(input: T) -> Result<Self, ParquetLogError> {
+        let names = estimate_read();
+        Ok(Self {
+            rows: Rows::open(input, &names)?,
+            names,
+        })
+    }
+
+    fn record(&self, row: u64) -> Result<EstimateRecord, CsvError> {
+        let v = RowView {
+            rows: &self.rows,
+            row,
+            names: &self.names,
+        };
+        let number = |k: usize| v.optional(k).ok_or_else(|| v.err(k, CsvErrorKind::Empty));
+        let mut covariance = [0.0; 6];
+        for (i, c) in covariance.iter_mut().enumerate() {
+            *c = number(5 + i)?;
+        }
+        let iterations = v.unsigned(12)?;
+        Ok(EstimateRecord {
+            vehicle_id: v.vehicle_id(0)?,
+            estimate: Estimate {
+                t_us: v.time(1)?,
+                yaw_rate: number(2)?,
+                beta: number(3)?,
+                speed: number(4)?,
+                covariance,
+                nis: v.optional(11),
+                iterations: u8::try_from(iterations)
+                    .map_err(|_| v.err(12, CsvErrorKind::NotAnInteger(iterations.to_string())))?,
+                flags: u32::try_from(v.unsigned(13)?).unwrap_or(u32::MAX),
+            },
+        })
+    }
+}
+
+impl Iterator for EstimateParquetReader {
+    type Item = Result<EstimateRecord, CsvError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(self.rows.advance()?.and_then(|row| self.record(row)))
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Writing
+
+fn writer_properties() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        .build()
+}
+
+fn time_micros(t_us: i64) -> Result<i128, ParquetLogError> {
+    if t_us.unsigned_abs() >= 10u64.pow(u32::from(TIME_PRECISION)) {
+        return Err(ParquetLogError::TimeOutOfRange(t_us));
+    }
+    Ok(i128::from(t_us))
+}
+
+fn time_array(values: Vec<i128>) -> Result<ArrayRef, ParquetLogError> {
+    Ok(Arc::new(
+        Decimal128Array::from(values).with_precision_and_scale(TIME_PRECISION, TIME_SCALE)?,
+    ))
+}
+
+/// Writes a Parquet sample log, one row group per [`ROW_GROUP_ROWS`] rows.
+pub struct SampleParquetWriter<W: Write + Send> {
+    writer: ArrowWriter<W>,
+    schema: SchemaRef,
+    with_truth: bool,
+    ids: Vec<String>,
+    times: Vec<i128>,
+    /// steer, ax, yaw_rate, ay, speed, then the three truth columns.
+    values: [Vec<Option<f64>>; 8],
+}
+
+impl<W: Write + Send> SampleParquetWriter<W> {
+    /// Starts the file; with `with_truth` the truth columns are written too.
+    pub fn new(out: W, with_truth: bool) -> Result<Self, ParquetLogError> {
+        let schema = sample_schema(with_truth);
+        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties()))?;
+        Ok(Self {
+            writer,
+            schema,
+            with_truth,
+            ids: Vec::new(),
+            times: Vec::new(),
+            values: Default::default(),
+        })
+    }
+
+    /// Buffers one record (absent or non-finite channels as null); a full
+    /// row group is written out.
+    pub fn write(&mut self, rec: &SampleRecord) -> Result<(), ParquetLogError> {
+        let s = &rec.sample;
+        let finite = |v: Option<f64>| v.filter(|x| x.is_finite());
+        self.times.push(time_micros(s.t_us)?);
+        self.ids.push(rec.vehicle_id.as_str().to_owned());
+        let t = &rec.truth;
+        let row = [
+            Some(s.steer),
+            Some(s.ax),
+            finite(s.yaw_rate),
+            finite(s.ay),
+            finite(s.speed),
+            finite(t.yaw_rate),
+            finite(t.beta),
+            finite(t.speed),
+        ];
+        for (column, v) in self.values.iter_mut().zip(row) {
+            column.push(v);
+        }
+        if self.ids.len() >= ROW_GROUP_ROWS {
+            self.flush_rows()?;
+        }
+        Ok(())
+    }
+
+    fn flush_rows(&mut self) -> Result<(), ParquetLogError> {
+        if self.ids.is_empty() {
+            return Ok(());
+        }
+        let width = if self.with_truth { 8 } else { 5 };
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(StringArray::from(std::mem::take(&mut self.ids))),
+            time_array(std::mem::take(&mut self.times))?,
+        ];
+        for column in self.values.iter_mut().take(width) {
+            columns.push(Arc::new(Float64Array::from(std::mem::take(column))));
+        }
+        for column in self.values.iter_mut().skip(width) {
+            column.clear();
+        }
+        let batch = RecordBatch::try_new(self.schema.clone(), columns)?;
+        self.writer.write(&batch)?;
+        Ok(())
+    }
+
+    /// Writes the last row group and the footer, and returns the output.
+    pub fn finish(mut self) -> Result<W, ParquetLogError> {
+        self.flush_rows()?;
+        Ok(self.writer.into_inner()?)
+    }
+}
+
+/// Writes a Parquet estimate log, one row group per [`ROW_GROUP_ROWS`] rows.
+///
+/// ```
+/// use sideslip_proto::parquetlog::{EstimateParquetReader, EstimateParquetWriter};
+/// use sideslip_proto::Estimate;
+/// let id = "car-1".parse().unwrap();
+/// let e = Estimate { t_us: 20_000, yaw_rate: 0.1, beta: -0.002, speed: 20.0,
+///     covariance: [1e-4, 0.0, 0.0, 1e-6, 0.0, 0.01], nis: None, iterations: 3, flags: 0b100000 };
+/// let mut w = EstimateParquetWriter::new(Vec::new()).unwrap();
+/// w.write(&id, &e).unwrap();
+/// let bytes = bytes::Bytes::from(w.finish().unwrap());
+/// let back = EstimateParquetReader::new(bytes).unwrap().next().unwrap().unwrap();
+/// assert_eq!((back.vehicle_id, back.estimate), (id, e));
+/// ```
+pub struct EstimateParquetWriter<W: Write + Send> {
+    writer: ArrowWriter<W>,
+    schema: SchemaRef,
+    ids: Vec<String>,
+    times: Vec<i128>,
+    /// yaw_rate, beta, speed, p11 … p33.
+    values: [Vec<f64>; 9],
+    nis: Vec<Option<f64>>,
+    iterations: Vec<u8>,
+    flags: Vec<u32>,
+}
+
+impl<W: Write + Send> EstimateParquetWriter<W> {
+    /// Starts the file.
+    pub fn new(out: W) -> Result<Self, ParquetLogError> {
+        let schema = estimate_schema();
+        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties()))?;
+        Ok(Self {
+            writer,
+            schema,
+            ids: Vec::new(),
+            times: Vec::new(),
+            values: Default::default(),
+            nis: Vec::new(),
+            iterations: Vec::new(),
+            flags: Vec::new(),
+        })
+    }
+
+    /// Buffers one estimate of `vehicle_id`; a full row group is written out.
+    pub fn write(&mut self, vehicle_id: &VehicleId, e: &Estimate) -> Result<(), ParquetLogError> {
+        self.write_str(vehicle_id.as_str(), e)
+    }
+
+    /// As [`EstimateParquetWriter::write`], for an id already validated.
+    pub fn write_str(&mut self, vehicle_id: &str, e: &Estimate) -> Result<(), ParquetLogError> {
+        self.times.push(time_micros(e.t_us)?);
+        self.ids.push(vehicle_id.to_owned());
+        let c = e.covariance;
+        let row = [e.yaw_rate, e.beta, e.speed, c[0], c[1], c[2], c[3], c[4], c[5]];
+        for (column, v) in self.values.iter_mut().zip(row) {
+            column.push(v);
+        }
+        self.nis.push(e.nis);
+        self.iterations.push(e.iterations);
+        self.flags.push(e.flags);
+        if self.ids.len() >= ROW_GROUP_ROWS {
+            self.flush_rows()?;
+        }
+        Ok(())
+    }
+
+    fn flush_rows(&mut self) -> Result<(), ParquetLogError> {
+        if self.ids.is_empty() {
+            return Ok(());
+        }
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(StringArray::from(std::mem::take(&mut self.ids))),
+            time_array(std::mem::take(&mut self.times))?,
+        ];
+        for column in &mut self.values {
+            columns.push(Arc::new(Float64Array::from(std::mem::take(column))));
+        }
+        columns.push(Arc::new(Float64Array::from(std::mem::take(&mut self.nis))));
+        columns.push(Arc::new(UInt8Array::from(std::mem::take(&mut self.iterations))));
+        columns.push(Arc::new(UInt32Array::from(std::mem::take(&mut self.flags))));
+        let batch = RecordBatch::try_new(self.schema.clone(), columns)?;
+        self.writer.write(&batch)?;
+        Ok(())
+    }
+
+    /// Writes the last row group and the footer, and returns the output.
+    pub fn finish(mut self) -> Result<W, ParquetLogError> {
+        self.flush_rows()?;
+        Ok(self.writer.into_inner()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A Parquet file of `columns` (any schema) in memory.
+    fn file_of(columns: Vec<(&str, ArrayRef)>) -> bytes::Bytes {
+        let batch = RecordBatch::try_from_iter(columns).unwrap();
+        let mut w = ArrowWriter::try_new(Vec::new(), batch.schema(), None).unwrap();
+        w.write(&batch).unwrap();
+        bytes::Bytes::from(w.into_inner().unwrap())
+    }
+
+    #[test]
+    fn foreign_sample_files_are_read_by_column_name_and_bad_rows_named() {
+        let f = |v: Vec<Option<f64>>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
+        let t: ArrayRef = Arc::new(
+            Decimal128Array::from(vec![
+                Some(12_345_675),
+                Some(0),
+                None,
+                Some(10_000_000),
+                Some(20_000_000),
+            ])
+            .with_precision_and_scale(12, 7)
+            .unwrap(),
+        );
+        let ids: ArrayRef = Arc::new(StringArray::from(vec![
+            Some("car-1"),
+            Some("car 1"),
+            Some("car-1"),
+            Some("car-1"),
+            None,
+        ]));
+        let bytes = file_of(vec![
+            (
+                "speed",
+                f(vec![Some(20.0), None, None, Some(f64::NAN), Some(1.0)]),
+            ),
+            ("extra", f(vec![None; 5])),
+            ("ay", f(vec![Some(1.0); 5])),
+            ("yaw_rate", f(vec![None; 5])),
+            ("ax", f(vec![Some(0.0), Some(0.0), Some(0.0), None, Some(0.0)])),
+            (
+                "steer",
+                f(vec![
+                    Some(0.5),
+                    Some(0.5),
+                    Some(0.5),
+                    Some(f64::INFINITY),
+                    Some(0.5),
+                ]),
+            ),
+            ("t", t),
+            ("vehicle_id", ids),
+        ]);
+        let mut reader = SampleParquetReader::new(bytes).unwrap();
+        assert_eq!(reader.num_rows(), 5);
+        let first = reader.next().unwrap().unwrap();
+        assert_eq!(first.vehicle_id.as_str(), "car-1");
+        assert_eq!(first.sample.t_us, 1_234_568);
+        assert_eq!(
+            (first.sample.yaw_rate, first.sample.ay, first.sample.speed),
+            (None, Some(1.0), Some(20.0))
+        );
+        let errors: Vec<(u64, String, bool)> = reader
+            .map(|r| {
+                let e = r.unwrap_err();
+                (
+                    e.line,
+                    e.column.unwrap(),
+                    matches!(e.kind, CsvErrorKind::NonFinite(_)),
+                )
+            })
+            .collect();
+        assert_eq!(
+            errors,
+            [
+                (2, "vehicle_id".to_owned(), false),
+                (3, "t".to_owned(), false),
+                (4, "steer".to_owned(), true),
+                (5, "vehicle_id".to_owned(), false),
+            ]
+        );
+    }
+
+    #[test]
+    fn missing_columns_and_wrong_types_are_refused_up_front() {
+        let f: ArrayRef = Arc::new(Float64Array::from(vec![1.0]));
+        let err = SampleParquetReader::new(file_of(vec![("t", f.clone())]))
+            .err()
+            .unwrap();
+        assert!(
+            matches!(err, ParquetLogError::ColumnType { ref column, .. } if column == "t"),
+            "{err}"
+        );
+        let err = SampleParquetReader::new(file_of(vec![("steer", f)]))
+            .err()
+            .unwrap();
+        let ParquetLogError::MissingColumns(cols) = err else {
+            panic!("{err}")
+        };
+        assert_eq!(cols, ["vehicle_id", "t", "ax", "yaw_rate", "ay", "speed"]);
+    }
+
+    #[test]
+    fn rows_are_numbered_across_batches_and_row_groups() {
+        let n = ROW_GROUP_ROWS + READ_BATCH_ROWS + 17;
+        let mut w = SampleParquetWriter::new(Vec::new(), false).unwrap();
+        for k in 0..n {
+            let rec = SampleRecord {
+                vehicle_id: VehicleId::new(format!("v{}", k % 7)).unwrap(),
+                sample: Sample {
+                    t_us: k as i64 * 10_000 - 5,
+                    steer: k as f64 * 1e-3,
+                    ax: 0.0,
+                    yaw_rate: (!k.is_multiple_of(3)).then_some(0.1),
+                    ay: None,
+                    speed: Some(20.0),
+                },
+                truth: Truth::default(),
+            };
+            w.write(&rec).unwrap();
+        }
+        let bytes = bytes::Bytes::from(w.finish().unwrap());
+        let mut reader = SampleParquetReader::new(bytes).unwrap();
+        let mut k: usize = 0;
+        while let Some(rec) = reader.next() {
+            let rec = rec.unwrap();
+            k += 1;
+            assert_eq!(reader.row(), k as u64);
+            assert_eq!(rec.sample.t_us, (k - 1) as i64 * 10_000 - 5);
+            assert_eq!(rec.sample.yaw_rate.is_some(), !(k - 1).is_multiple_of(3));
+        }
+        assert_eq!(k, n);
+    }
+
+    #[test]
+    fn decimal_times_round_exactly_ties_away_from_zero() {
+        assert_eq!(decimal_to_micros(1_234_568, 6), Some(1_234_568));
+        assert_eq!(decimal_to_micros(12_345_675, 7), Some(1_234_568));
+        assert_eq!(decimal_to_micros(-5, 7), Some(-1));
+        assert_eq!(decimal_to_micros(4, 7), Some(0));
+        assert_eq!(decimal_to_micros(15, 4), Some(1_500));
+        assert_eq!(decimal_to_micros(3, -2), Some(300_000_000));
+        assert_eq!(decimal_to_micros(i128::MAX, 0), None);
+        assert_eq!(decimal_to_micros(7, 60), Some(0));
+    }
+}

@@ -1,0 +1,412 @@
+//! `sideslip batch` end to end: its estimates against in-process trackers,
+//! bit for bit through the CSV's exact rounding, and its output invariant
+//! under shuffling, compression, directory inputs, Parquet, partitions and
+//! the memory budget.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use flate2::write::GzEncoder;
+use sideslip_estimator::{Sample, Tracker, TrackerConfig};
+use sideslip_proto::csvlog::{EstimateLogWriter, SampleLogReader};
+use sideslip_proto::parquetlog::{EstimateParquetReader, SampleParquetWriter};
+use sideslip_proto::{Estimate, VehicleId};
+
+const BIN: &str = env!("CARGO_BIN_EXE_sideslip");
+
+/// A fresh directory for one test.
+fn workdir(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("batch-tests")
+        .join(name);
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The simulated fleet log shared by the tests: 6 vehicles, 20 s at 100 Hz.
+fn fleet_log() -> &'static Path {
+    static LOG: OnceLock<PathBuf> = OnceLock::new();
+    LOG.get_or_init(|| {
+        let dir = workdir("fleet");
+        let log = dir.join("fleet.csv");
+        let status = Command::new(BIN)
+            .args(["simulate", "--vehicles", "6", "--noise", "impulsive", "--out"])
+            .arg(&log)
+            .status()
+            .unwrap();
+        assert!(status.success());
+        log
+    })
+}
+
+/// Runs `sideslip batch` with `args`; returns stderr, asserting success.
+fn batch(args: &[&dyn AsRef<std::ffi::OsStr>]) -> String {
+    let out = Command::new(BIN)
+        .arg("batch")
+        .args(args.iter().map(|a| a.as_ref()))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "sideslip batch failed:\n{stderr}");
+    stderr
+}
+
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h: u64, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+fn wire(e: &sideslip_estimator::Estimate) -> Estimate {
+    Estimate {
+        t_us: e.t_us,
+        yaw_rate: e.yaw_rate,
+        beta: e.beta,
+        speed: e.speed,
+        covariance: e.covariance,
+        nis: e.nis,
+        iterations: e.iterations,
+        flags: e.flags,
+    }
+}
+
+/// The documented output of a log: one in-process tracker per vehicle over
+/// its samples in time order, vehicles by (FNV-1a 64 of the id, id).
+fn reference_output(log: &Path, config: TrackerConfig) -> Vec<u8> {
+    let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(log).unwrap())).unwrap();
+    let mut by_vehicle: BTreeMap<(u64, VehicleId), Vec<Sample>> = BTreeMap::new();
+    for rec in reader {
+        let rec = rec.unwrap();
+        let s = rec.sample;
+        let key = (fnv1a64(rec.vehicle_id.as_str().as_bytes()), rec.vehicle_id);
+        by_vehicle.entry(key).or_default().push(Sample {
+            t_us: s.t_us,
+            steer: s.steer,
+            ax: s.ax,
+            yaw_rate: s.yaw_rate,
+            ay: s.ay,
+            speed: s.speed,
+        });
+    }
+    let mut w = EstimateLogWriter::new(Vec::new()).unwrap();
+    for ((_, id), mut samples) in by_vehicle {
+        samples.sort_by_key(|s| s.t_us);
+        let mut tracker = Tracker::new(config).unwrap();
+        for s in &samples {
+            w.write(&id, &wire(&tracker.step(s).unwrap())).unwrap();
+        }
+    }
+    w.into_inner().unwrap()
+}
+
+/// The log's data lines, and its header.
+fn split_log(log: &Path) -> (String, Vec<String>) {
+    let text = fs::read_to_string(log).unwrap();
+    let mut lines = text.lines().map(str::to_owned);
+    let header = lines.next().unwrap();
+    (header, lines.collect())
+}
+
+fn write_log(path: &Path, header: &str, lines: &[String]) {
+    let mut text = format!("{header}\n");
+    for l in lines {
+        text.push_str(l);
+        text.push('\n');
+    }
+    fs::write(path, text).unwrap();
+}
+
+/// A deterministic shuffle.
+fn shuffle<T>(items: &mut [T], seed: u64) {
+    let mut k = seed;
+    for i in (1..items.len()).rev() {
+        k = k
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        items.swap(i, ((k >> 33) % (i as u64 + 1)) as usize);
+    }
+}
+
+#[test]
+fn estimates_equal_in_process_trackers_bit_for_bit() {
+    let dir = workdir("reference");
+    let out = dir.join("estimates.csv");
+    let stderr = batch(&[&"--input", &fleet_log(), &"--output", &out]);
+    let expected = reference_output(fleet_log(), TrackerConfig::default());
+    assert!(
+        fs::read(&out).unwrap() == expected,
+        "batch output differs from in-process trackers"
+    );
+    assert!(
+        stderr.contains("batch: 6 vehicles, 12000 samples, 12000 estimates"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("rejected rows: none"), "{stderr}");
+}
+
+#[test]
+fn shuffled_rows_give_the_same_output() {
+    let dir = workdir("shuffled");
+    let (header, mut lines) = split_log(fleet_log());
+    shuffle(&mut lines, 42);
+    let shuffled = dir.join("shuffled.csv");
+    write_log(&shuffled, &header, &lines);
+    let out = dir.join("estimates.csv");
+    batch(&[&"--input", &shuffled, &"--output", &out, &"--jobs", &"2"]);
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
+}
+
+#[test]
+fn gzip_and_directory_inputs_give_the_same_output() {
+    let dir = workdir("directory");
+    let (header, mut lines) = split_log(fleet_log());
+    shuffle(&mut lines, 7);
+    // Rows of every vehicle in both files; one of them compressed, deeper.
+    let (first, second) = lines.split_at(lines.len() / 3);
+    let logs = dir.join("logs");
+    fs::create_dir_all(logs.join("day-2")).unwrap();
+    write_log(&logs.join("day-1.csv"), &header, first);
+    let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    writeln!(gz, "{header}").unwrap();
+    for l in second {
+        writeln!(gz, "{l}").unwrap();
+    }
+    fs::write(logs.join("day-2").join("rest.csv.gz"), gz.finish().unwrap()).unwrap();
+    fs::write(logs.join("notes.txt"), "not a log").unwrap();
+    let expected = reference_output(fleet_log(), TrackerConfig::default());
+
+    let out = dir.join("from-dir.csv");
+    let stderr = batch(&[&"--input", &logs, &"--output", &out]);
+    assert!(stderr.contains("of 2 file(s)"), "{stderr}");
+    assert!(fs::read(&out).unwrap() == expected);
+
+    // The gzip'd file alone is a partial log: compare with its reference.
+    let alone = dir.join("gz-alone.csv");
+    let gz_path = logs.join("day-2").join("rest.csv.gz");
+    batch(&[&"--input", &gz_path, &"--output", &alone]);
+    let plain = dir.join("rest.csv");
+    write_log(&plain, &header, second);
+    assert!(fs::read(&alone).unwrap() == reference_output(&plain, TrackerConfig::default()));
+}
+
+/// An estimate log (CSV or Parquet) as CSV bytes.
+fn as_csv(path: &Path) -> Vec<u8> {
+    if path.extension().is_some_and(|e| e == "parquet") {
+        let mut w = EstimateLogWriter::new(Vec::new()).unwrap();
+        for rec in EstimateParquetReader::new(fs::File::open(path).unwrap()).unwrap() {
+            w.write_record(&rec.unwrap()).unwrap();
+        }
+        w.into_inner().unwrap()
+    } else {
+        fs::read(path).unwrap()
+    }
+}
+
+#[test]
+fn parquet_input_and_output_equal_the_csv_run() {
+    let dir = workdir("parquet");
+    let expected = reference_output(fleet_log(), TrackerConfig::default());
+    // Parquet output from CSV input.
+    let out = dir.join("estimates.parquet");
+    batch(&[&"--input", &fleet_log(), &"--output", &out]);
+    assert!(as_csv(&out) == expected);
+    // Parquet input (shuffled, with truth columns), CSV and Parquet output.
+    let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(fleet_log()).unwrap())).unwrap();
+    let mut records: Vec<_> = reader.map(Result::unwrap).collect();
+    shuffle(&mut records, 3);
+    let input = dir.join("fleet.parquet");
+    let mut w = SampleParquetWriter::new(fs::File::create(&input).unwrap(), true).unwrap();
+    for r in &records {
+        w.write(r).unwrap();
+    }
+    w.finish().unwrap();
+    let csv_out = dir.join("from-parquet.csv");
+    batch(&[&"--input", &input, &"--output", &csv_out]);
+    assert!(fs::read(&csv_out).unwrap() == expected);
+    let pq_out = dir.join("from-parquet.out");
+    batch(&[&"--input", &input, &"--output", &pq_out, &"--format", &"parquet"]);
+    let renamed = dir.join("from-parquet.parquet");
+    fs::rename(&pq_out, &renamed).unwrap();
+    assert!(as_csv(&renamed) == expected);
+}
+
+#[test]
+fn partitions_split_the_fleet_and_their_union_is_the_single_run() {
+    let dir = workdir("partition");
+    let whole = dir.join("whole.csv");
+    batch(&[&"--input", &fleet_log(), &"--output", &whole]);
+    let whole_text = fs::read_to_string(&whole).unwrap();
+    let whole_lines: Vec<&str> = whole_text.lines().skip(1).collect();
+    let n = 3;
+    let mut union: Vec<String> = Vec::new();
+    let mut owners: BTreeMap<String, u64> = BTreeMap::new();
+    for i in 0..n {
+        let out = dir.join(format!("part-{i}.csv"));
+        let partition = format!("{i}/{n}");
+        batch(&[
+            &"--input",
+            &fleet_log(),
+            &"--output",
+            &out,
+            &"--partition",
+            &partition,
+        ]);
+        let text = fs::read_to_string(&out).unwrap();
+        let lines: Vec<&str> = text.lines().skip(1).collect();
+        // Each partition's output is a subsequence of the whole run's.
+        let mut rest = whole_lines.iter();
+        for line in &lines {
+            assert!(
+                rest.any(|w| w == line),
+                "partition {i} is not a subsequence of the whole run"
+            );
+        }
+        for line in &lines {
+            let id = line.split(',').next().unwrap().to_owned();
+            assert_eq!(fnv1a64(id.as_bytes()) % n, i, "{id} in the wrong partition");
+            assert_eq!(*owners.entry(id).or_insert(i), i);
+        }
+        union.extend(lines.iter().map(|l| (*l).to_owned()));
+    }
+    assert!(
+        owners.len() == 6 && (0..n).all(|i| owners.values().any(|&p| p == i)),
+        "{owners:?}"
+    );
+    let mut whole_sorted: Vec<String> = whole_lines.iter().map(|l| (*l).to_owned()).collect();
+    whole_sorted.sort();
+    union.sort();
+    assert!(
+        union == whole_sorted,
+        "the union of the partitions is not the whole run"
+    );
+}
+
+#[test]
+fn bad_rows_are_counted_by_reason_with_file_and_line() {
+    let dir = workdir("bad-rows");
+    let log = dir.join("bad.csv");
+    let text = "vehicle_id,t,steer,ax,yaw_rate,ay,speed\n\
+                car-1,0.00,0.1,0.0,0.01,0.2,20.0\n\
+                car-1,0.01,abc,0.0,0.01,0.2,20.0\n\
+                car-1,0.02,NaN,0.0,0.01,0.2,20.0\n\
+                car 1,0.03,0.1,0.0,0.01,0.2,20.0\n\
+                \n\
+                car-1,0.04,0.1,0.0,NaN,0.2,20.0\n\
+                car-1,0.04,0.1,0.0,0.01,0.2,20.0\n\
+                car-1,0.05,0.1,0.0\n\
+                car-1,0.06,0.1,0.0,0.01,0.2,20.0\n\
+                car-2,0.06,0.1,0.0,0.01,0.2,20.0\n";
+    fs::write(&log, text).unwrap();
+    let out = dir.join("estimates.csv");
+    let stderr = batch(&[&"--input", &log, &"--output", &out]);
+    let name = log.display().to_string();
+    for (reason, line) in [
+        ("bad_number", 3),
+        ("non_finite_input", 4),
+        ("invalid_vehicle_id", 5),
+        ("duplicate", 8),
+        ("malformed_row", 9),
+    ] {
+        assert!(
+            stderr.contains(&format!("  {reason}: 1\n")),
+            "{reason}:\n{stderr}"
+        );
+        assert!(
+            stderr.contains(&format!("    {name}:{line}: ")),
+            "{reason} at line {line}:\n{stderr}"
+        );
+    }
+    assert!(stderr.contains("rejected rows: 5"), "{stderr}");
+    // The NaN yaw rate is an absent channel, not a rejection: lines 2, 7,
+    // 10 and 11 are estimated.
+    let written = fs::read_to_string(&out).unwrap();
+    assert_eq!(written.lines().count(), 1 + 4, "{written}");
+    assert!(
+        stderr.contains("2 vehicles, 5 samples, 4 estimates from 9 rows"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_tiny_memory_budget_forces_the_external_sort_and_gives_the_same_output() {
+    let dir = workdir("external");
+    let (header, mut lines) = split_log(fleet_log());
+    shuffle(&mut lines, 11);
+    let shuffled = dir.join("shuffled.csv");
+    write_log(&shuffled, &header, &lines);
+    let out = dir.join("estimates.csv");
+    let stderr = batch(&[
+        &"--input",
+        &shuffled,
+        &"--output",
+        &out,
+        &"--memory-budget",
+        &"1",
+        &"--jobs",
+        &"1",
+        &"--bucket-bits",
+        &"0",
+    ]);
+    assert!(
+        stderr.contains("sort: 1 buckets, 1 sorted by external merge"),
+        "{stderr}"
+    );
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
+}
+
+#[test]
+fn a_config_file_sets_every_vehicle_s_tracker() {
+    let dir = workdir("config");
+    let config = dir.join("vehicle.toml");
+    fs::write(
+        &config,
+        "[vehicle]\nmass = 1650.0\n[filter]\nkind = \"ckf\"\nmax_gap = 0.25\n",
+    )
+    .unwrap();
+    let out = dir.join("estimates.csv");
+    batch(&[&"--input", &fleet_log(), &"--output", &out, &"--config", &config]);
+    let mut expected = TrackerConfig::with_kind(sideslip_estimator::FilterKind::Ckf);
+    expected.vehicle.mass = 1650.0;
+    expected.max_gap = 0.25;
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), expected));
+    // --filter overrides the file's kind.
+    let out = dir.join("ukf.csv");
+    batch(&[
+        &"--input",
+        &fleet_log(),
+        &"--output",
+        &out,
+        &"--config",
+        &config,
+        &"--filter",
+        &"ukf",
+    ]);
+    expected.filter.kind = sideslip_estimator::FilterKind::Ukf;
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), expected));
+}
+
+#[test]
+fn an_input_that_is_not_a_sample_log_stops_the_run_with_its_name() {
+    let dir = workdir("not-a-log");
+    let log = dir.join("other.csv");
+    fs::write(&log, "a,b,c\n1,2,3\n").unwrap();
+    let out = Command::new(BIN)
+        .args(["batch", "--input"])
+        .arg(&log)
+        .arg("--output")
+        .arg(dir.join("out.csv"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("other.csv") && stderr.contains("vehicle_id"),
+        "{stderr}"
+    );
+    assert!(!dir.join("out.csv").exists());
+}
