@@ -25,7 +25,8 @@ fn insert(config: &mut Config, key: &str, json5: &str) -> Result<(), ConfigError
 /// and connecting to `connect`, multicast scouting off.
 pub fn session(mode: &str, listen: &[String], connect: &[String]) -> Result<Config, ConfigError> {
     let list = |endpoints: &[String]| {
-        serde_json::to_string(endpoints).map_err(|e| ConfigError(format!("cannot write the endpoint list: {e}")))
+        serde_json::to_string(endpoints)
+            .map_err(|e| ConfigError(format!("cannot write the endpoint list: {e}")))
     };
     let mut config = Config::default();
     insert(&mut config, "mode", &format!("\"{mode}\""))?;

@@ -39,10 +39,12 @@ async fn a_thousand_vehicles_get_every_estimate_in_order() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let db = std::env::temp_dir().join(format!("sideslip-fleet-test-{}.redb", std::process::id()));
     let _ = std::fs::remove_file(&db);
-    let mut config = ServeConfig::default();
-    config.listen = vec![endpoint.clone()];
-    config.db = db.clone();
-    config.instance = Some("fleet-test".into());
+    let config = ServeConfig {
+        listen: vec![endpoint.clone()],
+        db: db.clone(),
+        instance: Some("fleet-test".into()),
+        ..ServeConfig::default()
+    };
     let server = Server::start(config).await.expect("the service starts");
 
     let client = Client::connect(ClientConfig {
@@ -55,12 +57,15 @@ async fn a_thousand_vehicles_get_every_estimate_in_order() {
     // Let the subscription reach the router before publishing.
     tokio::time::sleep(Duration::from_millis(300)).await;
 
-    let ids: Vec<VehicleId> = (0..VEHICLES).map(|v| VehicleId::new(format!("fleet-{v:04}")).unwrap()).collect();
+    let ids: Vec<VehicleId> = (0..VEHICLES)
+        .map(|v| VehicleId::new(format!("fleet-{v:04}")).unwrap())
+        .collect();
     // Interleave the fleet: batch 0 of every car, then batch 1, …
     for batch in 0..SAMPLES / PER_BATCH {
         for (v, id) in ids.iter().enumerate() {
-            let samples: Vec<Sample> =
-                (batch * PER_BATCH..(batch + 1) * PER_BATCH).map(|k| sample(v, k)).collect();
+            let samples: Vec<Sample> = (batch * PER_BATCH..(batch + 1) * PER_BATCH)
+                .map(|k| sample(v, k))
+                .collect();
             client.publish(id, &samples).await.expect("published");
         }
     }
@@ -71,16 +76,24 @@ async fn a_thousand_vehicles_get_every_estimate_in_order() {
         let next = tokio::time::timeout(Duration::from_secs(30), estimates.recv())
             .await
             .unwrap_or_else(|_| panic!("only {total} of {} estimates arrived", VEHICLES * SAMPLES));
-        let (id, batch) = next.expect("the subscription is open").expect("a decodable estimate batch");
+        let (id, batch) = next
+            .expect("the subscription is open")
+            .expect("a decodable estimate batch");
         total += batch.estimates.len();
-        received.entry(id.as_str().to_owned()).or_default().extend(batch.estimates);
+        received
+            .entry(id.as_str().to_owned())
+            .or_default()
+            .extend(batch.estimates);
     }
     assert_eq!(received.len(), VEHICLES, "every vehicle got estimates");
 
     for (v, id) in ids.iter().enumerate() {
         let got = &received[id.as_str()];
         assert_eq!(got.len(), SAMPLES, "{id}: one estimate per sample");
-        assert!(got.windows(2).all(|w| w[0].t_us < w[1].t_us), "{id}: estimates in sample order");
+        assert!(
+            got.windows(2).all(|w| w[0].t_us < w[1].t_us),
+            "{id}: estimates in sample order"
+        );
         let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
         for (k, estimate) in got.iter().enumerate() {
             let s = sample(v, k);
@@ -95,7 +108,11 @@ async fn a_thousand_vehicles_get_every_estimate_in_order() {
                 })
                 .unwrap();
             assert_eq!(estimate.t_us, expected.t_us);
-            assert_eq!(estimate.beta.to_bits(), expected.beta.to_bits(), "{id} sample {k}: β bit for bit");
+            assert_eq!(
+                estimate.beta.to_bits(),
+                expected.beta.to_bits(),
+                "{id} sample {k}: β bit for bit"
+            );
             assert_eq!(estimate.yaw_rate.to_bits(), expected.yaw_rate.to_bits());
             assert_eq!(estimate.speed.to_bits(), expected.speed.to_bits());
         }
@@ -103,7 +120,12 @@ async fn a_thousand_vehicles_get_every_estimate_in_order() {
 
     let status = server.status();
     assert_eq!(status.samples_in, (VEHICLES * SAMPLES) as u64);
-    assert_eq!(status.counters.values().sum::<u64>(), 0, "nothing rejected: {:?}", status.counters);
+    assert_eq!(
+        status.counters.values().sum::<u64>(),
+        0,
+        "nothing rejected: {:?}",
+        status.counters
+    );
     client.close().await.expect("closed");
     server.shutdown().await.expect("graceful shutdown");
     let _ = std::fs::remove_file(&db);

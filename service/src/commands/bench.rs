@@ -82,7 +82,10 @@ pub fn run(args: &Args) -> Result<(), String> {
     eprintln!("{}", report.trim_end());
 
     let raw = runtime.block_on(raw_zenoh_rate(single.max(10_000)))?;
-    let _ = writeln!(report, "\nraw Zenoh put → subscriber: {raw:.0} messages/s (1-sample payloads)");
+    let _ = writeln!(
+        report,
+        "\nraw Zenoh put → subscriber: {raw:.0} messages/s (1-sample payloads)"
+    );
     eprintln!("raw Zenoh put → subscriber: {raw:.0} messages/s");
 
     let _ = writeln!(
@@ -104,7 +107,10 @@ pub fn run(args: &Args) -> Result<(), String> {
             let (service, delivered) = runtime.block_on(service_rate(&runs, &case, args.workers))?;
             let messages_per_s = service / per_message as f64;
             let note = if delivered < case.samples() {
-                format!(" (incomplete: {delivered} of {} estimates in {CASE_TIMEOUT_S} s)", case.samples())
+                format!(
+                    " (incomplete: {delivered} of {} estimates in {CASE_TIMEOUT_S} s)",
+                    case.samples()
+                )
             } else {
                 String::new()
             };
@@ -196,7 +202,11 @@ fn tracker_rate(runs: &[Vec<sideslip_estimator::Sample>], case: &Case) -> f64 {
             let Ok(mut tracker) = Tracker::new(TrackerConfig::default()) else {
                 return f64::NAN;
             };
-            samples.iter().filter_map(|s| tracker.step(s).ok()).map(|e| e.beta).sum::<f64>()
+            samples
+                .iter()
+                .filter_map(|s| tracker.step(s).ok())
+                .map(|e| e.beta)
+                .sum::<f64>()
         })
         .sum();
     let seconds = start.elapsed().as_secs_f64();
@@ -216,16 +226,21 @@ impl Rig {
     async fn start(workers: Option<usize>) -> Result<Self, String> {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
         let db = tempdir::TempDb::new("bench")?;
-        let mut config = ServeConfig::default();
-        config.listen = vec![endpoint.clone()];
-        config.db = db.path.clone();
+        let mut config = ServeConfig {
+            listen: vec![endpoint.clone()],
+            db: db.path.clone(),
+            ..ServeConfig::default()
+        };
         if let Some(workers) = workers {
             config.workers = workers;
         }
-        let server = Server::start(config).await.map_err(|e| format!("cannot start the service: {e}"))?;
-        let session = zenoh::open(zenoh_config::client(&[endpoint.clone()]).map_err(|e| e.to_string())?)
+        let server = Server::start(config)
             .await
-            .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
+            .map_err(|e| format!("cannot start the service: {e}"))?;
+        let session =
+            zenoh::open(zenoh_config::client(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?)
+                .await
+                .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
         Ok(Self {
             server,
             session,
@@ -236,7 +251,10 @@ impl Rig {
 
     async fn stop(self) -> Result<(), String> {
         let _ = self.session.close().await;
-        self.server.shutdown().await.map_err(|e| format!("service shutdown failed: {e}"))
+        self.server
+            .shutdown()
+            .await
+            .map_err(|e| format!("service shutdown failed: {e}"))
     }
 }
 
@@ -280,7 +298,10 @@ async fn service_rate(
                     .collect(),
             );
             let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
-            publisher.put(payload).await.map_err(|e| format!("cannot publish: {e}"))?;
+            publisher
+                .put(payload)
+                .await
+                .map_err(|e| format!("cannot publish: {e}"))?;
         }
     }
     let deadline = start + Duration::from_secs(CASE_TIMEOUT_S);
@@ -296,7 +317,10 @@ async fn service_rate(
 }
 
 /// Declares one blocking publisher per vehicle `bench-v{n}`.
-async fn declare_publishers(rig: &Rig, vehicles: u64) -> Result<Vec<zenoh::pubsub::Publisher<'static>>, String> {
+async fn declare_publishers(
+    rig: &Rig,
+    vehicles: u64,
+) -> Result<Vec<zenoh::pubsub::Publisher<'static>>, String> {
     let mut publishers = Vec::with_capacity(vehicles as usize);
     for v in 0..vehicles {
         let id = VehicleId::new(format!("bench-v{v}")).map_err(|e| e.to_string())?;
@@ -316,9 +340,10 @@ async fn declare_publishers(rig: &Rig, vehicles: u64) -> Result<Vec<zenoh::pubsu
 /// counting subscriber in the embedded router's session, 1-sample payloads.
 async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
-    let router = zenoh::open(zenoh_config::router(&[endpoint.clone()]).map_err(|e| e.to_string())?)
-        .await
-        .map_err(|e| format!("cannot open a router on {endpoint}: {e}"))?;
+    let router =
+        zenoh::open(zenoh_config::router(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?)
+            .await
+            .map_err(|e| format!("cannot open a router on {endpoint}: {e}"))?;
     let received = Arc::new(AtomicU64::new(0));
     let subscriber = {
         let received = Arc::clone(&received);
@@ -331,23 +356,27 @@ async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
             .await
             .map_err(|e| format!("cannot subscribe: {e}"))?
     };
-    let client = zenoh::open(zenoh_config::client(&[endpoint.clone()]).map_err(|e| e.to_string())?)
-        .await
-        .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
+    let client =
+        zenoh::open(zenoh_config::client(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?)
+            .await
+            .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
     let publisher = client
         .declare_publisher("bench/raw/v0")
         .congestion_control(CongestionControl::Block)
         .await
         .map_err(|e| format!("cannot declare a publisher: {e}"))?;
     // A 1-sample SampleBatch's size in postcard.
-    let payload = encode_with(&SampleBatch::new(vec![to_wire(&sideslip_estimator::Sample {
-        t_us: 123_456_789,
-        steer: 0.1,
-        ax: 0.2,
-        yaw_rate: Some(0.3),
-        ay: Some(0.4),
-        speed: Some(20.0),
-    })]), Codec::Postcard)
+    let payload = encode_with(
+        &SampleBatch::new(vec![to_wire(&sideslip_estimator::Sample {
+            t_us: 123_456_789,
+            steer: 0.1,
+            ax: 0.2,
+            yaw_rate: Some(0.3),
+            ay: Some(0.4),
+            speed: Some(20.0),
+        })]),
+        Codec::Postcard,
+    )
     .map_err(|e| e.to_string())?
     .0;
     // Wait until the subscriber is reachable.
@@ -392,10 +421,16 @@ async fn latency(
     let start = Instant::now();
     // Put instants, ns since start, per vehicle and step.
     let sent: Arc<Vec<AtomicU64>> = Arc::new((0..VEHICLES * steps).map(|_| AtomicU64::new(0)).collect());
-    let latencies = Arc::new(std::sync::Mutex::new(Vec::with_capacity((VEHICLES * steps) as usize)));
+    let latencies = Arc::new(std::sync::Mutex::new(Vec::with_capacity(
+        (VEHICLES * steps) as usize,
+    )));
     let received = Arc::new(AtomicU64::new(0));
     let index_of: std::collections::HashMap<String, u64> = (0..VEHICLES)
-        .filter_map(|v| VehicleId::new(format!("bench-v{v}")).ok().map(|id| (rig.keys.estimates(&id), v)))
+        .filter_map(|v| {
+            VehicleId::new(format!("bench-v{v}"))
+                .ok()
+                .map(|id| (rig.keys.estimates(&id), v))
+        })
         .collect();
     let subscriber = {
         let (sent, latencies, received) = (Arc::clone(&sent), Arc::clone(&latencies), Arc::clone(&received));
@@ -407,7 +442,8 @@ async fn latency(
                     return;
                 };
                 let encoding = sample.encoding().to_string();
-                let Ok(batch) = sideslip_proto::decode::<EstimateBatch>(&sample.payload().to_bytes(), &encoding)
+                let Ok(batch) =
+                    sideslip_proto::decode::<EstimateBatch>(&sample.payload().to_bytes(), &encoding)
                 else {
                     return;
                 };
@@ -439,7 +475,10 @@ async fn latency(
             let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
             sent[(v as u64 * steps + step) as usize]
                 .store(start.elapsed().as_nanos().max(1) as u64, Ordering::Relaxed);
-            publisher.put(payload).await.map_err(|e| format!("cannot publish: {e}"))?;
+            publisher
+                .put(payload)
+                .await
+                .map_err(|e| format!("cannot publish: {e}"))?;
         }
     }
     let rate = (VEHICLES * steps) as f64 / paced.elapsed().as_secs_f64();
@@ -450,9 +489,16 @@ async fn latency(
     drop(subscriber);
     drop(publishers);
     rig.stop().await?;
-    let mut latencies = latencies.lock().map_err(|_| "latency lock poisoned".to_string())?.clone();
+    let mut latencies = latencies
+        .lock()
+        .map_err(|_| "latency lock poisoned".to_string())?
+        .clone();
     if latencies.len() as u64 != VEHICLES * steps {
-        return Err(format!("{} of {} estimates arrived", latencies.len(), VEHICLES * steps));
+        return Err(format!(
+            "{} of {} estimates arrived",
+            latencies.len(),
+            VEHICLES * steps
+        ));
     }
     latencies.sort_by(f64::total_cmp);
     let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];

@@ -63,7 +63,10 @@ pub fn run(args: &Args) -> Result<(), String> {
         return Err("--vehicles must be at least 1".into());
     }
     if args.rate == 0 || 1_000_000 % args.rate != 0 {
-        return Err(format!("--rate {} must divide 1,000,000 (e.g. 50, 100, 200)", args.rate));
+        return Err(format!(
+            "--rate {} must divide 1,000,000 (e.g. 50, 100, 200)",
+            args.rate
+        ));
     }
     if !(args.duration > 0.0 && args.duration <= 3600.0) {
         return Err("--duration must be between 0 and 3600 s".into());
@@ -154,9 +157,11 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
     };
     let db = std::env::temp_dir().join(format!("sideslip-demo-{}.redb", std::process::id()));
     let _cleanup = RemoveOnDrop(db.clone());
-    let mut config = ServeConfig::default();
-    config.listen = vec![listen.clone()];
-    config.db = db.clone();
+    let mut config = ServeConfig {
+        listen: vec![listen.clone()],
+        db: db.clone(),
+        ..ServeConfig::default()
+    };
     if let Some(workers) = args.workers {
         config.workers = workers;
     }
@@ -167,19 +172,25 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
         "sideslip demo: {} vehicles at {} Hz for {:.0} s, service on {listen}",
         args.vehicles, args.rate, args.duration
     );
-    let server = Server::start(config).await.map_err(|e| format!("cannot start the service: {e}"))?;
-
-    let session = zenoh::open(zenoh_config::client(&[listen.clone()]).map_err(|e| e.to_string())?)
+    let server = Server::start(config)
         .await
-        .map_err(|e| format!("cannot connect to the embedded service on {listen}: {e}"))?;
+        .map_err(|e| format!("cannot start the service: {e}"))?;
+
+    let session =
+        zenoh::open(zenoh_config::client(std::slice::from_ref(&listen)).map_err(|e| e.to_string())?)
+            .await
+            .map_err(|e| format!("cannot connect to the embedded service on {listen}: {e}"))?;
     let keys = Keys::new(Prefix::default());
     let ids: Vec<VehicleId> = fleet
         .runs
         .iter()
         .map(|r| VehicleId::new(r.vehicle_id.clone()).map_err(|e| e.to_string()))
         .collect::<Result<_, _>>()?;
-    let index_of: HashMap<String, usize> =
-        ids.iter().enumerate().map(|(i, id)| (keys.estimates(id), i)).collect();
+    let index_of: HashMap<String, usize> = ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| (keys.estimates(id), i))
+        .collect();
 
     let fleet = Arc::new(fleet);
     let tally = Arc::new(Tally {
@@ -205,7 +216,8 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
                     return;
                 };
                 let encoding = sample.encoding().to_string();
-                let Ok(batch) = sideslip_proto::decode::<EstimateBatch>(&sample.payload().to_bytes(), &encoding)
+                let Ok(batch) =
+                    sideslip_proto::decode::<EstimateBatch>(&sample.payload().to_bytes(), &encoding)
                 else {
                     tally.unexpected.fetch_add(1, Ordering::Relaxed);
                     return;
@@ -246,7 +258,10 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
     let mut last_report = Instant::now();
     let mut sent_at_report = 0u64;
     let mut received_at_report = 0u64;
-    println!("{:>6}  {:>10}  {:>10}  {:>9}  {:>9}  {:>12}", "time", "samples/s", "estim./s", "p50 ms", "p99 ms", "fleet β RMSE");
+    println!(
+        "{:>6}  {:>10}  {:>10}  {:>9}  {:>9}  {:>12}",
+        "time", "samples/s", "estim./s", "p50 ms", "p99 ms", "fleet β RMSE"
+    );
     for step in 0..steps {
         if stop.load(Ordering::Relaxed) {
             eprintln!("interrupted: stopping the fleet");
@@ -260,14 +275,20 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
             let batch = SampleBatch::new(vec![sample_to_wire(sim)]);
             let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
             tally.sent_ns[car][step].store(start.elapsed().as_nanos().max(1) as u64, Ordering::Relaxed);
-            publisher.put(payload).await.map_err(|e| format!("cannot publish: {e}"))?;
+            publisher
+                .put(payload)
+                .await
+                .map_err(|e| format!("cannot publish: {e}"))?;
             sent += 1;
         }
         if last_report.elapsed() >= Duration::from_secs(1) {
             let seconds = last_report.elapsed().as_secs_f64();
             let received = tally.received.load(Ordering::Relaxed);
             let (p50, p99, rmse) = {
-                let mut inner = tally.inner.lock().map_err(|_| "tally lock poisoned".to_string())?;
+                let mut inner = tally
+                    .inner
+                    .lock()
+                    .map_err(|_| "tally lock poisoned".to_string())?;
                 let mut window = std::mem::take(&mut inner.window_latency_us);
                 let p50 = percentile(&mut window, 0.50) / 1000.0;
                 let p99 = percentile(&mut window, 0.99) / 1000.0;
@@ -297,18 +318,30 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
     }
     drop(subscriber);
     let status = server.status();
-    server.shutdown().await.map_err(|e| format!("service shutdown failed: {e}"))?;
+    server
+        .shutdown()
+        .await
+        .map_err(|e| format!("service shutdown failed: {e}"))?;
     let _ = session.close().await;
 
     let received = tally.received.load(Ordering::Relaxed);
-    let inner = tally.inner.lock().map_err(|_| "tally lock poisoned".to_string())?;
+    let inner = tally
+        .inner
+        .lock()
+        .map_err(|_| "tally lock poisoned".to_string())?;
     let mut latency = inner.latency_us.clone();
     println!();
     println!("| | |");
     println!("|---|---|");
     println!("| vehicles | {} |", args.vehicles);
-    println!("| samples published | {sent} in {drive_seconds:.1} s ({:.0}/s) |", sent as f64 / drive_seconds);
-    println!("| estimates received | {received} ({} missing) |", sent.saturating_sub(received));
+    println!(
+        "| samples published | {sent} in {drive_seconds:.1} s ({:.0}/s) |",
+        sent as f64 / drive_seconds
+    );
+    println!(
+        "| estimates received | {received} ({} missing) |",
+        sent.saturating_sub(received)
+    );
     println!(
         "| out of order / unexpected | {} / {} |",
         tally.reordered.load(Ordering::Relaxed),
@@ -335,7 +368,10 @@ async fn drive(args: &Args, fleet: Fleet) -> Result<(), String> {
             );
         }
     }
-    println!("| fleet | {:.3} | | | {received} |", fleet_rmse(&inner.errors, 0) * 1e3);
+    println!(
+        "| fleet | {:.3} | | | {received} |",
+        fleet_rmse(&inner.errors, 0) * 1e3
+    );
     if sent.saturating_sub(received) > 0 {
         return Err(format!("{} estimates did not arrive", sent - received));
     }
@@ -376,7 +412,9 @@ fn record(fleet: &Fleet, tally: &Tally, car: usize, batch: &EstimateBatch, now_n
 
 /// The RMSE of error column `column` over every manoeuvre.
 fn fleet_rmse(errors: &[[f64; 4]; 4], column: usize) -> f64 {
-    let (sum, count) = errors.iter().fold((0.0, 0.0), |(s, n), e| (s + e[column], n + e[3]));
+    let (sum, count) = errors
+        .iter()
+        .fold((0.0, 0.0), |(s, n), e| (s + e[column], n + e[3]));
     if count > 0.0 {
         (sum / count).sqrt()
     } else {
