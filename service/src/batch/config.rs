@@ -20,12 +20,10 @@
 
 use std::path::Path;
 
-use sideslip_estimator::{
-    FilterKind, KernelShape, KernelWidth as EstKernelWidth, Memory as EstMemory, TrackerConfig,
-};
-use sideslip_proto::config::{KernelKind, KernelWidth, Memory};
+use sideslip::serve::vehicle_config::resolve;
+use sideslip_estimator::TrackerConfig;
 use sideslip_proto::messages::PROTOCOL_VERSION;
-use sideslip_proto::{FilterKind as WireFilterKind, VehicleConfig};
+use sideslip_proto::VehicleConfig;
 
 /// Reads `path` as TOML (`.toml`) or JSON (`.json`, or any other name whose
 /// text starts with `{`) and returns the merged, validated tracker
@@ -62,162 +60,17 @@ pub fn parse(text: &str, json: bool) -> Result<VehicleConfig, String> {
 }
 
 /// The tracker configuration `config` describes: each field given, the
-/// default otherwise. Fails with the first invalid field.
+/// default otherwise; the same merge and validation as a config set on the
+/// service ([`resolve`]). Fails with the first invalid field.
 pub fn tracker_config(config: &VehicleConfig) -> Result<TrackerConfig, String> {
-    let mut t = TrackerConfig::default();
-    let v = &config.vehicle;
-    let p = &mut t.vehicle;
-    let vehicle_fields = [
-        (&mut p.mass, v.mass),
-        (&mut p.yaw_inertia, v.yaw_inertia),
-        (&mut p.cg_to_front, v.cg_to_front),
-        (&mut p.cg_to_rear, v.cg_to_rear),
-        (&mut p.cornering_front, v.cornering_front),
-        (&mut p.cornering_rear, v.cornering_rear),
-        (&mut p.steering_ratio, v.steering_ratio),
-    ];
-    for (field, given) in vehicle_fields {
-        if let Some(x) = given {
-            *field = x;
-        }
-    }
-    let f = &config.filter;
-    if let Some(kind) = f.kind {
-        t.filter.kind = filter_kind(kind);
-    }
-    set(&mut t.filter.process_noise, f.process_noise);
-    set(&mut t.filter.measurement_noise, f.measurement_noise);
-    set(&mut t.filter.initial_covariance, f.initial_covariance);
-    set(&mut t.initial_speed, f.initial_speed);
-    set(&mut t.low_speed, f.low_speed);
-    set(&mut t.max_gap, f.max_gap);
-    set(&mut t.max_substep, f.max_substep);
-    let c = &mut t.filter.correntropy;
-    set(&mut c.max_iterations, f.max_iterations);
-    set(&mut c.tolerance, f.tolerance);
-    set(&mut c.lambda_min, f.lambda_min);
-    set(&mut c.lambda_max, f.lambda_max);
-    if let Some(kernel) = f.kernel {
-        c.kernel = match kernel {
-            KernelKind::Joint => KernelShape::Joint,
-            KernelKind::PerChannel => KernelShape::PerChannel,
-        };
-    }
-    if let Some(width) = f.kernel_width {
-        c.kernel_width = match width {
-            KernelWidth::Fixed { sigma } => EstKernelWidth::Fixed { sigma },
-            KernelWidth::Adaptive { scale, min_sigma } => EstKernelWidth::Adaptive { scale, min_sigma },
-        };
-    }
-    let a = &mut t.filter.adaptation;
-    set(&mut a.adapt_r, f.adapt_r);
-    set(&mut a.adapt_q, f.adapt_q);
-    set(&mut a.window, f.window);
-    set(&mut a.weighted, f.weighted);
-    if let Some(memory) = f.memory {
-        a.memory = match memory {
-            Memory::Window => EstMemory::Window,
-            Memory::SageHusa { fading } => EstMemory::SageHusa { fading },
-        };
-    }
-    set(&mut a.r_floor, f.r_floor);
-    set(&mut a.r_ceiling, f.r_ceiling);
-    set(&mut a.q_floor, f.q_floor);
-    set(&mut a.q_ceiling, f.q_ceiling);
-    t.validate().map_err(|e| e.to_string())?;
-    Ok(t)
-}
-
-fn set<T>(field: &mut T, given: Option<T>) {
-    if let Some(x) = given {
-        *field = x;
-    }
-}
-
-/// The estimator's kind of a wire kind (the two enums share their names).
-pub fn filter_kind(kind: WireFilterKind) -> FilterKind {
-    FilterKind::ALL
-        .into_iter()
-        .find(|k| k.name() == kind.as_str())
-        .unwrap_or_default()
+    resolve(config, &TrackerConfig::default()).map_err(|e| e.to_string())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sideslip_estimator::VehicleParams;
-    use sideslip_proto::config::{FilterConfig, VehicleParamsConfig};
-
-    /// The fully resolved [`VehicleConfig`] of `t` (every field `Some`): the
-    /// inverse of [`tracker_config`] on the fields a `VehicleConfig` carries.
-    fn vehicle_config(t: &TrackerConfig) -> VehicleConfig {
-        let VehicleParams {
-            mass,
-            yaw_inertia,
-            cg_to_front,
-            cg_to_rear,
-            cornering_front,
-            cornering_rear,
-            steering_ratio,
-        } = t.vehicle;
-        let c = &t.filter.correntropy;
-        let a = &t.filter.adaptation;
-        VehicleConfig {
-            version: PROTOCOL_VERSION,
-            vehicle: VehicleParamsConfig {
-                mass: Some(mass),
-                yaw_inertia: Some(yaw_inertia),
-                cg_to_front: Some(cg_to_front),
-                cg_to_rear: Some(cg_to_rear),
-                cornering_front: Some(cornering_front),
-                cornering_rear: Some(cornering_rear),
-                steering_ratio: Some(steering_ratio),
-            },
-            filter: FilterConfig {
-                kind: Some(wire_filter_kind(t.filter.kind)),
-                process_noise: Some(t.filter.process_noise),
-                measurement_noise: Some(t.filter.measurement_noise),
-                initial_covariance: Some(t.filter.initial_covariance),
-                initial_speed: Some(t.initial_speed),
-                low_speed: Some(t.low_speed),
-                max_gap: Some(t.max_gap),
-                max_substep: Some(t.max_substep),
-                max_iterations: Some(c.max_iterations),
-                tolerance: Some(c.tolerance),
-                lambda_min: Some(c.lambda_min),
-                lambda_max: Some(c.lambda_max),
-                kernel: Some(match c.kernel {
-                    KernelShape::Joint => KernelKind::Joint,
-                    KernelShape::PerChannel => KernelKind::PerChannel,
-                }),
-                kernel_width: Some(match c.kernel_width {
-                    EstKernelWidth::Fixed { sigma } => KernelWidth::Fixed { sigma },
-                    EstKernelWidth::Adaptive { scale, min_sigma } => {
-                        KernelWidth::Adaptive { scale, min_sigma }
-                    }
-                }),
-                adapt_r: Some(a.adapt_r),
-                adapt_q: Some(a.adapt_q),
-                window: Some(a.window),
-                weighted: Some(a.weighted),
-                memory: Some(match a.memory {
-                    EstMemory::Window => Memory::Window,
-                    EstMemory::SageHusa { fading } => Memory::SageHusa { fading },
-                }),
-                r_floor: Some(a.r_floor),
-                r_ceiling: Some(a.r_ceiling),
-                q_floor: Some(a.q_floor),
-                q_ceiling: Some(a.q_ceiling),
-            },
-        }
-    }
-
-    fn wire_filter_kind(kind: FilterKind) -> WireFilterKind {
-        WireFilterKind::ALL
-            .into_iter()
-            .find(|k| k.as_str() == kind.name())
-            .unwrap_or_default()
-    }
+    use sideslip::serve::vehicle_config::{kind_from_wire, kind_to_wire, to_wire as vehicle_config};
+    use sideslip_estimator::{FilterKind, KernelShape, KernelWidth as EstKernelWidth, Memory as EstMemory};
 
     #[test]
     fn empty_config_gives_the_defaults() {
@@ -257,7 +110,7 @@ mod tests {
         let toml_text = toml::to_string(&v).unwrap();
         assert_eq!(tracker_config(&parse(&toml_text, false).unwrap()).unwrap(), t);
         for kind in FilterKind::ALL {
-            assert_eq!(filter_kind(wire_filter_kind(kind)), kind);
+            assert_eq!(kind_from_wire(kind_to_wire(kind)), kind);
         }
     }
 

@@ -30,6 +30,7 @@ use sideslip_sim::{fleet_vehicle, simulate_truth, Scenario, SensorConfig};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 
+use super::free_port;
 use crate::convert::sample_from_sim;
 
 /// Options of `sideslip bench`.
@@ -503,14 +504,6 @@ async fn latency(
     latencies.sort_by(f64::total_cmp);
     let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
     Ok((at(0.50), at(0.99), rate))
-}
-
-/// A free TCP port on the loopback interface.
-fn free_port() -> Result<u16, String> {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|listener| listener.local_addr())
-        .map(|addr| addr.port())
-        .map_err(|e| format!("cannot find a free loopback port: {e}"))
 }
 
 /// A database path in the temp directory, removed on drop.

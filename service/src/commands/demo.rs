@@ -16,6 +16,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use super::free_port;
 use clap::Args as ClapArgs;
 use sideslip::serve::{ServeConfig, Server};
 use sideslip::zenoh_config;
@@ -443,14 +444,6 @@ fn sample_to_wire(s: &sideslip_sim::SimSample) -> sideslip_proto::Sample {
         ay: present(s.ay),
         speed: present(s.speed),
     }
-}
-
-/// A free TCP port on the loopback interface.
-fn free_port() -> Result<u16, String> {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|listener| listener.local_addr())
-        .map(|addr| addr.port())
-        .map_err(|e| format!("cannot find a free loopback port: {e}"))
 }
 
 /// Removes the demo's database file when the demo ends.

@@ -53,3 +53,11 @@ impl ScenarioArgs {
         Ok((scenario, sensors))
     }
 }
+
+/// A free TCP port on the loopback interface.
+pub fn free_port() -> Result<u16, String> {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|listener| listener.local_addr())
+        .map(|addr| addr.port())
+        .map_err(|e| format!("cannot find a free loopback port: {e}"))
+}
