@@ -1,18 +1,21 @@
 //! `sideslip bench`: the service's load benchmark (issue 4, item 7).
 //!
 //! Everything runs in this process, on this machine's cores: the embedded
-//! service (a Zenoh router), and a Zenoh client session that publishes samples
-//! over loopback TCP and subscribes to the estimates, as a fleet gateway
-//! would. It measures, in one run:
+//! service (a Zenoh router) and two Zenoh client sessions over loopback TCP,
+//! a fleet gateway that publishes the samples and a backend that subscribes
+//! to the estimates. It measures, in one run:
 //!
-//! - **service throughput**: samples/s from the first put to the last
-//!   estimate received, with 1 and with 100 samples per message, for 1, 100
-//!   and 10,000 vehicles;
+//! - **service throughput**: samples/s from the first timed put to the last
+//!   estimate received, with 1 and with 100 samples per message, for 1, 100,
+//!   1,000 and 10,000 vehicles, after an untimed warm-up round in which every
+//!   vehicle sends its first message (its filter and its publishers are
+//!   created; the warm-up time is reported too);
 //! - **latency** from put to estimate received, p50 and p99, with the fleet
 //!   paced at 10,000 samples/s (100 vehicles at 100 Hz, one sample a message);
-//! - two **references**: the raw Zenoh put → subscriber message rate between
-//!   the same two sessions (the subscriber only counts), and the in-process
-//!   [`Tracker`] rate with rayon over the same vehicles on the same cores.
+//! - two **references**: the raw Zenoh put → subscriber message rate from a
+//!   client session to a router session (the subscriber only counts), and
+//!   the in-process [`Tracker`] rate with rayon over the same vehicles on the
+//!   same cores.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -51,6 +54,18 @@ pub struct Args {
     /// Service worker threads (default: the cores).
     #[arg(long)]
     pub workers: Option<usize>,
+    /// Fleet sizes of the throughput cases.
+    #[arg(long, value_delimiter = ',', default_value = "1,100,1000,10000")]
+    pub vehicles: Vec<u64>,
+    /// Samples per message of the throughput cases.
+    #[arg(long, value_delimiter = ',', default_value = "1,100")]
+    pub per_message: Vec<u64>,
+    /// Skip the paced latency run.
+    #[arg(long)]
+    pub no_latency: bool,
+    /// Skip the throughput cases (and the references).
+    #[arg(long, conflicts_with = "no_latency")]
+    pub no_throughput: bool,
     /// Also write the results table (markdown) to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -67,6 +82,12 @@ pub fn run(args: &Args) -> Result<(), String> {
     } else {
         (args.samples_single, args.samples_batched, args.latency_seconds)
     };
+    if args.vehicles.contains(&0) || args.per_message.contains(&0) {
+        return Err(
+            "--vehicles and --per-message take positive numbers, e.g. `--vehicles 1,100 --per-message 1`"
+                .into(),
+        );
+    }
     let runs = simulated_runs()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -82,57 +103,62 @@ pub fn run(args: &Args) -> Result<(), String> {
     );
     eprintln!("{}", report.trim_end());
 
-    let raw = runtime.block_on(raw_zenoh_rate(single.max(10_000)))?;
-    let _ = writeln!(
-        report,
-        "\nraw Zenoh put → subscriber: {raw:.0} messages/s (1-sample payloads)"
-    );
-    eprintln!("raw Zenoh put → subscriber: {raw:.0} messages/s");
+    if !args.no_throughput {
+        let raw = runtime.block_on(raw_zenoh_rate(single.max(10_000)))?;
+        let _ = writeln!(
+            report,
+            "\nraw Zenoh put → subscriber: {raw:.0} messages/s (1-sample payloads)"
+        );
+        eprintln!("raw Zenoh put → subscriber: {raw:.0} messages/s");
 
-    let _ = writeln!(
-        report,
-        "\n| vehicles | samples/message | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
-    );
-    let _ = writeln!(report, "|---|---|---|---|---|---|");
-    for vehicles in [1u64, 100, 1_000, 10_000] {
-        for per_message in [1u64, 100] {
-            let total = if per_message == 1 { single } else { batched };
-            // Every vehicle gets whole messages.
-            let rounds = (total / (vehicles * per_message)).max(1);
-            let case = Case {
-                vehicles,
-                per_message,
-                rounds,
-            };
-            let tracker = tracker_rate(&runs, &case);
-            let (service, delivered) = runtime.block_on(service_rate(&runs, &case, args.workers))?;
-            let messages_per_s = service / per_message as f64;
-            let note = if delivered < case.samples() {
-                format!(
-                    " (incomplete: {delivered} of {} estimates in {CASE_TIMEOUT_S} s)",
-                    case.samples()
-                )
-            } else {
-                String::new()
-            };
-            let line = format!(
-                "| {vehicles} | {per_message} | {service:.0}{note} | {tracker:.0} | {:.2} | {:.2} |",
-                messages_per_s / raw,
-                service / tracker
-            );
-            eprintln!("{line}");
-            let _ = writeln!(report, "{line}");
+        let _ = writeln!(
+            report,
+            "\n| vehicles | samples/message | warm-up s | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
+        );
+        let _ = writeln!(report, "|---|---|---|---|---|---|---|");
+        for &vehicles in &args.vehicles {
+            for &per_message in &args.per_message {
+                let total = if per_message == 1 { single } else { batched };
+                // Every vehicle gets whole messages.
+                let rounds = (total / (vehicles * per_message)).max(1);
+                let case = Case {
+                    vehicles,
+                    per_message,
+                    rounds,
+                };
+                let tracker = tracker_rate(&runs, &case);
+                let (service, delivered, warm_up) =
+                    runtime.block_on(service_rate(&runs, &case, args.workers))?;
+                let messages_per_s = service / per_message as f64;
+                let note = if delivered < case.samples() {
+                    format!(
+                        " (incomplete: {delivered} of {} estimates in {CASE_TIMEOUT_S} s)",
+                        case.samples()
+                    )
+                } else {
+                    String::new()
+                };
+                let line = format!(
+                    "| {vehicles} | {per_message} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {:.2} | {:.2} |",
+                    messages_per_s / raw,
+                    service / tracker
+                );
+                eprintln!("{line}");
+                let _ = writeln!(report, "{line}");
+            }
         }
     }
 
-    let (p50, p99, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers))?;
-    let line = format!(
-        "\nlatency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message): p50 {:.3} ms, p99 {:.3} ms",
-        p50 * 1e3,
-        p99 * 1e3
-    );
-    eprintln!("{}", line.trim_start());
-    let _ = writeln!(report, "{line}");
+    if !args.no_latency {
+        let (p50, p99, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers))?;
+        let line = format!(
+            "\nlatency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message): p50 {:.3} ms, p99 {:.3} ms",
+            p50 * 1e3,
+            p99 * 1e3
+        );
+        eprintln!("{}", line.trim_start());
+        let _ = writeln!(report, "{line}");
+    }
     println!("{report}");
     if let Some(path) = &args.out {
         std::fs::write(path, &report).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
@@ -215,10 +241,14 @@ fn tracker_rate(runs: &[Vec<sideslip_estimator::Sample>], case: &Case) -> f64 {
     case.samples() as f64 / seconds
 }
 
-/// The embedded service and a client session connected to it.
+/// The embedded service and two client sessions connected to it: a fleet
+/// gateway that publishes the samples and a backend that subscribes to the
+/// estimates, as in a deployment (one session doing both would route every
+/// estimate against the gateway's thousands of publisher declarations).
 struct Rig {
     server: Server,
-    session: zenoh::Session,
+    gateway: zenoh::Session,
+    backend: zenoh::Session,
     keys: Keys,
     _db: tempdir::TempDb,
 }
@@ -238,20 +268,25 @@ impl Rig {
         let server = Server::start(config)
             .await
             .map_err(|e| format!("cannot start the service: {e}"))?;
-        let session =
+        let connect = || async {
             zenoh::open(zenoh_config::client(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?)
                 .await
-                .map_err(|e| format!("cannot connect to {endpoint}: {e}"))?;
+                .map_err(|e| format!("cannot connect to {endpoint}: {e}"))
+        };
+        let gateway = connect().await?;
+        let backend = connect().await?;
         Ok(Self {
             server,
-            session,
+            gateway,
+            backend,
             keys: Keys::new(Prefix::default()),
             _db: db,
         })
     }
 
     async fn stop(self) -> Result<(), String> {
-        let _ = self.session.close().await;
+        let _ = self.gateway.close().await;
+        let _ = self.backend.close().await;
         self.server
             .shutdown()
             .await
@@ -262,19 +297,25 @@ impl Rig {
 /// How long one throughput case may take before it is reported incomplete.
 const CASE_TIMEOUT_S: u64 = 30;
 
-/// Service throughput of one case, samples/s from the first put to the last
+/// How long the warm-up round (every vehicle's first message) may take.
+/// Zenoh 1.10 matches each new key expression against every vehicle's keys,
+/// so creating N vehicles costs O(N²): about a minute for 10,000 here.
+const WARM_UP_TIMEOUT_S: u64 = 300;
+
+/// Service throughput of one case, after a warm-up round: samples/s from the
+/// first timed put to the last
 /// estimate received, and the number of estimates received (all of them, or
 /// fewer if the case ran out of time: then the rate is of those received).
 async fn service_rate(
     runs: &[Vec<sideslip_estimator::Sample>],
     case: &Case,
     workers: Option<usize>,
-) -> Result<(f64, u64), String> {
+) -> Result<(f64, u64, f64), String> {
     let rig = Rig::start(workers).await?;
     let received = Arc::new(AtomicU64::new(0));
     let subscriber = {
         let received = Arc::clone(&received);
-        rig.session
+        rig.backend
             .declare_subscriber(rig.keys.all_vehicles(Channel::Estimates))
             .callback(move |sample| {
                 let encoding = sample.encoding().to_string();
@@ -288,33 +329,56 @@ async fn service_rate(
             .map_err(|e| format!("cannot subscribe: {e}"))?
     };
     let publishers = declare_publishers(&rig, case.vehicles).await?;
+    let put_round = |round: u64| {
+        let publishers = &publishers;
+        async move {
+            for (v, publisher) in publishers.iter().enumerate() {
+                let first = round * case.per_message;
+                let batch = SampleBatch::new(
+                    (first..first + case.per_message)
+                        .map(|k| to_wire(&sample(runs, v as u64, k)))
+                        .collect(),
+                );
+                let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
+                publisher
+                    .put(payload)
+                    .await
+                    .map_err(|e| format!("cannot publish: {e}"))?;
+            }
+            Ok::<(), String>(())
+        }
+    };
+    // Warm-up, not timed: every vehicle's first message creates its filter
+    // and its publishers in the service.
+    let warm_start = Instant::now();
+    put_round(0).await?;
+    let warm = case.vehicles * case.per_message;
+    let deadline = warm_start + Duration::from_secs(WARM_UP_TIMEOUT_S);
+    while received.load(Ordering::Relaxed) < warm && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_micros(200)).await;
+    }
+    if received.load(Ordering::Relaxed) < warm {
+        return Err(format!(
+            "warm-up: only {} of {warm} estimates arrived in {WARM_UP_TIMEOUT_S} s",
+            received.load(Ordering::Relaxed)
+        ));
+    }
+    let warm_up = warm_start.elapsed().as_secs_f64();
     let total = case.samples();
     let start = Instant::now();
-    for round in 0..case.rounds {
-        for (v, publisher) in publishers.iter().enumerate() {
-            let first = round * case.per_message;
-            let batch = SampleBatch::new(
-                (first..first + case.per_message)
-                    .map(|k| to_wire(&sample(runs, v as u64, k)))
-                    .collect(),
-            );
-            let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
-            publisher
-                .put(payload)
-                .await
-                .map_err(|e| format!("cannot publish: {e}"))?;
-        }
+    for round in 1..=case.rounds {
+        put_round(round).await?;
     }
     let deadline = start + Duration::from_secs(CASE_TIMEOUT_S);
-    while received.load(Ordering::Relaxed) < total && Instant::now() < deadline {
+    while received.load(Ordering::Relaxed) < warm + total && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_micros(200)).await;
     }
     let seconds = start.elapsed().as_secs_f64();
-    let delivered = received.load(Ordering::Relaxed);
+    let delivered = received.load(Ordering::Relaxed) - warm;
     drop(subscriber);
     drop(publishers);
     rig.stop().await?;
-    Ok((delivered as f64 / seconds, delivered))
+    Ok((delivered as f64 / seconds, delivered, warm_up))
 }
 
 /// Declares one blocking publisher per vehicle `bench-v{n}`.
@@ -326,13 +390,28 @@ async fn declare_publishers(
     for v in 0..vehicles {
         let id = VehicleId::new(format!("bench-v{v}")).map_err(|e| e.to_string())?;
         publishers.push(
-            rig.session
+            rig.gateway
                 .declare_publisher(rig.keys.samples(&id))
                 .congestion_control(CongestionControl::Block)
                 .encoding(Encoding::from(Codec::Postcard.encoding_for::<SampleBatch>()))
                 .await
                 .map_err(|e| format!("cannot declare a publisher: {e}"))?,
         );
+    }
+    // The router handles a link's messages in order: once it answers a
+    // query sent after the declarations, it has processed them all (with
+    // thousands of them that takes a while, see `WARM_UP_TIMEOUT_S`), and
+    // the timed puts do not queue up behind them.
+    let replies = rig
+        .gateway
+        .get(rig.keys.all_status())
+        .timeout(Duration::from_secs(WARM_UP_TIMEOUT_S))
+        .await
+        .map_err(|e| format!("cannot query the service status: {e}"))?;
+    if replies.recv_async().await.is_err() {
+        return Err(format!(
+            "the service did not answer a status query within {WARM_UP_TIMEOUT_S} s of the publisher declarations"
+        ));
     }
     Ok(publishers)
 }
@@ -435,7 +514,7 @@ async fn latency(
         .collect();
     let subscriber = {
         let (sent, latencies, received) = (Arc::clone(&sent), Arc::clone(&latencies), Arc::clone(&received));
-        rig.session
+        rig.backend
             .declare_subscriber(rig.keys.all_vehicles(Channel::Estimates))
             .callback(move |sample| {
                 let now = start.elapsed().as_nanos() as u64;

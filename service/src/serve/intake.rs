@@ -68,9 +68,14 @@ impl Intake {
                 let message = e.to_string();
                 self.stats
                     .reject(reason, 1, &format!("vehicle `{id}`: {message}"));
-                return self
-                    .outbox
-                    .event(&id, None, EventKind::SampleRejected { reason }, message, codec);
+                return self.outbox.event(
+                    None,
+                    &id,
+                    None,
+                    EventKind::SampleRejected { reason },
+                    message,
+                    codec,
+                );
             }
         };
         let n = batch.samples.len() as u64;
@@ -101,6 +106,7 @@ impl Intake {
                         self.stats
                             .reject(RejectReason::QueueFull, n, &format!("vehicle `{id}`: {message}"));
                         self.outbox.event(
+                            None,
                             &id,
                             None,
                             EventKind::SampleRejected {

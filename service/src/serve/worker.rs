@@ -21,7 +21,7 @@ use sideslip_proto::{
 use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
-use super::publish::Outbox;
+use super::publish::{Outbox, Outlet};
 use super::stats::Stats;
 use super::store::Store;
 use super::vehicle::Vehicle;
@@ -92,6 +92,8 @@ struct Slot {
     dirty: bool,
     /// The codec of the vehicle's last batch (for events not caused by one).
     codec: Codec,
+    /// Its declared publishers (undeclared on eviction).
+    outlet: Outlet,
 }
 
 /// A worker and its shard.
@@ -232,6 +234,7 @@ impl Worker {
             .vehicles_checkpointed
             .fetch_add(1, Ordering::Relaxed);
         self.context.outbox.event(
+            Some(&slot.outlet),
             id,
             None,
             EventKind::VehicleEvicted,
@@ -312,10 +315,12 @@ impl Worker {
                 last_active: Instant::now(),
                 dirty: !restored,
                 codec,
+                outlet: self.context.outbox.outlet(id),
             },
         );
         if restored {
             self.context.outbox.event(
+                self.vehicles.get(id).map(|s| &s.outlet),
                 id,
                 None,
                 EventKind::VehicleRestored,
@@ -335,9 +340,14 @@ impl Worker {
             );
             self.context.stats.reject(reason, n, &message);
             let t_us = batch.samples.first().map(|s| s.t_us);
-            self.context
-                .outbox
-                .event(&id, t_us, EventKind::SampleRejected { reason }, message, codec);
+            self.context.outbox.event(
+                None,
+                &id,
+                t_us,
+                EventKind::SampleRejected { reason },
+                message,
+                codec,
+            );
             return;
         }
         let Some(slot) = self.vehicles.get_mut(&id) else {
@@ -346,6 +356,7 @@ impl Worker {
         let context = &self.context;
         if slot.vehicle.is_fresh() {
             context.outbox.event(
+                Some(&slot.outlet),
                 &id,
                 batch.samples.first().map(|s| s.t_us),
                 EventKind::FilterCreated,
@@ -360,14 +371,18 @@ impl Worker {
         slot.last_active = Instant::now();
         slot.dirty = true;
         slot.codec = codec;
-        context.outbox.estimates(&id, outcome.estimates, codec);
+        context
+            .outbox
+            .estimates(Some(&slot.outlet), &id, outcome.estimates, codec);
         for (reason, message) in &outcome.rejected {
             context
                 .stats
                 .reject(*reason, 1, &format!("vehicle `{id}`: {message}"));
         }
         for (t_us, kind, message) in outcome.events {
-            context.outbox.event(&id, t_us, kind, message, codec);
+            context
+                .outbox
+                .event(Some(&slot.outlet), &id, t_us, kind, message, codec);
         }
     }
 
@@ -481,6 +496,7 @@ impl Worker {
         self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
         if changed {
             self.context.outbox.event(
+                self.vehicles.get(id).map(|s| &s.outlet),
                 id,
                 None,
                 EventKind::ConfigChanged,
