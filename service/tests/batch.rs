@@ -1,7 +1,9 @@
-//! `sideslip batch` end to end: its estimates against in-process trackers,
-//! bit for bit through the CSV's exact rounding, and its output invariant
-//! under shuffling, compression, directory inputs, Parquet, partitions and
-//! the memory budget.
+//! `sideslip batch` end to end: its estimates (in lanes, or by a tracker
+//! per vehicle) against in-process trackers, bit for bit through the CSV's
+//! exact rounding, and its output invariant under shuffling, compression,
+//! directory inputs, Parquet, partitions and the memory budget; `--smooth`
+//! against the in-process smoother; `--identify` from a wrong config back to
+//! the truth, through a config file the service and `--config` accept.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -11,10 +13,14 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 use flate2::write::GzEncoder;
-use sideslip_estimator::{Sample, Tracker, TrackerConfig};
+use sideslip::serve::vehicle_config::resolve;
+use sideslip_estimator::identify::{identify, IdentifyConfig};
+use sideslip_estimator::smoother::{smooth, SmootherMethod};
+use sideslip_estimator::{Controls, Model, Sample, SingleTrack, Tracker, TrackerConfig, VehicleParams};
+use sideslip_proto::codec;
 use sideslip_proto::csvlog::{EstimateLogWriter, SampleLogReader};
 use sideslip_proto::parquetlog::{EstimateParquetReader, SampleParquetWriter};
-use sideslip_proto::{Estimate, VehicleId};
+use sideslip_proto::{Estimate, VehicleConfig, VehicleId};
 
 const BIN: &str = env!("CARGO_BIN_EXE_sideslip");
 
@@ -140,10 +146,14 @@ fn estimates_equal_in_process_trackers_bit_for_bit() {
     let expected = reference_output(fleet_log(), TrackerConfig::default());
     assert!(
         fs::read(&out).unwrap() == expected,
-        "batch output differs from in-process trackers"
+        "batch output (lanes) differs from in-process trackers"
     );
     assert!(
         stderr.contains("batch: 6 vehicles, 12000 samples, 12000 estimates"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("estimates: filtered by imcc-aickf, 6 vehicles stepped together in lanes"),
         "{stderr}"
     );
     assert!(stderr.contains("rejected rows: none"), "{stderr}");
@@ -388,6 +398,267 @@ fn a_config_file_sets_every_vehicle_s_tracker() {
     ]);
     expected.filter.kind = sideslip_estimator::FilterKind::Ukf;
     assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), expected));
+}
+
+/// A log's samples by vehicle, vehicles in output order, each in time order.
+fn samples_by_vehicle(log: &Path) -> Vec<(VehicleId, Vec<Sample>)> {
+    let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(log).unwrap())).unwrap();
+    let mut by_vehicle: BTreeMap<(u64, VehicleId), Vec<Sample>> = BTreeMap::new();
+    for rec in reader {
+        let rec = rec.unwrap();
+        let s = rec.sample;
+        let key = (fnv1a64(rec.vehicle_id.as_str().as_bytes()), rec.vehicle_id);
+        by_vehicle.entry(key).or_default().push(Sample {
+            t_us: s.t_us,
+            steer: s.steer,
+            ax: s.ax,
+            yaw_rate: s.yaw_rate,
+            ay: s.ay,
+            speed: s.speed,
+        });
+    }
+    by_vehicle
+        .into_iter()
+        .map(|((_, id), mut samples)| {
+            samples.sort_by_key(|s| s.t_us);
+            (id, samples)
+        })
+        .collect()
+}
+
+#[test]
+fn smoothed_estimates_equal_the_in_process_smoother() {
+    sideslip_estimator::smoother::use_sequential_linear_algebra();
+    let dir = workdir("smooth");
+    let config = TrackerConfig::default();
+    let log = fleet_log();
+    for (flag, method) in [
+        (None, SmootherMethod::Rts),
+        (Some("gauss-newton"), SmootherMethod::gauss_newton()),
+    ] {
+        let out = dir.join(format!("{}.csv", method.name()));
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> =
+            vec![&"--input", &log, &"--output", &out, &"--smooth"];
+        if let Some(name) = &flag {
+            args.push(name);
+        }
+        let stderr = batch(&args);
+        let mut w = EstimateLogWriter::new(Vec::new()).unwrap();
+        for (id, samples) in samples_by_vehicle(fleet_log()) {
+            for e in smooth(&config, method, &samples).unwrap() {
+                w.write(&id, &wire(&e.unwrap())).unwrap();
+            }
+        }
+        assert!(
+            fs::read(&out).unwrap() == w.into_inner().unwrap(),
+            "--smooth {}: output differs from the in-process smoother",
+            method.name()
+        );
+        assert!(
+            stderr.contains(&format!(
+                "estimates: SMOOTHED by {} behind the imcc-aickf filter (6 vehicles,",
+                method.name()
+            )),
+            "{stderr}"
+        );
+    }
+    let out = Command::new(BIN)
+        .args(["batch", "--smooth", "kalman", "--input"])
+        .arg(fleet_log())
+        .arg("--output")
+        .arg(dir.join("bad.csv"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--smooth kalman: use rts or gauss-newton"));
+}
+
+/// A small deterministic normal generator for the identification log.
+struct Normal(u64);
+
+impl Normal {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn next(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+/// A sample-log row (SPEC §7) of `vehicle` at `k`·10 ms.
+fn log_row(vehicle: &str, k: i64, s: &Sample) -> String {
+    let channel = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+    format!(
+        "{vehicle},{}.{:02},{},{},{},{},{}",
+        k / 100,
+        k % 100,
+        s.steer,
+        s.ax,
+        channel(s.yaw_rate),
+        channel(s.ay),
+        channel(s.speed)
+    )
+}
+
+/// `steps` samples at 100 Hz of a vehicle with the default parameters,
+/// generated by exactly the tracker's discrete single-track model (Euler,
+/// the previous sample's inputs held) through two sines of steering at
+/// about 20 m/s, with Gaussian sensor noise; `steering` scales the steering
+/// (0: a straight line, which cannot be identified).
+fn model_vehicle(steps: i64, seed: u64, steering: f64) -> Vec<Sample> {
+    let params = VehicleParams::default();
+    let model = SingleTrack::new(params);
+    let mut noise = Normal(seed);
+    let mut truth = nalgebra::Vector3::new(0.0, 0.0, 20.0);
+    let mut previous = Controls::default();
+    (0..steps)
+        .map(|k| {
+            let t = k as f64 * 0.01;
+            let controls = Controls {
+                steer: steering
+                    * (0.04 * (2.0 * std::f64::consts::PI * 0.4 * t).sin() + 0.01 * (1.3 * t).cos()),
+                ax: 0.3 * (0.2 * t).sin(),
+            };
+            if k > 0 {
+                truth = model.transition(&truth, &previous, 0.01);
+            }
+            previous = controls;
+            let z = model.measure(&truth, &controls);
+            Sample {
+                t_us: k * 10_000,
+                steer: controls.steer * params.steering_ratio,
+                ax: controls.ax,
+                yaw_rate: Some(z[0] + 0.002 * noise.next()),
+                ay: Some(z[1] + 0.05 * noise.next()),
+                speed: Some(z[2] + 0.05 * noise.next()),
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn identified_configs_round_trip_through_the_service_s_resolve_and_batch_config() {
+    sideslip_estimator::smoother::use_sequential_linear_algebra();
+    let dir = workdir("identify");
+    let vehicles = [("car-a", 1.0), ("car-b", 0.8), ("straight", 0.0)];
+    let mut lines = Vec::new();
+    for (n, (id, steering)) in vehicles.iter().enumerate() {
+        for (k, s) in model_vehicle(3000, 17 + n as u64, *steering).iter().enumerate() {
+            lines.push(log_row(id, k as i64, s));
+        }
+    }
+    shuffle(&mut lines, 5);
+    let log = dir.join("model.csv");
+    write_log(&log, "vehicle_id,t,steer,ax,yaw_rate,ay,speed", &lines);
+    // The configured stiffnesses are 30 % low: the fit must find the truth.
+    let wrong = dir.join("wrong.toml");
+    let truth = VehicleParams::default();
+    fs::write(
+        &wrong,
+        format!(
+            "[vehicle]\ncornering_front = {}\ncornering_rear = {}\n",
+            0.7 * truth.cornering_front,
+            0.7 * truth.cornering_rear
+        ),
+    )
+    .unwrap();
+    let mut wrong_config = TrackerConfig::default();
+    wrong_config.vehicle.cornering_front = 0.7 * truth.cornering_front;
+    wrong_config.vehicle.cornering_rear = 0.7 * truth.cornering_rear;
+    let configs = dir.join("configs");
+    let out = dir.join("estimates.csv");
+    let stderr = batch(&[
+        &"--input",
+        &log,
+        &"--output",
+        &out,
+        &"--config",
+        &wrong,
+        &"--identify",
+        &configs,
+    ]);
+    assert!(
+        stderr.contains("identification: 2 of 3 vehicles identified"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("not identified: 1 (no_excitation: 1)"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("straight: the log has too little lateral excitation"),
+        "{stderr}"
+    );
+    // The estimates are still made with the configured parameters.
+    assert!(fs::read(&out).unwrap() == reference_output(&log, wrong_config));
+
+    let table = fs::read_to_string(configs.join("identification.csv")).unwrap();
+    let mut rows = table.lines();
+    let header: Vec<&str> = rows.next().unwrap().split(',').collect();
+    let rows: BTreeMap<String, BTreeMap<&str, String>> = rows
+        .map(|line| {
+            let fields: Vec<String> = line.splitn(header.len(), ',').map(str::to_owned).collect();
+            let row: BTreeMap<&str, String> = header.iter().copied().zip(fields).collect();
+            (row["vehicle_id"].clone(), row)
+        })
+        .collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    assert_eq!(rows["straight"]["status"], "no_excitation");
+    assert_eq!(rows["straight"]["config"], "");
+    assert!(!configs.join("straight.json").exists());
+
+    for (id, samples) in samples_by_vehicle(&log) {
+        if id.as_str() == "straight" {
+            continue;
+        }
+        let fit = identify(&wrong_config, &IdentifyConfig::default(), &samples).unwrap();
+        for (name, interval, value) in [
+            ("c_f", fit.cornering_front, truth.cornering_front),
+            ("c_r", fit.cornering_rear, truth.cornering_rear),
+        ] {
+            assert!(
+                (interval.estimate / value - 1.0).abs() < 0.03,
+                "{id}: {name} {interval:?} is not the truth {value}"
+            );
+        }
+        let row = &rows[id.as_str()];
+        assert_eq!(row["status"], "identified");
+        assert_eq!(row["config"], format!("{id}.json"));
+        assert_eq!(row["rows"], "3000");
+        assert_eq!(
+            row["cornering_front"].parse::<f64>().unwrap(),
+            fit.cornering_front.estimate
+        );
+        assert_eq!(
+            row["cornering_rear_upper"].parse::<f64>().unwrap(),
+            fit.cornering_rear.upper
+        );
+        assert_eq!(row["yaw_inertia"].parse::<f64>().unwrap(), truth.yaw_inertia);
+        assert_eq!(row["yaw_inertia_lower"], "");
+
+        // The file is the wire's VehicleConfig JSON: the client's decoder
+        // reads it, the service's resolve accepts it, and it holds the fit.
+        let path = configs.join(format!("{id}.json"));
+        let bytes = fs::read(&path).unwrap();
+        let wire: VehicleConfig = codec::decode(&bytes, codec::JSON_ENCODING).unwrap();
+        let resolved = resolve(&wire, &TrackerConfig::default()).unwrap();
+        let mut fitted = wrong_config;
+        fitted.vehicle = fit.params;
+        assert_eq!(resolved, fitted, "{id}");
+
+        // And `sideslip batch --config` runs with it.
+        let refit = dir.join(format!("{id}-estimates.csv"));
+        batch(&[&"--input", &log, &"--output", &refit, &"--config", &path]);
+        assert!(
+            fs::read(&refit).unwrap() == reference_output(&log, fitted),
+            "{id}"
+        );
+    }
 }
 
 #[test]

@@ -191,6 +191,14 @@ impl Patterns {
     pub fn is_empty(&self) -> bool {
         self.analysed.is_empty()
     }
+
+    /// Blocks of all cached patterns together. A pattern's structure and
+    /// analysis are linear in its blocks, so this measures the cache's
+    /// memory: a long-lived smoother over logs of many different segment
+    /// lengths can bound it by starting a fresh cache past a limit.
+    pub fn blocks(&self) -> usize {
+        self.analysed.keys().map(|(blocks, _)| blocks).sum()
+    }
 }
 
 /// The diagonal blocks of `A⁻¹` for an SPD block-tridiagonal `A`, by the
@@ -319,5 +327,6 @@ mod tests {
         assert!(Arc::ptr_eq(&a, &b));
         cache.get(50, 3).unwrap();
         assert_eq!(cache.len(), 2);
+        assert_eq!(cache.blocks(), 150);
     }
 }

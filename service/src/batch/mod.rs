@@ -12,10 +12,15 @@
 //!    (`--jobs`). Each is sorted by (id hash, id, time, file, line): in
 //!    memory if its rows fit the worker's share of `--memory-budget`,
 //!    otherwise by an external merge sort of sorted runs. Its rows then
-//!    stream through one tracker per vehicle ([`estimate`]), and its
-//!    estimates go to a part file ([`output`]).
+//!    stream through the filters ([`estimate`]): groups of vehicles stepped
+//!    together in the estimator's lanes, or one tracker per vehicle, or
+//!    with `--smooth` the smoother over each vehicle's log; and with
+//!    `--identify` each vehicle's log through the re-identification of its
+//!    cornering stiffnesses ([`identify`]). Its estimates go to a part file
+//!    ([`output`]).
 //! 3. **Join.** The parts are joined in bucket order into the output, which
-//!    is renamed into place when complete.
+//!    is renamed into place when complete (and the identification table
+//!    likewise).
 //!
 //! The output is therefore grouped by vehicle, in ascending id hash (then
 //! id), each vehicle's estimates in time order: the same bytes for any
@@ -25,27 +30,32 @@
 
 pub mod config;
 pub mod estimate;
+pub mod identify;
 pub mod input;
 pub mod output;
 pub mod partition;
 pub mod report;
 pub mod spill;
 
+use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
+use sideslip_estimator::identify::IdentifyConfig;
+use sideslip_estimator::smoother::{SmootherError, SmootherMethod};
 use sideslip_estimator::{Estimate, Sample, SampleError, TrackerConfig};
 use sideslip_proto::csvlog::CsvErrorKind;
 
-use estimate::{estimate_vehicles, EstimateSink};
+use estimate::{Engine, EngineStats, EstimateSink, Identified, Worker, GROUP_BYTES_PER_ROW};
+use identify::{failure_status, TablePart};
 use input::{InputFile, InputFormat, Rows};
 use output::{OutputFormat, PartWriter};
 use partition::{fnv1a64, Partition};
-use report::{reason_of_parse_error, reason_of_sample_error, Rejections, Summary};
+use report::{reason_of_parse_error, reason_of_sample_error, IdentifyReport, Rejections, Summary};
 use spill::{sort_bucket, Buckets, Origin, SpilledBucket, SORT_BYTES_PER_ROW};
 
 /// Everything a batch run needs.
@@ -59,6 +69,10 @@ pub struct Options {
     pub format: OutputFormat,
     /// Every vehicle's tracker configuration.
     pub tracker: TrackerConfig,
+    /// Replace each vehicle's filtered estimates by its smoothed ones.
+    pub smooth: Option<SmootherMethod>,
+    /// Re-identify each vehicle's parameters, and where to write them.
+    pub identify: Option<IdentifyOptions>,
     /// Which vehicles this run estimates.
     pub partition: Partition,
     /// Worker threads.
@@ -69,6 +83,15 @@ pub struct Options {
     pub bucket_bits: Option<u32>,
     /// Draw progress bars on stderr (when it is a terminal).
     pub progress: bool,
+}
+
+/// What `--identify` asks for.
+#[derive(Debug, Clone)]
+pub struct IdentifyOptions {
+    /// The directory of the vehicle config files and the table.
+    pub dir: PathBuf,
+    /// The identification's options.
+    pub config: IdentifyConfig,
 }
 
 /// The most buckets a run spills into (2^8).
@@ -82,8 +105,21 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     if options.jobs == 0 {
         return Err("--jobs must be at least 1".into());
     }
-    // A cheap check that every tracker can be made, before any work.
-    sideslip_estimator::Tracker::new(options.tracker).map_err(|e| format!("vehicle config: {e}"))?;
+    let per_worker = (options.memory_budget / options.jobs as u64).max(1);
+    // The sort holds up to three quarters of a worker's share, the lanes
+    // group the last quarter (the spill buffers of pass 1 are gone by then).
+    let group_rows = usize::try_from(per_worker / 4 / GROUP_BYTES_PER_ROW as u64).unwrap_or(usize::MAX);
+    // Every tracker (and smoother) can be made: checked before any work.
+    let engine = Engine::new(
+        options.tracker,
+        options.smooth,
+        options.identify.as_ref().map(|i| i.config),
+        group_rows,
+    )?;
+    if options.smooth.is_some() || options.identify.is_some() {
+        // rayon already spreads the buckets over the cores.
+        sideslip_estimator::smoother::use_sequential_linear_algebra();
+    }
     let files = input::discover(&options.inputs)?;
     if files.is_empty() {
         return Err("no input files".into());
@@ -92,12 +128,14 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     for f in &files {
         Rows::open(f)?;
     }
+    if let Some(identify) = &options.identify {
+        identify::prepare_dir(&identify.dir)?;
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(options.jobs)
         .build()
         .map_err(|e| format!("cannot start {} worker threads: {e}", options.jobs))?;
     let scratch = Scratch::create(&options.output)?;
-    let per_worker = (options.memory_budget / options.jobs as u64).max(1);
     let max_rows = usize::try_from(per_worker * 3 / 4 / SORT_BYTES_PER_ROW as u64)
         .unwrap_or(usize::MAX)
         .max(1024);
@@ -119,7 +157,7 @@ pub fn run(options: &Options) -> Result<Summary, String> {
 
     let estimating = Instant::now();
     let estimated =
-        pool.install(|| estimate_buckets(&spilled, &scratch.dir, max_rows, options, read.samples))?;
+        pool.install(|| estimate_buckets(&spilled, &scratch.dir, max_rows, &engine, options, read.samples))?;
     let joining = Instant::now();
 
     let parts: Vec<PathBuf> = estimated.iter().map(|b| b.part.clone()).collect();
@@ -127,25 +165,45 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     output::join(&parts, options.format, &staged)?;
     std::fs::rename(&staged, &options.output)
         .map_err(|e| format!("cannot move the output to {}: {e}", options.output.display()))?;
+    let identified = match &options.identify {
+        Some(identify) => {
+            let table = identify.dir.join(identify::table_name(options.partition));
+            let parts: Vec<PathBuf> = estimated.iter().filter_map(|b| b.table.clone()).collect();
+            identify::join_table(&parts, &table)?;
+            Some((identify.dir.clone(), table))
+        }
+        None => None,
+    };
     let phases = [estimating - reading, joining - estimating, joining.elapsed()];
 
     let mut rejections = read.rejections;
-    let mut vehicles = 0;
+    let mut stats = EngineStats::default();
     let mut estimates = 0;
     let mut external_buckets = 0;
     let mut runs = 0;
+    let mut identify_report = identified.map(|(dir, table)| IdentifyReport {
+        dir,
+        table,
+        ..IdentifyReport::default()
+    });
     for b in estimated {
-        vehicles += b.vehicles;
+        stats += b.stats;
         estimates += b.estimates;
         external_buckets += usize::from(b.runs > 0);
         runs += b.runs;
         rejections.merge(b.rejections);
+        if let (Some(report), Some(bucket)) = (identify_report.as_mut(), b.identify) {
+            report.merge(bucket);
+        }
+    }
+    if let Some(report) = identify_report.as_mut() {
+        report.identified = stats.identified;
     }
     Ok(Summary {
         files: files.into_iter().map(|f| f.path).collect(),
         rows: read.rows,
         samples: read.samples,
-        vehicles,
+        vehicles: stats.vehicles,
         estimates,
         rejections,
         buckets: spilled.len(),
@@ -153,6 +211,10 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         runs,
         wall: started.elapsed(),
         phases,
+        filter: options.tracker.filter.kind,
+        method: engine.method(),
+        engine: stats,
+        identify: identify_report,
     })
 }
 
@@ -320,10 +382,23 @@ fn spill_file(
 /// One bucket after estimation.
 struct EstimatedBucket {
     part: PathBuf,
-    vehicles: u64,
     estimates: u64,
     runs: u64,
+    stats: EngineStats,
     rejections: Rejections,
+    /// The bucket's part of the identification table.
+    table: Option<PathBuf>,
+    /// The bucket's vehicles that were not identified.
+    identify: Option<IdentifyReport>,
+}
+
+/// A bucket's share of `--identify`: where configs go, its table part,
+/// and its failures.
+struct BucketIdentify<'a> {
+    dir: &'a Path,
+    config: &'a TrackerConfig,
+    table: TablePart,
+    report: IdentifyReport,
 }
 
 /// The sink of one bucket: its part file, counts and progress.
@@ -331,12 +406,13 @@ struct BucketSink<'a> {
     part: PartWriter,
     estimates: u64,
     rejections: Rejections,
+    identify: Option<BucketIdentify<'a>>,
     progress: &'a ProgressBar,
     vehicles_done: &'a AtomicU64,
 }
 
 impl EstimateSink for BucketSink<'_> {
-    fn estimate(&mut self, vehicle: &Arc<str>, estimate: &Estimate) -> std::io::Result<()> {
+    fn estimate(&mut self, vehicle: &Arc<str>, estimate: &Estimate) -> io::Result<()> {
         self.estimates += 1;
         self.part.write(vehicle, estimate)
     }
@@ -346,6 +422,45 @@ impl EstimateSink for BucketSink<'_> {
             .add(reason_of_sample_error(&error), origin, || error.to_string());
     }
 
+    fn not_smoothed(&mut self, vehicle: &Arc<str>, origins: &[Origin], error: &SmootherError) {
+        for origin in origins {
+            self.rejections.add("smoothing_failed", *origin, || {
+                format!(
+                    "vehicle {vehicle}: {error}; none of the {} rows of this piece of its log has an estimate",
+                    origins.len()
+                )
+            });
+        }
+    }
+
+    fn identified(&mut self, vehicle: &Arc<str>, identified: &Identified) -> io::Result<()> {
+        let Some(id) = self.identify.as_mut() else {
+            return Ok(());
+        };
+        let file = match &identified.result {
+            Ok(fit) => {
+                let config = identify::fitted_config(id.config, fit);
+                let name = identify::write_config(id.dir, vehicle, &config).map_err(|e| {
+                    io::Error::new(
+                        e.kind(),
+                        format!(
+                            "cannot write the config of {vehicle} in {}: {e}",
+                            id.dir.display()
+                        ),
+                    )
+                })?;
+                Some(name)
+            }
+            Err(error) => {
+                id.report
+                    .add_failure(failure_status(error), vehicle, || error.to_string());
+                None
+            }
+        };
+        id.table
+            .write(&identify::table_row(vehicle, identified, file.as_deref()))
+    }
+
     fn vehicle_done(&mut self, rows: u64) {
         let done = self.vehicles_done.fetch_add(1, Ordering::Relaxed) + 1;
         self.progress.inc(rows);
@@ -353,11 +468,12 @@ impl EstimateSink for BucketSink<'_> {
     }
 }
 
-/// Pass 2: sorts every bucket and runs its vehicles' trackers.
+/// Pass 2: sorts every bucket and runs its vehicles through `engine`.
 fn estimate_buckets(
     buckets: &[SpilledBucket],
     dir: &Path,
     max_rows: usize,
+    engine: &Engine,
     options: &Options,
     samples: u64,
 ) -> Result<Vec<EstimatedBucket>, String> {
@@ -367,39 +483,71 @@ fn estimate_buckets(
         "estimating [{bar:40}] {pos}/{len} samples, {msg} vehicles done, {elapsed} elapsed, ETA {eta}",
     );
     let vehicles_done = AtomicU64::new(0);
+    // One set of buffers (and smoother) per worker thread, reused by its
+    // buckets.
+    let workers: Vec<Mutex<Worker>> = (0..rayon::current_num_threads())
+        .map(|_| Mutex::new(engine.worker()))
+        .collect();
     let results = buckets
         .par_iter()
         .filter(|b| b.rows > 0)
         .map(|bucket| {
             let part = dir.join(format!("part-{:05}", bucket.index));
-            let fail =
-                |e: std::io::Error| format!("bucket {} ({}): {e}", bucket.index, bucket.path.display());
+            let fail = |e: io::Error| format!("bucket {} ({}): {e}", bucket.index, bucket.path.display());
+            let identify = match &options.identify {
+                Some(identify) => Some(BucketIdentify {
+                    dir: &identify.dir,
+                    config: engine.config(),
+                    table: TablePart::create(&dir.join(format!("identify-{:05}", bucket.index)))
+                        .map_err(fail)?,
+                    report: IdentifyReport::default(),
+                }),
+                None => None,
+            };
             let mut sink = BucketSink {
                 part: PartWriter::create(&part, options.format).map_err(fail)?,
                 estimates: 0,
                 rejections: Rejections::default(),
+                identify,
                 progress: &progress,
                 vehicles_done: &vehicles_done,
             };
-            let mut vehicles = 0;
-            let stats = sort_bucket(bucket, max_rows, &mut |rows| {
-                vehicles += estimate_vehicles(&options.tracker, rows, &mut sink)?;
+            // This thread's buffers; fresh ones should they be taken (a
+            // thread that stole another bucket while waiting) or poisoned.
+            let slot = rayon::current_thread_index().unwrap_or(0) % workers.len().max(1);
+            let mut guard = workers[slot].try_lock().ok();
+            let mut own = None;
+            let worker = match guard.as_deref_mut() {
+                Some(worker) => worker,
+                None => own.insert(engine.worker()),
+            };
+            let mut stats = EngineStats::default();
+            let sorted = sort_bucket(bucket, max_rows, &mut |rows| {
+                stats += engine.run(worker, rows, &mut sink)?;
                 Ok(())
             })
             .map_err(fail)?;
+            drop(guard);
             let BucketSink {
                 part: writer,
                 estimates,
                 rejections,
+                identify,
                 ..
             } = sink;
             writer.finish().map_err(fail)?;
+            let (table, identify) = match identify {
+                Some(id) => (Some(id.table.finish().map_err(fail)?), Some(id.report)),
+                None => (None, None),
+            };
             Ok(EstimatedBucket {
                 part,
-                vehicles,
                 estimates,
-                runs: stats.runs,
+                runs: sorted.runs,
+                stats,
                 rejections,
+                table,
+                identify,
             })
         })
         .collect::<Result<Vec<_>, String>>();

@@ -1,14 +1,16 @@
 //! Rejected rows of a batch run, counted by reason, with the first few
-//! places (file and line) of each, and the run's summary.
+//! places (file and line) of each; vehicles the identification gave no fit
+//! for; and the run's summary.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use sideslip_estimator::SampleError;
+use sideslip_estimator::{FilterKind, SampleError};
 use sideslip_proto::csvlog::{CsvError, CsvErrorKind};
 
+use super::estimate::{piece_samples, EngineStats, Method, MAX_LANE_ROWS};
 use super::spill::Origin;
 
 /// How many examples are kept per reason: the first rows, by file and line.
@@ -86,6 +88,41 @@ impl Rejections {
     }
 }
 
+/// What `--identify` did: where it wrote, and the vehicles it gave no fit
+/// for, counted by status with the first few (in output order).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct IdentifyReport {
+    /// The directory of the config files.
+    pub dir: PathBuf,
+    /// The identification table.
+    pub table: PathBuf,
+    /// Vehicles identified (a config file each).
+    pub identified: u64,
+    /// Vehicles not identified, by status (`no_excitation`, …).
+    pub failed: BTreeMap<&'static str, u64>,
+    /// The first [`EXAMPLES_PER_REASON`] of them: vehicle and why.
+    pub examples: Vec<(String, String)>,
+}
+
+impl IdentifyReport {
+    /// Counts a vehicle not identified; `message` is made only if it is kept.
+    pub fn add_failure(&mut self, status: &'static str, vehicle: &str, message: impl FnOnce() -> String) {
+        *self.failed.entry(status).or_default() += 1;
+        if self.examples.len() < EXAMPLES_PER_REASON {
+            self.examples.push((vehicle.to_owned(), message()));
+        }
+    }
+
+    /// Adds a later bucket's failures (its examples come after ours).
+    pub fn merge(&mut self, other: IdentifyReport) {
+        for (status, n) in other.failed {
+            *self.failed.entry(status).or_default() += n;
+        }
+        self.examples.extend(other.examples);
+        self.examples.truncate(EXAMPLES_PER_REASON);
+    }
+}
+
 /// What a batch run did.
 #[derive(Debug, Clone)]
 pub struct Summary {
@@ -113,6 +150,14 @@ pub struct Summary {
     /// Wall time of the phases: reading and spilling, sorting and
     /// estimating, joining the output.
     pub phases: [Duration; 3],
+    /// The filter kind of every vehicle.
+    pub filter: FilterKind,
+    /// How the estimates were made.
+    pub method: Method,
+    /// What the estimation did, vehicle by vehicle.
+    pub engine: EngineStats,
+    /// What `--identify` did.
+    pub identify: Option<IdentifyReport>,
 }
 
 impl Summary {
@@ -146,6 +191,7 @@ impl Summary {
             self.phases[1].as_secs_f64(),
             self.phases[2].as_secs_f64()
         );
+        self.render_estimation(&mut s);
         let total = self.rejections.total();
         if total == 0 {
             let _ = writeln!(s, "rejected rows: none");
@@ -163,7 +209,85 @@ impl Summary {
                 }
             }
         }
+        self.render_identification(&mut s);
         s
+    }
+
+    /// The line on how the estimates were made.
+    fn render_estimation(&self, s: &mut String) {
+        let e = &self.engine;
+        let kind = self.filter.name();
+        match self.method {
+            Method::Lanes => {
+                let _ = write!(
+                    s,
+                    "estimates: filtered by {kind}, {} vehicles stepped together in lanes",
+                    e.in_lanes
+                );
+                if e.by_tracker > 0 {
+                    let _ = write!(
+                        s,
+                        ", {} with more than {MAX_LANE_ROWS} rows by a tracker each",
+                        e.by_tracker
+                    );
+                }
+                let _ = writeln!(s);
+            }
+            Method::Tracker => {
+                let _ = writeln!(
+                    s,
+                    "estimates: filtered by {kind}, one tracker per vehicle (the lanes kernel does not cover this filter kind or its options)"
+                );
+            }
+            Method::Smooth(method) => {
+                let _ = write!(
+                    s,
+                    "estimates: SMOOTHED by {} behind the {kind} filter ({} vehicles, {} segments); the estimate log holds smoothed estimates (nis empty), not filtered ones",
+                    method.name(),
+                    e.smoothed,
+                    e.segments
+                );
+                if e.split > 0 {
+                    let piece = piece_samples(method);
+                    let _ = write!(
+                        s,
+                        "; {} vehicles longer than {piece} samples were smoothed in pieces of that many, each from a fresh start",
+                        e.split
+                    );
+                }
+                if e.failed_pieces > 0 {
+                    let _ = write!(
+                        s,
+                        "; {} pieces could not be smoothed (rejected rows: smoothing_failed)",
+                        e.failed_pieces
+                    );
+                }
+                let _ = writeln!(s);
+            }
+        }
+    }
+
+    /// The lines on what `--identify` did.
+    fn render_identification(&self, s: &mut String) {
+        let Some(report) = &self.identify else {
+            return;
+        };
+        let failed: u64 = report.failed.values().sum();
+        let _ = writeln!(
+            s,
+            "identification: {} of {} vehicles identified, a vehicle config each in {}; table {}",
+            report.identified,
+            report.identified + failed,
+            report.dir.display(),
+            report.table.display()
+        );
+        if failed > 0 {
+            let by_status: Vec<String> = report.failed.iter().map(|(k, n)| format!("{k}: {n}")).collect();
+            let _ = writeln!(s, "  not identified: {failed} ({})", by_status.join(", "));
+            for (vehicle, message) in &report.examples {
+                let _ = writeln!(s, "    {vehicle}: {message}");
+            }
+        }
     }
 }
 

@@ -4,11 +4,13 @@
 use std::path::PathBuf;
 
 use clap::Args as ClapArgs;
+use sideslip_estimator::identify::IdentifyConfig;
+use sideslip_estimator::smoother::SmootherMethod;
 use sideslip_estimator::TrackerConfig;
 
 use crate::batch::output::OutputFormat;
 use crate::batch::partition::Partition;
-use crate::batch::{self, config};
+use crate::batch::{self, config, IdentifyOptions};
 
 /// Options of `sideslip batch`.
 #[derive(ClapArgs, Debug)]
@@ -28,7 +30,28 @@ output of one run. Rows that cannot be parsed belong to no vehicle and are repor
 0 only.
 
 Rows that cannot be parsed or that the tracker rejects are counted by reason, with their file and \
-line, and never stop the run; an input that cannot be read at all does.")]
+line, and never stop the run; an input that cannot be read at all does.
+
+The covariance-form cubature filters (ckf, mcc-ckf, imcc-ckf, aickf, imcc-aickf) run in the \
+estimator's lanes: up to 64 vehicles stepped together, each vehicle's results those of its own \
+tracker; a vehicle with more than 65536 rows, and the other kinds, run one tracker per vehicle.
+
+--smooth replaces every vehicle's filtered estimates by smoothed ones that use its whole log, past \
+and future: rts (the default) or gauss-newton. The output columns are the same, with no mark of \
+smoothing: nis is empty (there is no innovation), low-speed samples keep the filter's estimate, and \
+the summary says SMOOTHED. A worker holds one vehicle's log at a time, about 0.7 kB a sample for rts \
+and 2.4 kB for gauss-newton: a vehicle with more than 524288 samples (rts) or 131072 samples \
+(gauss-newton) is smoothed in consecutive pieces of that many, each from a fresh start.
+
+--identify DIR fits each vehicle's cornering stiffnesses (and with --identify-yaw-inertia its yaw \
+inertia) to its log, starting from the vehicle config, and writes DIR/<vehicle id>.json: the complete \
+vehicle config (the wire's VehicleConfig JSON, every field set) with the fitted values, which \
+`sideslip-client config set VEHICLE DIR/<vehicle id>.json` and `sideslip batch --config` accept; \
+and DIR/identification.csv (identification-i-of-N.csv under --partition i/N), one row per vehicle \
+with the fitted values, their 95 % intervals, or why there is no fit. A vehicle is identified from \
+its first 524288 samples (about 0.7 kB a sample while it runs). Vehicles without a fit get \
+no file; files of other names in DIR are left alone. The estimate log is still made with the \
+configured parameters, not the fitted ones.")]
 pub struct Args {
     /// Sample logs or directories of them (repeatable).
     #[arg(long, short, required = true, num_args = 1..)]
@@ -44,6 +67,20 @@ pub struct Args {
     /// merged onto the defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Replace the filtered estimates by smoothed ones, using each
+    /// vehicle's whole log: rts (cubature Rauch–Tung–Striebel behind the
+    /// filter; the default when METHOD is left out) or gauss-newton
+    /// (correntropy-weighted MAP trajectory, about 8× slower).
+    #[arg(long, value_name = "METHOD", num_args = 0..=1, default_missing_value = "rts")]
+    pub smooth: Option<String>,
+    /// Re-identify each vehicle's cornering stiffnesses from its log and
+    /// write a vehicle config file per vehicle (DIR/<vehicle id>.json) and
+    /// the table DIR/identification.csv; DIR is created if needed.
+    #[arg(long, value_name = "DIR")]
+    pub identify: Option<PathBuf>,
+    /// With --identify: fit the yaw inertia I_z as well.
+    #[arg(long, requires = "identify")]
+    pub identify_yaw_inertia: bool,
     /// Estimate only partition i of N (0 ≤ i < N) of the fleet.
     #[arg(long, default_value = "0/1")]
     pub partition: Partition,
@@ -82,6 +119,14 @@ pub fn run(args: &Args) -> Result<(), String> {
     if args.bucket_bits.is_some_and(|b| b > 16) {
         return Err("--bucket-bits must be at most 16".into());
     }
+    let smooth = args.smooth.as_deref().map(smoother_method).transpose()?;
+    let identify = args.identify.as_ref().map(|dir| IdentifyOptions {
+        dir: dir.clone(),
+        config: IdentifyConfig {
+            fit_yaw_inertia: args.identify_yaw_inertia,
+            ..IdentifyConfig::default()
+        },
+    });
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -90,6 +135,8 @@ pub fn run(args: &Args) -> Result<(), String> {
         output: args.output.clone(),
         format: OutputFormat::choose(args.format.as_deref(), &args.output)?,
         tracker,
+        smooth,
+        identify,
         partition: args.partition,
         jobs,
         memory_budget: args.memory_budget.saturating_mul(1024 * 1024),
@@ -100,4 +147,47 @@ pub fn run(args: &Args) -> Result<(), String> {
     eprint!("{}", summary.render());
     eprintln!("wrote {}", args.output.display());
     Ok(())
+}
+
+/// The smoother `--smooth NAME` asks for.
+fn smoother_method(name: &str) -> Result<SmootherMethod, String> {
+    match name {
+        "rts" => Ok(SmootherMethod::Rts),
+        "gauss-newton" => Ok(SmootherMethod::gauss_newton()),
+        other => Err(format!("--smooth {other}: use rts or gauss-newton")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Args as _;
+
+    use super::*;
+    use crate::batch::estimate::{MAX_GAUSS_NEWTON_SAMPLES, MAX_LANE_ROWS, MAX_LOG_SAMPLES};
+
+    #[test]
+    fn the_help_states_the_engine_s_limits() {
+        let help = Args::augment_args(clap::Command::new("batch"))
+            .render_long_help()
+            .to_string();
+        for limit in [MAX_LANE_ROWS, MAX_LOG_SAMPLES, MAX_GAUSS_NEWTON_SAMPLES] {
+            assert!(
+                help.contains(&limit.to_string()),
+                "{limit} is not in the help:\n{help}"
+            );
+        }
+        assert!(help.contains("--smooth [<METHOD>]"), "{help}");
+    }
+
+    #[test]
+    fn smoother_names() {
+        assert_eq!(smoother_method("rts"), Ok(SmootherMethod::Rts));
+        assert_eq!(
+            smoother_method("gauss-newton"),
+            Ok(SmootherMethod::gauss_newton())
+        );
+        assert!(smoother_method("kalman")
+            .unwrap_err()
+            .contains("use rts or gauss-newton"));
+    }
 }
