@@ -11,7 +11,10 @@
 //!   vehicle sends its first message (its filter and its publishers are
 //!   created; the warm-up time is reported too);
 //! - **latency** from put to estimate received, p50 and p99, with the fleet
-//!   paced at 10,000 samples/s (100 vehicles at 100 Hz, one sample a message);
+//!   paced at 10,000 samples/s (100 vehicles at 100 Hz, one sample a
+//!   message), twice: with the vehicles' sampling phases spread over the
+//!   10 ms period, as independent cars' are, and with all 100 putting in the
+//!   same instant (a burst);
 //! - two **references**: the raw Zenoh put → subscriber message rate from a
 //!   client session to a router session (the subscriber only counts), and
 //!   the in-process [`Tracker`] rate with rayon over the same vehicles on the
@@ -150,14 +153,20 @@ pub fn run(args: &Args) -> Result<(), String> {
     }
 
     if !args.no_latency {
-        let (p50, p99, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers))?;
-        let line = format!(
-            "\nlatency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message): p50 {:.3} ms, p99 {:.3} ms",
-            p50 * 1e3,
-            p99 * 1e3
-        );
-        eprintln!("{}", line.trim_start());
-        let _ = writeln!(report, "{line}");
+        let _ = writeln!(report);
+        for (slots, pacing) in [
+            (10, "sampling phases spread over the period"),
+            (1, "all vehicles in the same instant"),
+        ] {
+            let (p50, p99, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers, slots))?;
+            let line = format!(
+                "latency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message, {pacing}): p50 {:.3} ms, p99 {:.3} ms",
+                p50 * 1e3,
+                p99 * 1e3
+            );
+            eprintln!("{line}");
+            let _ = writeln!(report, "{line}");
+        }
     }
     println!("{report}");
     if let Some(path) = &args.out {
@@ -489,10 +498,17 @@ async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
 
 /// Latency, put → estimate received, with 100 vehicles at 100 Hz (10,000
 /// samples/s); returns (p50 s, p99 s, the achieved samples/s).
+///
+/// The 10 ms period is cut into `slots` equal slots and vehicle `v` sends
+/// in slot `v % slots`: with 1 slot every vehicle sends at the same instant
+/// (a burst of 100 puts), with 10 the fleet's sampling phases are spread
+/// over the period at the timer's 1 ms resolution, as independent cars'
+/// would be.
 async fn latency(
     runs: &[Vec<sideslip_estimator::Sample>],
     seconds: f64,
     workers: Option<usize>,
+    slots: u64,
 ) -> Result<(f64, f64, f64), String> {
     const VEHICLES: u64 = 100;
     const PERIOD: Duration = Duration::from_millis(10);
@@ -545,12 +561,14 @@ async fn latency(
             .map_err(|e| format!("cannot subscribe: {e}"))?
     };
     let publishers = declare_publishers(&rig, VEHICLES).await?;
-    let mut ticker = tokio::time::interval(PERIOD);
+    let slots = slots.clamp(1, VEHICLES);
+    let mut ticker = tokio::time::interval(PERIOD / slots as u32);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let paced = Instant::now();
-    for step in 0..steps {
+    for tick in 0..steps * slots {
         ticker.tick().await;
-        for (v, publisher) in publishers.iter().enumerate() {
+        let (step, slot) = (tick / slots, (tick % slots) as usize);
+        for (v, publisher) in publishers.iter().enumerate().skip(slot).step_by(slots as usize) {
             let batch = SampleBatch::new(vec![to_wire(&sample(runs, v as u64, step))]);
             let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
             sent[(v as u64 * steps + step) as usize]
