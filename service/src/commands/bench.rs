@@ -141,9 +141,15 @@ pub fn run(args: &Args) -> Result<(), String> {
                 } else {
                     String::new()
                 };
+                // The raw Zenoh rate is of 1-sample messages: only comparable
+                // at one sample a message.
+                let of_raw = if per_message == 1 {
+                    format!("{:.2}", messages_per_s / raw)
+                } else {
+                    "—".to_owned()
+                };
                 let line = format!(
-                    "| {vehicles} | {per_message} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {:.2} | {:.2} |",
-                    messages_per_s / raw,
+                    "| {vehicles} | {per_message} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {of_raw} | {:.2} |",
                     service / tracker
                 );
                 eprintln!("{line}");
@@ -158,11 +164,11 @@ pub fn run(args: &Args) -> Result<(), String> {
             (10, "sampling phases spread over the period"),
             (1, "all vehicles in the same instant"),
         ] {
-            let (p50, p99, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers, slots))?;
+            let (quantiles, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers, slots))?;
+            let [p50, p90, p99, p999, max] = quantiles.map(|q| q * 1e3);
             let line = format!(
-                "latency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message, {pacing}): p50 {:.3} ms, p99 {:.3} ms",
-                p50 * 1e3,
-                p99 * 1e3
+                "latency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message, {pacing}): \
+                 p50 {p50:.3} ms, p90 {p90:.3} ms, p99 {p99:.3} ms, p99.9 {p999:.3} ms, max {max:.3} ms"
             );
             eprintln!("{line}");
             let _ = writeln!(report, "{line}");
@@ -497,7 +503,8 @@ async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
 }
 
 /// Latency, put → estimate received, with 100 vehicles at 100 Hz (10,000
-/// samples/s); returns (p50 s, p99 s, the achieved samples/s).
+/// samples/s); returns the p50, p90, p99, p99.9 and maximum latency in
+/// seconds, and the achieved samples/s.
 ///
 /// The 10 ms period is cut into `slots` equal slots and vehicle `v` sends
 /// in slot `v % slots`: with 1 slot every vehicle sends at the same instant
@@ -509,10 +516,11 @@ async fn latency(
     seconds: f64,
     workers: Option<usize>,
     slots: u64,
-) -> Result<(f64, f64, f64), String> {
+) -> Result<([f64; 5], f64), String> {
     const VEHICLES: u64 = 100;
     const PERIOD: Duration = Duration::from_millis(10);
-    let steps = (seconds * 100.0).ceil() as u64;
+    // Step 0 is an unmeasured warm-up round that creates the vehicles.
+    let steps = (seconds * 100.0).ceil() as u64 + 1;
     let rig = Rig::start(workers).await?;
     let start = Instant::now();
     // Put instants, ns since start, per vehicle and step.
@@ -561,25 +569,28 @@ async fn latency(
             .map_err(|e| format!("cannot subscribe: {e}"))?
     };
     let publishers = declare_publishers(&rig, VEHICLES).await?;
+    for (v, publisher) in publishers.iter().enumerate() {
+        put_sample(publisher, runs, v as u64, 0).await?;
+    }
+    let deadline = Instant::now() + Duration::from_secs(WARM_UP_TIMEOUT_S);
+    while received.load(Ordering::Relaxed) < VEHICLES && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
     let slots = slots.clamp(1, VEHICLES);
     let mut ticker = tokio::time::interval(PERIOD / slots as u32);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let paced = Instant::now();
-    for tick in 0..steps * slots {
+    for tick in slots..steps * slots {
         ticker.tick().await;
         let (step, slot) = (tick / slots, (tick % slots) as usize);
         for (v, publisher) in publishers.iter().enumerate().skip(slot).step_by(slots as usize) {
-            let batch = SampleBatch::new(vec![to_wire(&sample(runs, v as u64, step))]);
-            let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
             sent[(v as u64 * steps + step) as usize]
                 .store(start.elapsed().as_nanos().max(1) as u64, Ordering::Relaxed);
-            publisher
-                .put(payload)
-                .await
-                .map_err(|e| format!("cannot publish: {e}"))?;
+            put_sample(publisher, runs, v as u64, step).await?;
         }
     }
-    let rate = (VEHICLES * steps) as f64 / paced.elapsed().as_secs_f64();
+    let measured = VEHICLES * (steps - 1);
+    let rate = measured as f64 / paced.elapsed().as_secs_f64();
     let deadline = Instant::now() + Duration::from_secs(10);
     while received.load(Ordering::Relaxed) < VEHICLES * steps && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(1)).await;
@@ -591,16 +602,27 @@ async fn latency(
         .lock()
         .map_err(|_| "latency lock poisoned".to_string())?
         .clone();
-    if latencies.len() as u64 != VEHICLES * steps {
-        return Err(format!(
-            "{} of {} estimates arrived",
-            latencies.len(),
-            VEHICLES * steps
-        ));
+    if latencies.len() as u64 != measured {
+        return Err(format!("{} of {measured} estimates arrived", latencies.len()));
     }
     latencies.sort_by(f64::total_cmp);
     let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
-    Ok((at(0.50), at(0.99), rate))
+    Ok(([at(0.50), at(0.90), at(0.99), at(0.999), at(1.0)], rate))
+}
+
+/// Puts sample `step` of car `v` alone in one message.
+async fn put_sample(
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    runs: &[Vec<sideslip_estimator::Sample>],
+    v: u64,
+    step: u64,
+) -> Result<(), String> {
+    let batch = SampleBatch::new(vec![to_wire(&sample(runs, v, step))]);
+    let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
+    publisher
+        .put(payload)
+        .await
+        .map_err(|e| format!("cannot publish: {e}"))
 }
 
 /// A database path in the temp directory, removed on drop.
