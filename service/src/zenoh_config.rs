@@ -38,6 +38,16 @@ pub fn session(mode: &str, listen: &[String], connect: &[String]) -> Result<Conf
     Ok(config)
 }
 
+/// Turns Zenoh's adaptive batching of small messages on or off
+/// (`transport/link/tx/queue/batching/enabled`, on by default).
+pub fn set_batching(config: &mut Config, enabled: bool) -> Result<(), ConfigError> {
+    insert(
+        config,
+        "transport/link/tx/queue/batching/enabled",
+        if enabled { "true" } else { "false" },
+    )
+}
+
 /// A router listening on `listen`.
 pub fn router(listen: &[String]) -> Result<Config, ConfigError> {
     session("router", listen, &[])

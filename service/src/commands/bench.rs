@@ -12,9 +12,11 @@
 //!   created; the warm-up time is reported too);
 //! - **latency** from put to estimate received, p50 and p99, with the fleet
 //!   paced at 10,000 samples/s (100 vehicles at 100 Hz, one sample a
-//!   message), twice: with the vehicles' sampling phases spread over the
-//!   10 ms period, as independent cars' are, and with all 100 putting in the
-//!   same instant (a burst);
+//!   message): with the vehicles' sampling phases spread over the 10 ms
+//!   period, as independent cars' are, and with all 100 putting in the same
+//!   instant (a burst); each with Zenoh's batching on and off
+//!   (`ServeConfig::batching`), each beside the same pacing through a bare
+//!   Zenoh router (the service's two hops without the service);
 //! - two **references**: the raw Zenoh put → subscriber message rate from a
 //!   client session to a router session (the subscriber only counts), and
 //!   the in-process [`Tracker`] rate with rayon over the same vehicles on the
@@ -160,14 +162,26 @@ pub fn run(args: &Args) -> Result<(), String> {
 
     if !args.no_latency {
         let _ = writeln!(report);
-        for (slots, pacing) in [
-            (10, "sampling phases spread over the period"),
-            (1, "all vehicles in the same instant"),
+        for (batching, slots, pacing) in [
+            (true, 10, "sampling phases spread over the period"),
+            (true, 1, "all vehicles in the same instant"),
+            (false, 10, "sampling phases spread over the period"),
+            (false, 1, "all vehicles in the same instant"),
         ] {
-            let (quantiles, rate) = runtime.block_on(latency(&runs, latency_seconds, args.workers, slots))?;
+            let (quantiles, rate) =
+                runtime.block_on(latency(&runs, latency_seconds, args.workers, slots, batching))?;
             let [p50, p90, p99, p999, max] = quantiles.map(|q| q * 1e3);
+            let batching = if batching { "on" } else { "off" };
             let line = format!(
-                "latency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message, {pacing}): \
+                "latency put → estimate at {rate:.0} samples/s (100 vehicles × 100 Hz, 1 sample/message, {pacing}, \
+                 Zenoh batching {batching}): p50 {p50:.3} ms, p90 {p90:.3} ms, p99 {p99:.3} ms, p99.9 {p999:.3} ms, max {max:.3} ms"
+            );
+            eprintln!("{line}");
+            let _ = writeln!(report, "{line}");
+            let raw = runtime.block_on(raw_zenoh_latency(latency_seconds, slots, batching == "on"))?;
+            let [p50, p90, p99, p999, max] = raw.map(|q| q * 1e3);
+            let line = format!(
+                "  reference, raw Zenoh gateway → router → backend, same pacing: \
                  p50 {p50:.3} ms, p90 {p90:.3} ms, p99 {p99:.3} ms, p99.9 {p999:.3} ms, max {max:.3} ms"
             );
             eprintln!("{line}");
@@ -269,7 +283,7 @@ struct Rig {
 }
 
 impl Rig {
-    async fn start(workers: Option<usize>) -> Result<Self, String> {
+    async fn start(workers: Option<usize>, batching: bool) -> Result<Self, String> {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
         let db = tempdir::TempDb::new("bench")?;
         let mut config = ServeConfig {
@@ -280,16 +294,12 @@ impl Rig {
         if let Some(workers) = workers {
             config.workers = workers;
         }
+        config.batching = batching;
         let server = Server::start(config)
             .await
             .map_err(|e| format!("cannot start the service: {e}"))?;
-        let connect = || async {
-            zenoh::open(zenoh_config::client(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?)
-                .await
-                .map_err(|e| format!("cannot connect to {endpoint}: {e}"))
-        };
-        let gateway = connect().await?;
-        let backend = connect().await?;
+        let gateway = connect(&endpoint, batching).await?;
+        let backend = connect(&endpoint, batching).await?;
         Ok(Self {
             server,
             gateway,
@@ -326,7 +336,7 @@ async fn service_rate(
     case: &Case,
     workers: Option<usize>,
 ) -> Result<(f64, u64, f64), String> {
-    let rig = Rig::start(workers).await?;
+    let rig = Rig::start(workers, true).await?;
     let received = Arc::new(AtomicU64::new(0));
     let subscriber = {
         let received = Arc::clone(&received);
@@ -516,12 +526,13 @@ async fn latency(
     seconds: f64,
     workers: Option<usize>,
     slots: u64,
+    batching: bool,
 ) -> Result<([f64; 5], f64), String> {
     const VEHICLES: u64 = 100;
     const PERIOD: Duration = Duration::from_millis(10);
     // Step 0 is an unmeasured warm-up round that creates the vehicles.
     let steps = (seconds * 100.0).ceil() as u64 + 1;
-    let rig = Rig::start(workers).await?;
+    let rig = Rig::start(workers, batching).await?;
     let start = Instant::now();
     // Put instants, ns since start, per vehicle and step.
     let sent: Arc<Vec<AtomicU64>> = Arc::new((0..VEHICLES * steps).map(|_| AtomicU64::new(0)).collect());
@@ -608,6 +619,135 @@ async fn latency(
     latencies.sort_by(f64::total_cmp);
     let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
     Ok(([at(0.50), at(0.90), at(0.99), at(0.999), at(1.0)], rate))
+}
+
+/// Reference for the latency: the same fleet pacing through a bare Zenoh
+/// router, a gateway client session publishing 1-sample-sized payloads on
+/// 100 keys and a backend client session subscribing to them, that is the
+/// service's two hops without the service. Returns the same quantiles.
+async fn raw_zenoh_latency(seconds: f64, slots: u64, batching: bool) -> Result<[f64; 5], String> {
+    const VEHICLES: u64 = 100;
+    const PERIOD: Duration = Duration::from_millis(10);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let mut config = zenoh_config::router(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?;
+    zenoh_config::set_batching(&mut config, batching).map_err(|e| e.to_string())?;
+    let router = zenoh::open(config)
+        .await
+        .map_err(|e| format!("cannot open a router on {endpoint}: {e}"))?;
+    let (gateway, backend) = (
+        connect(&endpoint, batching).await?,
+        connect(&endpoint, batching).await?,
+    );
+    let start = Instant::now();
+    let latencies = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let subscriber = {
+        let latencies = Arc::clone(&latencies);
+        backend
+            .declare_subscriber("bench/raw/*")
+            .callback(move |sample| {
+                let now = start.elapsed().as_nanos() as u64;
+                let bytes = sample.payload().to_bytes();
+                let Some(sent) = bytes.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()) else {
+                    return;
+                };
+                let sent = u64::from_le_bytes(sent);
+                if let Ok(mut latencies) = latencies.lock() {
+                    latencies.push(now.saturating_sub(sent) as f64 * 1e-9);
+                }
+            })
+            .await
+            .map_err(|e| format!("cannot subscribe: {e}"))?
+    };
+    let mut publishers = Vec::new();
+    for v in 0..VEHICLES {
+        publishers.push(
+            gateway
+                .declare_publisher(format!("bench/raw/v{v}"))
+                .congestion_control(CongestionControl::Block)
+                .await
+                .map_err(|e| format!("cannot declare a publisher: {e}"))?,
+        );
+    }
+    // The size of a 1-sample SampleBatch in postcard, the send time first.
+    let size = encode_with(
+        &SampleBatch::new(vec![to_wire(&sideslip_estimator::Sample {
+            t_us: 0,
+            steer: 0.0,
+            ax: 0.0,
+            yaw_rate: Some(0.0),
+            ay: Some(0.0),
+            speed: Some(0.0),
+        })]),
+        Codec::Postcard,
+    )
+    .map_err(|e| e.to_string())?
+    .0
+    .len()
+    .max(8);
+    // Warm-up until the subscriber is reachable, then clear.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while latencies.lock().map_or(0, |l| l.len()) == 0 {
+        publishers[0]
+            .put(vec![0u8; size])
+            .await
+            .map_err(|e| e.to_string())?;
+        if Instant::now() > deadline {
+            return Err("the raw-Zenoh subscriber never received a message".into());
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    if let Ok(mut l) = latencies.lock() {
+        l.clear();
+    }
+    let steps = (seconds * 100.0).ceil() as u64;
+    let slots = slots.clamp(1, VEHICLES);
+    let mut ticker = tokio::time::interval(PERIOD / slots as u32);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    for tick in 0..steps * slots {
+        ticker.tick().await;
+        let slot = (tick % slots) as usize;
+        for publisher in publishers.iter().skip(slot).step_by(slots as usize) {
+            let mut payload = vec![0u8; size];
+            payload[..8].copy_from_slice(&(start.elapsed().as_nanos() as u64).to_le_bytes());
+            publisher
+                .put(payload)
+                .await
+                .map_err(|e| format!("cannot publish: {e}"))?;
+        }
+    }
+    let expected = (VEHICLES * steps) as usize;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while latencies.lock().map_or(0, |l| l.len()) < expected && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    drop(subscriber);
+    drop(publishers);
+    let _ = gateway.close().await;
+    let _ = backend.close().await;
+    let _ = router.close().await;
+    let mut latencies = latencies
+        .lock()
+        .map_err(|_| "latency lock poisoned".to_string())?
+        .clone();
+    if latencies.len() < expected {
+        return Err(format!(
+            "raw Zenoh: {} of {expected} messages arrived",
+            latencies.len()
+        ));
+    }
+    latencies.sort_by(f64::total_cmp);
+    let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+    Ok([at(0.50), at(0.90), at(0.99), at(0.999), at(1.0)])
+}
+
+/// A client session connected to `endpoint`, with Zenoh's batching on or off.
+async fn connect(endpoint: &str, batching: bool) -> Result<zenoh::Session, String> {
+    let mut config = zenoh_config::client(&[endpoint.to_owned()]).map_err(|e| e.to_string())?;
+    zenoh_config::set_batching(&mut config, batching).map_err(|e| e.to_string())?;
+    zenoh::open(config)
+        .await
+        .map_err(|e| format!("cannot connect to {endpoint}: {e}"))
 }
 
 /// Puts sample `step` of car `v` alone in one message.

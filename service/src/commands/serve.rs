@@ -48,6 +48,10 @@ pub struct Args {
     /// Seconds without samples before a vehicle is checkpointed and evicted (default 600; 0 = never).
     #[arg(long, value_name = "SECS")]
     pub idle_timeout: Option<f64>,
+    /// Zenoh's adaptive batching of small messages (default true); false
+    /// lowers latency and costs messages per second.
+    #[arg(long, value_name = "BOOL")]
+    pub batching: Option<bool>,
 }
 
 impl Args {
@@ -88,6 +92,9 @@ impl Args {
         }
         if let Some(v) = self.idle_timeout {
             config.idle_timeout = v;
+        }
+        if let Some(v) = self.batching {
+            config.batching = v;
         }
         config.validate().map_err(|e| e.to_string())?;
         Ok(config)

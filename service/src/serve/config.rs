@@ -141,6 +141,13 @@ pub struct ServeConfig {
     /// Seconds between two log lines for the same kind of rejected input;
     /// the lines in between are counted and reported (default 1).
     pub log_interval: f64,
+    /// Zenoh's adaptive batching of small messages on the service's links
+    /// (default true). Batching gives the most messages per second; turning
+    /// it off sends each message at once and cuts the p99 latency at
+    /// moderate rates, at a large cost in messages per second
+    /// (`docs/PERFORMANCE.md`, service load benchmark). Publishers set the
+    /// same in their own Zenoh config for their hop.
+    pub batching: bool,
     /// Default vehicle parameters for vehicles without their own config
     /// (unset fields: the estimator's defaults).
     pub vehicle: VehicleParamsConfig,
@@ -174,6 +181,7 @@ impl Default for ServeConfig {
             max_payload: sideslip_proto::codec::DEFAULT_MAX_PAYLOAD,
             max_batch: sideslip_proto::codec::DEFAULT_MAX_BATCH,
             log_interval: 1.0,
+            batching: true,
             vehicle: VehicleParamsConfig::default(),
             filter: FilterConfig::default(),
         }

@@ -121,6 +121,7 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
 
 fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
     crate::zenoh_config::session(&config.mode.to_string(), &config.listen, &config.connect)
+        .and_then(|mut zenoh| crate::zenoh_config::set_batching(&mut zenoh, config.batching).map(|()| zenoh))
         .map_err(|e| ServeError(e.to_string()))
 }
 
