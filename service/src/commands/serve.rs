@@ -49,7 +49,7 @@ pub struct Args {
     #[arg(long, value_name = "SECS")]
     pub idle_timeout: Option<f64>,
     /// Zenoh's adaptive batching of small messages (default true); false
-    /// lowers latency and costs messages per second.
+    /// sends each message at once, at a large cost in messages per second.
     #[arg(long, value_name = "BOOL")]
     pub batching: Option<bool>,
 }

@@ -142,9 +142,9 @@ pub struct ServeConfig {
     /// the lines in between are counted and reported (default 1).
     pub log_interval: f64,
     /// Zenoh's adaptive batching of small messages on the service's links
-    /// (default true). Batching gives the most messages per second; turning
-    /// it off sends each message at once and cuts the p99 latency at
-    /// moderate rates, at a large cost in messages per second
+    /// (default true, as in Zenoh). Batching gives the most messages per
+    /// second; turning it off sends each message at once, at a large cost in
+    /// messages per second, for a latency gain that depends on the machine
     /// (`docs/PERFORMANCE.md`, service load benchmark). Publishers set the
     /// same in their own Zenoh config for their hop.
     pub batching: bool,
