@@ -1,6 +1,6 @@
 //! Vehicle-steps per second of the batch lanes against the online
-//! per-vehicle loop, for CKF and IMCC-AICKF at 1, 100 and 10 000 vehicles
-//! (issue 6). Run with `cargo bench -p sideslip-estimator --bench batch`.
+//! per-vehicle loop, for CKF and IMCC-AICKF at 1, 100, 1 000 and 10 000
+//! vehicles (issue 6). Run with `cargo bench -p sideslip-estimator --bench batch`.
 //!
 //! Every vehicle has its own parameters (mass, inertia, cornering
 //! stiffness varied by up to ±20 %) and runs 1 000 samples (10 s at 100 Hz)
@@ -14,8 +14,8 @@
 //!   `Lanes` stepped through all its samples (what `run_fleet` does, without
 //!   collecting the results);
 //! - `lanes-step`: one `Lanes` of the whole fleet, one `Lanes::step` per
-//!   time step (blocks across rayon inside each call), as a streaming
-//!   consumer calls it.
+//!   time step (blocks across rayon inside each call, from 64 blocks up),
+//!   as a streaming consumer calls it.
 //!
 //! Building the trackers and lanes is outside the timed part.
 
@@ -124,10 +124,10 @@ fn lanes_step(fleet: &Fleet, lanes: &mut Lanes) -> f64 {
 fn batch(c: &mut Criterion) {
     for kind in [FilterKind::Ckf, FilterKind::ImccAickf] {
         let mut group = c.benchmark_group(format!("batch/{kind}"));
-        for vehicles in [1, 100, 10_000] {
+        for vehicles in [1, 100, 1_000, 10_000] {
             let fleet = Fleet::new(kind, vehicles);
             group.throughput(Throughput::Elements((vehicles * STEPS) as u64));
-            if vehicles >= 10_000 {
+            if vehicles >= 1_000 {
                 group.sample_size(10).measurement_time(Duration::from_secs(10));
             } else {
                 group.sample_size(20).measurement_time(Duration::from_secs(3));

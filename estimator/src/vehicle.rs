@@ -150,6 +150,17 @@ pub struct SingleTrack {
     inverse_yaw_inertia: f64,
 }
 
+/// ⌈dt/max_substep⌉ equal sub-steps for an interval of `dt` seconds, at
+/// least one (SPEC §1).
+pub(crate) fn substep_count(dt: f64, max_substep: f64) -> usize {
+    if dt <= max_substep {
+        1
+    } else {
+        // Bounded by max_gap / max_substep in the tracker.
+        (dt / max_substep).ceil() as usize
+    }
+}
+
 impl SingleTrack {
     /// The model with SPEC's default discretisation: Euler, sub-steps of at
     /// most 0.02 s, speed guard u_min = 1 m/s.
@@ -229,12 +240,12 @@ impl SingleTrack {
 
     /// Number of equal sub-steps for an interval of `dt` seconds.
     pub fn substeps(&self, dt: f64) -> usize {
-        if dt <= self.max_substep {
-            1
-        } else {
-            // Bounded by max_gap / max_substep in the tracker.
-            (dt / self.max_substep).ceil() as usize
-        }
+        substep_count(dt, self.max_substep)
+    }
+
+    /// The longest Euler (or RK4) sub-step, s.
+    pub(crate) fn max_substep(&self) -> f64 {
+        self.max_substep
     }
 
     fn rk4_step(&self, x: &Vector3<f64>, w: &Controls, h: f64) -> Vector3<f64> {

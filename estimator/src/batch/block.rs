@@ -13,13 +13,13 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::kernel::{
-    self, sym_index, AdaptationPlan, CorrentropyPlan, FilterLanes, Outcome, ParamLanes, Plan, StepLanes,
-    Symmetric, VehicleLanes, WindowLanes,
+    self, sym_index, AdaptationPlan, CorrentropyPlan, FilterLanes, HistoryLanes, Outcome, ParamLanes, Plan,
+    StepLanes, Symmetric, VehicleLanes, WindowLanes,
 };
 use super::pack::{Mask, Pack, WIDTH};
 use crate::config::{ConfigError, FilterKind, KernelShape, KernelWidth, Memory};
 use crate::tracker::{flags, AnyFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig};
-use crate::vehicle::{Controls, Integrator, SingleTrack};
+use crate::vehicle::{substep_count, Controls, Integrator};
 
 /// How a lane is stepped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -89,79 +89,6 @@ pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
     })
 }
 
-/// The window of kernel distances behind the adaptive kernel width, per
-/// lane: the ring (as `KernelHistory` keeps it) and, per lane, its values
-/// sorted, so that the median is one read instead of a selection per step.
-#[derive(Clone, Debug)]
-struct HistoryLanes {
-    /// The ring of distances d_r², slot by slot.
-    distances: Vec<Pack>,
-    /// Next slot to write, per lane.
-    next: [usize; WIDTH],
-    /// Recorded distances, per lane.
-    filled: [usize; WIDTH],
-    /// Lane `l`'s recorded distances in ascending order at
-    /// `sorted[l·len .. l·len + filled[l]]`.
-    sorted: Vec<f64>,
-}
-
-impl HistoryLanes {
-    fn new(len: usize) -> Self {
-        Self {
-            distances: vec![Pack::zero(); len],
-            next: [0; WIDTH],
-            filled: [0; WIDTH],
-            sorted: vec![0.0; len * WIDTH],
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.distances.len()
-    }
-
-    /// `KernelHistory::median`: the order statistic `filled/2`.
-    fn median(&self, lane: usize) -> Option<f64> {
-        let filled = self.filled[lane];
-        (filled > 0).then(|| self.sorted[lane * self.len() + filled / 2])
-    }
-
-    /// `KernelHistory::push` of a finite distance.
-    fn push(&mut self, lane: usize, distance_squared: f64) {
-        let len = self.len();
-        let filled = self.filled[lane];
-        let sorted = &mut self.sorted[lane * len..(lane + 1) * len];
-        let mut count = filled;
-        if filled == len {
-            // Drop the distance the ring overwrites.
-            let old = self.distances[self.next[lane]].0[lane];
-            let at = sorted[..count].partition_point(|v| v.total_cmp(&old).is_lt());
-            for i in at..count - 1 {
-                sorted[i] = sorted[i + 1];
-            }
-            count -= 1;
-        }
-        let at = sorted[..count].partition_point(|v| v.total_cmp(&distance_squared).is_lt());
-        for i in (at..count).rev() {
-            sorted[i + 1] = sorted[i];
-        }
-        sorted[at] = distance_squared;
-        self.distances[self.next[lane]].0[lane] = distance_squared;
-        self.next[lane] = (self.next[lane] + 1) % len;
-        self.filled[lane] = (filled + 1).min(len);
-    }
-
-    /// Re-sorts lane `lane` after its ring was written.
-    fn rebuild(&mut self, lane: usize) {
-        let len = self.len();
-        let filled = self.filled[lane];
-        let sorted = &mut self.sorted[lane * len..lane * len + filled];
-        for (s, value) in sorted.iter_mut().enumerate() {
-            *value = self.distances[s].0[lane];
-        }
-        sorted.sort_unstable_by(f64::total_cmp);
-    }
-}
-
 /// The numbers of a lane's configuration that the per-sample checks read,
 /// kept in the block so that the fast path never touches the trackers.
 #[derive(Clone, Copy, Debug)]
@@ -176,8 +103,8 @@ struct Checks {
     max_gap: f64,
     /// Low-speed threshold, m/s.
     low_speed: f64,
-    /// The lane's model, for its sub-steps.
-    model: SingleTrack,
+    /// The model's longest sub-step, s.
+    max_substep: f64,
     /// The kernel width σ.
     kernel_width: KernelWidth,
 }
@@ -191,7 +118,7 @@ impl Checks {
             measurement_limits: config.measurement_limits,
             max_gap: config.max_gap,
             low_speed: config.low_speed,
-            model: tracker.model,
+            max_substep: tracker.model.max_substep(),
             kernel_width: config.filter.correntropy.kernel_width,
         }
     }
@@ -481,25 +408,34 @@ impl Block {
             measured: self.filter.state,
             two_sigma_squared: Pack::splat(2.0),
         };
+        let mut any_fast = false;
         for (lane, (sample, result)) in samples.iter().zip(out.iter_mut()).enumerate() {
-            *result = None;
-            let Some(sample) = sample else { continue };
+            // A lane with a sample gets its result below, in any case.
+            let Some(sample) = sample else {
+                *result = None;
+                continue;
+            };
             if self.modes[lane] == Mode::Scalar {
                 self.counts.scalar += 1;
                 *result = Some(self.slots[lane].tracker.step(sample));
                 continue;
             }
-            if !self.prepare(lane, sample, &mut input) {
+            if self.prepare(lane, sample, &mut input) {
+                any_fast = true;
+            } else {
                 fallbacks[lane] = true;
             }
         }
-        if input.fast.any() {
+        // (Not `input.fast.any()`: a mask just stored lane by lane and read
+        // back whole stalls the load.)
+        if any_fast {
             if let Some(plan) = self.plan {
                 let outcome = kernel::step(
                     &plan,
                     &self.params,
                     &mut self.filter,
                     self.window.as_mut(),
+                    self.history.as_mut(),
                     &input,
                 );
                 self.commit(&outcome, &input, samples, out, &mut fallbacks);
@@ -532,15 +468,13 @@ impl Block {
         {
             return false;
         }
-        let dt_us = i128::from(sample.t_us) - i128::from(self.last_t_us[lane]);
-        if dt_us <= 0 {
-            return false;
-        }
-        // i64 → f64 rounds like i128 → f64 (both correctly), without the
-        // software conversion of a 128-bit integer.
-        let dt = match i64::try_from(dt_us) {
-            Ok(dt_us) => dt_us as f64 / 1e6,
-            Err(_) => dt_us as f64 / 1e6,
+        // The tracker's dt is the i128 difference converted to f64; an i64
+        // difference converts to the same value (both are correctly
+        // rounded) without the software conversion of a 128-bit integer.
+        // A difference beyond i64, as a rejection, takes the scalar path.
+        let dt = match sample.t_us.checked_sub(self.last_t_us[lane]) {
+            Some(dt_us) if dt_us > 0 => dt_us as f64 / 1e6,
+            _ => return false,
         };
         if dt > config.max_gap {
             return false;
@@ -563,18 +497,11 @@ impl Block {
         if measured[2] < config.low_speed {
             return false;
         }
-        let two_sigma_squared = match config.kernel_width {
-            KernelWidth::Fixed { sigma } => 2.0 * sigma * sigma,
-            KernelWidth::Adaptive { scale, min_sigma } => {
-                let median = self.history.as_ref().and_then(|h| h.median(lane));
-                let sigma = median.map_or(min_sigma, |m| (scale * m.sqrt()).max(min_sigma));
-                2.0 * sigma * sigma
-            }
-        };
-        let substeps = config.model.substeps(dt);
-        input.fast.0[lane] = true;
+        let substeps = substep_count(dt, config.max_substep);
+        input.fast.set(lane, true);
         input.dt.0[lane] = dt;
-        input.substep.0[lane] = dt / substeps as f64;
+        // dt/1 is dt exactly.
+        input.substep.0[lane] = if substeps == 1 { dt } else { dt / substeps as f64 };
         input.substeps[lane] = substeps as u32;
         input.most_substeps = input.most_substeps.max(substeps as u32);
         input.previous_steer.0[lane] = self.last_steer.0[lane];
@@ -583,7 +510,16 @@ impl Block {
         for (i, value) in measured.iter().enumerate() {
             input.measured[i].0[lane] = *value;
         }
-        input.two_sigma_squared.0[lane] = two_sigma_squared;
+        if self.plan.is_some_and(|p| p.correntropy.is_some()) {
+            input.two_sigma_squared.0[lane] = match config.kernel_width {
+                KernelWidth::Fixed { sigma } => 2.0 * sigma * sigma,
+                KernelWidth::Adaptive { scale, min_sigma } => {
+                    let median = self.history.as_ref().and_then(|h| h.median(lane));
+                    let sigma = median.map_or(min_sigma, |m| (scale * m.sqrt()).max(min_sigma));
+                    2.0 * sigma * sigma
+                }
+            };
+        }
         true
     }
 
@@ -598,18 +534,15 @@ impl Block {
         fallbacks: &mut Fallbacks,
     ) {
         for lane in 0..self.slots.len() {
-            if !input.fast.0[lane] {
+            if !input.fast.get(lane) {
                 continue;
             }
             let Some(sample) = &samples[lane] else { continue };
-            if !outcome.committed.0[lane] {
+            if !outcome.committed.get(lane) {
                 fallbacks[lane] = true;
                 continue;
             }
             self.counts.lanes += 1;
-            if let Some(history) = self.history.as_mut() {
-                history.push(lane, outcome.first_distance_squared.0[lane]);
-            }
             self.last_t_us[lane] = sample.t_us;
             self.last_steer.0[lane] = input.steer.0[lane];
             self.last_ax.0[lane] = sample.ax;
@@ -617,7 +550,7 @@ impl Block {
             if outcome.inflation.0[lane] >= crate::tracker::OUTLIER_INFLATION {
                 flags |= flags::OUTLIER;
             }
-            if outcome.adapting.0[lane] {
+            if outcome.adapting.get(lane) {
                 flags |= flags::ADAPTING;
             }
             let f = &self.filter;

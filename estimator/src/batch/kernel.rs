@@ -20,6 +20,77 @@
 
 use super::pack::{Mask, Pack, WIDTH};
 
+/// `[e(0), e(1), e(2)]`, expanded in place: closures handed to
+/// `array::map` are not reliably inlined into the AVX2 kernel.
+macro_rules! by_index {
+    ($i:ident => $e:expr) => {
+        [
+            {
+                let $i = 0;
+                $e
+            },
+            {
+                let $i = 1;
+                $e
+            },
+            {
+                let $i = 2;
+                $e
+            },
+        ]
+    };
+}
+
+/// The six entries of a [`Symmetric`], `e(i, k)` for its `(i, k)` in order,
+/// expanded in place.
+macro_rules! by_pair {
+    ($i:ident, $k:ident => $e:expr) => {
+        [
+            {
+                let ($i, $k) = (0, 0);
+                $e
+            },
+            {
+                let ($i, $k) = (0, 1);
+                $e
+            },
+            {
+                let ($i, $k) = (0, 2);
+                $e
+            },
+            {
+                let ($i, $k) = (1, 1);
+                $e
+            },
+            {
+                let ($i, $k) = (1, 2);
+                $e
+            },
+            {
+                let ($i, $k) = (2, 2);
+                $e
+            },
+        ]
+    };
+}
+
+/// `points` with each point `x` mapped to `e`, expanded in place.
+macro_rules! map_points {
+    ($points:expr, $x:ident => $e:expr) => {{
+        let points = &$points;
+        Points {
+            plus: by_index!(j => {
+                let $x = &points.plus[j];
+                $e
+            }),
+            minus: by_index!(j => {
+                let $x = &points.minus[j];
+                $e
+            }),
+        }
+    }};
+}
+
 /// A 3-vector of lanes.
 pub(crate) type Vector = [Pack; 3];
 /// A 3×3 matrix of lanes, `[row][column]`.
@@ -162,6 +233,199 @@ impl WindowLanes {
             seen: [0; WIDTH],
         }
     }
+
+    /// `NoiseAdaptation::observe` of each `lanes` lane's sample; returns
+    /// the lanes whose window is then full.
+    #[inline(always)]
+    fn record(&mut self, lanes: Mask, innovation: &Vector, residual: &Vector, weight: Pack) -> Mask {
+        let slots = self.weights.len();
+        for l in 0..WIDTH {
+            if !lanes.get(l) {
+                continue;
+            }
+            let slot = self.next[l];
+            for e in 0..3 {
+                self.innovations[slot][e].0[l] = innovation[e].0[l];
+                self.residuals[slot][e].0[l] = residual[e].0[l];
+            }
+            self.weights[slot].0[l] = weight.0[l];
+        }
+        // The counters lane by lane without a branch, so that the full mask
+        // is computed in registers (a mask stored lane by lane and read
+        // back whole stalls the load).
+        let mut full = Mask::splat(false);
+        for l in 0..WIDTH {
+            let recorded = lanes.get(l);
+            let next = self.next[l] + 1;
+            self.next[l] = if recorded {
+                if next == slots {
+                    0
+                } else {
+                    next
+                }
+            } else {
+                self.next[l]
+            };
+            self.seen[l] += u64::from(recorded);
+            full.set(l, recorded & (self.seen[l] >= slots as u64));
+        }
+        full
+    }
+
+    /// E^v and E^ε of SPEC §4.4 before the division, as
+    /// `NoiseAdaptation::estimates` forms them: the sums over the window, in
+    /// slot order, of `v·vᵀ·ω` (zero unless `adapt_q`), of `ε·εᵀ·ω` and of
+    /// `ω`, over the slots with ω > 0.
+    ///
+    /// Unless `weighted`, every ω of a full window is 1 (`observe` records
+    /// 1, and a window is full only once every slot has been written since
+    /// the last reset): every slot counts, `a·aᵀ·1` is `a·aᵀ` exactly and
+    /// the weights add up to the slot count, so neither the weights nor a
+    /// multiplication by them are read. The sums are only used for full
+    /// windows.
+    #[inline(always)]
+    fn sums(&self, weighted: bool, adapt_q: bool) -> (Symmetric, Symmetric, Pack) {
+        let mut innovation_sum: Symmetric = [Pack::zero(); 6];
+        let mut residual_sum: Symmetric = [Pack::zero(); 6];
+        if !weighted {
+            for e in &self.residuals {
+                residual_sum = by_pair!(i, k => residual_sum[sym_index(i, k)] + e[i] * e[k]);
+            }
+            if adapt_q {
+                for v in &self.innovations {
+                    innovation_sum = by_pair!(i, k => innovation_sum[sym_index(i, k)] + v[i] * v[k]);
+                }
+            }
+            let mut total = Pack::zero();
+            for _ in 0..self.weights.len() {
+                total = total + Pack::splat(1.0);
+            }
+            return (innovation_sum, residual_sum, total);
+        }
+        let mut total = Pack::zero();
+        for s in 0..self.weights.len() {
+            let w = self.weights[s];
+            let counted = w.gt(Pack::zero());
+            let e = &self.residuals[s];
+            residual_sum = by_pair!(i, k => {
+                let index = sym_index(i, k);
+                Pack::select(counted, residual_sum[index] + e[i] * e[k] * w, residual_sum[index])
+            });
+            if adapt_q {
+                let v = &self.innovations[s];
+                innovation_sum = by_pair!(i, k => {
+                    let index = sym_index(i, k);
+                    Pack::select(counted, innovation_sum[index] + v[i] * v[k] * w, innovation_sum[index])
+                });
+            }
+            total = Pack::select(counted, total + w, total);
+        }
+        (innovation_sum, residual_sum, total)
+    }
+}
+
+/// The window of first-iteration kernel distances d_r² behind the adaptive
+/// kernel width of SPEC §4.3, for each lane: the ring as `KernelHistory`
+/// keeps it, and each lane's recorded distances in ascending order, so
+/// that the median is one read instead of the tracker's selection per step.
+///
+/// The sorted values are kept as one pack per rank (`sorted[i]` holds each
+/// lane's i-th smallest distance, +∞ past the recorded ones), so that a
+/// step updates all lanes at once without a branch (see
+/// [`HistoryLanes::push`]). The distances are finite and ≥ +0 (sums of
+/// squares), so the ordinary order is the tracker's `total_cmp` order.
+#[derive(Clone, Debug)]
+pub(crate) struct HistoryLanes {
+    /// The ring of distances, slot by slot.
+    pub(crate) distances: Vec<Pack>,
+    /// Next slot to write, per lane.
+    pub(crate) next: [usize; WIDTH],
+    /// Recorded distances, per lane.
+    pub(crate) filled: [usize; WIDTH],
+    /// Rank by rank, each lane's recorded distances in ascending order,
+    /// then +∞.
+    sorted: Vec<Pack>,
+    /// Room to sort one lane in [`HistoryLanes::rebuild`] (as long as the
+    /// ring, so that a clone has it too).
+    scratch: Vec<f64>,
+}
+
+impl HistoryLanes {
+    /// An empty window of `len` distances.
+    pub(crate) fn new(len: usize) -> Self {
+        Self {
+            distances: vec![Pack::zero(); len],
+            next: [0; WIDTH],
+            filled: [0; WIDTH],
+            sorted: vec![Pack::splat(f64::INFINITY); len],
+            scratch: vec![0.0; len],
+        }
+    }
+
+    /// `KernelHistory::median`: the order statistic `filled/2` of lane
+    /// `lane`.
+    pub(crate) fn median(&self, lane: usize) -> Option<f64> {
+        let filled = self.filled[lane];
+        (filled > 0).then(|| self.sorted[filled / 2].0[lane])
+    }
+
+    /// `KernelHistory::push` of each `lanes` lane's finite distance in
+    /// `value`.
+    ///
+    /// In each lane the distance the ring overwrites (+∞, one of the
+    /// padding values, while the ring fills) leaves the sorted values and
+    /// the new one enters, in one pass over the ranks: with `s` the sorted
+    /// values, dropping `old` gives `t[i] = s[i] < old ? s[i] : s[i+1]`, and
+    /// inserting `value` gives `min(t[i], max(t[i−1], value))`.
+    #[inline(always)]
+    fn push(&mut self, lanes: Mask, value: Pack) {
+        let len = self.distances.len();
+        let mut old = Pack::splat(f64::INFINITY);
+        let mut ranks = 0;
+        for l in 0..WIDTH {
+            if !lanes.get(l) {
+                continue;
+            }
+            if self.filled[l] == len {
+                old.0[l] = self.distances[self.next[l]].0[l];
+            }
+            self.distances[self.next[l]].0[l] = value.0[l];
+            self.next[l] = if self.next[l] + 1 == len {
+                0
+            } else {
+                self.next[l] + 1
+            };
+            self.filled[l] = (self.filled[l] + 1).min(len);
+            ranks = ranks.max(self.filled[l]);
+        }
+        // Ranks at and past the largest count stay +∞.
+        let mut kept_before = Pack::splat(f64::NEG_INFINITY);
+        for i in 0..ranks {
+            let here = self.sorted[i];
+            let above = if i + 1 < len {
+                self.sorted[i + 1]
+            } else {
+                Pack::splat(f64::INFINITY)
+            };
+            let kept = Pack::select(here.lt(old), here, above);
+            let entered = kept.min_ordered(kept_before.max_ordered(value));
+            kept_before = kept;
+            self.sorted[i] = Pack::select(lanes, entered, here);
+        }
+    }
+
+    /// Re-sorts lane `lane` after its ring was written.
+    pub(crate) fn rebuild(&mut self, lane: usize) {
+        let filled = self.filled[lane];
+        let values = &mut self.scratch[..filled];
+        for (value, distance) in values.iter_mut().zip(&self.distances) {
+            *value = distance.0[lane];
+        }
+        values.sort_unstable_by(f64::total_cmp);
+        for (i, rank) in self.sorted.iter_mut().enumerate() {
+            rank.0[lane] = values.get(i).copied().unwrap_or(f64::INFINITY);
+        }
+    }
 }
 
 /// One step's inputs per lane.
@@ -204,79 +468,6 @@ pub(crate) struct Outcome {
     pub(crate) inflation: Pack,
     /// Whether the adaptation changed R or Q (flag ADAPTING).
     pub(crate) adapting: Mask,
-    /// The first-iteration kernel distance d_r², for the kernel history.
-    pub(crate) first_distance_squared: Pack,
-}
-
-/// `[e(0), e(1), e(2)]`, expanded in place: closures handed to
-/// `array::map` are not reliably inlined into the AVX2 kernel.
-macro_rules! by_index {
-    ($i:ident => $e:expr) => {
-        [
-            {
-                let $i = 0;
-                $e
-            },
-            {
-                let $i = 1;
-                $e
-            },
-            {
-                let $i = 2;
-                $e
-            },
-        ]
-    };
-}
-
-/// The six entries of a [`Symmetric`], `e(i, k)` for its `(i, k)` in order,
-/// expanded in place.
-macro_rules! by_pair {
-    ($i:ident, $k:ident => $e:expr) => {
-        [
-            {
-                let ($i, $k) = (0, 0);
-                $e
-            },
-            {
-                let ($i, $k) = (0, 1);
-                $e
-            },
-            {
-                let ($i, $k) = (0, 2);
-                $e
-            },
-            {
-                let ($i, $k) = (1, 1);
-                $e
-            },
-            {
-                let ($i, $k) = (1, 2);
-                $e
-            },
-            {
-                let ($i, $k) = (2, 2);
-                $e
-            },
-        ]
-    };
-}
-
-/// `points` with each point `x` mapped to `e`, expanded in place.
-macro_rules! map_points {
-    ($points:expr, $x:ident => $e:expr) => {{
-        let points = &$points;
-        Points {
-            plus: by_index!(j => {
-                let $x = &points.plus[j];
-                $e
-            }),
-            minus: by_index!(j => {
-                let $x = &points.minus[j];
-                $e
-            }),
-        }
-    }};
 }
 
 const ONE: f64 = 1.0;
@@ -295,21 +486,42 @@ fn full(a: &Symmetric) -> Matrix {
     m
 }
 
+/// A lower Cholesky factor and the reciprocals of its diagonal.
+///
+/// `linalg::cholesky` forms `1/L_jj` to scale column j, and the scalar
+/// solves form `1/L_ii` again from the factor: the same division of the
+/// same numbers, so the solves here reuse the factor's instead of dividing
+/// again (the divider is the busiest unit of the kernel).
+#[derive(Clone, Copy)]
+struct Factor {
+    /// L.
+    lower: Matrix,
+    /// 1/L_ii.
+    inverse: Vector,
+}
+
 /// `linalg::cholesky`: the lower factor and the lanes where it exists.
 #[inline(always)]
-fn cholesky(a: &Symmetric) -> (Matrix, Mask) {
+fn cholesky(a: &Symmetric) -> (Factor, Mask) {
     let m = full(a);
     let mut lower = [[Pack::zero(); 3]; 3];
+    let mut inverses = [Pack::zero(); 3];
     let mut ok = Mask::splat(true);
     for j in 0..3 {
         let mut pivot = m[j][j];
         for k in 0..j {
             pivot = pivot - lower[j][k] * lower[j][k];
         }
-        ok = ok & pivot.test(pivot, |p, _| p > 0.0 && p < f64::INFINITY);
+        // 0 < p < ∞; written with `p − p = 0` (false for ±∞ and NaN) as
+        // the finiteness test, which stays a vector comparison where a
+        // bound on p is turned into scalar bit tests.
+        #[allow(clippy::eq_op)]
+        let positive = pivot.test(pivot, |p, _| (p > 0.0) & (p - p == 0.0));
+        ok = ok & positive;
         let diagonal = pivot.sqrt();
         let inverse = Pack::splat(ONE) / diagonal;
         lower[j][j] = diagonal;
+        inverses[j] = inverse;
         for i in (j + 1)..3 {
             let mut sum = m[i][j];
             for k in 0..j {
@@ -318,23 +530,19 @@ fn cholesky(a: &Symmetric) -> (Matrix, Mask) {
             lower[i][j] = sum * inverse;
         }
     }
-    (lower, ok)
-}
-
-/// `1/L_ii`, as the scalar solves compute them.
-#[inline(always)]
-fn inverse_diagonal(lower: &Matrix) -> Vector {
-    [
-        Pack::splat(ONE) / lower[0][0],
-        Pack::splat(ONE) / lower[1][1],
-        Pack::splat(ONE) / lower[2][2],
-    ]
+    (
+        Factor {
+            lower,
+            inverse: inverses,
+        },
+        ok,
+    )
 }
 
 /// `linalg::solve_lower` for one column.
 #[inline(always)]
-fn solve_lower(lower: &Matrix, rhs: &Vector) -> Vector {
-    let inverse = inverse_diagonal(lower);
+fn solve_lower(factor: &Factor, rhs: &Vector) -> Vector {
+    let (lower, inverse) = (&factor.lower, &factor.inverse);
     let mut y = *rhs;
     for i in 0..3 {
         let mut sum = y[i];
@@ -348,8 +556,8 @@ fn solve_lower(lower: &Matrix, rhs: &Vector) -> Vector {
 
 /// `linalg::solve_lower_transpose` for one column.
 #[inline(always)]
-fn solve_lower_transpose(lower: &Matrix, rhs: &Vector) -> Vector {
-    let inverse = inverse_diagonal(lower);
+fn solve_lower_transpose(factor: &Factor, rhs: &Vector) -> Vector {
+    let (lower, inverse) = (&factor.lower, &factor.inverse);
     let mut y = *rhs;
     for i in (0..3).rev() {
         let mut sum = y[i];
@@ -363,8 +571,8 @@ fn solve_lower_transpose(lower: &Matrix, rhs: &Vector) -> Vector {
 
 /// `linalg::cholesky_solve` for one column.
 #[inline(always)]
-fn cholesky_solve(lower: &Matrix, rhs: &Vector) -> Vector {
-    solve_lower_transpose(lower, &solve_lower(lower, rhs))
+fn cholesky_solve(factor: &Factor, rhs: &Vector) -> Vector {
+    solve_lower_transpose(factor, &solve_lower(factor, rhs))
 }
 
 /// nalgebra's `norm_squared` of a 3-vector.
@@ -375,8 +583,8 @@ fn norm_squared(v: &Vector) -> Pack {
 
 /// `linalg::mahalanobis_squared`.
 #[inline(always)]
-fn mahalanobis_squared(lower: &Matrix, v: &Vector) -> Pack {
-    norm_squared(&solve_lower(lower, v))
+fn mahalanobis_squared(factor: &Factor, v: &Vector) -> Pack {
+    norm_squared(&solve_lower(factor, v))
 }
 
 /// `a·b` in nalgebra's order.
@@ -567,8 +775,8 @@ fn substep(vehicle: &VehicleLanes, x: &Vector, tan_beta: Pack, input: &StepLanes
         next
     } else {
         let mut running = Mask::splat(false);
-        for (run, n) in running.0.iter_mut().zip(input.substeps) {
-            *run = s < n;
+        for (lane, n) in input.substeps.iter().enumerate() {
+            running.set(lane, s < *n);
         }
         select_vector(running, &next, x)
     }
@@ -586,8 +794,8 @@ fn measure(vehicle: &VehicleLanes, x: &Vector, steer: Pack) -> Vector {
 
 /// The rows of `K = P_xz·(L·Lᵀ)⁻¹` (`linalg::right_cholesky_solve`).
 #[inline(always)]
-fn right_solve(lower: &Matrix, cross: &Matrix) -> Matrix {
-    by_index!(r => cholesky_solve(lower, &cross[r]))
+fn right_solve(factor: &Factor, cross: &Matrix) -> Matrix {
+    by_index!(r => cholesky_solve(factor, &cross[r]))
 }
 
 /// The kernel inflation λ of SPEC §4.3 step 3, lane by lane, from the
@@ -644,7 +852,7 @@ fn kalman_update(
     input: &StepLanes,
 ) -> Posterior {
     let (factor, mut ok) = cholesky(prior_covariance);
-    let points = Points::new(prior, &factor);
+    let points = Points::new(prior, &factor.lower);
     let images = map_points!(points, x => measure(vehicle, x, input.steer));
     let predicted = images.mean();
     let z_dev = images.centred(&predicted);
@@ -712,7 +920,7 @@ fn correntropy_update(
     let mut largest_inflation = Pack::splat(1.0);
     for it in 1..=plan.max_iterations {
         // Step 1: points around the iterate, P⁰_zz (no R), P_xz, H.
-        let points = Points::new(&iterate, &factor);
+        let points = Points::new(&iterate, &factor.lower);
         let images = map_points!(points, x => measure(vehicle, x, input.steer));
         let predicted = images.mean();
         let z_dev = images.centred(&predicted);
@@ -750,7 +958,7 @@ fn correntropy_update(
         let mut inflated: Matrix = zero_matrix;
         for i in 0..3 {
             for j in 0..=i {
-                inflated[i][j] = noise_factor[i][j] * root_scale[j];
+                inflated[i][j] = noise_factor.lower[i][j] * root_scale[j];
             }
         }
 
@@ -784,7 +992,7 @@ fn correntropy_update(
         spread_measurement = select_symmetric(running, &spread, &spread_measurement);
         last_distance_squared = Pack::select(running, distance_squared, last_distance_squared);
         largest_inflation = Pack::select(running, largest, largest_inflation);
-        for (count, run) in iterations.iter_mut().zip(running.0) {
+        for (count, run) in iterations.iter_mut().zip(running.flags()) {
             if run {
                 *count = it as u8;
             }
@@ -852,7 +1060,7 @@ fn bounded(m: &Symmetric, floor: &Vector, ceiling: &Vector) -> (Symmetric, Mask)
     }
     for i in 0..3 {
         let d = m[sym_index(i, i)];
-        let raise = d.test(floor[i], |v, f| v.is_nan() || v < f);
+        let raise = d.test(floor[i], |v, f| v.is_nan() | (v < f));
         m[sym_index(i, i)] = Pack::select(raise, floor[i], d);
     }
     let (_, definite) = cholesky(&m);
@@ -864,17 +1072,18 @@ fn bounded(m: &Symmetric, floor: &Vector, ceiling: &Vector) -> (Symmetric, Mask)
 /// update, §4.4 adaptation, §4.6 checks); commits the lanes that stayed on
 /// the fast path.
 #[inline(always)]
-fn step_lanes(
+fn step_lanes<I: Isa>(
     plan: &Plan,
     params: &ParamLanes,
     lanes: &mut FilterLanes,
     window: Option<&mut WindowLanes>,
+    history: Option<&mut HistoryLanes>,
     input: &StepLanes,
 ) -> Outcome {
     let vehicle = &params.vehicle;
     // Predict (P10–P14), centred covariance.
     let (factor, predict_ok) = cholesky(&lanes.covariance);
-    let points = Points::new(&lanes.state, &factor);
+    let points = Points::new(&lanes.state, &factor.lower);
     let images = transition(vehicle, &points, input);
     let prior = images.mean();
     let spread = images.centred(&prior).spread();
@@ -883,14 +1092,14 @@ fn step_lanes(
 
     let weighted = plan.adaptation.is_some_and(|a| a.weighted);
     let posterior = match &plan.correntropy {
-        None => kalman_update(
+        None => I::kalman_update(
             vehicle,
             &prior,
             &prior_covariance,
             &lanes.measurement_noise,
             input,
         ),
-        Some(c) => correntropy_update(
+        Some(c) => I::correntropy_update(
             c,
             weighted,
             params,
@@ -913,7 +1122,7 @@ fn step_lanes(
     let mut adapting = Mask::splat(false);
     if let (Some(adaptation), Some(window)) = (&plan.adaptation, window) {
         // (P34–P37): post-fit residual from points of the posterior.
-        let points = Points::new(&posterior.state, &posterior_factor);
+        let points = Points::new(&posterior.state, &posterior_factor.lower);
         let images = map_points!(points, x => measure(vehicle, x, input.steer));
         let fitted = images.mean();
         let fitted_spread = images.centred(&fitted).spread();
@@ -922,48 +1131,14 @@ fn step_lanes(
             ok = ok & v.finite();
         }
         // Record this sample in the window of each committed lane.
-        let slots = window.weights.len();
-        let mut full_window = Mask::splat(false);
-        for l in 0..WIDTH {
-            if !ok.0[l] {
-                continue;
-            }
-            let slot = window.next[l];
-            for e in 0..3 {
-                window.innovations[slot][e].0[l] = posterior.innovation[e].0[l];
-                window.residuals[slot][e].0[l] = residual[e].0[l];
-            }
-            window.weights[slot].0[l] = if adaptation.weighted {
-                posterior.weight.0[l]
-            } else {
-                1.0
-            };
-            window.next[l] = (slot + 1) % slots;
-            window.seen[l] += 1;
-            full_window.0[l] = window.seen[l] >= adaptation.window as u64;
-        }
+        let weight = if adaptation.weighted {
+            posterior.weight
+        } else {
+            Pack::splat(1.0)
+        };
+        let full_window = window.record(ok, &posterior.innovation, &residual, weight);
         if full_window.any() {
-            // E^v and E^ε: weighted means over the window, in slot order.
-            let mut innovation_sum: Symmetric = [Pack::zero(); 6];
-            let mut residual_sum: Symmetric = [Pack::zero(); 6];
-            let mut total = Pack::zero();
-            for s in 0..slots {
-                let w = window.weights[s];
-                let counted = w.gt(Pack::zero());
-                let e = &window.residuals[s];
-                residual_sum = by_pair!(i, k => {
-                    let index = sym_index(i, k);
-                    Pack::select(counted, residual_sum[index] + e[i] * e[k] * w, residual_sum[index])
-                });
-                if adaptation.adapt_q {
-                    let v = &window.innovations[s];
-                    innovation_sum = by_pair!(i, k => {
-                        let index = sym_index(i, k);
-                        Pack::select(counted, innovation_sum[index] + v[i] * v[k] * w, innovation_sum[index])
-                    });
-                }
-                total = Pack::select(counted, total + w, total);
-            }
+            let (innovation_sum, residual_sum, total) = window.sums(adaptation.weighted, adaptation.adapt_q);
             let estimated = full_window & total.gt(Pack::zero());
             if adaptation.adapt_r || adaptation.adapt_q {
                 adapting = estimated;
@@ -991,14 +1166,166 @@ fn step_lanes(
 
     lanes.state = select_vector(ok, &posterior.state, &lanes.state);
     lanes.covariance = select_symmetric(ok, &posterior.covariance, &lanes.covariance);
+    if let Some(history) = history {
+        history.push(ok, posterior.first_distance_squared);
+    }
     Outcome {
         committed: ok,
         nis: posterior.nis,
         iterations: posterior.iterations,
         inflation: posterior.inflation,
         adapting,
-        first_distance_squared: posterior.first_distance_squared,
     }
+}
+
+/// The instruction set a build of [`step_lanes`] is for, and how it calls
+/// the two measurement updates.
+///
+/// The updates are kept out of line in the AVX2 build: inlined into the one
+/// large step function, where both are present, the register allocation of
+/// the CKF path suffers (it measured 8 % slower per step than with the
+/// Kalman update on its own).
+trait Isa {
+    /// [`kalman_update`].
+    fn kalman_update(
+        vehicle: &VehicleLanes,
+        prior: &Vector,
+        prior_covariance: &Symmetric,
+        noise: &Symmetric,
+        input: &StepLanes,
+    ) -> Posterior;
+
+    /// [`correntropy_update`].
+    #[allow(clippy::too_many_arguments)]
+    fn correntropy_update(
+        plan: &CorrentropyPlan,
+        weighted: bool,
+        params: &ParamLanes,
+        prior: &Vector,
+        prior_covariance: &Symmetric,
+        nominal_noise: &Symmetric,
+        input: &StepLanes,
+    ) -> Posterior;
+}
+
+/// The baseline target: everything inlined into [`step_portable`].
+struct Portable;
+
+impl Isa for Portable {
+    #[inline(always)]
+    fn kalman_update(
+        vehicle: &VehicleLanes,
+        prior: &Vector,
+        prior_covariance: &Symmetric,
+        noise: &Symmetric,
+        input: &StepLanes,
+    ) -> Posterior {
+        kalman_update(vehicle, prior, prior_covariance, noise, input)
+    }
+
+    #[inline(always)]
+    fn correntropy_update(
+        plan: &CorrentropyPlan,
+        weighted: bool,
+        params: &ParamLanes,
+        prior: &Vector,
+        prior_covariance: &Symmetric,
+        nominal_noise: &Symmetric,
+        input: &StepLanes,
+    ) -> Posterior {
+        correntropy_update(
+            plan,
+            weighted,
+            params,
+            prior,
+            prior_covariance,
+            nominal_noise,
+            input,
+        )
+    }
+}
+
+/// AVX2 and FMA: the updates in their own functions built for them, called
+/// only from [`step_avx2`].
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl Isa for Avx2 {
+    #[inline(always)]
+    fn kalman_update(
+        vehicle: &VehicleLanes,
+        prior: &Vector,
+        prior_covariance: &Symmetric,
+        noise: &Symmetric,
+        input: &StepLanes,
+    ) -> Posterior {
+        // SAFETY: only `step_avx2` uses `Avx2`, and it runs only where AVX2
+        // and FMA were detected.
+        unsafe { kalman_update_avx2(vehicle, prior, prior_covariance, noise, input) }
+    }
+
+    #[inline(always)]
+    fn correntropy_update(
+        plan: &CorrentropyPlan,
+        weighted: bool,
+        params: &ParamLanes,
+        prior: &Vector,
+        prior_covariance: &Symmetric,
+        nominal_noise: &Symmetric,
+        input: &StepLanes,
+    ) -> Posterior {
+        // SAFETY: as above.
+        unsafe {
+            correntropy_update_avx2(
+                plan,
+                weighted,
+                params,
+                prior,
+                prior_covariance,
+                nominal_noise,
+                input,
+            )
+        }
+    }
+}
+
+/// [`kalman_update`] compiled with AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+fn kalman_update_avx2(
+    vehicle: &VehicleLanes,
+    prior: &Vector,
+    prior_covariance: &Symmetric,
+    noise: &Symmetric,
+    input: &StepLanes,
+) -> Posterior {
+    kalman_update(vehicle, prior, prior_covariance, noise, input)
+}
+
+/// [`correntropy_update`] compiled with AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+fn correntropy_update_avx2(
+    plan: &CorrentropyPlan,
+    weighted: bool,
+    params: &ParamLanes,
+    prior: &Vector,
+    prior_covariance: &Symmetric,
+    nominal_noise: &Symmetric,
+    input: &StepLanes,
+) -> Posterior {
+    correntropy_update(
+        plan,
+        weighted,
+        params,
+        prior,
+        prior_covariance,
+        nominal_noise,
+        input,
+    )
 }
 
 /// [`step_lanes`] compiled for the baseline target.
@@ -1007,9 +1334,10 @@ fn step_portable(
     params: &ParamLanes,
     lanes: &mut FilterLanes,
     window: Option<&mut WindowLanes>,
+    history: Option<&mut HistoryLanes>,
     input: &StepLanes,
 ) -> Outcome {
-    step_lanes(plan, params, lanes, window, input)
+    step_lanes::<Portable>(plan, params, lanes, window, history, input)
 }
 
 /// [`step_lanes`] compiled with AVX2 and FMA enabled (wider registers; Rust
@@ -1022,9 +1350,10 @@ fn step_avx2(
     params: &ParamLanes,
     lanes: &mut FilterLanes,
     window: Option<&mut WindowLanes>,
+    history: Option<&mut HistoryLanes>,
     input: &StepLanes,
 ) -> Outcome {
-    step_lanes(plan, params, lanes, window, input)
+    step_lanes::<Avx2>(plan, params, lanes, window, history, input)
 }
 
 /// One fast step of a block, with AVX2/FMA when this CPU has them. (An
@@ -1035,13 +1364,32 @@ pub(crate) fn step(
     params: &ParamLanes,
     lanes: &mut FilterLanes,
     window: Option<&mut WindowLanes>,
+    history: Option<&mut HistoryLanes>,
     input: &StepLanes,
 ) -> Outcome {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if !portable_forced()
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
         // SAFETY: `step_avx2` only needs the CPU to support AVX2 and FMA,
         // which was just detected at run time.
-        return unsafe { step_avx2(plan, params, lanes, window, input) };
+        return unsafe { step_avx2(plan, params, lanes, window, history, input) };
     }
-    step_portable(plan, params, lanes, window, input)
+    step_portable(plan, params, lanes, window, history, input)
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Set by tests to run [`step_portable`] on a CPU with AVX2.
+    pub(crate) static FORCE_PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether a test asked for the baseline build on this thread.
+#[inline(always)]
+fn portable_forced() -> bool {
+    #[cfg(test)]
+    return FORCE_PORTABLE.with(std::cell::Cell::get);
+    #[cfg(not(test))]
+    false
 }

@@ -95,8 +95,14 @@ use crate::config::ConfigError;
 use crate::tracker::{Estimate, Sample, SampleError, TrackerConfig};
 use block::Block;
 
-/// Blocks per rayon task in [`Lanes::step`].
-const BLOCKS_PER_TASK: usize = 8;
+/// Blocks per rayon task in [`Lanes::step`] (64 lanes).
+const BLOCKS_PER_TASK: usize = 16;
+
+/// Fewest blocks that [`Lanes::step`] spreads over rayon's pool. A step's
+/// fork and join cost tens of µs on a loaded 2-vCPU machine: at 100 lanes
+/// (25 blocks) the parallel step measured a third of the sequential one's
+/// throughput, at 1 000 lanes it was ahead.
+const MIN_PARALLEL_BLOCKS: usize = 64;
 
 /// Lanes per rayon task in [`run_fleet`].
 const LANES_PER_CHUNK: usize = 64;
@@ -170,15 +176,14 @@ impl Lanes {
     /// Panics unless `samples` and `out` both have [`Lanes::len`] entries.
     pub fn step(&mut self, samples: &[Option<Sample>], out: &mut [Option<Result<Estimate, SampleError>>]) {
         self.check_lengths(samples, out);
-        if self.blocks.len() > BLOCKS_PER_TASK {
+        if self.blocks.len() >= MIN_PARALLEL_BLOCKS {
             self.blocks
-                .par_iter_mut()
-                .zip(samples.par_chunks(WIDTH))
-                .zip(out.par_chunks_mut(WIDTH))
-                .with_min_len(BLOCKS_PER_TASK)
-                .for_each(|((block, samples), out)| block.step(samples, out));
+                .par_chunks_mut(BLOCKS_PER_TASK)
+                .zip(samples.par_chunks(BLOCKS_PER_TASK * WIDTH))
+                .zip(out.par_chunks_mut(BLOCKS_PER_TASK * WIDTH))
+                .for_each(|((blocks, samples), out)| step_blocks(blocks, samples, out));
         } else {
-            self.step_sequential(samples, out);
+            step_blocks(&mut self.blocks, samples, out);
         }
     }
 
@@ -189,14 +194,7 @@ impl Lanes {
         out: &mut [Option<Result<Estimate, SampleError>>],
     ) {
         self.check_lengths(samples, out);
-        for ((block, samples), out) in self
-            .blocks
-            .iter_mut()
-            .zip(samples.chunks(WIDTH))
-            .zip(out.chunks_mut(WIDTH))
-        {
-            block.step(samples, out);
-        }
+        step_blocks(&mut self.blocks, samples, out);
     }
 
     fn check_lengths(&self, samples: &[Option<Sample>], out: &[Option<Result<Estimate, SampleError>>]) {
@@ -207,6 +205,21 @@ impl Lanes {
             samples.len(),
             out.len()
         );
+    }
+}
+
+/// Steps `blocks` in order with their lanes' samples.
+fn step_blocks(
+    blocks: &mut [Block],
+    samples: &[Option<Sample>],
+    out: &mut [Option<Result<Estimate, SampleError>>],
+) {
+    for ((block, samples), out) in blocks
+        .iter_mut()
+        .zip(samples.chunks(WIDTH))
+        .zip(out.chunks_mut(WIDTH))
+    {
+        block.step(samples, out);
     }
 }
 
@@ -281,5 +294,120 @@ fn renumber(e: ConfigError, offset: usize) -> ConfigError {
             Err(_) => e,
         },
         None => e,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{FilterKind, KernelShape};
+
+    /// A vehicle's samples: a steering manoeuvre with measurement noise,
+    /// outliers, an absent channel, a gap and a duplicate now and then.
+    fn track(vehicle: u64, len: usize) -> Vec<Sample> {
+        let mut state = vehicle.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut noise = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut t_us = 0;
+        (0..len)
+            .map(|k| {
+                t_us += if k % 211 == 210 { 800_000 } else { 10_000 };
+                let t = t_us as f64 * 1e-6;
+                let steer = 0.4 * (0.9 * t + vehicle as f64).sin();
+                let mut sample = Sample {
+                    t_us: if k % 173 == 172 { t_us - 10_000 } else { t_us },
+                    steer,
+                    ax: 0.3 * (0.2 * t).cos(),
+                    yaw_rate: Some(0.02 * steer * 20.0 + 0.005 * noise()),
+                    ay: Some(1.5 * steer * 20.0 / 5.0 + 0.05 * noise()),
+                    speed: Some(20.0 + 0.5 * (0.1 * t).sin() + 0.05 * noise()),
+                };
+                if k % 37 == 36 {
+                    sample.ay = sample.ay.map(|ay| ay + 5.0);
+                }
+                if k % 101 == 100 {
+                    sample.ay = None;
+                }
+                sample
+            })
+            .collect()
+    }
+
+    /// Enough lanes for the parallel step (and a partial last block): the
+    /// same results as the sequential step.
+    #[test]
+    fn the_parallel_step_equals_the_sequential_step() {
+        let configs: Vec<TrackerConfig> = (0..MIN_PARALLEL_BLOCKS * WIDTH + 3)
+            .map(|v| {
+                let kind = [FilterKind::ImccAickf, FilterKind::Ckf, FilterKind::Ukf][v % 3];
+                let mut config = TrackerConfig::with_kind(kind);
+                config.vehicle.mass *= 1.0 + 0.001 * v as f64;
+                config
+            })
+            .collect();
+        let tracks: Vec<Vec<Sample>> = (0..configs.len() as u64).map(|v| track(v, 60)).collect();
+        let mut parallel = Lanes::new(&configs).unwrap();
+        let mut sequential = parallel.clone();
+        let (mut a, mut b) = (vec![None; configs.len()], vec![None; configs.len()]);
+        for k in 0..60 {
+            // Every seventh lane idle at each step.
+            let samples: Vec<Option<Sample>> = tracks
+                .iter()
+                .enumerate()
+                .map(|(v, t)| ((v + k) % 7 != 0).then_some(t[k]))
+                .collect();
+            parallel.step(&samples, &mut a);
+            sequential.step_sequential(&samples, &mut b);
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "sample {k}");
+        }
+    }
+
+    /// The baseline build of the kernel gives what the AVX2 build gives, bit
+    /// for bit (on CPUs without AVX2 both runs take the baseline build).
+    #[test]
+    fn the_baseline_kernel_equals_the_avx2_kernel() {
+        let mut options = TrackerConfig::with_kind(FilterKind::ImccAickf);
+        options.filter.adaptation.weighted = true;
+        options.filter.adaptation.adapt_q = true;
+        options.filter.correntropy.kernel = KernelShape::PerChannel;
+        let bases = [
+            TrackerConfig::with_kind(FilterKind::ImccAickf),
+            options,
+            TrackerConfig::with_kind(FilterKind::Ckf),
+            TrackerConfig::with_kind(FilterKind::Aickf),
+        ];
+        for base in bases {
+            let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
+                .map(|v| {
+                    let mut config = base;
+                    config.vehicle.mass *= 1.0 + 0.03 * v as f64;
+                    config
+                })
+                .collect();
+            let tracks: Vec<Vec<Sample>> = (0..configs.len() as u64).map(|v| track(v, 600)).collect();
+            let run = |portable: bool| {
+                kernel::FORCE_PORTABLE.with(|f| f.set(portable));
+                let mut lanes = Lanes::new(&configs).unwrap();
+                let mut out = vec![None; configs.len()];
+                let mut log = Vec::new();
+                for k in 0..600 {
+                    let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
+                    lanes.step_sequential(&samples, &mut out);
+                    log.push(format!("{out:?}"));
+                }
+                kernel::FORCE_PORTABLE.with(|f| f.set(false));
+                (log, lanes.counts())
+            };
+            let (portable, counts) = run(true);
+            let (detected, _) = run(false);
+            assert!(counts.lanes > counts.scalar, "{:?}: {counts:?}", base.filter.kind);
+            for (k, (a, b)) in portable.iter().zip(&detected).enumerate() {
+                assert_eq!(a, b, "{:?}, sample {k}", base.filter.kind);
+            }
+        }
     }
 }

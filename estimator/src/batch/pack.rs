@@ -1,5 +1,5 @@
 //! One number per lane: [`Pack`], `WIDTH` `f64`s of `WIDTH` vehicles side by
-//! side, and [`Mask`], one `bool` per lane.
+//! side, and [`Mask`], one flag per lane.
 //!
 //! Every operation is an element-wise loop of fixed length, always inlined,
 //! so that inside the kernels (compiled once for the baseline target and once
@@ -7,20 +7,36 @@
 //! few vector instructions. Each lane computes exactly what the scalar code
 //! computes for its vehicle: the same IEEE operations in the same order (no
 //! fused multiply-add, no reassociation; Rust never contracts `a * b + c`).
+//!
+//! A [`Mask`] lane is a 64-bit word of all ones or all zeros, the form a
+//! vector comparison produces and a blend consumes, so that comparisons,
+//! their conjunctions and selections stay in vector registers. (An array of
+//! `bool`s, as masks were first, costs a pack-to-bytes conversion after
+//! every comparison and a bytes-to-pack one before every selection.)
 
 use std::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 
-/// Vehicles per block: one AVX-512 register, two AVX2 registers of `f64`.
-pub const WIDTH: usize = 8;
+/// Vehicles per block: one AVX2 register of `f64`. (Blocks of 8, two AVX2
+/// registers a pack, measured 12 % slower per lane-step for IMCC-AICKF: a
+/// 3×3 matrix of packs then needs 18 of the 16 registers, and the kernel
+/// spills more.)
+pub const WIDTH: usize = 4;
 
 /// One `f64` per lane.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[repr(C, align(64))]
+#[repr(C, align(32))]
 pub(crate) struct Pack(pub(crate) [f64; WIDTH]);
 
-/// One `bool` per lane.
+/// One flag per lane: all 64 bits set, or none.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct Mask(pub(crate) [bool; WIDTH]);
+#[repr(C, align(32))]
+pub(crate) struct Mask([u64; WIDTH]);
+
+/// The mask word of a flag.
+#[inline(always)]
+const fn word(flag: bool) -> u64 {
+    (flag as u64).wrapping_neg()
+}
 
 impl Pack {
     /// Every lane `value`.
@@ -58,9 +74,9 @@ impl Pack {
     /// `predicate` of each pair of lanes.
     #[inline(always)]
     pub(crate) fn test(self, other: Self, predicate: impl Fn(f64, f64) -> bool) -> Mask {
-        let mut out = [false; WIDTH];
+        let mut out = [0; WIDTH];
         for ((flag, a), b) in out.iter_mut().zip(self.0).zip(other.0) {
-            *flag = predicate(a, b);
+            *flag = word(predicate(a, b));
         }
         Mask(out)
     }
@@ -97,6 +113,18 @@ impl Pack {
         self.zip(other, f64::max)
     }
 
+    /// The smaller of each pair of lanes, neither NaN.
+    #[inline(always)]
+    pub(crate) fn min_ordered(self, other: Self) -> Self {
+        Self::select(other.lt(self), other, self)
+    }
+
+    /// The larger of each pair of lanes, neither NaN.
+    #[inline(always)]
+    pub(crate) fn max_ordered(self, other: Self) -> Self {
+        Self::select(self.lt(other), other, self)
+    }
+
     /// Lanes where `self > other`.
     #[inline(always)]
     pub(crate) fn gt(self, other: Self) -> Mask {
@@ -109,18 +137,26 @@ impl Pack {
         self.test(other, |a, b| a <= b)
     }
 
+    /// Lanes where `self < other`.
+    #[inline(always)]
+    pub(crate) fn lt(self, other: Self) -> Mask {
+        self.test(other, |a, b| a < b)
+    }
+
     /// Lanes that are finite.
     #[inline(always)]
     pub(crate) fn finite(self) -> Mask {
-        self.test(self, |a, _| a.is_finite())
+        // |a| < ∞ is false for ±∞ and NaN, as `is_finite` is.
+        self.test(self, |a, _| a.abs() < f64::INFINITY)
     }
 
-    /// `if mask { yes } else { no }` per lane.
+    /// `if mask { yes } else { no }` per lane, bit for bit.
     #[inline(always)]
     pub(crate) fn select(mask: Mask, yes: Self, no: Self) -> Self {
         let mut out = no.0;
         for ((value, y), m) in out.iter_mut().zip(yes.0).zip(mask.0) {
-            if m {
+            // On the sign bit, as a blend instruction reads the mask.
+            if (m as i64) < 0 {
                 *value = y;
             }
         }
@@ -132,13 +168,31 @@ impl Mask {
     /// Every lane `value`.
     #[inline(always)]
     pub(crate) fn splat(value: bool) -> Self {
-        Self([value; WIDTH])
+        Self([word(value); WIDTH])
+    }
+
+    /// Lane `lane`'s flag.
+    #[inline(always)]
+    pub(crate) fn get(self, lane: usize) -> bool {
+        self.0[lane] != 0
+    }
+
+    /// Sets lane `lane`'s flag.
+    #[inline(always)]
+    pub(crate) fn set(&mut self, lane: usize, value: bool) {
+        self.0[lane] = word(value);
+    }
+
+    /// The flags, lane by lane.
+    #[inline(always)]
+    pub(crate) fn flags(self) -> [bool; WIDTH] {
+        self.0.map(|m| m != 0)
     }
 
     /// Whether any lane is set.
     #[inline(always)]
     pub(crate) fn any(self) -> bool {
-        self.0.iter().any(|m| *m)
+        self.0.iter().fold(0, |any, m| any | m) != 0
     }
 }
 
