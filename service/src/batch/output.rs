@@ -16,6 +16,8 @@ use sideslip_proto::csvlog::EstimateLogWriter;
 use sideslip_proto::parquetlog::EstimateParquetWriter;
 use sideslip_proto::VehicleId;
 
+use crate::convert::wire_estimate;
+
 /// The format of the estimate log.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OutputFormat {
@@ -36,20 +38,6 @@ impl OutputFormat {
             None if output.extension().is_some_and(|e| e == "parquet") => Ok(OutputFormat::Parquet),
             None => Ok(OutputFormat::Csv),
         }
-    }
-}
-
-/// The wire's estimate of an estimator one (the same fields).
-pub fn wire_estimate(e: &Estimate) -> sideslip_proto::Estimate {
-    sideslip_proto::Estimate {
-        t_us: e.t_us,
-        yaw_rate: e.yaw_rate,
-        beta: e.beta,
-        speed: e.speed,
-        covariance: e.covariance,
-        nis: e.nis,
-        iterations: e.iterations,
-        flags: e.flags,
     }
 }
 

@@ -10,15 +10,8 @@
 use std::fmt;
 use std::str::FromStr;
 
-/// FNV-1a, 64 bits, of `bytes`.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        hash ^= u64::from(b);
-        hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    hash
-}
+/// FNV-1a, 64 bits, of `bytes`: the hash the service shards vehicles by.
+pub use sideslip::serve::shards::fnv1a as fnv1a64;
 
 /// One of `count` partitions of a fleet: `index/count`, `0 ≤ index < count`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -39,7 +39,7 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 
 use super::free_port;
-use crate::convert::sample_from_sim;
+use crate::convert::{sample_from_sim, wire_sample};
 
 /// Options of `sideslip bench`.
 #[derive(ClapArgs, Debug)]
@@ -233,17 +233,6 @@ fn sample(runs: &[Vec<sideslip_estimator::Sample>], vehicle: u64, k: u64) -> sid
     s
 }
 
-fn to_wire(s: &sideslip_estimator::Sample) -> sideslip_proto::Sample {
-    sideslip_proto::Sample {
-        t_us: s.t_us,
-        steer: s.steer,
-        ax: s.ax,
-        yaw_rate: s.yaw_rate,
-        ay: s.ay,
-        speed: s.speed,
-    }
-}
-
 /// In-process reference: one [`Tracker`] per vehicle, rayon across vehicles,
 /// the case's samples; samples/s.
 fn tracker_rate(runs: &[Vec<sideslip_estimator::Sample>], case: &Case) -> f64 {
@@ -361,7 +350,7 @@ async fn service_rate(
                 let first = round * case.per_message;
                 let batch = SampleBatch::new(
                     (first..first + case.per_message)
-                        .map(|k| to_wire(&sample(runs, v as u64, k)))
+                        .map(|k| wire_sample(&sample(runs, v as u64, k)))
                         .collect(),
                 );
                 let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
@@ -472,7 +461,7 @@ async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
         .map_err(|e| format!("cannot declare a publisher: {e}"))?;
     // A 1-sample SampleBatch's size in postcard.
     let payload = encode_with(
-        &SampleBatch::new(vec![to_wire(&sideslip_estimator::Sample {
+        &SampleBatch::new(vec![wire_sample(&sideslip_estimator::Sample {
             t_us: 123_456_789,
             steer: 0.1,
             ax: 0.2,
@@ -670,7 +659,7 @@ async fn raw_zenoh_latency(seconds: f64, slots: u64, batching: bool) -> Result<[
     }
     // The size of a 1-sample SampleBatch in postcard, the send time first.
     let size = encode_with(
-        &SampleBatch::new(vec![to_wire(&sideslip_estimator::Sample {
+        &SampleBatch::new(vec![wire_sample(&sideslip_estimator::Sample {
             t_us: 0,
             steer: 0.0,
             ax: 0.0,
@@ -757,7 +746,7 @@ async fn put_sample(
     v: u64,
     step: u64,
 ) -> Result<(), String> {
-    let batch = SampleBatch::new(vec![to_wire(&sample(runs, v, step))]);
+    let batch = SampleBatch::new(vec![wire_sample(&sample(runs, v, step))]);
     let (payload, _) = encode_with(&batch, Codec::Postcard).map_err(|e| e.to_string())?;
     publisher
         .put(payload)
