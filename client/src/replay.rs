@@ -1,4 +1,4 @@
-//! Replaying a sample log (SPEC.md §7) as the vehicles sent it: records are
+//! Replaying a sample log (SPEC §7) as the vehicles sent it: records are
 //! grouped by vehicle (file order kept within each vehicle), cut into
 //! batches, and scheduled by sample time across all vehicles, so that a
 //! real-time replay sends each batch when its last sample "happened".

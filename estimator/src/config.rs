@@ -173,7 +173,7 @@ impl Default for CorrentropyConfig {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Memory {
-    /// A sliding window of the last `window` samples (the paper's P35).
+    /// A sliding window of the last `window` samples (SPEC §4.4, the paper's P35).
     #[default]
     Window,
     /// Sage–Husa fading memory: each older sample counts `fading` times
@@ -188,9 +188,9 @@ pub enum Memory {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdaptationConfig {
-    /// Adapt R by (P37). Default on.
+    /// Adapt R by SPEC §4.4 (P37). Default on.
     pub adapt_r: bool,
-    /// Adapt Q by (P36). Default off: on independent truth it raised the β
+    /// Adapt Q by SPEC §4.4 (P36). Default off: on independent truth it raised the β
     /// error (SPEC §4.4).
     pub adapt_q: bool,
     /// The window M, samples (default 30). Adaptation starts once this many

@@ -32,7 +32,7 @@ pub enum Form {
 /// The measurement update.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum UpdateRule {
-    /// The cubature Kalman update (SPEC §4.1, 4.2).
+    /// The cubature Kalman update (SPEC §4.1, §4.2).
     Kalman,
     /// The iterated maximum-correntropy update (SPEC §4.3).
     Correntropy(CorrentropyConfig),
@@ -83,9 +83,9 @@ pub struct CubatureFilter<const N: usize, const M: usize> {
 struct Posterior<const N: usize, const M: usize> {
     state: SVector<f64, N>,
     spread: SMatrix<f64, N, N>,
-    /// The final gain K̄ (for the Q adaptation, P36).
+    /// The final gain K̄ (for the Q adaptation, SPEC §4.4, P36).
     gain: SMatrix<f64, N, M>,
-    /// The first-iteration innovation `v_k = z − ẑ_{k|k−1}` (P34).
+    /// The first-iteration innovation `v_k = z − ẑ_{k|k−1}`, SPEC §4.4 (P34).
     innovation: SVector<f64, M>,
     /// The final kernel value L_r (the adaptation weight ω).
     weight: f64,
@@ -369,7 +369,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
                 }
             };
 
-            // Step 5: the Gauss–Newton state (P25).
+            // SPEC §4.3 step 5: the Gauss–Newton state (P25).
             let next = prior + gain * (innovation - pseudo_observation * (prior - iterate));
             // Step 6: stop on a small relative step.
             let step = (next - iterate).norm();
@@ -380,7 +380,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             }
         }
 
-        // The covariance with the final K̄ and the nominal R (P31, any gain).
+        // The covariance with the final K̄ and the nominal R, SPEC §4.3 (P31, any gain).
         let spread = match self.form {
             Form::Covariance => symmetrised(
                 &(self.spread - gain * cross_covariance.transpose() - cross_covariance * gain.transpose()
@@ -451,13 +451,13 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         };
         let config = adaptation.config;
         if config.adapt_r {
-            // (P37): R_{k+1} = E^ε_k + P⁺_zz.
+            // SPEC §4.4 (P37): R_{k+1} = E^ε_k + P⁺_zz.
             if let Some(r) = adaptation.r_bounds.apply(&(residual_spread + fitted_spread)) {
                 self.measurement_noise = r;
             }
         }
         if config.adapt_q && dt > 0.0 {
-            // (P36): Q_{k+1} = K̄·E^v·K̄ᵀ, stored as a rate.
+            // SPEC §4.4 (P36): Q_{k+1} = K̄·E^v·K̄ᵀ, stored as a rate.
             let q = posterior.gain * innovation_spread * posterior.gain.transpose() / dt;
             if let Some(q) = adaptation.q_bounds.apply(&q) {
                 self.process_noise_rate = q;
@@ -468,7 +468,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
 }
 
 impl<const N: usize, const M: usize> Filter<N, M> for CubatureFilter<N, M> {
-    /// The cubature time update (P10–P14) with the centred covariance; in
+    /// The cubature time update, SPEC §4.1 (P10–P14), with the centred covariance; in
     /// square-root form `S⁻ = tria([X*_c, S_Q])`.
     fn predict<Mo: Model<N, M>>(
         &mut self,

@@ -1,6 +1,6 @@
 //! The interface every filter shares (predict, update, state), the
 //! measurement type with absent channels (SPEC §2), and the cubature-point
-//! helpers of (P10)–(P19) the cubature family is built from.
+//! helpers of SPEC §4.1 (P10)–(P19) the cubature family is built from.
 
 use std::fmt;
 
@@ -211,7 +211,7 @@ pub trait Filter<const N: usize, const M: usize> {
     fn set_adaptation_paused(&mut self, _paused: bool) {}
 }
 
-/// The 2n cubature points `x ± √n·S·e_j` (P10–P11), stored as two matrices
+/// The 2n cubature points `x ± √n·S·e_j`, SPEC §4 (P10–P11), stored as two matrices
 /// whose columns are the `+` and `−` points.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct CubaturePoints<const N: usize> {
@@ -266,7 +266,7 @@ pub(crate) struct PointImages<const R: usize, const N: usize> {
 }
 
 impl<const R: usize, const N: usize> PointImages<R, N> {
-    /// The equal-weight mean (P13, P17).
+    /// The equal-weight mean, SPEC §4.1 (P13, P17).
     #[inline(always)]
     pub fn mean(&self) -> SVector<f64, R> {
         let mut sum = SVector::<f64, R>::zeros();

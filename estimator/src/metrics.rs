@@ -1,6 +1,6 @@
-//! Error metrics of SPEC §6: the root-mean-square error of (P38).
+//! Error metrics of SPEC §6.1: the root-mean-square error of (P38).
 
-/// A running root-mean-square error (P38) of one state over a run.
+/// A running root-mean-square error, SPEC §6.1 (P38), of one state over a run.
 ///
 /// ```
 /// use sideslip_estimator::Rmse;

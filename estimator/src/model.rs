@@ -1,6 +1,6 @@
 //! The state-space model interface that every filter is written against, and
 //! a linear-Gaussian model used to check the filters against the exact
-//! Kalman filter (SPEC §4 reductions).
+//! Kalman filter (SPEC §4.9 reductions).
 //!
 //! A model fixes its state dimension `N` and measurement dimension `M` at
 //! compile time, so a filter for one model cannot be handed another's
@@ -39,7 +39,7 @@ pub trait Model<const N: usize, const M: usize> {
 
 /// A linear model `x_k = (I + dt·A)·x_{k−1} + dt·B·w`, `z_k = H·x_k`: on it,
 /// with Gaussian noise, the cubature rules are exact and the CKF must equal
-/// the Kalman filter (SPEC §4 reductions; the tests use it).
+/// the Kalman filter (SPEC §4.9 reductions; the tests use it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LinearModel<const N: usize, const M: usize> {
     /// Continuous-time system matrix `A`.

@@ -1,4 +1,4 @@
-//! The 3-DOF single-track vehicle model of SPEC §1–2 (paper P1–P5): its
+//! The 3-DOF single-track vehicle model of SPEC §1–2 (paper P1–P7): its
 //! parameters, the continuous dynamics `f`, the measurement function `h`,
 //! their discretisation with sub-steps, and analytic Jacobians for the EKF.
 //!
@@ -201,7 +201,7 @@ impl SingleTrack {
         (-p.cornering_front * slip_front, -p.cornering_rear * slip_rear)
     }
 
-    /// The continuous dynamics `ẋ = f(x, w)`, (P1)–(P3).
+    /// The continuous dynamics `ẋ = f(x, w)`, SPEC §1.2 (P1)–(P3).
     #[inline]
     pub fn derivative(&self, state: &Vector3<f64>, controls: &Controls) -> Vector3<f64> {
         let p = &self.params;
@@ -271,7 +271,7 @@ impl SingleTrack {
         eye + (j1 + j2 * 2.0 + j3 * 2.0 + j4) * (h / 6.0)
     }
 
-    /// The lateral acceleration of (P4) at `state` with steering `steer`.
+    /// The lateral acceleration of SPEC §2.1 (P4) at `state` with steering `steer`.
     pub fn lateral_acceleration(&self, state: &Vector3<f64>, steer: f64) -> f64 {
         let (front, rear) = self.lateral_forces(state, steer, 1.0 / state[SPEED].max(self.min_speed));
         (front + rear) * self.inverse_mass
@@ -367,7 +367,7 @@ mod tests {
         let printed =
             (a * k1 - b * k2) / (p.mass * u) * x[0] + (k1 + k2) / p.mass * x[1] - k1 / p.mass * steer;
         assert!((m.lateral_acceleration(&x, steer) - printed).abs() < 1e-12);
-        // (P1) and (P2) as printed.
+        // SPEC §1.2 (P1) and (P2) as printed.
         let d = m.derivative(&x, &Controls { steer, ax: 0.0 });
         let p1 = (a * a * k1 + b * b * k2) / p.yaw_inertia * x[0] / u
             + (a * k1 - b * k2) / p.yaw_inertia * x[1]

@@ -1,4 +1,4 @@
-//! The reductions of SPEC §4 that pin the filters to known results:
+//! The reductions of SPEC §4.9 that pin the filters to known results:
 //! CKF = Kalman filter on linear-Gaussian models, SRCKF = CKF, square-root
 //! IMCC-AICKF = its covariance form, IMCC with σ → ∞ = CKF (J = 1) and =
 //! the iterated CKF (J > 1).
@@ -56,7 +56,7 @@ impl ExactKalman {
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
 
-    /// SPEC §4 reduction: on a linear-Gaussian model with a non-diagonal Q
+    /// SPEC §4.9 reduction: on a linear-Gaussian model with a non-diagonal Q
     /// the CKF is the exact Kalman filter.
     #[test]
     fn ckf_equals_the_kalman_filter_on_linear_models(seed in any::<u64>()) {
@@ -180,7 +180,7 @@ fn filter(kind: FilterKind, edit: impl FnOnce(&mut TrackerConfig)) -> AnyFilter 
     AnyFilter::new(&config).unwrap()
 }
 
-/// SPEC §4.2: the square-root CKF agrees with the CKF to rounding over a
+/// SPEC §4.2, §4.9: the square-root CKF agrees with the CKF to rounding over a
 /// 10,000-step steering manoeuvre.
 #[test]
 fn srckf_equals_ckf_over_a_long_manoeuvre() {
@@ -215,7 +215,7 @@ fn square_root_imcc_aickf_equals_its_covariance_form() {
     });
 }
 
-/// SPEC §4.3 reduction: IMCC with σ = 1e12 and J = 1 is the CKF.
+/// SPEC §4.9 reduction: IMCC with σ = 1e12 and J = 1 is the CKF.
 #[test]
 fn imcc_with_an_infinite_kernel_and_one_iteration_is_the_ckf() {
     let mut ckf = filter(FilterKind::Ckf, |_| {});
@@ -299,7 +299,7 @@ impl IteratedCkf {
     }
 }
 
-/// SPEC §4.3 reduction: IMCC with σ = 1e12 and J = 3 is the iterated CKF.
+/// SPEC §4.9 reduction: IMCC with σ = 1e12 and J = 3 is the iterated CKF.
 #[test]
 fn imcc_with_an_infinite_kernel_and_three_iterations_is_the_iterated_ckf() {
     let config = TrackerConfig::default();

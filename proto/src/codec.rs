@@ -1,4 +1,4 @@
-//! Payload codecs selected by the Zenoh encoding string (SPEC.md §8):
+//! Payload codecs selected by the Zenoh encoding string (SPEC §8):
 //! postcard (`application/x-postcard;sideslip.v1.<Type>`, the default) and
 //! JSON (`application/json`).
 //!

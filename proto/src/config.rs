@@ -1,10 +1,10 @@
 //! Per-vehicle configuration as it travels on
 //! `{prefix}/v1/vehicles/{id}/config` and sits in config files: vehicle
-//! parameters and filter settings (SPEC.md §1, §4).
+//! parameters and filter settings (SPEC §1, §4).
 //!
 //! Every field is an `Option`: a partial config (say, only
 //! `filter.kind`) is merged onto the defaults by the service, see
-//! [`VehicleConfig::merged_onto`]. The names are those of SPEC.md §4 and of
+//! [`VehicleConfig::merged_onto`]. The names are those of SPEC §4 and of
 //! the estimator. This crate only carries the values; range validation is
 //! the service's job. [`VehicleConfig::check_structure`] offers the cheap
 //! structural check that every number is finite.
@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::messages::{UnknownName, PROTOCOL_VERSION};
 
-/// The filter kinds (SPEC.md §4). Wire names are kebab-case and are the same
+/// The filter kinds (SPEC §4). Wire names are kebab-case and are the same
 /// in configs, on the wire and on every command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -101,7 +101,7 @@ impl FromStr for FilterKind {
     }
 }
 
-/// Which correntropy kernel the IMCC update uses (SPEC.md §4.3).
+/// Which correntropy kernel the IMCC update uses (SPEC §4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum KernelKind {
@@ -111,7 +111,7 @@ pub enum KernelKind {
     PerChannel,
 }
 
-/// The kernel width σ (SPEC.md §4.3).
+/// The kernel width σ (SPEC §4.3).
 ///
 /// In JSON it is tagged by a `mode` field, as in the estimator's config
 /// files: `{"mode": "fixed", "sigma": 3.0}` or
@@ -133,7 +133,7 @@ pub enum KernelWidth {
     },
 }
 
-/// How the adaptive-noise statistics remember the past (SPEC.md §4.4).
+/// How the adaptive-noise statistics remember the past (SPEC §4.4).
 ///
 /// In JSON `{"mode": "window"}` or `{"mode": "sage-husa", "fading": 0.97}`,
 /// as in the estimator's config files. In postcard an enum:
@@ -247,7 +247,7 @@ mod tagged {
     }
 }
 
-/// Vehicle parameters (SPEC.md §1). `None` = keep the default.
+/// Vehicle parameters (SPEC §1). `None` = keep the default.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct VehicleParamsConfig {
@@ -267,7 +267,7 @@ pub struct VehicleParamsConfig {
     pub steering_ratio: Option<f64>,
 }
 
-/// Filter settings (SPEC.md §3, §4). `None` = keep the default.
+/// Filter settings (SPEC §3, §4). `None` = keep the default.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FilterConfig {
@@ -301,9 +301,9 @@ pub struct FilterConfig {
     pub kernel: Option<KernelKind>,
     /// Kernel width, fixed or adaptive.
     pub kernel_width: Option<KernelWidth>,
-    /// Adapt R (SPEC.md §4.4, P37).
+    /// Adapt R (SPEC §4.4, P37).
     pub adapt_r: Option<bool>,
-    /// Adapt Q (SPEC.md §4.4, P36).
+    /// Adapt Q (SPEC §4.4, P36).
     pub adapt_q: Option<bool>,
     /// Adaptation window M, samples.
     pub window: Option<u32>,

@@ -1,4 +1,4 @@
-//! The CSV log files of SPEC.md §7: sample logs (what vehicles sent, with
+//! The CSV log files of SPEC §7: sample logs (what vehicles sent, with
 //! optional ground truth) and estimate logs (what the filter produced).
 //!
 //! Format rules (both files):

@@ -1,4 +1,4 @@
-//! Zenoh key expressions of the protocol (SPEC.md §8): validated vehicle
+//! Zenoh key expressions of the protocol (SPEC §8): validated vehicle
 //! ids, instance names and prefixes, key builders and a parser that maps a
 //! concrete key back to what it addresses.
 //!

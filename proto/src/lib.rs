@@ -1,5 +1,5 @@
 //! What users exchange with sideslip: wire types, key expressions, codecs and
-//! the log file formats of SPEC.md §7. No Zenoh, no mathematics.
+//! the log file formats of SPEC §7. No Zenoh, no mathematics.
 //!
 //! - [`messages`]: the top-level messages ([`SampleBatch`], [`EstimateBatch`],
 //!   [`Event`], [`VehicleState`], [`ServiceStatus`], [`ErrorReply`]) and the

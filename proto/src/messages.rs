@@ -1,4 +1,4 @@
-//! The messages that travel on the sideslip key expressions (SPEC.md §8,
+//! The messages that travel on the sideslip key expressions (SPEC §8,
 //! `docs/PROTOCOL.md`): sample and estimate batches, events, vehicle state,
 //! service status and error replies.
 //!

@@ -1,4 +1,4 @@
-//! The logs of SPEC.md §7 as Parquet files (feature `parquet`): the same
+//! The logs of SPEC §7 as Parquet files (feature `parquet`): the same
 //! columns, under the same names, as the CSV logs of [`crate::csvlog`].
 //!
 //! | column | Arrow type | null |

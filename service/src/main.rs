@@ -35,11 +35,11 @@ enum Command {
     Bench(commands::bench::Args),
     /// Simulate a manoeuvre and compare every filter's RMSE against the truth.
     Compare(commands::compare::Args),
-    /// Simulate a fleet and write its sample log (CSV, SPEC §7).
+    /// Simulate a fleet and write its sample log (CSV, docs/SPEC.md §7).
     Simulate(commands::simulate::Args),
-    /// Reproduce and extend the paper's experiments into results/ (SPEC §6).
+    /// Reproduce and extend the paper's experiments into results/ (docs/SPEC.md §6).
     Experiments(commands::experiments::Args),
-    /// Re-estimate a fleet from sample logs into one estimate log (SPEC §7).
+    /// Re-estimate a fleet from sample logs into one estimate log (docs/SPEC.md §7).
     Batch(commands::batch::Args),
 }
 

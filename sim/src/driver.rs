@@ -1,4 +1,4 @@
-//! The driver model (SPEC.md §5): pure-pursuit path following with an
+//! The driver model (SPEC §5): pure-pursuit path following with an
 //! understeer feed-forward, a steering-angle and steering-rate limit, and a
 //! PI speed controller with resistance feed-forward and anti-windup. For an
 //! open-loop manoeuvre (step steer) the steering follows a prescribed

@@ -1,4 +1,4 @@
-//! The typed error of the simulator (SPEC.md §5, §7): every invalid
+//! The typed error of the simulator (SPEC §5, §7): every invalid
 //! configuration, unknown name or bad vehicle id is reported through
 //! [`SimError`], whose message says what was wrong and what to do about it.
 //! Nothing in this crate panics on user input.
@@ -27,7 +27,7 @@ pub enum SimError {
         /// The valid names.
         valid: &'static [&'static str],
     },
-    /// A vehicle id violates SPEC.md §7 (1–128 bytes of `[A-Za-z0-9._-]`).
+    /// A vehicle id violates SPEC §7 (1–128 bytes of `[A-Za-z0-9._-]`).
     InvalidVehicleId {
         /// The rejected id.
         id: String,

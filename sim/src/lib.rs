@@ -1,6 +1,6 @@
 //! Ground truth for sideslip: a vehicle simulator richer than the filter's
-//! model, standard manoeuvres and sensor noise models (SPEC.md §5), with the
-//! sample-log CSV writer of SPEC.md §7.
+//! model, standard manoeuvres and sensor noise models (SPEC §5), with the
+//! sample-log CSV writer of SPEC §7.
 //!
 //! - [`vehicle`]: nonlinear single-track truth model with Pacejka tyres
 //!   ([`tyre`]), load transfer and RK4 integration.

@@ -1,4 +1,4 @@
-//! The manoeuvres and road conditions of SPEC.md §5 and the [`Scenario`]
+//! The manoeuvres and road conditions of SPEC §5 and the [`Scenario`]
 //! that combines them with the vehicle, tyre and driver parameters.
 //!
 //! Geometry (X forward from the start point, Y left; the vehicle starts at
@@ -34,7 +34,7 @@ use std::str::FromStr;
 /// Spacing of the points of generated reference paths (m).
 const PATH_STEP_M: f64 = 0.25;
 
-/// Road surface, by name (SPEC.md §5).
+/// Road surface, by name (SPEC §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Road {
     /// Dry asphalt, μ = 0.9 (the default).

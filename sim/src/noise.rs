@@ -1,4 +1,4 @@
-//! Sensor synthesis (SPEC.md §5): the clean truth signals plus noise.
+//! Sensor synthesis (SPEC §5): the clean truth signals plus noise.
 //!
 //! Channels and their nominal standard deviations σ ([`ChannelStd`]):
 //! steer (hand-wheel angle) 0.002 rad, ax 0.02 m/s², yaw rate 0.005 rad/s,
@@ -114,7 +114,7 @@ impl NoiseModel {
         &["gaussian", "contaminated", "student-t", "impulsive", "wheel-slip"];
 
     /// The contaminated Gaussian with ε = 0.1, κ = 10 (the default
-    /// non-Gaussian case of SPEC.md §5).
+    /// non-Gaussian case of SPEC §5).
     pub fn contaminated() -> Self {
         NoiseModel::Contaminated {
             epsilon: 0.1,

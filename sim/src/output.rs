@@ -1,4 +1,4 @@
-//! The output of a simulated vehicle (SPEC.md §3, §7): [`Run`] and
+//! The output of a simulated vehicle (SPEC §3, §7): [`Run`] and
 //! [`SimSample`] in memory, vehicle-id validation, and the sample-log CSV
 //! writer (`vehicle_id,t,steer,ax,yaw_rate,ay,speed,true_yaw_rate,true_beta,true_speed`,
 //! time in seconds with six decimals, floats printed so that they round-trip;
@@ -7,13 +7,13 @@
 use crate::error::SimError;
 use std::io::{self, Write};
 
-/// The header line of the sample-log CSV with truth columns (SPEC.md §7).
+/// The header line of the sample-log CSV with truth columns (SPEC §7).
 pub const CSV_HEADER: &str = "vehicle_id,t,steer,ax,yaw_rate,ay,speed,true_yaw_rate,true_beta,true_speed";
 
-/// Longest vehicle id (bytes, SPEC.md §7).
+/// Longest vehicle id (bytes, SPEC §7).
 pub const MAX_VEHICLE_ID_BYTES: usize = 128;
 
-/// Checks a vehicle id: 1–128 bytes of `[A-Za-z0-9._-]` (SPEC.md §7).
+/// Checks a vehicle id: 1–128 bytes of `[A-Za-z0-9._-]` (SPEC §7).
 pub fn validate_vehicle_id(id: &str) -> Result<(), SimError> {
     let reason = if id.is_empty() {
         Some("it is empty".to_string())
@@ -33,7 +33,7 @@ pub fn validate_vehicle_id(id: &str) -> Result<(), SimError> {
     }
 }
 
-/// One sensor sample with its truth (SPEC.md §2, §7).
+/// One sensor sample with its truth (SPEC §2, §7).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimSample {
     /// Time since the start of the run (µs); the first sample is at 0.

@@ -1,4 +1,4 @@
-//! Reference paths for the driver model (SPEC.md §5): a polyline with
+//! Reference paths for the driver model (SPEC §5): a polyline with
 //! arc-length parameterisation, projection of a point onto it and look-up of
 //! a point a given arc length ahead. Beyond its last point the path
 //! continues straight along its last segment, so a manoeuvre that is done

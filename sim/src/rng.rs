@@ -1,5 +1,5 @@
 //! A small, dependency-free, seeded pseudo-random number generator for the
-//! sensor noise of SPEC.md §5: xoshiro256++ seeded through SplitMix64, with
+//! sensor noise of SPEC §5: xoshiro256++ seeded through SplitMix64, with
 //! uniform, normal (Box–Muller), gamma (Marsaglia–Tsang), chi-squared,
 //! Student-t and exponential variates. The same seed always gives the same
 //! stream on every platform Rust's `f64` maths library is deterministic on.

@@ -1,4 +1,4 @@
-//! The truth run (SPEC.md §5): drives the [`TruthModel`] with the
+//! The truth run (SPEC §5): drives the [`TruthModel`] with the
 //! [`Driver`] through a [`Scenario`], integrating with RK4 at
 //! `sample_rate_hz · substeps` (default 1 kHz) and recording the clean
 //! signals at the sample rate (default 100 Hz, first sample at t = 0).

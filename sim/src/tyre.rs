@@ -1,4 +1,4 @@
-//! Pacejka Magic Formula lateral tyre per axle (SPEC.md §5):
+//! Pacejka Magic Formula lateral tyre per axle (SPEC §5):
 //! `F_y = D·sin(C·atan(Bα − E(Bα − atan Bα)))` with `D = μ·F_z`.
 //!
 //! **Calibration.** `C` and `E` are shape constants ([`TyreShape`], defaults
@@ -6,7 +6,7 @@
 //! rear at the default loads, and the force falls to ≈ 89 % of the peak at
 //! large slip). `B` is chosen per axle so that the small-slip cornering
 //! stiffness `B·C·D` at the axle's *static* load equals the vehicle's nominal
-//! cornering stiffness (the value the estimator uses, SPEC.md §1).
+//! cornering stiffness (the value the estimator uses, SPEC §1).
 //!
 //! **Friction dependence.** With the default
 //! [`StiffnessVsFriction::Constant`] (brush-model behaviour) `B` is computed

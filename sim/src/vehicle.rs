@@ -1,4 +1,4 @@
-//! The ground-truth vehicle (SPEC.md §5): a nonlinear single-track
+//! The ground-truth vehicle (SPEC §5): a nonlinear single-track
 //! (bicycle) model in the body frame with Pacejka lateral tyres per axle,
 //! static plus longitudinal load transfer, road friction, aerodynamic drag
 //! and rolling resistance, integrated with classic RK4.
@@ -36,7 +36,7 @@ const MIN_SLIP_SPEED: f64 = 0.1;
 const ROLLING_SIGN_SPEED: f64 = 0.5;
 
 /// Vehicle parameters. The first seven match the estimator's defaults and
-/// SPEC.md §4.4's parameter names; the rest exist only in the truth model.
+/// SPEC §1.1's parameter names; the rest exist only in the truth model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleParams {
     /// Mass m (kg). Default 1500.

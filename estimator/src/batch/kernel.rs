@@ -142,9 +142,9 @@ pub(crate) struct CorrentropyPlan {
 pub(crate) struct AdaptationPlan {
     /// The window M.
     pub(crate) window: usize,
-    /// Adapt R by (P37).
+    /// Adapt R by SPEC §4.4 (P37).
     pub(crate) adapt_r: bool,
-    /// Adapt Q by (P36).
+    /// Adapt Q by SPEC §4.4 (P36).
     pub(crate) adapt_q: bool,
     /// Weight each sample by its kernel value.
     pub(crate) weighted: bool,
@@ -210,7 +210,7 @@ pub(crate) struct FilterLanes {
 /// is one pack over the block's vehicles.
 #[derive(Clone, Debug)]
 pub(crate) struct WindowLanes {
-    /// The innovations v_j (P34).
+    /// The innovations v_j, SPEC §4.4 (P34).
     pub(crate) innovations: Vec<Vector>,
     /// The post-fit residuals ε_j.
     pub(crate) residuals: Vec<Vector>,
@@ -647,7 +647,7 @@ fn select_symmetric(mask: Mask, yes: &Symmetric, no: &Symmetric) -> Symmetric {
     by_pair!(i, k => Pack::select(mask, yes[sym_index(i, k)], no[sym_index(i, k)]))
 }
 
-/// The 2n cubature points (P10–P11), or their images: `plus[j]` and
+/// The 2n cubature points, SPEC §4 (P10–P11), or their images: `plus[j]` and
 /// `minus[j]` are the points `x ± √n·S·e_j`.
 #[derive(Clone, Copy)]
 struct Points {
@@ -673,7 +673,7 @@ impl Points {
         Self { plus, minus }
     }
 
-    /// `PointImages::mean` (P13, P17).
+    /// `PointImages::mean`, SPEC §4.1 (P13, P17).
     #[inline(always)]
     fn mean(&self) -> Vector {
         let (p, m) = (&self.plus, &self.minus);
@@ -715,7 +715,7 @@ impl Points {
     }
 }
 
-/// `SingleTrack::derivative`, (P1)–(P3), given `tan β` of `x`.
+/// `SingleTrack::derivative`, SPEC §1.2 (P1)–(P3), given `tan β` of `x`.
 #[inline(always)]
 fn derivative(vehicle: &VehicleLanes, x: &Vector, tan_beta: Pack, steer: Pack, ax: Pack) -> Vector {
     let u = x[2].max(vehicle.min_speed);
@@ -824,9 +824,9 @@ struct Posterior {
     state: Vector,
     /// P⁺.
     covariance: Symmetric,
-    /// The final gain K̄ (for P36).
+    /// The final gain K̄ (for SPEC §4.4, P36).
     gain: Matrix,
-    /// The first-iteration innovation v_k (P34).
+    /// The first-iteration innovation v_k, SPEC §4.4 (P34).
     innovation: Vector,
     /// The final kernel value L_r (the adaptation weight ω).
     weight: Pack,
@@ -979,7 +979,7 @@ fn correntropy_update(
         ok = ok & (total_ok | !running);
         let step_gain = right_solve(&total_factor, &cross);
 
-        // Step 5: the Gauss–Newton state (P25).
+        // SPEC §4.3 step 5: the Gauss–Newton state (P25).
         let correction = apply(&pseudo_observation, &subtract(prior, &iterate));
         let next = add(prior, &apply(&step_gain, &subtract(&innovation, &correction)));
         // Step 6: stop on a small relative step.
@@ -1004,7 +1004,7 @@ fn correntropy_update(
         }
     }
 
-    // P31 with the final K̄ and the nominal R.
+    // SPEC §4.3 (P31) with the final K̄ and the nominal R.
     let prior_full = full(prior_covariance);
     let gain_cross = product_transposed(&gain, &cross_covariance);
     let measurement_total =
@@ -1081,7 +1081,7 @@ fn step_lanes<I: Isa>(
     input: &StepLanes,
 ) -> Outcome {
     let vehicle = &params.vehicle;
-    // Predict (P10–P14), centred covariance.
+    // Predict, SPEC §4.1 (P10–P14), centred covariance.
     let (factor, predict_ok) = cholesky(&lanes.covariance);
     let points = Points::new(&lanes.state, &factor.lower);
     let images = transition(vehicle, &points, input);
@@ -1121,7 +1121,7 @@ fn step_lanes<I: Isa>(
 
     let mut adapting = Mask::splat(false);
     if let (Some(adaptation), Some(window)) = (&plan.adaptation, window) {
-        // (P34–P37): post-fit residual from points of the posterior.
+        // SPEC §4.4 (P34–P37): post-fit residual from points of the posterior.
         let points = Points::new(&posterior.state, &posterior_factor.lower);
         let images = map_points!(points, x => measure(vehicle, x, input.steer));
         let fitted = images.mean();
@@ -1144,7 +1144,7 @@ fn step_lanes<I: Isa>(
                 adapting = estimated;
             }
             if adaptation.adapt_r {
-                // (P37): R = E^ε + P⁺_zz.
+                // SPEC §4.4 (P37): R = E^ε + P⁺_zz.
                 let candidate: Symmetric = by_pair!(i, k => {
                     let index = sym_index(i, k);
                     residual_sum[index] / total + fitted_spread[index]
@@ -1153,7 +1153,7 @@ fn step_lanes<I: Isa>(
                 lanes.measurement_noise = select_symmetric(estimated & valid, &r, &lanes.measurement_noise);
             }
             if adaptation.adapt_q {
-                // (P36): Q = K̄·E^v·K̄ᵀ, as a rate.
+                // SPEC §4.4 (P36): Q = K̄·E^v·K̄ᵀ, as a rate.
                 let spread = full(&by_pair!(i, k => innovation_sum[sym_index(i, k)] / total));
                 let q = product_transposed(&product(&posterior.gain, &spread), &posterior.gain);
                 let candidate: Symmetric =

@@ -9,7 +9,7 @@
 //! ```
 //!
 //! with the Welsch loss `ρ_σ(s) = 2σ²(1 − G_σ(s))`, `G_σ(s) = exp(−s/2σ²)`
-//! (P23), whose reweighting weight is the kernel itself: `ρ'(s) = G_σ(s)`,
+//! (SPEC §4.3, P23), whose reweighting weight is the kernel itself: `ρ'(s) = G_σ(s)`,
 //! clamped to `[1/λ_max, 1/λ_min]` as the filter clamps its inflation λ
 //! (SPEC §4.3 step 3). With the joint kernel (the paper's) one weight per
 //! sample from `d² = ‖ε_k‖²`; with the per-channel kernel one per whitened

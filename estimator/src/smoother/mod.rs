@@ -73,7 +73,7 @@ pub struct Moments<const N: usize> {
 }
 
 /// One step of a segment, node k − 1 → node k: the previous sample's inputs
-/// (zero-order hold, SPEC §1), the interval and its process noise `Q_k`.
+/// (zero-order hold, SPEC §1.3), the interval and its process noise `Q_k`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transition<I, const N: usize> {
     /// The inputs `w_{k−1}`.
@@ -87,7 +87,7 @@ pub struct Transition<I, const N: usize> {
 /// One node's measurement with its inputs and nominal noise R.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observation<I, const M: usize> {
-    /// The inputs `w_k` (h uses the current steering, SPEC §2).
+    /// The inputs `w_k` (h uses the current steering, SPEC §2.1).
     pub input: I,
     /// The measurement, absent channels marked.
     pub measurement: Measurement<M>,

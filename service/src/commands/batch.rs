@@ -15,7 +15,7 @@ use crate::batch::{self, config, IdentifyOptions};
 /// Options of `sideslip batch`.
 #[derive(ClapArgs, Debug)]
 #[command(after_help = "\
-Inputs are sample logs (SPEC §7): CSV, gzip'd CSV (*.csv.gz) or Parquet files, or directories \
+Inputs are sample logs (docs/SPEC.md §7): CSV, gzip'd CSV (*.csv.gz) or Parquet files, or directories \
 searched recursively for *.csv, *.csv.gz and *.parquet. Rows may be in any order; they are \
 grouped by vehicle and sorted by time through temporary files beside the output, so a log larger \
 than memory works.

@@ -21,7 +21,7 @@ pub struct Args {
     /// Output directory.
     #[arg(long, default_value = "results")]
     pub out: PathBuf,
-    /// Monte Carlo seeds per case (SPEC §6: 50).
+    /// Monte Carlo seeds per case (docs/SPEC.md §6.2: 50).
     #[arg(long, default_value_t = 50)]
     pub seeds: u64,
     /// A reduced set (5 seeds, dry road, Gaussian and contaminated noise,
@@ -242,7 +242,7 @@ fn sweep_report(
     let _ = writeln!(
         md,
         "\n## Where the defaults are not the best row\n\n\
-         - `no R adaptation` can score better here: under model error the residual-based R of (P37) grows and \
+         - `no R adaptation` can score better here: under model error the residual-based R of SPEC §4.4 (P37) grows and \
          the filter listens less to its gyro. R adaptation stays on because it is what the `aickf` and \
          `imcc-aickf` kinds are, and it makes the estimate independent of a wrong initial R (Table 2); its \
          ceiling at twice the nominal R (rows `R ceiling`) holds the cost down.\n\

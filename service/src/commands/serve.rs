@@ -1,7 +1,7 @@
 //! `sideslip serve`: run the Zenoh service until SIGINT or SIGTERM.
 //!
 //! Options come from the defaults, then the `--config` TOML file, then the
-//! flags (CONTRACT.md). When ready the command prints exactly one line on
+//! flags (SPEC §8.2). When ready the command prints exactly one line on
 //! stdout, starting with `sideslip: serving`; logs go to stderr
 //! (`RUST_LOG` filters them, default `info`).
 

@@ -2,7 +2,7 @@
 //! default, its TOML form (`deploy/sideslip.toml` shows them all) and its
 //! validation.
 //!
-//! Precedence (CONTRACT.md): command-line flags override the TOML file,
+//! Precedence (SPEC §8.2): command-line flags override the TOML file,
 //! which overrides these defaults. Unknown TOML keys are an error, so a typo
 //! is never silently ignored.
 //!

@@ -310,7 +310,7 @@ impl Server {
         &self.keys
     }
 
-    /// The readiness line of CONTRACT.md, e.g. `sideslip: serving instance
+    /// The readiness line of SPEC §8.2, e.g. `sideslip: serving instance
     /// host-1234 on tcp/127.0.0.1:7447, prefix sideslip`.
     pub fn readiness_line(&self) -> String {
         format!(

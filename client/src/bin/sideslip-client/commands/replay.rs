@@ -1,4 +1,4 @@
-//! `sideslip-client replay LOG.csv`: sends a sample log (SPEC.md §7, many
+//! `sideslip-client replay LOG.csv`: sends a sample log (SPEC §7, many
 //! vehicles) to the service, in real time or as fast as possible, with
 //! progress and a summary; optionally waits for the estimates and writes
 //! them as an estimate log.
