@@ -12,11 +12,13 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::kernel::{
-    self, sym_index, AdaptationPlan, CorrentropyPlan, FilterLanes, HistoryLanes, Outcome, ParamLanes, Plan,
-    StepLanes, Symmetric, VehicleLanes, WindowLanes,
-};
+use super::adaptation::{AdaptationPlan, HistoryLanes, WindowLanes};
+use super::cubature::CorrentropyPlan;
+use super::dispatch;
+use super::lane::{sym_index, Symmetric};
 use super::pack::{Mask, Pack, WIDTH};
+use super::step::{FilterLanes, Outcome, ParamLanes, Plan, StepLanes};
+use super::vehicle::VehicleLanes;
 use crate::config::{ConfigError, FilterKind, KernelShape, KernelWidth, Memory};
 use crate::tracker::{flags, AnyFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig};
 use crate::vehicle::{substep_count, Controls, Integrator};
@@ -430,7 +432,7 @@ impl Block {
         // back whole stalls the load.)
         if any_fast {
             if let Some(plan) = self.plan {
-                let outcome = kernel::step(
+                let outcome = dispatch::step(
                     &plan,
                     &self.params,
                     &mut self.filter,

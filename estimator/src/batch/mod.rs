@@ -82,9 +82,16 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod adaptation;
 mod block;
-mod kernel;
+mod cubature;
+mod dispatch;
+mod filter;
+mod lane;
+mod linalg;
 mod pack;
+mod step;
+mod vehicle;
 
 use rayon::prelude::*;
 
@@ -390,7 +397,7 @@ mod tests {
                 .collect();
             let tracks: Vec<Vec<Sample>> = (0..configs.len() as u64).map(|v| track(v, 600)).collect();
             let run = |portable: bool| {
-                kernel::FORCE_PORTABLE.with(|f| f.set(portable));
+                dispatch::FORCE_PORTABLE.with(|f| f.set(portable));
                 let mut lanes = Lanes::new(&configs).unwrap();
                 let mut out = vec![None; configs.len()];
                 let mut log = Vec::new();
@@ -399,7 +406,7 @@ mod tests {
                     lanes.step_sequential(&samples, &mut out);
                     log.push(format!("{out:?}"));
                 }
-                kernel::FORCE_PORTABLE.with(|f| f.set(false));
+                dispatch::FORCE_PORTABLE.with(|f| f.set(false));
                 (log, lanes.counts())
             };
             let (portable, counts) = run(true);

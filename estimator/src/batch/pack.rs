@@ -3,7 +3,7 @@
 //!
 //! Every operation is an element-wise loop of fixed length, always inlined,
 //! so that inside the kernels (compiled once for the baseline target and once
-//! with AVX2/FMA, see `kernel.rs`) each line of filter arithmetic becomes a
+//! with AVX2/FMA, see `dispatch.rs`) each line of filter arithmetic becomes a
 //! few vector instructions. Each lane computes exactly what the scalar code
 //! computes for its vehicle: the same IEEE operations in the same order (no
 //! fused multiply-add, no reassociation; Rust never contracts `a * b + c`).

@@ -1,0 +1,266 @@
+//! The lanes' counterpart of the measurement updates of `cubature.rs`: the
+//! cubature Kalman update (SPEC §4.1) and the iterated maximum-correntropy
+//! update (SPEC §4.3) in covariance form, for every lane of a block.
+//!
+//! `exp` of the kernel is the scalar `f64` function, called lane by lane.
+
+// The loops index by row and column, in the scalar code's order, on purpose.
+#![allow(clippy::needless_range_loop)]
+
+use super::filter::Points;
+use super::lane::{
+    add, apply, by_index, by_pair, full, map_points, norm_squared, product, product_transposed,
+    select_matrix, select_symmetric, select_vector, subtract, sym_index, Matrix, Symmetric, Vector,
+};
+use super::linalg::{cholesky, cholesky_solve, mahalanobis_squared, right_solve, solve_lower};
+use super::pack::{Mask, Pack, WIDTH};
+use super::step::{ParamLanes, StepLanes};
+use super::vehicle::{measure, VehicleLanes};
+
+/// The structural options of the IMCC update.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct CorrentropyPlan {
+    /// Most Gauss–Newton iterations J (1 for `mcc-ckf`).
+    pub(crate) max_iterations: u32,
+    /// One kernel per whitened channel instead of the joint kernel.
+    pub(crate) per_channel: bool,
+    /// The adaptive kernel width: the window of kernel distances, or `None`
+    /// for a fixed σ.
+    pub(crate) history_window: Option<usize>,
+}
+
+/// The kernel inflation λ of SPEC §4.3 step 3, lane by lane, from the
+/// exponent and clamped. For an exponent ≤ 0, exp ≤ 1 ≤ λ_min, so the clamp
+/// gives λ_min without calling `exp`.
+#[inline(always)]
+pub(super) fn inflation(exponent: Pack, params: &ParamLanes) -> Pack {
+    let mut out = [0.0; WIDTH];
+    for (l, lambda) in out.iter_mut().enumerate() {
+        let e = exponent.0[l];
+        *lambda = if e >= params.log_lambda_max.0[l] {
+            params.lambda_max.0[l]
+        } else if e <= 0.0 {
+            params.lambda_min.0[l]
+        } else {
+            e.exp().clamp(params.lambda_min.0[l], params.lambda_max.0[l])
+        };
+    }
+    Pack(out)
+}
+
+/// The updated state and covariance of an update, with the quantities the
+/// adaptation needs.
+pub(super) struct Posterior {
+    /// x̂⁺.
+    pub(super) state: Vector,
+    /// P⁺.
+    pub(super) covariance: Symmetric,
+    /// The final gain K̄ (for P36).
+    pub(super) gain: Matrix,
+    /// The first-iteration innovation v_k (P34).
+    pub(super) innovation: Vector,
+    /// The final kernel value L_r (the adaptation weight ω).
+    pub(super) weight: Pack,
+    /// NIS of the prediction.
+    pub(super) nis: Pack,
+    /// Gauss–Newton iterations per lane.
+    pub(super) iterations: [u8; WIDTH],
+    /// The largest inflation λ.
+    pub(super) inflation: Pack,
+    /// d_r² of the first iteration (for the kernel history).
+    pub(super) first_distance_squared: Pack,
+    /// Lanes whose update stayed on the fast path.
+    pub(super) ok: Mask,
+}
+
+/// `CubatureFilter::kalman_covariance` (SPEC §4.1, P15–P19).
+#[inline(always)]
+pub(super) fn kalman_update(
+    vehicle: &VehicleLanes,
+    prior: &Vector,
+    prior_covariance: &Symmetric,
+    noise: &Symmetric,
+    input: &StepLanes,
+) -> Posterior {
+    let (factor, mut ok) = cholesky(prior_covariance);
+    let points = Points::new(prior, &factor.lower);
+    let images = map_points!(points, x => measure(vehicle, x, input.steer));
+    let predicted = images.mean();
+    let z_dev = images.centred(&predicted);
+    let x_dev = points.centred(prior);
+    let z_spread = z_dev.spread();
+    let innovation_covariance: Symmetric =
+        by_pair!(i, k => z_spread[sym_index(i, k)] + noise[sym_index(i, k)]);
+    let cross_covariance = x_dev.cross(&z_dev);
+    let innovation = subtract(&input.measured, &predicted);
+    let (innovation_factor, factor_ok) = cholesky(&innovation_covariance);
+    ok = ok & factor_ok;
+    let gain = right_solve(&innovation_factor, &cross_covariance);
+    let shrink = product_transposed(&product(&gain, &full(&innovation_covariance)), &gain);
+    let prior_full = full(prior_covariance);
+    let covariance = by_pair!(i, k => {
+        let upper = prior_full[i][k] - shrink[i][k];
+        let lower = prior_full[k][i] - shrink[k][i];
+        (upper + lower) * Pack::splat(0.5)
+    });
+    Posterior {
+        state: add(prior, &apply(&gain, &innovation)),
+        covariance,
+        gain,
+        innovation,
+        weight: Pack::splat(1.0),
+        nis: mahalanobis_squared(&innovation_factor, &innovation),
+        iterations: [1; WIDTH],
+        inflation: Pack::splat(1.0),
+        first_distance_squared: Pack::zero(),
+        ok,
+    }
+}
+
+/// `CubatureFilter::correntropy` in covariance form (SPEC §4.3, P20–P33):
+/// every lane iterates until its own convergence or J; a converged lane's
+/// results are frozen while the others go on.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) fn correntropy_update(
+    plan: &CorrentropyPlan,
+    weighted: bool,
+    params: &ParamLanes,
+    prior: &Vector,
+    prior_covariance: &Symmetric,
+    nominal_noise: &Symmetric,
+    input: &StepLanes,
+) -> Posterior {
+    let vehicle = &params.vehicle;
+    let (factor, mut ok) = cholesky(prior_covariance);
+    let (noise_factor, noise_ok) = cholesky(nominal_noise);
+    ok = ok & noise_ok;
+    let two_sigma_squared = input.two_sigma_squared;
+
+    let zero_matrix = [[Pack::zero(); 3]; 3];
+    let mut iterate = *prior;
+    let mut running = input.fast;
+    let mut first_innovation = [Pack::zero(); 3];
+    let mut first_distance_squared = Pack::zero();
+    let mut nis = Pack::zero();
+    let mut iterations = [0u8; WIDTH];
+    let mut gain = zero_matrix;
+    let mut cross_covariance = zero_matrix;
+    let mut spread_measurement: Symmetric = [Pack::zero(); 6];
+    let mut last_distance_squared = Pack::zero();
+    let mut largest_inflation = Pack::splat(1.0);
+    for it in 1..=plan.max_iterations {
+        // Step 1: points around the iterate, P⁰_zz (no R), P_xz, H.
+        let points = Points::new(&iterate, &factor.lower);
+        let images = map_points!(points, x => measure(vehicle, x, input.steer));
+        let predicted = images.mean();
+        let z_dev = images.centred(&predicted);
+        let x_dev = points.centred(&iterate);
+        let spread = z_dev.spread();
+        let cross = x_dev.cross(&z_dev);
+        // H = (P⁻⁻¹·P_xz)ᵀ: row c of H solves column c of P_xz.
+        let pseudo_observation: Matrix =
+            by_index!(c => cholesky_solve(&factor, &[cross[0][c], cross[1][c], cross[2][c]]));
+        let innovation = subtract(&input.measured, &predicted);
+
+        // Step 2: kernel distances at the iterate.
+        let whitened = solve_lower(&noise_factor, &innovation);
+        let distance_squared = norm_squared(&whitened);
+        let prior_distance_squared = mahalanobis_squared(&factor, &subtract(&iterate, prior));
+
+        // Step 3: the inflation λ, joint or per channel.
+        let mut scale = [Pack::splat(1.0); 3];
+        let mut largest = Pack::splat(1.0);
+        if plan.per_channel {
+            for j in 0..3 {
+                let own = whitened[j] * whitened[j];
+                scale[j] = inflation((own - prior_distance_squared) / two_sigma_squared, params);
+                largest = largest.max(scale[j]);
+            }
+        } else {
+            let lambda = inflation(
+                (distance_squared - prior_distance_squared) / two_sigma_squared,
+                params,
+            );
+            scale = [lambda; 3];
+            largest = largest.max(lambda);
+        }
+        let root_scale = by_index!(j => scale[j].sqrt());
+        let mut inflated: Matrix = zero_matrix;
+        for i in 0..3 {
+            for j in 0..=i {
+                inflated[i][j] = noise_factor.lower[i][j] * root_scale[j];
+            }
+        }
+
+        if it == 1 {
+            first_innovation = innovation;
+            first_distance_squared = distance_squared;
+            let nominal: Symmetric =
+                by_pair!(i, k => spread[sym_index(i, k)] + nominal_noise[sym_index(i, k)]);
+            let (nominal_factor, nominal_ok) = cholesky(&nominal);
+            ok = ok & nominal_ok;
+            nis = mahalanobis_squared(&nominal_factor, &innovation);
+        }
+
+        // Step 4: K̄ = P_xz·(P⁰_zz + λR)⁻¹.
+        let noise_part = product_transposed(&inflated, &inflated);
+        let total: Symmetric = by_pair!(i, k => spread[sym_index(i, k)] + noise_part[i][k]);
+        let (total_factor, total_ok) = cholesky(&total);
+        ok = ok & (total_ok | !running);
+        let step_gain = right_solve(&total_factor, &cross);
+
+        // Step 5: the Gauss–Newton state (P25).
+        let correction = apply(&pseudo_observation, &subtract(prior, &iterate));
+        let next = add(prior, &apply(&step_gain, &subtract(&innovation, &correction)));
+        // Step 6: stop on a small relative step.
+        let step = norm_squared(&subtract(&next, &iterate)).sqrt();
+        let threshold = params.tolerance * norm_squared(&iterate).sqrt().max(Pack::splat(1.0));
+        let converged = step.le(threshold);
+
+        gain = select_matrix(running, &step_gain, &gain);
+        cross_covariance = select_matrix(running, &cross, &cross_covariance);
+        spread_measurement = select_symmetric(running, &spread, &spread_measurement);
+        last_distance_squared = Pack::select(running, distance_squared, last_distance_squared);
+        largest_inflation = Pack::select(running, largest, largest_inflation);
+        for (count, run) in iterations.iter_mut().zip(running.flags()) {
+            if run {
+                *count = it as u8;
+            }
+        }
+        iterate = select_vector(running, &next, &iterate);
+        running = running & !converged;
+        if !running.any() {
+            break;
+        }
+    }
+
+    // P31 with the final K̄ and the nominal R.
+    let prior_full = full(prior_covariance);
+    let gain_cross = product_transposed(&gain, &cross_covariance);
+    let measurement_total =
+        full(&by_pair!(i, k => spread_measurement[sym_index(i, k)] + nominal_noise[sym_index(i, k)]));
+    let noise_term = product_transposed(&product(&gain, &measurement_total), &gain);
+    let covariance = by_pair!(i, k => {
+        let upper = prior_full[i][k] - gain_cross[i][k] - gain_cross[k][i] + noise_term[i][k];
+        let lower = prior_full[k][i] - gain_cross[k][i] - gain_cross[i][k] + noise_term[k][i];
+        (upper + lower) * Pack::splat(0.5)
+    });
+    let weight = if weighted {
+        (-last_distance_squared / two_sigma_squared).exp()
+    } else {
+        Pack::splat(1.0)
+    };
+    Posterior {
+        state: iterate,
+        covariance,
+        gain,
+        innovation: first_innovation,
+        weight,
+        nis,
+        iterations,
+        inflation: largest_inflation,
+        first_distance_squared,
+        ok: ok & first_distance_squared.finite(),
+    }
+}
