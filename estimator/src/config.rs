@@ -154,6 +154,19 @@ pub struct CorrentropyConfig {
     pub kernel: KernelShape,
     /// Fixed or adaptive σ.
     pub kernel_width: KernelWidth,
+    /// The agreement gate γ of SPEC §4.7. A channel's agreement is its own
+    /// normalised innovation squared `a_j = v_j²/(P⁰_zz,jj + R⁰_jj)`, with
+    /// the configured (not adapted) R⁰. A channel with `a_j ≤ γ` keeps its
+    /// nominal weight λ_min whatever the other channels do; one with
+    /// `a_j > γ` is never weighted below what `a_j` alone warrants (its λ is
+    /// the kernel's, capped by the kernel of `a_j`). Default 9, a 3σ gate;
+    /// 0 keeps only the cap.
+    pub agreement_gate: f64,
+    /// The longest a channel stays set aside (λ_j ≥ 10 on consecutive
+    /// updates) before it is re-admitted with its nominal weight and the
+    /// covariance inflated to match its innovation (SPEC §4.7), s (default
+    /// 0.5): a bound on the time the filter dead-reckons past a sensor.
+    pub readmit_after: f64,
 }
 
 impl Default for CorrentropyConfig {
@@ -165,6 +178,8 @@ impl Default for CorrentropyConfig {
             lambda_max: 1e8,
             kernel: KernelShape::Joint,
             kernel_width: KernelWidth::default(),
+            agreement_gate: 9.0,
+            readmit_after: 0.5,
         }
     }
 }
@@ -190,6 +205,12 @@ pub enum Memory {
 pub struct AdaptationConfig {
     /// Adapt R by (P37). Default on.
     pub adapt_r: bool,
+    /// Keep only the diagonal of the adapted R (default on, SPEC §4.7): the
+    /// three sensors' noises are independent, and the cross-correlation of
+    /// the post-fit residuals is model error (a linear tyre's a_y
+    /// prediction), which a full R would let pull the gyro's estimate
+    /// towards a_y. Off gives the paper's full P37.
+    pub diagonal_r: bool,
     /// Adapt Q by (P36). Default off: on independent truth it raised the β
     /// error (SPEC §4.4).
     pub adapt_q: bool,
@@ -217,6 +238,7 @@ impl Default for AdaptationConfig {
     fn default() -> Self {
         Self {
             adapt_r: true,
+            diagonal_r: true,
             adapt_q: false,
             window: 30,
             weighted: false,
@@ -377,6 +399,24 @@ impl FilterConfig {
                 positive("correntropy.kernel_width.min_sigma", min_sigma)?;
             }
         }
+        if !(c.agreement_gate.is_finite() && c.agreement_gate >= 0.0) {
+            return Err(ConfigError::new(
+                "correntropy.agreement_gate",
+                format!(
+                    "{} must be a finite number ≥ 0 (a normalised innovation squared; 9 is a 3σ gate, 0 turns the gate off)",
+                    c.agreement_gate
+                ),
+            ));
+        }
+        if !(c.readmit_after.is_finite() && c.readmit_after > 0.0 && c.readmit_after <= 3600.0) {
+            return Err(ConfigError::new(
+                "correntropy.readmit_after",
+                format!(
+                    "{} must be a time in seconds, greater than 0 and at most 3600 (default 0.5)",
+                    c.readmit_after
+                ),
+            ));
+        }
         let a = &self.adaptation;
         if !(2..=10_000).contains(&a.window) {
             return Err(ConfigError::new(
@@ -468,5 +508,18 @@ mod tests {
         let mut c = FilterConfig::default();
         c.correntropy.max_iterations = 0;
         assert!(c.validate().unwrap_err().to_string().contains("between 1 and 50"));
+        for readmit_after in [0.0, -1.0, f64::INFINITY, f64::NAN] {
+            let mut c = FilterConfig::default();
+            c.correntropy.readmit_after = readmit_after;
+            assert_eq!(c.validate().unwrap_err().field, "correntropy.readmit_after");
+        }
+        for gate in [-1.0, f64::INFINITY, f64::NAN] {
+            let mut c = FilterConfig::default();
+            c.correntropy.agreement_gate = gate;
+            assert_eq!(c.validate().unwrap_err().field, "correntropy.agreement_gate");
+        }
+        let mut c = FilterConfig::default();
+        c.correntropy.agreement_gate = 0.0;
+        c.validate().unwrap();
     }
 }

@@ -77,7 +77,15 @@ pub struct CubatureFilter<const N: usize, const M: usize> {
     nominal_measurement_noise: SMatrix<f64, M, M>,
     pub(crate) kernel_history: Option<KernelHistory>,
     pub(crate) adaptation: Option<NoiseAdaptation<N, M>>,
+    /// How long each channel has been set aside by the robust update
+    /// (λ_j ≥ [`SET_ASIDE_INFLATION`] on consecutive updates), s (SPEC §4.7).
+    pub(crate) set_aside: SVector<f64, M>,
 }
+
+/// The inflation λ_j at and above which the robust update has set channel
+/// j aside (its weight 1/λ_j ≤ 0.1): the level that flags OUTLIER
+/// (SPEC §4.7).
+pub const SET_ASIDE_INFLATION: f64 = 10.0;
 
 /// The result of an update before it is committed.
 struct Posterior<const N: usize, const M: usize> {
@@ -89,6 +97,9 @@ struct Posterior<const N: usize, const M: usize> {
     innovation: SVector<f64, M>,
     /// The final kernel value L_r (the adaptation weight ω).
     weight: f64,
+    /// Each channel's inflation λ_j of the last iteration (1 for the
+    /// Kalman update), which counts its set-aside time (SPEC §4.7).
+    inflations: SVector<f64, M>,
     report: UpdateReport,
 }
 
@@ -129,6 +140,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             nominal_measurement_noise: measurement_noise,
             kernel_history,
             adaptation,
+            set_aside: SVector::zeros(),
         };
         filter.set_covariance(covariance)?;
         Ok(filter)
@@ -209,6 +221,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             gain,
             innovation,
             weight: 1.0,
+            inflations: SVector::repeat(1.0),
             report: UpdateReport::kalman(
                 mahalanobis_squared(&innovation_factor.lower, &innovation),
                 jittered || innovation_factor.jittered,
@@ -252,6 +265,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             gain,
             innovation,
             weight: 1.0,
+            inflations: SVector::repeat(1.0),
             report: UpdateReport::kalman(
                 mahalanobis_squared(&innovation_factor, &innovation),
                 noise.jittered,
@@ -259,8 +273,78 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         })
     }
 
+    /// The channels to re-admit on this update (SPEC §4.7): present ones
+    /// set aside for `readmit_after` or longer.
+    fn readmitted_channels(&self, measurement: &Measurement<M>, config: &CorrentropyConfig) -> [bool; M] {
+        std::array::from_fn(|j| measurement.present[j] && self.set_aside[j] >= config.readmit_after)
+    }
+
+    /// The prior spread (P, or S in square-root form) inflated for the
+    /// channels in `readmit` (SPEC §4.7): for each, with `g = P_xz e_j`,
+    /// `s = P⁰_zz,jj` and `v_j` at the prior,
+    /// `P' = P + c·g·gᵀ`, `c = max(0, v_j² − R_jj − s)/s²`, a rank-one
+    /// inflation along the state direction the channel observes that
+    /// raises its predicted variance `s + R_jj` to `v_j²` and leaves the
+    /// other states' spread given that direction unchanged. In square-root
+    /// form the column `√c·g` is absorbed into S. `factor` is the prior's.
+    fn readmission_spread<Mo: Model<N, M>>(
+        &self,
+        model: &Mo,
+        input: &Mo::Input,
+        measurement: &Measurement<M>,
+        factor: &SMatrix<f64, N, N>,
+        nominal_noise: &SMatrix<f64, M, M>,
+        readmit: &[bool; M],
+    ) -> SMatrix<f64, N, N> {
+        let points = CubaturePoints::new(&self.state, factor);
+        let images = points.map(|x| model.measure(x, input));
+        let predicted = images.mean();
+        let z_dev = images.centred(&predicted);
+        let x_dev = points.deviations(&self.state);
+        let spread_measurement = z_dev.cross(&z_dev);
+        let cross_covariance = x_dev.cross(&z_dev);
+        let innovation = measurement.values - predicted;
+        let mut spread = self.spread;
+        for j in (0..M).filter(|j| readmit[*j]) {
+            let observed = spread_measurement[(j, j)];
+            let excess = innovation[j] * innovation[j] - nominal_noise[(j, j)] - observed;
+            if !(observed > 0.0 && excess > 0.0 && excess.is_finite()) {
+                continue;
+            }
+            let column: SVector<f64, N> = cross_covariance.column(j) * (excess.sqrt() / observed);
+            match self.form {
+                Form::Covariance => spread += column * column.transpose(),
+                Form::SquareRoot => absorb_columns(&mut spread, &column),
+            }
+        }
+        match self.form {
+            Form::Covariance => symmetrised(&spread),
+            Form::SquareRoot => spread,
+        }
+    }
+
+    /// The set-aside times after a robust update whose final inflations
+    /// are `scale` (SPEC §4.7): a present channel with λ_j ≥
+    /// [`SET_ASIDE_INFLATION`] adds `dt`, any other present channel starts
+    /// again from 0; an absent channel keeps its time.
+    fn set_aside_after(
+        &self,
+        measurement: &Measurement<M>,
+        scale: &SVector<f64, M>,
+        dt: f64,
+    ) -> SVector<f64, M> {
+        SVector::from_fn(
+            |j, _| match (measurement.present[j], scale[j] >= SET_ASIDE_INFLATION) {
+                (false, _) => self.set_aside[j],
+                (true, true) => self.set_aside[j] + dt,
+                (true, false) => 0.0,
+            },
+        )
+    }
+
     /// The iterated maximum-correntropy update of SPEC §4.3 (P20–P33), in
-    /// the filter's form.
+    /// the filter's form, with the agreement gate and the re-admission of
+    /// SPEC §4.7.
     fn correntropy<Mo: Model<N, M>>(
         &mut self,
         model: &Mo,
@@ -273,6 +357,23 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         let nominal_noise = measurement.mask_square(self.measurement_noise);
         let noise = robust_cholesky(&nominal_noise).ok_or(FilterError::InnovationCovariance)?;
         jittered |= noise.jittered;
+        let readmit = self.readmitted_channels(measurement, config);
+        let readmitted = readmit.contains(&true);
+        // The prior spread of this update: P (S), or inflated on re-admission.
+        let (prior_spread, factor) = if readmitted {
+            let spread =
+                self.readmission_spread(model, input, measurement, &factor, &nominal_noise, &readmit);
+            match self.form {
+                Form::SquareRoot => (spread, spread),
+                Form::Covariance => {
+                    let f = robust_cholesky(&spread).ok_or(FilterError::StateCovariance)?;
+                    jittered |= f.jittered;
+                    (spread, f.lower)
+                }
+            }
+        } else {
+            (self.spread, factor)
+        };
         let sigma = self.kernel_sigma(config);
         let two_sigma_squared = 2.0 * sigma * sigma;
         let log_lambda_max = config.lambda_max.ln();
@@ -299,6 +400,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         };
         let mut weight = 1.0;
         let mut largest_inflation = 1.0;
+        let mut scale = SVector::<f64, M>::repeat(1.0);
         let max_iterations = config.max_iterations.max(1);
         for it in 1..=max_iterations {
             iterations = it;
@@ -323,15 +425,23 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             let prior_distance_squared = mahalanobis_squared(&factor, &(iterate - prior));
             weight = (-distance_squared / two_sigma_squared).exp();
 
-            // Step 3: inflation λ, one for all channels or one per channel.
-            let mut scale = SVector::<f64, M>::repeat(1.0);
+            // Step 3: inflation λ, one for all channels or one per channel,
+            // capped by the channel's own agreement with the model; λ_min
+            // for a channel that agrees or is re-admitted (SPEC §4.7).
             largest_inflation = 1.0_f64;
             for j in 0..M {
-                let own = match config.kernel {
+                let kernel_distance = match config.kernel {
                     KernelShape::Joint => distance_squared,
                     KernelShape::PerChannel => whitened[j] * whitened[j],
                 };
-                let lambda = inflation(own, prior_distance_squared);
+                let agreement = innovation[j] * innovation[j]
+                    / (spread_measurement[(j, j)] + self.nominal_measurement_noise[(j, j)]);
+                let lambda = if agreement > config.agreement_gate && !readmit[j] {
+                    inflation(kernel_distance, prior_distance_squared)
+                        .min(inflation(agreement, prior_distance_squared))
+                } else {
+                    config.lambda_min
+                };
                 scale[j] = lambda;
                 if measurement.present[j] {
                     largest_inflation = largest_inflation.max(lambda);
@@ -383,7 +493,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         // The covariance with the final K̄ and the nominal R (P31, any gain).
         let spread = match self.form {
             Form::Covariance => symmetrised(
-                &(self.spread - gain * cross_covariance.transpose() - cross_covariance * gain.transpose()
+                &(prior_spread - gain * cross_covariance.transpose() - cross_covariance * gain.transpose()
                     + gain * (spread_measurement + nominal_noise) * gain.transpose()),
             ),
             Form::SquareRoot => {
@@ -403,12 +513,14 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
             gain,
             innovation: first_innovation,
             weight,
+            inflations: scale,
             report: UpdateReport {
                 nis: Some(nis),
                 iterations: iterations.min(u32::from(u8::MAX)) as u8,
                 inflation: largest_inflation,
                 jittered,
                 adapting: false,
+                readmitted,
             },
         })
     }
@@ -451,8 +563,13 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         };
         let config = adaptation.config;
         if config.adapt_r {
-            // (P37): R_{k+1} = E^ε_k + P⁺_zz.
-            if let Some(r) = adaptation.r_bounds.apply(&(residual_spread + fitted_spread)) {
+            // (P37): R_{k+1} = E^ε_k + P⁺_zz, its diagonal only unless
+            // `diagonal_r` is off (SPEC §4.7).
+            let mut candidate = residual_spread + fitted_spread;
+            if config.diagonal_r {
+                candidate = SMatrix::from_diagonal(&candidate.diagonal());
+            }
+            if let Some(r) = adaptation.r_bounds.apply(&candidate) {
                 self.measurement_noise = r;
             }
         }
@@ -517,6 +634,9 @@ impl<const N: usize, const M: usize> Filter<N, M> for CubatureFilter<N, M> {
         let adapting = self.adapt(model, input, measurement, &posterior, dt);
         self.state = posterior.state;
         self.spread = posterior.spread;
+        if let UpdateRule::Correntropy(_) = self.rule {
+            self.set_aside = self.set_aside_after(measurement, &posterior.inflations, dt);
+        }
         Ok(UpdateReport {
             adapting,
             ..posterior.report
@@ -536,6 +656,7 @@ impl<const N: usize, const M: usize> Filter<N, M> for CubatureFilter<N, M> {
 
     fn reset(&mut self, state: SVector<f64, N>, covariance: SMatrix<f64, N, N>) {
         self.state = state;
+        self.set_aside = SVector::zeros();
         self.process_noise_rate = self.nominal_process_noise_rate;
         self.measurement_noise = self.nominal_measurement_noise;
         if let Some(a) = self.adaptation.as_mut() {
@@ -562,6 +683,114 @@ impl<const N: usize, const M: usize> Filter<N, M> for CubatureFilter<N, M> {
     fn set_adaptation_paused(&mut self, paused: bool) {
         if let Some(a) = self.adaptation.as_mut() {
             a.set_paused(paused);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Matrix3, Vector3};
+
+    use super::*;
+    use crate::vehicle::{Controls, SingleTrack, VehicleParams, SPEED, YAW_RATE};
+
+    /// A filter at `state` with a converged (small) covariance, the
+    /// nominal noise and the given IMCC options.
+    fn filter(form: Form, config: CorrentropyConfig, state: Vector3<f64>) -> CubatureFilter<3, 3> {
+        let defaults = crate::config::FilterConfig::default();
+        let diagonal = |d: [f64; 3]| Matrix3::from_diagonal(&Vector3::from(d));
+        CubatureFilter::new(
+            form,
+            UpdateRule::Correntropy(config),
+            state,
+            diagonal([1e-6, 1e-6, 1e-4]),
+            diagonal(defaults.process_noise),
+            diagonal(defaults.measurement_noise),
+            None,
+        )
+        .unwrap()
+    }
+
+    /// SPEC §4.7: with a_y 60σ off and the gyro and wheel speed exactly on
+    /// the model, the gyro and the speed keep the nominal weight λ_min on
+    /// the first update while a_y is set aside, for both kernel shapes and
+    /// widths and both forms (the joint kernel alone would give the gyro
+    /// a_y's λ).
+    #[test]
+    fn a_channel_that_agrees_keeps_its_nominal_weight() {
+        let model = SingleTrack::new(VehicleParams::default());
+        let controls = Controls { steer: 0.02, ax: 0.0 };
+        let state = Vector3::new(0.1, 0.01, 20.0);
+        let mut z = model.measure(&state, &controls);
+        z[1] += 3.0;
+        let measurement = Measurement::full(z);
+        for form in [Form::Covariance, Form::SquareRoot] {
+            for kernel in [KernelShape::Joint, KernelShape::PerChannel] {
+                for kernel_width in [KernelWidth::Fixed { sigma: 2.0 }, KernelWidth::default()] {
+                    let config = CorrentropyConfig {
+                        kernel,
+                        kernel_width,
+                        ..CorrentropyConfig::default()
+                    };
+                    let mut f = filter(form, config, state);
+                    let posterior = f.correntropy(&model, &controls, &measurement, &config).unwrap();
+                    let label = format!("{form:?}, {kernel:?}, {kernel_width:?}");
+                    assert_eq!(posterior.inflations[YAW_RATE], config.lambda_min, "{label}");
+                    assert_eq!(posterior.inflations[SPEED], config.lambda_min, "{label}");
+                    assert!(posterior.inflations[1] >= SET_ASIDE_INFLATION, "{label}");
+                    let set_aside = f.set_aside_after(&measurement, &posterior.inflations, 0.01);
+                    assert_eq!(set_aside, Vector3::new(0.0, 0.01, 0.0), "{label}");
+                }
+            }
+        }
+    }
+
+    /// SPEC §4.7: a channel set aside for `readmit_after` takes λ_min, and
+    /// the inflated prior makes its predicted variance match its
+    /// innovation, so the update takes most of the innovation at once.
+    #[test]
+    fn readmission_inflates_the_prior_along_the_channel() {
+        let model = SingleTrack::new(VehicleParams::default());
+        let controls = Controls { steer: 0.02, ax: 0.0 };
+        let state = Vector3::new(0.1, 0.01, 20.0);
+        let mut z = model.measure(&state, &controls);
+        z[SPEED] += 3.0;
+        let measurement = Measurement::full(z);
+        for form in [Form::Covariance, Form::SquareRoot] {
+            let config = CorrentropyConfig {
+                kernel_width: KernelWidth::Fixed { sigma: 2.0 },
+                ..CorrentropyConfig::default()
+            };
+            let mut set_aside = filter(form, config, state);
+            let posterior = set_aside
+                .correntropy(&model, &controls, &measurement, &config)
+                .unwrap();
+            assert!(posterior.inflations[SPEED] >= SET_ASIDE_INFLATION);
+            assert!(!posterior.report.readmitted);
+            assert!(
+                (posterior.state[SPEED] - state[SPEED]).abs() < 0.01,
+                "set aside: barely moved"
+            );
+
+            let mut due = filter(form, config, state);
+            due.set_aside[SPEED] = config.readmit_after;
+            let posterior = due.correntropy(&model, &controls, &measurement, &config).unwrap();
+            assert!(posterior.report.readmitted);
+            assert_eq!(posterior.inflations[SPEED], config.lambda_min);
+            assert_eq!(
+                due.set_aside_after(&measurement, &posterior.inflations, 0.01)[SPEED],
+                0.0
+            );
+            let moved = posterior.state[SPEED] - state[SPEED];
+            assert!(moved > 0.9 * 3.0 && moved < 3.0, "{form:?}: moved {moved}");
+            let covariance = match form {
+                Form::Covariance => posterior.spread,
+                Form::SquareRoot => posterior.spread * posterior.spread.transpose(),
+            };
+            assert!(
+                crate::linalg::cholesky(&covariance).is_some(),
+                "{form:?}: P⁺ stays SPD"
+            );
         }
     }
 }

@@ -122,6 +122,9 @@ pub struct UpdateReport {
     pub jittered: bool,
     /// Whether noise adaptation changed R or Q.
     pub adapting: bool,
+    /// Whether the robust update re-admitted a channel it had set aside
+    /// for too long (SPEC §4.7).
+    pub readmitted: bool,
 }
 
 impl UpdateReport {
@@ -141,6 +144,7 @@ impl UpdateReport {
             inflation: 1.0,
             jittered,
             adapting: false,
+            readmitted: false,
         }
     }
 }

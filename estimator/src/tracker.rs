@@ -64,10 +64,14 @@ pub mod flags {
     pub const ADAPTING: u32 = 1 << 9;
     /// A measurement outside its plausible range was ignored (as absent).
     pub const IMPLAUSIBLE: u32 = 1 << 10;
+    /// The robust update re-admitted a channel it had set aside for
+    /// `readmit_after` (SPEC §4.7): nominal weight, covariance inflated.
+    pub const READMITTED: u32 = 1 << 11;
 }
 
-/// The kernel inflation at and above which a sample is flagged OUTLIER.
-pub const OUTLIER_INFLATION: f64 = 10.0;
+/// The kernel inflation at and above which a sample is flagged OUTLIER
+/// (the level at which SPEC §4.7 counts a channel as set aside).
+pub const OUTLIER_INFLATION: f64 = crate::cubature::SET_ASIDE_INFLATION;
 
 /// One raw sample of one vehicle (SPEC §2–3).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -603,6 +607,9 @@ impl Tracker {
         }
         if report.adapting {
             flags |= flags::ADAPTING;
+        }
+        if report.readmitted {
+            flags |= flags::READMITTED;
         }
         (report, flags)
     }

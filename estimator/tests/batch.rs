@@ -1,7 +1,8 @@
 //! The batch engine against the per-vehicle tracker: randomised fleets with
 //! every hazard of SPEC §3 and §4.6 (mixed lengths, gaps beyond max_gap,
 //! low-speed stretches, absent channels, NaN, implausible, out-of-order and
-//! duplicate samples, outliers, long intervals with sub-steps, idle lanes)
+//! duplicate samples, outliers, sensor faults long enough for a
+//! re-admission (SPEC §4.7), long intervals with sub-steps, idle lanes)
 //! give, at every step and for every filter kind, the estimate or error a
 //! `Tracker` with the lane's configuration gives.
 
@@ -55,6 +56,9 @@ fn hazardous_track(seed: u64, len: usize) -> Vec<Sample> {
     let mut shift = 0i64;
     let mut low_speed_left = 0;
     let mut previous_t = 0;
+    // A sensor fault: a bias on one channel for a while.
+    let mut fault_left = 0;
+    let mut fault = (0, 0.0);
     for (k, s) in samples.iter_mut().enumerate() {
         // Irregular clocks: long intervals (sub-steps) and gaps > max_gap.
         if rng.chance(0.03) {
@@ -70,6 +74,22 @@ fn hazardous_track(seed: u64, len: usize) -> Vec<Sample> {
         if low_speed_left > 0 {
             low_speed_left -= 1;
             s.speed = Some(rng.range(0.2, 1.99));
+        }
+        if fault_left == 0 && rng.chance(0.006) {
+            fault_left = rng.range(15.0, 80.0) as usize;
+            fault = match rng.next_u64() % 3 {
+                0 => (0, 30.0 * SENSOR_STD[0]),
+                1 => (1, 60.0 * SENSOR_STD[1]),
+                _ => (2, rng.range(1.0, 4.0)),
+            };
+        }
+        if fault_left > 0 {
+            fault_left -= 1;
+            let channel = [&mut s.yaw_rate, &mut s.ay, &mut s.speed]
+                .into_iter()
+                .nth(fault.0)
+                .expect("three channels");
+            *channel = channel.map(|v| v + fault.1);
         }
         let hazard = rng.uniform();
         match hazard {
@@ -106,14 +126,15 @@ fn varied_config(base: TrackerConfig, rng: &mut Rng) -> TrackerConfig {
 }
 
 /// Steps `lanes` and per-lane trackers through `tracks` with random idle
-/// lanes; returns the first disagreement, how many results were compared
-/// and how many of them came from the lanes kernel.
+/// lanes; returns the first disagreement, how many results were compared,
+/// how many of them came from the lanes kernel and how many were flagged
+/// READMITTED.
 fn compare(
     configs: &[TrackerConfig],
     reference: &[TrackerConfig],
     tracks: &[Vec<Sample>],
     seed: u64,
-) -> (Option<String>, usize, u64) {
+) -> (Option<String>, usize, u64, usize) {
     let mut lanes = Lanes::new(configs).expect("valid configs");
     let mut trackers: Vec<Tracker> = reference.iter().map(|c| Tracker::new(*c).unwrap()).collect();
     let mut cursors = vec![0usize; tracks.len()];
@@ -121,6 +142,7 @@ fn compare(
     let mut samples = vec![None; tracks.len()];
     let mut out = vec![None; tracks.len()];
     let mut compared = 0;
+    let mut readmitted = 0;
     while cursors.iter().zip(tracks).any(|(c, t)| *c < t.len()) {
         for (l, slot) in samples.iter_mut().enumerate() {
             *slot = None;
@@ -136,19 +158,20 @@ fn compare(
                 (Some(sample), Some(result)) => {
                     let expected = trackers[l].step(sample);
                     compared += 1;
+                    readmitted += usize::from(expected.is_ok_and(|e| e.flags & flags::READMITTED != 0));
                     if let Some(why) = difference(result, &expected) {
                         let why = format!("lane {l}, sample {}:\n{why}", cursors[l] - 1);
-                        return (Some(why), compared, lanes.counts().lanes);
+                        return (Some(why), compared, lanes.counts().lanes, readmitted);
                     }
                 }
                 (sample, result) => {
                     let why = format!("lane {l}: sample {sample:?} gave {result:?}");
-                    return (Some(why), compared, lanes.counts().lanes);
+                    return (Some(why), compared, lanes.counts().lanes, readmitted);
                 }
             }
         }
     }
-    (None, compared, lanes.counts().lanes)
+    (None, compared, lanes.counts().lanes, readmitted)
 }
 
 /// A fleet of `lanes` vehicles with `base`'s filter, varied vehicles and
@@ -165,9 +188,11 @@ fn fleet(base: TrackerConfig, lanes: usize, seed: u64) -> (Vec<TrackerConfig>, V
     (configs, tracks)
 }
 
-fn assert_fleet_agrees(base: TrackerConfig, lanes: usize, seed: u64, label: &str) {
+/// Asserts that a fleet with `base`'s filter agrees with its trackers;
+/// returns how many estimates were flagged READMITTED.
+fn assert_fleet_agrees(base: TrackerConfig, lanes: usize, seed: u64, label: &str) -> usize {
     let (configs, tracks) = fleet(base, lanes, seed);
-    let (difference, compared, in_lanes) = compare(&configs, &configs, &tracks, seed);
+    let (difference, compared, in_lanes, readmitted) = compare(&configs, &configs, &tracks, seed);
     if let Some(why) = difference {
         panic!("{label}, {lanes} lanes: {why}");
     }
@@ -184,6 +209,7 @@ fn assert_fleet_agrees(base: TrackerConfig, lanes: usize, seed: u64, label: &str
     } else {
         assert_eq!(in_lanes, 0, "{label}");
     }
+    readmitted
 }
 
 #[test]
@@ -235,6 +261,36 @@ fn every_option_of_the_lanes_kernel_agrees() {
     assert_fleet_agrees(substeps, 10, 35, "imcc-aickf with sub-steps on every sample");
 }
 
+/// The sensor faults of the random tracks set channels aside long enough
+/// for re-admissions (SPEC §4.7), a scalar step of a lanes lane: the fleets
+/// still agree, and the re-admissions happen.
+#[test]
+fn readmissions_agree_with_the_tracker() {
+    for (i, kind) in [FilterKind::MccCkf, FilterKind::ImccCkf, FilterKind::ImccAickf]
+        .into_iter()
+        .enumerate()
+    {
+        for (j, width) in [KernelWidth::Fixed { sigma: 2.0 }, KernelWidth::default()]
+            .into_iter()
+            .enumerate()
+        {
+            for (s, shape) in [KernelShape::Joint, KernelShape::PerChannel]
+                .into_iter()
+                .enumerate()
+            {
+                let mut config = TrackerConfig::with_kind(kind);
+                config.filter.correntropy.kernel_width = width;
+                config.filter.correntropy.kernel = shape;
+                config.filter.correntropy.readmit_after = 0.1;
+                let label = format!("{kind}, {width:?}, {shape:?}");
+                let seed = 200 + 10 * i as u64 + 2 * j as u64 + s as u64;
+                let readmitted = assert_fleet_agrees(config, 9, seed, &label);
+                assert!(readmitted > 0, "{label}: no re-admission to compare");
+            }
+        }
+    }
+}
+
 #[test]
 fn scalar_lanes_agree_too() {
     let mut sage_husa = TrackerConfig::with_kind(FilterKind::ImccAickf);
@@ -255,7 +311,7 @@ fn a_fleet_of_mixed_kinds_agrees() {
         })
         .collect();
     let tracks: Vec<Vec<Sample>> = (0..29).map(|l| hazardous_track(5100 + l, 400)).collect();
-    let (difference, _, _) = compare(&configs, &configs, &tracks, 52);
+    let (difference, ..) = compare(&configs, &configs, &tracks, 52);
     assert_eq!(difference, None);
 }
 
@@ -347,12 +403,12 @@ fn a_perturbed_lane_is_caught() {
         let (configs, tracks) = fleet(TrackerConfig::with_kind(kind), 10, 71);
         let mut heavier = configs.clone();
         heavier[6].vehicle.mass *= 1.001;
-        let (difference, _, _) = compare(&configs, &heavier, &tracks, 71);
+        let (difference, ..) = compare(&configs, &heavier, &tracks, 71);
         let why = difference.expect("a heavier reference vehicle must differ");
         assert!(why.starts_with("lane 6"), "{why}");
         let mut wider = configs.clone();
         wider[3].filter.initial_covariance[1] *= 1.0 + 1e-9;
-        let (difference, _, _) = compare(&configs, &wider, &tracks, 71);
+        let (difference, ..) = compare(&configs, &wider, &tracks, 71);
         assert!(difference.expect("must differ").starts_with("lane 3"));
     }
 }

@@ -164,9 +164,14 @@ pub mod flags {
     pub const ADAPTING: u32 = 1 << 9;
     /// A measurement beyond its plausible magnitude was ignored as absent.
     pub const IMPLAUSIBLE: u32 = 1 << 10;
+    /// Bit 11: the robust update re-admitted a measurement channel it had
+    /// set aside for longer than its bound (`readmit_after`): the channel
+    /// took its nominal weight and the covariance was inflated to match
+    /// its innovation.
+    pub const READMITTED: u32 = 1 << 11;
 
     /// Every defined flag with its name, in bit order.
-    pub const ALL: [(u32, &str); 11] = [
+    pub const ALL: [(u32, &str); 12] = [
         (INITIALISED, "INITIALISED"),
         (GAP_RESET, "GAP_RESET"),
         (LOW_SPEED, "LOW_SPEED"),
@@ -178,10 +183,11 @@ pub mod flags {
         (JITTER, "JITTER"),
         (ADAPTING, "ADAPTING"),
         (IMPLAUSIBLE, "IMPLAUSIBLE"),
+        (READMITTED, "READMITTED"),
     ];
 
     /// The union of all defined bits.
-    pub const KNOWN: u32 = (1 << 11) - 1;
+    pub const KNOWN: u32 = (1 << 12) - 1;
 
     /// The names of the defined flags set in `flags`, in bit order (unknown
     /// bits are skipped).

@@ -438,6 +438,7 @@ fn flag_bits_are_fixed() {
         JITTER,
         ADAPTING,
         IMPLAUSIBLE,
+        READMITTED,
     ];
     for (bit, (value, _)) in ALL.iter().enumerate() {
         assert_eq!(*value, 1 << bit);

@@ -27,6 +27,7 @@ fn flag_bits_match_the_wire() {
         (estimator::flags::JITTER, proto::messages::flags::JITTER),
         (estimator::flags::ADAPTING, proto::messages::flags::ADAPTING),
         (estimator::flags::IMPLAUSIBLE, proto::messages::flags::IMPLAUSIBLE),
+        (estimator::flags::READMITTED, proto::messages::flags::READMITTED),
     ];
     for (ours, wire) in pairs {
         assert_eq!(ours, wire);

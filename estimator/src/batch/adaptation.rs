@@ -17,6 +17,8 @@ pub(crate) struct AdaptationPlan {
     pub(crate) window: usize,
     /// Adapt R by (P37).
     pub(crate) adapt_r: bool,
+    /// Keep only the diagonal of the adapted R.
+    pub(crate) diagonal_r: bool,
     /// Adapt Q by (P36).
     pub(crate) adapt_q: bool,
     /// Weight each sample by its kernel value.

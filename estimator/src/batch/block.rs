@@ -62,6 +62,7 @@ pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
     let adaptation = AdaptationPlan {
         window: f.adaptation.window as usize,
         adapt_r: f.adaptation.adapt_r,
+        diagonal_r: f.adaptation.diagonal_r,
         adapt_q: f.adaptation.adapt_q,
         weighted: f.adaptation.weighted,
     };
@@ -109,6 +110,8 @@ struct Checks {
     max_substep: f64,
     /// The kernel width σ.
     kernel_width: KernelWidth,
+    /// The longest set-aside before a re-admission, s (SPEC §4.7).
+    readmit_after: f64,
 }
 
 impl Checks {
@@ -122,6 +125,7 @@ impl Checks {
             low_speed: config.low_speed,
             max_substep: tracker.model.max_substep(),
             kernel_width: config.filter.correntropy.kernel_width,
+            readmit_after: config.filter.correntropy.readmit_after,
         }
     }
 }
@@ -290,6 +294,10 @@ impl Block {
         set(&mut p.lambda_min, k.lambda_min);
         set(&mut p.lambda_max, k.lambda_max);
         set(&mut p.log_lambda_max, k.lambda_max.ln());
+        set(&mut p.agreement_gate, k.agreement_gate);
+        for i in 0..3 {
+            set(&mut p.configured_noise[i], c.filter.measurement_noise[i]);
+        }
         let a = &c.filter.adaptation;
         for i in 0..3 {
             set(&mut p.r_floor[i], a.r_floor[i]);
@@ -318,6 +326,7 @@ impl Block {
         filter.spread = matrix(&lanes.covariance, lane);
         filter.process_noise_rate = matrix(&lanes.process_noise_rate, lane);
         filter.measurement_noise = matrix(&lanes.measurement_noise, lane);
+        filter.set_aside = Vector3::from_fn(|i, _| lanes.set_aside[i].0[lane]);
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_mut(), self.window.as_ref()) {
             for (s, (v, e)) in adaptation
                 .innovations
@@ -365,6 +374,9 @@ impl Block {
         store(&mut lanes.covariance, &filter.spread, lane);
         store(&mut lanes.process_noise_rate, &filter.process_noise_rate, lane);
         store(&mut lanes.measurement_noise, &filter.measurement_noise, lane);
+        for i in 0..3 {
+            lanes.set_aside[i].0[lane] = filter.set_aside[i];
+        }
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_ref(), self.window.as_mut()) {
             for (s, (v, e)) in adaptation
                 .innovations
@@ -499,6 +511,16 @@ impl Block {
         if measured[2] < config.low_speed {
             return false;
         }
+        // A re-admission (SPEC §4.7) is a rare branch of the scalar update.
+        if self.plan.is_some_and(|p| p.correntropy.is_some())
+            && self
+                .filter
+                .set_aside
+                .iter()
+                .any(|t| t.0[lane] >= config.readmit_after)
+        {
+            return false;
+        }
         let substeps = substep_count(dt, config.max_substep);
         input.fast.set(lane, true);
         input.dt.0[lane] = dt;
@@ -609,6 +631,8 @@ fn broadcast_params(config: &TrackerConfig) -> ParamLanes {
         lambda_min: Pack::splat(k.lambda_min),
         lambda_max: Pack::splat(k.lambda_max),
         log_lambda_max: Pack::splat(k.lambda_max.ln()),
+        agreement_gate: Pack::splat(k.agreement_gate),
+        configured_noise: splat3(config.filter.measurement_noise),
         r_floor: splat3(a.r_floor),
         r_ceiling: splat3(a.r_ceiling),
         q_floor: splat3(a.q_floor),
@@ -629,5 +653,6 @@ fn broadcast_filter(tracker: &Tracker) -> FilterLanes {
         covariance: [p[(0, 0)], 0.0, 0.0, p[(1, 1)], 0.0, p[(2, 2)]].map(Pack::splat),
         process_noise_rate: diagonal(f.process_noise),
         measurement_noise: diagonal(f.measurement_noise),
+        set_aside: [Pack::zero(); 3],
     }
 }

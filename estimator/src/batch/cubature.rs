@@ -67,6 +67,8 @@ pub(super) struct Posterior {
     pub(super) iterations: [u8; WIDTH],
     /// The largest inflation λ.
     pub(super) inflation: Pack,
+    /// Each channel's inflation λ_j of the last iteration (SPEC §4.7).
+    pub(super) inflations: Vector,
     /// d_r² of the first iteration (for the kernel history).
     pub(super) first_distance_squared: Pack,
     /// Lanes whose update stayed on the fast path.
@@ -112,6 +114,7 @@ pub(super) fn kalman_update(
         nis: mahalanobis_squared(&innovation_factor, &innovation),
         iterations: [1; WIDTH],
         inflation: Pack::splat(1.0),
+        inflations: [Pack::splat(1.0); 3],
         first_distance_squared: Pack::zero(),
         ok,
     }
@@ -149,6 +152,7 @@ pub(super) fn correntropy_update(
     let mut spread_measurement: Symmetric = [Pack::zero(); 6];
     let mut last_distance_squared = Pack::zero();
     let mut largest_inflation = Pack::splat(1.0);
+    let mut inflations = [Pack::splat(1.0); 3];
     for it in 1..=plan.max_iterations {
         // Step 1: points around the iterate, P⁰_zz (no R), P_xz, H.
         let points = Points::new(&iterate, &factor.lower);
@@ -168,22 +172,29 @@ pub(super) fn correntropy_update(
         let distance_squared = norm_squared(&whitened);
         let prior_distance_squared = mahalanobis_squared(&factor, &subtract(&iterate, prior));
 
-        // Step 3: the inflation λ, joint or per channel.
-        let mut scale = [Pack::splat(1.0); 3];
-        let mut largest = Pack::splat(1.0);
-        if plan.per_channel {
-            for j in 0..3 {
+        // Step 3: the inflation λ, joint or per channel, capped by the
+        // channel's own agreement with the model, and λ_min for a channel
+        // that agrees (SPEC §4.7).
+        let mut scale = if plan.per_channel {
+            by_index!(j => {
                 let own = whitened[j] * whitened[j];
-                scale[j] = inflation((own - prior_distance_squared) / two_sigma_squared, params);
-                largest = largest.max(scale[j]);
-            }
+                inflation((own - prior_distance_squared) / two_sigma_squared, params)
+            })
         } else {
             let lambda = inflation(
                 (distance_squared - prior_distance_squared) / two_sigma_squared,
                 params,
             );
-            scale = [lambda; 3];
-            largest = largest.max(lambda);
+            [lambda; 3]
+        };
+        let mut largest = Pack::splat(1.0);
+        for j in 0..3 {
+            let predicted_variance = spread[sym_index(j, j)] + params.configured_noise[j];
+            let agreement = innovation[j] * innovation[j] / predicted_variance;
+            let disagrees = agreement.gt(params.agreement_gate);
+            let own = inflation((agreement - prior_distance_squared) / two_sigma_squared, params);
+            scale[j] = Pack::select(disagrees, scale[j].min(own), params.lambda_min);
+            largest = largest.max(scale[j]);
         }
         let root_scale = by_index!(j => scale[j].sqrt());
         let mut inflated: Matrix = zero_matrix;
@@ -223,6 +234,7 @@ pub(super) fn correntropy_update(
         spread_measurement = select_symmetric(running, &spread, &spread_measurement);
         last_distance_squared = Pack::select(running, distance_squared, last_distance_squared);
         largest_inflation = Pack::select(running, largest, largest_inflation);
+        inflations = select_vector(running, &scale, &inflations);
         for (count, run) in iterations.iter_mut().zip(running.flags()) {
             if run {
                 *count = it as u8;
@@ -260,6 +272,7 @@ pub(super) fn correntropy_update(
         nis,
         iterations,
         inflation: largest_inflation,
+        inflations,
         first_distance_squared,
         ok: ok & first_distance_squared.finite(),
     }

@@ -113,6 +113,12 @@ impl Pack {
         self.zip(other, f64::max)
     }
 
+    /// `f64::min` of each pair of lanes.
+    #[inline(always)]
+    pub(crate) fn min(self, other: Self) -> Self {
+        self.zip(other, f64::min)
+    }
+
     /// The smaller of each pair of lanes, neither NaN.
     #[inline(always)]
     pub(crate) fn min_ordered(self, other: Self) -> Self {
@@ -129,6 +135,12 @@ impl Pack {
     #[inline(always)]
     pub(crate) fn gt(self, other: Self) -> Mask {
         self.test(other, |a, b| a > b)
+    }
+
+    /// Lanes where `self ≥ other`.
+    #[inline(always)]
+    pub(crate) fn ge(self, other: Self) -> Mask {
+        self.test(other, |a, b| a >= b)
     }
 
     /// Lanes where `self ≤ other`.

@@ -31,6 +31,7 @@ use super::lane::{
 use super::linalg::cholesky;
 use super::pack::{Mask, Pack, WIDTH};
 use super::vehicle::{measure, transition, VehicleLanes};
+use crate::cubature::SET_ASIDE_INFLATION;
 
 /// What the kernel does, the same for every lane of a block: the structural
 /// part of a lane's configuration. Two lanes share a block's kernel when
@@ -57,6 +58,11 @@ pub(crate) struct ParamLanes {
     pub(crate) lambda_max: Pack,
     /// `ln λ_max`, as the scalar update computes it.
     pub(crate) log_lambda_max: Pack,
+    /// The agreement gate γ (SPEC §4.7).
+    pub(crate) agreement_gate: Pack,
+    /// The diagonal of the configured (not adapted) R, which the agreement
+    /// of SPEC §4.7 is judged against.
+    pub(crate) configured_noise: Vector,
     /// Floors of the adapted R's diagonal (SPEC §4.4).
     pub(crate) r_floor: Vector,
     /// Ceilings of the adapted R's diagonal.
@@ -78,6 +84,8 @@ pub(crate) struct FilterLanes {
     pub(crate) process_noise_rate: Symmetric,
     /// The current (adapted or nominal) R.
     pub(crate) measurement_noise: Symmetric,
+    /// How long each channel has been set aside, s (SPEC §4.7).
+    pub(crate) set_aside: Vector,
 }
 
 /// One step's inputs per lane.
@@ -198,10 +206,14 @@ pub(super) fn step_lanes<I: Isa>(
                 adapting = estimated;
             }
             if adaptation.adapt_r {
-                // (P37): R = E^ε + P⁺_zz.
+                // (P37): R = E^ε + P⁺_zz, its diagonal only if `diagonal_r`.
                 let candidate: Symmetric = by_pair!(i, k => {
                     let index = sym_index(i, k);
-                    residual_sum[index] / total + fitted_spread[index]
+                    if adaptation.diagonal_r && i != k {
+                        Pack::zero()
+                    } else {
+                        residual_sum[index] / total + fitted_spread[index]
+                    }
                 });
                 let (r, valid) = bounded(&candidate, &params.r_floor, &params.r_ceiling);
                 lanes.measurement_noise = select_symmetric(estimated & valid, &r, &lanes.measurement_noise);
@@ -218,6 +230,16 @@ pub(super) fn step_lanes<I: Isa>(
         }
     }
 
+    if plan.correntropy.is_some() {
+        // `CubatureFilter::set_aside_after` (SPEC §4.7); every channel is
+        // present on the fast path.
+        let threshold = Pack::splat(SET_ASIDE_INFLATION);
+        let counted = by_index!(j => {
+            let set_aside = posterior.inflations[j].ge(threshold);
+            Pack::select(set_aside, lanes.set_aside[j] + input.dt, Pack::zero())
+        });
+        lanes.set_aside = select_vector(ok, &counted, &lanes.set_aside);
+    }
     lanes.state = select_vector(ok, &posterior.state, &lanes.state);
     lanes.covariance = select_symmetric(ok, &posterior.covariance, &lanes.covariance);
     if let Some(history) = history {

@@ -112,6 +112,7 @@ class Flags(IntFlag):
     JITTER = 1 << 8
     ADAPTING = 1 << 9
     IMPLAUSIBLE = 1 << 10
+    READMITTED = 1 << 11
 
 
 def flag_names(flags: int) -> Iterator[str]:
