@@ -97,7 +97,8 @@ impl FromStr for FilterKind {
 #[serde(rename_all = "kebab-case")]
 pub enum KernelShape {
     /// The paper's form: one kernel on the Mahalanobis norm of the whole
-    /// innovation, one inflation λ for all channels.
+    /// innovation, one inflation λ for all channels, capped per channel by
+    /// the channel's own agreement with the model (SPEC §4.7).
     #[default]
     Joint,
     /// One kernel per whitened channel (Chen et al. 2017), so an outlier on
