@@ -11,6 +11,8 @@
 //! - [`config`]: filter kinds and every tuning option.
 //! - [`smoother`]: offline RTS and correntropy Gauss–Newton smoothing of a whole log.
 //! - [`identify`]: robust re-identification of the cornering stiffnesses from a log.
+//! - [`tune`]: the process and measurement noise fitted to a log by a robust
+//!   innovation likelihood (SPEC §4.8).
 //! - [`batch`]: many vehicles at once — any filter kind in structure-of-arrays
 //!   lanes with the tracker's exact semantics (SPEC §3, §4, §4.6):
 //!   [`batch::Lanes`] steps one sample per lane per call, [`batch::run_fleet`]
@@ -41,6 +43,7 @@ pub mod metrics;
 pub mod model;
 pub mod smoother;
 pub mod tracker;
+pub mod tune;
 pub mod vehicle;
 
 pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};

@@ -3,7 +3,8 @@
 //! exact rounding, and its output invariant under shuffling, compression,
 //! directory inputs, Parquet, partitions and the memory budget; `--smooth`
 //! against the in-process smoother; `--identify` from a wrong config back to
-//! the truth, through a config file the service and `--config` accept.
+//! the truth, through a config file the service and `--config` accept;
+//! `--tune` into the same files, never worsening the innovation objective.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -16,6 +17,7 @@ use flate2::write::GzEncoder;
 use sideslip::serve::vehicle_config::resolve;
 use sideslip_estimator::identify::{identify, IdentifyConfig};
 use sideslip_estimator::smoother::{smooth, SmootherMethod};
+use sideslip_estimator::tune::{objective, TuneConfig};
 use sideslip_estimator::{Controls, Model, Sample, SingleTrack, Tracker, TrackerConfig, VehicleParams};
 use sideslip_proto::codec;
 use sideslip_proto::csvlog::{EstimateLogWriter, SampleLogReader};
@@ -658,6 +660,66 @@ fn identified_configs_round_trip_through_the_service_s_resolve_and_batch_config(
             fs::read(&refit).unwrap() == reference_output(&log, fitted),
             "{id}"
         );
+    }
+}
+
+#[test]
+fn tuned_configs_decode_and_do_not_worsen_the_innovation_objective() {
+    sideslip_estimator::smoother::use_sequential_linear_algebra();
+    let dir = workdir("tune");
+    let mut lines = Vec::new();
+    for (n, (id, steering)) in [("car-a", 1.0), ("straight", 0.0)].iter().enumerate() {
+        for (k, s) in model_vehicle(3000, 31 + n as u64, *steering).iter().enumerate() {
+            lines.push(log_row(id, k as i64, s));
+        }
+    }
+    let log = dir.join("model.csv");
+    write_log(&log, "vehicle_id,t,steer,ax,yaw_rate,ay,speed", &lines);
+    let configs = dir.join("configs");
+    let out = dir.join("estimates.csv");
+    let stderr = batch(&[&"--input", &log, &"--output", &out, &"--identify", &configs, &"--tune"]);
+    assert!(stderr.contains("tuning: noise fitted for 2 of 2 vehicles"), "{stderr}");
+    let table = fs::read_to_string(configs.join("tuning.csv")).unwrap();
+    let mut rows = table.lines();
+    let header: Vec<&str> = rows.next().unwrap().split(',').collect();
+    let rows: BTreeMap<String, BTreeMap<&str, String>> = rows
+        .map(|line| {
+            let fields: Vec<String> = line.splitn(header.len(), ',').map(str::to_owned).collect();
+            let row: BTreeMap<&str, String> = header.iter().copied().zip(fields).collect();
+            (row["vehicle_id"].clone(), row)
+        })
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    let defaults = TrackerConfig::default();
+    let options = TuneConfig::default();
+    for (id, samples) in samples_by_vehicle(&log) {
+        let row = &rows[id.as_str()];
+        assert!(["tuned", "budget_exhausted"].contains(&row["status"].as_str()), "{row:?}");
+        // Straight: no stiffness fit, but the noise fit still gives a file.
+        assert_eq!(row["config"], format!("{id}.json"));
+        let bytes = fs::read(configs.join(format!("{id}.json"))).unwrap();
+        let wire: VehicleConfig = codec::decode(&bytes, codec::JSON_ENCODING).unwrap();
+        let tuned = resolve(&wire, &defaults).unwrap();
+        assert_eq!(
+            tuned.filter.measurement_noise[1],
+            row["r_lateral_acceleration"].parse::<f64>().unwrap()
+        );
+        assert_eq!(tuned.filter.kind, defaults.filter.kind, "the configured kind is kept");
+        // Scored with the configured stiffnesses' start and the tuned config.
+        let mut start = tuned;
+        start.filter = defaults.filter;
+        let before = objective(&start, &options, &samples).unwrap().value;
+        let after = objective(&tuned, &options, &samples).unwrap().value;
+        assert!(after < before, "{id}: {after} vs {before}");
+        let reported = row["objective"].parse::<f64>().unwrap();
+        assert!((after - reported).abs() <= 1e-12 * reported.abs().max(1.0), "{id}: {after} vs {reported}");
+        // The sensor noise of model_vehicle is 0.002 rad/s and 0.05 m/s².
+        let r = tuned.filter.measurement_noise;
+        assert!((r[0] / 0.002_f64.powi(2)).ln().abs() < 1.5_f64.ln(), "{id}: {r:?}");
+        assert!((r[1] / 0.05_f64.powi(2)).ln().abs() < 1.5_f64.ln(), "{id}: {r:?}");
+        // And `sideslip batch --config` runs with it.
+        let path = configs.join(format!("{id}.json"));
+        batch(&[&"--input", &log, &"--output", &dir.join(format!("{id}-estimates.csv")), &"--config", &path]);
     }
 }
 

@@ -27,7 +27,10 @@
 //!
 //! With an [`IdentifyConfig`], each vehicle's log (its first
 //! [`MAX_LOG_SAMPLES`] samples) also goes through
-//! [`sideslip_estimator::identify::identify`], from the run's configuration.
+//! [`sideslip_estimator::identify::identify`], from the run's configuration,
+//! and with a [`TuneConfig`] as well (`--tune`, [`Engine::with_tuning`])
+//! through [`sideslip_estimator::tune::tune`] (SPEC §4.8), from the fitted
+//! stiffnesses when there are any.
 //!
 //! Every way gives each sample the result a fresh [`Tracker`] (or the
 //! smoother) gives it over the vehicle's rows in order: the lanes are the
@@ -43,6 +46,7 @@ use std::sync::Arc;
 use sideslip_estimator::batch::{Lanes, Mode};
 use sideslip_estimator::identify::{identify, Identification, IdentifyConfig, IdentifyError};
 use sideslip_estimator::smoother::{Smoother, SmootherError, SmootherMethod};
+use sideslip_estimator::tune::{tune, TuneConfig, TuneError, Tuning};
 use sideslip_estimator::{Estimate, Sample, SampleError, Tracker, TrackerConfig};
 
 use super::spill::{Origin, RowStream, SortedRow};
@@ -107,6 +111,8 @@ pub struct Identified {
     pub samples: usize,
     /// The fit, or why there is none.
     pub result: Result<Identification, IdentifyError>,
+    /// With `--tune`: the noise fitted after the stiffnesses, or why none.
+    pub tuning: Option<Result<Tuning, TuneError>>,
 }
 
 /// How the vehicles of a run are estimated (see the [module docs](self)).
@@ -143,6 +149,10 @@ pub struct EngineStats {
     pub identified: u64,
     /// Vehicles the identification gave no fit for.
     pub not_identified: u64,
+    /// Vehicles whose noise was fitted (`--tune`).
+    pub tuned: u64,
+    /// Vehicles the tuning gave no fit for.
+    pub not_tuned: u64,
 }
 
 impl std::ops::AddAssign for EngineStats {
@@ -153,6 +163,8 @@ impl std::ops::AddAssign for EngineStats {
         self.smoothed += o.smoothed;
         self.split += o.split;
         self.failed_pieces += o.failed_pieces;
+        self.tuned += o.tuned;
+        self.not_tuned += o.not_tuned;
         self.segments += o.segments;
         self.identified += o.identified;
         self.not_identified += o.not_identified;
@@ -165,6 +177,8 @@ pub struct Engine {
     config: TrackerConfig,
     method: Method,
     identify: Option<IdentifyConfig>,
+    /// Fit each identified vehicle's noise as well (`--tune`).
+    tune: Option<TuneConfig>,
     /// Most rows a lanes group gathers (at least `max_lane_rows`).
     group_rows: usize,
     /// Most rows of one vehicle in a lanes group.
@@ -234,6 +248,7 @@ impl Engine {
             config,
             method,
             identify,
+            tune: None,
             group_rows: group_rows.max(MAX_LANE_ROWS),
             max_lane_rows: MAX_LANE_ROWS,
             piece_samples: smooth.map_or(MAX_LOG_SAMPLES, piece_samples),
@@ -242,6 +257,20 @@ impl Engine {
             configs: vec![config; GROUP_VEHICLES],
             smoother,
         })
+    }
+
+    /// The same engine that also fits each identified vehicle's noise with
+    /// `tune` (SPEC §4.8); `None` leaves it as it is. Fails on invalid
+    /// options, or when there is no identification to go with.
+    pub fn with_tuning(mut self, tune: Option<TuneConfig>) -> Result<Engine, String> {
+        if let Some(options) = &tune {
+            options.validate().map_err(|e| format!("tuning options: {e}"))?;
+            if self.identify.is_none() {
+                return Err("--tune needs --identify DIR: the tuned noise goes into DIR's config files".into());
+            }
+        }
+        self.tune = tune.or(self.tune);
+        Ok(self)
     }
 
     /// The same engine with smaller limits, to exercise them in tests:
@@ -518,16 +547,25 @@ impl Engine {
             return Ok(());
         };
         let result = identify(&self.config, options, log);
-        self.report_identification(vehicle, rows, log.len(), result, sink, stats)
+        let tuning = self.tune.as_ref().map(|tune_options| {
+            let mut start = self.config;
+            if let Ok(fit) = &result {
+                start.vehicle = fit.params;
+            }
+            tune(&start, tune_options, log)
+        });
+        self.report_identification(vehicle, rows, log.len(), result, tuning, sink, stats)
     }
 
-    /// Counts and hands on one identification.
+    /// Counts and hands on one identification (and tuning).
+    #[allow(clippy::too_many_arguments)]
     fn report_identification(
         &self,
         vehicle: &Arc<str>,
         rows: u64,
         samples: usize,
         result: Result<Identification, IdentifyError>,
+        tuning: Option<Result<Tuning, TuneError>>,
         sink: &mut dyn EstimateSink,
         stats: &mut EngineStats,
     ) -> io::Result<()> {
@@ -536,12 +574,18 @@ impl Engine {
         } else {
             stats.not_identified += 1;
         }
+        match &tuning {
+            Some(Ok(_)) => stats.tuned += 1,
+            Some(Err(_)) => stats.not_tuned += 1,
+            None => {}
+        }
         sink.identified(
             vehicle,
             &Identified {
                 rows,
                 samples,
                 result,
+                tuning,
             },
         )
     }

@@ -83,7 +83,8 @@ pub fn prepare_dir(dir: &Path) -> Result<(), String> {
 }
 
 /// The vehicle config a fit gives: `config` with the fitted vehicle
-/// parameters, every field set.
+/// parameters, every field set (with `--tune`,
+/// [`super::tune::fitted_config`] adds the fitted noise).
 pub fn fitted_config(config: &TrackerConfig, fit: &Identification) -> VehicleConfig {
     let mut fitted = *config;
     fitted.vehicle = fit.params;
@@ -182,13 +183,14 @@ impl TablePart {
     }
 }
 
-/// Joins `parts` in order under [`TABLE_HEADER`] into `path` (through a
-/// temporary name beside it), removing each part once copied.
-pub fn join_table(parts: &[PathBuf], path: &Path) -> Result<(), String> {
+/// Joins `parts` in order under `header` (this table's [`TABLE_HEADER`],
+/// or the tuning table's) into `path` (through a temporary name beside
+/// it), removing each part once copied.
+pub fn join_table(parts: &[PathBuf], path: &Path, header: &str) -> Result<(), String> {
     let fail = |e: io::Error| format!("cannot write {}: {e}", path.display());
     let staged = path.with_extension(format!("csv.tmp-{}", std::process::id()));
     let mut out = BufWriter::new(File::create(&staged).map_err(fail)?);
-    writeln!(out, "{TABLE_HEADER}").map_err(fail)?;
+    writeln!(out, "{header}").map_err(fail)?;
     for part in parts {
         let mut reader = BufReader::new(File::open(part).map_err(fail)?);
         loop {
@@ -265,6 +267,7 @@ mod tests {
             rows: 3000,
             samples: 3000,
             result: Ok(fit()),
+            tuning: None,
         };
         let row = table_row("car-7", &ok, Some("car-7.json"));
         assert_eq!(row.trim_end().split(',').count(), columns, "{row}");
@@ -280,6 +283,7 @@ mod tests {
                 required: 100,
                 threshold: 1.0,
             }),
+            tuning: None,
         };
         let row = table_row("car-8", &failed, None);
         assert!(row.starts_with("car-8,no_excitation,,5,5,,"), "{row}");

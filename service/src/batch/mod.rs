@@ -16,7 +16,8 @@
 //!    together in the estimator's lanes, or one tracker per vehicle, or
 //!    with `--smooth` the smoother over each vehicle's log; and with
 //!    `--identify` each vehicle's log through the re-identification of its
-//!    cornering stiffnesses ([`identify`]). Its estimates go to a part file
+//!    cornering stiffnesses ([`identify`]), and with `--tune` of its noise
+//!    ([`tune`]). Its estimates go to a part file
 //!    ([`output`]).
 //! 3. **Join.** The parts are joined in bucket order into the output, which
 //!    is renamed into place when complete (and the identification table
@@ -36,6 +37,7 @@ pub mod output;
 pub mod partition;
 pub mod report;
 pub mod spill;
+pub mod tune;
 
 use std::io;
 use std::path::{Path, PathBuf};
@@ -47,6 +49,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use sideslip_estimator::identify::IdentifyConfig;
 use sideslip_estimator::smoother::{SmootherError, SmootherMethod};
+use sideslip_estimator::tune::TuneConfig;
 use sideslip_estimator::{Estimate, Sample, SampleError, TrackerConfig};
 use sideslip_proto::csvlog::CsvErrorKind;
 
@@ -92,6 +95,8 @@ pub struct IdentifyOptions {
     pub dir: PathBuf,
     /// The identification's options.
     pub config: IdentifyConfig,
+    /// With `--tune`: fit each vehicle's noise too, into the same files.
+    pub tune: Option<TuneConfig>,
 }
 
 /// The most buckets a run spills into (2^8).
@@ -115,7 +120,8 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         options.smooth,
         options.identify.as_ref().map(|i| i.config),
         group_rows,
-    )?;
+    )?
+    .with_tuning(options.identify.as_ref().and_then(|i| i.tune))?;
     if options.smooth.is_some() || options.identify.is_some() {
         // rayon already spreads the buckets over the cores.
         sideslip_estimator::smoother::use_sequential_linear_algebra();
@@ -169,8 +175,17 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         Some(identify) => {
             let table = identify.dir.join(identify::table_name(options.partition));
             let parts: Vec<PathBuf> = estimated.iter().filter_map(|b| b.table.clone()).collect();
-            identify::join_table(&parts, &table)?;
-            Some((identify.dir.clone(), table))
+            identify::join_table(&parts, &table, identify::TABLE_HEADER)?;
+            let tuning = match identify.tune {
+                Some(_) => {
+                    let tuning = identify.dir.join(tune::table_name(options.partition));
+                    let parts: Vec<PathBuf> = estimated.iter().filter_map(|b| b.tuning.clone()).collect();
+                    identify::join_table(&parts, &tuning, tune::TABLE_HEADER)?;
+                    Some(tuning)
+                }
+                None => None,
+            };
+            Some((identify.dir.clone(), table, tuning))
         }
         None => None,
     };
@@ -181,9 +196,10 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     let mut estimates = 0;
     let mut external_buckets = 0;
     let mut runs = 0;
-    let mut identify_report = identified.map(|(dir, table)| IdentifyReport {
+    let mut identify_report = identified.map(|(dir, table, tuning_table)| IdentifyReport {
         dir,
         table,
+        tuning_table,
         ..IdentifyReport::default()
     });
     for b in estimated {
@@ -198,6 +214,8 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     }
     if let Some(report) = identify_report.as_mut() {
         report.identified = stats.identified;
+        report.tuned = stats.tuned;
+        report.not_tuned = stats.not_tuned;
     }
     Ok(Summary {
         files: files.into_iter().map(|f| f.path).collect(),
@@ -388,6 +406,8 @@ struct EstimatedBucket {
     rejections: Rejections,
     /// The bucket's part of the identification table.
     table: Option<PathBuf>,
+    /// The bucket's part of the tuning table.
+    tuning: Option<PathBuf>,
     /// The bucket's vehicles that were not identified.
     identify: Option<IdentifyReport>,
 }
@@ -398,6 +418,8 @@ struct BucketIdentify<'a> {
     dir: &'a Path,
     config: &'a TrackerConfig,
     table: TablePart,
+    /// The tuning table's part, with `--tune`.
+    tuning: Option<TablePart>,
     report: IdentifyReport,
 }
 
@@ -437,9 +459,12 @@ impl EstimateSink for BucketSink<'_> {
         let Some(id) = self.identify.as_mut() else {
             return Ok(());
         };
-        let file = match &identified.result {
-            Ok(fit) => {
-                let config = identify::fitted_config(id.config, fit);
+        if let Err(error) = &identified.result {
+            id.report
+                .add_failure(failure_status(error), vehicle, || error.to_string());
+        }
+        let file = match tune::fitted_config(id.config, identified) {
+            Some(config) => {
                 let name = identify::write_config(id.dir, vehicle, &config).map_err(|e| {
                     io::Error::new(
                         e.kind(),
@@ -451,12 +476,14 @@ impl EstimateSink for BucketSink<'_> {
                 })?;
                 Some(name)
             }
-            Err(error) => {
-                id.report
-                    .add_failure(failure_status(error), vehicle, || error.to_string());
-                None
-            }
+            None => None,
         };
+        if let (Some(table), Some(row)) = (
+            id.tuning.as_mut(),
+            tune::table_row(vehicle, identified, file.as_deref()),
+        ) {
+            table.write(&row)?;
+        }
         id.table
             .write(&identify::table_row(vehicle, identified, file.as_deref()))
     }
@@ -500,6 +527,12 @@ fn estimate_buckets(
                     config: engine.config(),
                     table: TablePart::create(&dir.join(format!("identify-{:05}", bucket.index)))
                         .map_err(fail)?,
+                    tuning: match identify.tune {
+                        Some(_) => Some(
+                            TablePart::create(&dir.join(format!("tune-{:05}", bucket.index))).map_err(fail)?,
+                        ),
+                        None => None,
+                    },
                     report: IdentifyReport::default(),
                 }),
                 None => None,
@@ -536,9 +569,13 @@ fn estimate_buckets(
                 ..
             } = sink;
             writer.finish().map_err(fail)?;
-            let (table, identify) = match identify {
-                Some(id) => (Some(id.table.finish().map_err(fail)?), Some(id.report)),
-                None => (None, None),
+            let (table, tuning, identify) = match identify {
+                Some(id) => (
+                    Some(id.table.finish().map_err(fail)?),
+                    id.tuning.map(TablePart::finish).transpose().map_err(fail)?,
+                    Some(id.report),
+                ),
+                None => (None, None, None),
             };
             Ok(EstimatedBucket {
                 part,
@@ -547,6 +584,7 @@ fn estimate_buckets(
                 stats,
                 rejections,
                 table,
+                tuning,
                 identify,
             })
         })

@@ -98,6 +98,12 @@ pub struct IdentifyReport {
     pub table: PathBuf,
     /// Vehicles identified (a config file each).
     pub identified: u64,
+    /// With `--tune`: the tuning table.
+    pub tuning_table: Option<PathBuf>,
+    /// Vehicles whose noise was fitted (a config file each).
+    pub tuned: u64,
+    /// Vehicles the tuning gave no fit for (their reasons are in the table).
+    pub not_tuned: u64,
     /// Vehicles not identified, by status (`no_excitation`, …).
     pub failed: BTreeMap<&'static str, u64>,
     /// The first [`EXAMPLES_PER_REASON`] of them: vehicle and why.
@@ -287,6 +293,15 @@ impl Summary {
             for (vehicle, message) in &report.examples {
                 let _ = writeln!(s, "    {vehicle}: {message}");
             }
+        }
+        if let Some(table) = &report.tuning_table {
+            let _ = writeln!(
+                s,
+                "tuning: noise fitted for {} of {} vehicles, into the same config files; table {}",
+                report.tuned,
+                report.tuned + report.not_tuned,
+                table.display()
+            );
         }
     }
 }

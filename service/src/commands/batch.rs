@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use clap::Args as ClapArgs;
 use sideslip_estimator::identify::IdentifyConfig;
 use sideslip_estimator::smoother::SmootherMethod;
+use sideslip_estimator::tune::TuneConfig;
 use sideslip_estimator::TrackerConfig;
 
 use crate::batch::output::OutputFormat;
@@ -51,7 +52,17 @@ and DIR/identification.csv (identification-i-of-N.csv under --partition i/N), on
 with the fitted values, their 95 % intervals, or why there is no fit. A vehicle is identified from \
 its first 524288 samples (about 0.7 kB a sample while it runs). Vehicles without a fit get \
 no file; files of other names in DIR are left alone. The estimate log is still made with the \
-configured parameters, not the fitted ones.")]
+configured parameters, not the fitted ones.
+
+--tune (with --identify DIR) also fits each vehicle's noise to its log, without truth (SPEC §4.8): \
+the diagonals of the process noise Q (r, β, u) and measurement noise R (r, a_y, u) that maximise a \
+Huber-robust likelihood of the CKF's innovations over the samples at 5 m/s or faster, by \
+Nelder-Mead on their logarithms (at most 3 decades from the configured values, at most 250 passes \
+of the filter over the log). It runs after the stiffness fit, with the fitted stiffnesses (or the \
+configured ones when there is no fit), and the fitted noise goes into the same DIR/<vehicle id>.json, \
+with the adaptation's bounds moved with it so that the adaptive filters start from it; a vehicle \
+gets a file when either fit succeeded. DIR/tuning.csv (tuning-i-of-N.csv) has one row per vehicle: \
+the fitted values, the objective before and after, the passes, or why there is no fit.")]
 pub struct Args {
     /// Sample logs or directories of them (repeatable).
     #[arg(long, short, required = true, num_args = 1..)]
@@ -81,6 +92,10 @@ pub struct Args {
     /// With --identify: fit the yaw inertia I_z as well.
     #[arg(long, requires = "identify")]
     pub identify_yaw_inertia: bool,
+    /// With --identify: fit each vehicle's noise Q and R to its log as
+    /// well, into the same config files, and write DIR/tuning.csv.
+    #[arg(long, requires = "identify")]
+    pub tune: bool,
     /// Estimate only partition i of N (0 ≤ i < N) of the fleet.
     #[arg(long, default_value = "0/1")]
     pub partition: Partition,
@@ -126,6 +141,7 @@ pub fn run(args: &Args) -> Result<(), String> {
             fit_yaw_inertia: args.identify_yaw_inertia,
             ..IdentifyConfig::default()
         },
+        tune: args.tune.then(TuneConfig::default),
     });
     let jobs = args
         .jobs
