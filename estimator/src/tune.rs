@@ -320,7 +320,11 @@ fn score_step(
 
 /// The tracker's model of `config`'s vehicle.
 fn model_of(config: &TrackerConfig) -> SingleTrack {
-    SingleTrack::new(config.vehicle).with_discretisation(config.max_substep, config.min_speed, config.integrator)
+    SingleTrack::new(config.vehicle).with_discretisation(
+        config.max_substep,
+        config.min_speed,
+        config.integrator,
+    )
 }
 
 /// The robust innovation objective of `config`'s noise over `samples`
@@ -382,7 +386,11 @@ pub fn objective(
         }
         previous = Some((estimate, controls));
     }
-    let value = if scored > 0 { sum / scored as f64 } else { f64::INFINITY };
+    let value = if scored > 0 {
+        sum / scored as f64
+    } else {
+        f64::INFINITY
+    };
     Ok(Objective { value, scored })
 }
 
@@ -434,8 +442,13 @@ pub fn tune(config: &TrackerConfig, options: &TuneConfig, samples: &[Sample]) ->
     let mut passes = 1;
     let evaluate = |theta: &[f64; 6], passes: &mut u32| -> f64 {
         *passes += 1;
-        objective(&with_parameters(config, theta), options, samples)
-            .map_or(f64::INFINITY, |o| if o.value.is_finite() { o.value } else { f64::INFINITY })
+        objective(&with_parameters(config, theta), options, samples).map_or(f64::INFINITY, |o| {
+            if o.value.is_finite() {
+                o.value
+            } else {
+                f64::INFINITY
+            }
+        })
     };
     let step = options.initial_step_decades * std::f64::consts::LN_10;
     let mut simplex: Vec<([f64; 6], f64)> = vec![(origin, start.value)];
@@ -564,7 +577,8 @@ mod tests {
         let mut noise = Normal(seed);
         let dt = 0.01;
         let controls_at = |t: f64| Controls {
-            steer: 0.03 * (std::f64::consts::TAU * 0.3 * t).sin() + 0.02 * (std::f64::consts::TAU * 0.7 * t + 1.0).sin(),
+            steer: 0.03 * (std::f64::consts::TAU * 0.3 * t).sin()
+                + 0.02 * (std::f64::consts::TAU * 0.7 * t + 1.0).sin(),
             ax: 0.3 * (0.1 * t).sin(),
         };
         let mut state = Vector3::new(0.0, 0.0, 20.0);
@@ -606,7 +620,11 @@ mod tests {
                     2.0 * (e * e).min(c * e) * (-0.5 * e * e).exp() / (std::f64::consts::TAU).sqrt() * h
                 })
                 .sum();
-            assert!((consistency(c) - sum).abs() < 1e-6, "c = {c}: {} vs {sum}", consistency(c));
+            assert!(
+                (consistency(c) - sum).abs() < 1e-6,
+                "c = {c}: {} vs {sum}",
+                consistency(c)
+            );
         }
     }
 
@@ -630,9 +648,25 @@ mod tests {
             if let Some((before, held)) = &previous {
                 let measurement = measurement_of(&config, sample);
                 let dt = (estimate.t_us - before.t_us) as f64 / 1e6;
-                let score = score_step(&model, before, held, &controls, &measurement, dt, &q, &r, 1.345, 0.8).unwrap();
+                let score = score_step(
+                    &model,
+                    before,
+                    held,
+                    &controls,
+                    &measurement,
+                    dt,
+                    &q,
+                    &r,
+                    1.345,
+                    0.8,
+                )
+                .unwrap();
                 let reported = estimate.nis.unwrap();
-                assert!((score.nis - reported).abs() <= 1e-9 * reported.max(1.0), "{} vs {reported}", score.nis);
+                assert!(
+                    (score.nis - reported).abs() <= 1e-9 * reported.max(1.0),
+                    "{} vs {reported}",
+                    score.nis
+                );
                 compared += 1;
             }
             previous = Some((estimate, controls));
@@ -653,7 +687,11 @@ mod tests {
         let ratio = |i: usize| tuning.measurement_noise[i] / TRUE_MEASUREMENT_NOISE[i];
         eprintln!("{tuning:?}\nR ratios {:?}", [ratio(0), ratio(1), ratio(2)]);
         for i in 0..2 {
-            assert!((1.0 / 1.5..=1.5).contains(&ratio(i)), "R[{i}] ratio {}: {tuning:?}", ratio(i));
+            assert!(
+                (1.0 / 1.5..=1.5).contains(&ratio(i)),
+                "R[{i}] ratio {}: {tuning:?}",
+                ratio(i)
+            );
         }
         // The start was 4× and 16× off; the fit is deterministic.
         assert_eq!(tune(&start, &options, &log).unwrap(), tuning);
@@ -691,7 +729,8 @@ mod tests {
     fn bad_logs_give_a_clear_status() {
         let config = TrackerConfig::default();
         let options = TuneConfig::default();
-        let no_excitation = |log: &[Sample]| matches!(tune(&config, &options, log), Err(TuneError::NoExcitation { .. }));
+        let no_excitation =
+            |log: &[Sample]| matches!(tune(&config, &options, log), Err(TuneError::NoExcitation { .. }));
         assert!(no_excitation(&[]));
         let mut log = simulated_log(20.0, 3);
         for sample in &mut log {

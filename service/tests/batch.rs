@@ -677,8 +677,19 @@ fn tuned_configs_decode_and_do_not_worsen_the_innovation_objective() {
     write_log(&log, "vehicle_id,t,steer,ax,yaw_rate,ay,speed", &lines);
     let configs = dir.join("configs");
     let out = dir.join("estimates.csv");
-    let stderr = batch(&[&"--input", &log, &"--output", &out, &"--identify", &configs, &"--tune"]);
-    assert!(stderr.contains("tuning: noise fitted for 2 of 2 vehicles"), "{stderr}");
+    let stderr = batch(&[
+        &"--input",
+        &log,
+        &"--output",
+        &out,
+        &"--identify",
+        &configs,
+        &"--tune",
+    ]);
+    assert!(
+        stderr.contains("tuning: noise fitted for 2 of 2 vehicles"),
+        "{stderr}"
+    );
     let table = fs::read_to_string(configs.join("tuning.csv")).unwrap();
     let mut rows = table.lines();
     let header: Vec<&str> = rows.next().unwrap().split(',').collect();
@@ -694,7 +705,10 @@ fn tuned_configs_decode_and_do_not_worsen_the_innovation_objective() {
     let options = TuneConfig::default();
     for (id, samples) in samples_by_vehicle(&log) {
         let row = &rows[id.as_str()];
-        assert!(["tuned", "budget_exhausted"].contains(&row["status"].as_str()), "{row:?}");
+        assert!(
+            ["tuned", "budget_exhausted"].contains(&row["status"].as_str()),
+            "{row:?}"
+        );
         // Straight: no stiffness fit, but the noise fit still gives a file.
         assert_eq!(row["config"], format!("{id}.json"));
         let bytes = fs::read(configs.join(format!("{id}.json"))).unwrap();
@@ -704,7 +718,10 @@ fn tuned_configs_decode_and_do_not_worsen_the_innovation_objective() {
             tuned.filter.measurement_noise[1],
             row["r_lateral_acceleration"].parse::<f64>().unwrap()
         );
-        assert_eq!(tuned.filter.kind, defaults.filter.kind, "the configured kind is kept");
+        assert_eq!(
+            tuned.filter.kind, defaults.filter.kind,
+            "the configured kind is kept"
+        );
         // Scored with the configured stiffnesses' start and the tuned config.
         let mut start = tuned;
         start.filter = defaults.filter;
@@ -712,14 +729,27 @@ fn tuned_configs_decode_and_do_not_worsen_the_innovation_objective() {
         let after = objective(&tuned, &options, &samples).unwrap().value;
         assert!(after < before, "{id}: {after} vs {before}");
         let reported = row["objective"].parse::<f64>().unwrap();
-        assert!((after - reported).abs() <= 1e-12 * reported.abs().max(1.0), "{id}: {after} vs {reported}");
+        assert!(
+            (after - reported).abs() <= 1e-12 * reported.abs().max(1.0),
+            "{id}: {after} vs {reported}"
+        );
         // The sensor noise of model_vehicle is 0.002 rad/s and 0.05 m/s².
         let r = tuned.filter.measurement_noise;
-        assert!((r[0] / 0.002_f64.powi(2)).ln().abs() < 1.5_f64.ln(), "{id}: {r:?}");
+        assert!(
+            (r[0] / 0.002_f64.powi(2)).ln().abs() < 1.5_f64.ln(),
+            "{id}: {r:?}"
+        );
         assert!((r[1] / 0.05_f64.powi(2)).ln().abs() < 1.5_f64.ln(), "{id}: {r:?}");
         // And `sideslip batch --config` runs with it.
         let path = configs.join(format!("{id}.json"));
-        batch(&[&"--input", &log, &"--output", &dir.join(format!("{id}-estimates.csv")), &"--config", &path]);
+        batch(&[
+            &"--input",
+            &log,
+            &"--output",
+            &dir.join(format!("{id}-estimates.csv")),
+            &"--config",
+            &path,
+        ]);
     }
 }
 

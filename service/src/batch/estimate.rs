@@ -266,7 +266,9 @@ impl Engine {
         if let Some(options) = &tune {
             options.validate().map_err(|e| format!("tuning options: {e}"))?;
             if self.identify.is_none() {
-                return Err("--tune needs --identify DIR: the tuned noise goes into DIR's config files".into());
+                return Err(
+                    "--tune needs --identify DIR: the tuned noise goes into DIR's config files".into(),
+                );
             }
         }
         self.tune = tune.or(self.tune);

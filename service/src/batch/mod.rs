@@ -529,7 +529,8 @@ fn estimate_buckets(
                         .map_err(fail)?,
                     tuning: match identify.tune {
                         Some(_) => Some(
-                            TablePart::create(&dir.join(format!("tune-{:05}", bucket.index))).map_err(fail)?,
+                            TablePart::create(&dir.join(format!("tune-{:05}", bucket.index)))
+                                .map_err(fail)?,
                         ),
                         None => None,
                     },

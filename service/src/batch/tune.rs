@@ -178,7 +178,10 @@ mod tests {
         let resolved = tracker_config(&parse(&text, true).unwrap()).unwrap();
         assert_eq!(resolved, tuning().apply(&base));
         assert_eq!(resolved.filter.measurement_noise, tuning().measurement_noise);
-        assert_eq!(resolved.vehicle, base.vehicle, "not identified: configured stiffnesses");
+        assert_eq!(
+            resolved.vehicle, base.vehicle,
+            "not identified: configured stiffnesses"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
         // Neither fit: no file.
         assert!(fitted_config(&base, &unidentified(Some(Err(TuneError::NotFinite)))).is_none());
@@ -189,7 +192,10 @@ mod tests {
         let columns = TABLE_HEADER.split(',').count();
         let row = table_row("car-7", &unidentified(Some(Ok(tuning()))), Some("car-7.json")).unwrap();
         assert_eq!(row.trim_end().split(',').count(), columns, "{row}");
-        assert!(row.starts_with("car-7,tuned,car-7.json,10000,9000,0.01,0.00002,0.3,"), "{row}");
+        assert!(
+            row.starts_with("car-7,tuned,car-7.json,10000,9000,0.01,0.00002,0.3,"),
+            "{row}"
+        );
         assert!(row.trim_end().ends_with(",q_sideslip,"), "{row}");
         let failed = unidentified(Some(Err(TuneError::NoExcitation {
             scored: 12,
