@@ -452,9 +452,9 @@ pub fn tune(config: &TrackerConfig, options: &TuneConfig, samples: &[Sample]) ->
     };
     let step = options.initial_step_decades * std::f64::consts::LN_10;
     let mut simplex: Vec<([f64; 6], f64)> = vec![(origin, start.value)];
-    for i in 0..6 {
-        let mut vertex = origin;
-        vertex[i] += step;
+    for axis in 0..6 {
+        let mut vertex: [f64; 6] =
+            std::array::from_fn(|j| if j == axis { origin[j] + step } else { origin[j] });
         clamp(&mut vertex);
         let value = evaluate(&vertex, &mut passes);
         simplex.push((vertex, value));
@@ -514,8 +514,8 @@ pub fn tune(config: &TrackerConfig, options: &TuneConfig, samples: &[Sample]) ->
         }
         let best_vertex = simplex[0].0;
         for vertex in simplex.iter_mut().skip(1) {
-            for j in 0..6 {
-                vertex.0[j] = best_vertex[j] + shrink * (vertex.0[j] - best_vertex[j]);
+            for (coordinate, best) in vertex.0.iter_mut().zip(&best_vertex) {
+                *coordinate = best + shrink * (*coordinate - best);
             }
             vertex.1 = evaluate(&vertex.0, &mut passes);
         }
