@@ -82,7 +82,8 @@ pub struct TuneConfig {
     /// (default 250).
     pub max_passes: u32,
     /// Each diagonal entry stays within this many decades of its starting
-    /// value (default 3).
+    /// value (default 4: on the real logs 3 decades held R_ay of most ME227
+    /// logs at its bound).
     pub bound_decades: f64,
     /// The starting simplex's step per entry, decades (default 0.5).
     pub initial_step_decades: f64,
@@ -100,7 +101,7 @@ impl Default for TuneConfig {
             settle: 1.0,
             min_scored_samples: 1000,
             max_passes: 250,
-            bound_decades: 3.0,
+            bound_decades: 4.0,
             initial_step_decades: 0.5,
             tolerance: 1e-4,
         }
@@ -159,7 +160,8 @@ pub struct Tuning {
     /// True when the simplex met the tolerance; false when the pass budget
     /// ran out first.
     pub converged: bool,
-    /// Which entries ended on a bound: Q_rate r, β, u, then R r, a_y, u.
+    /// Which entries ended within 0.01 decade of a bound: Q_rate r, β, u,
+    /// then R r, a_y, u.
     pub at_bound: [bool; 6],
 }
 
@@ -525,7 +527,8 @@ pub fn tune(config: &TrackerConfig, options: &TuneConfig, samples: &[Sample]) ->
     let fitted = with_parameters(config, &theta);
     let mut at_bound = [false; 6];
     for j in 0..6 {
-        at_bound[j] = (theta[j] - origin[j]).abs() >= half_width * (1.0 - 1e-9);
+        // Within 0.01 decade of the bound: the bound, not the data, set it.
+        at_bound[j] = (theta[j] - origin[j]).abs() >= half_width - 0.01 * std::f64::consts::LN_10;
     }
     Ok(Tuning {
         process_noise: fitted.filter.process_noise,

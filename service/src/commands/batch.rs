@@ -57,7 +57,7 @@ configured parameters, not the fitted ones.
 --tune (with --identify DIR) also fits each vehicle's noise to its log, without truth (SPEC §4.8): \
 the diagonals of the process noise Q (r, β, u) and measurement noise R (r, a_y, u) that maximise a \
 Huber-robust likelihood of the CKF's innovations over the samples at 5 m/s or faster, by \
-Nelder-Mead on their logarithms (at most 3 decades from the configured values, at most 250 passes \
+Nelder-Mead on their logarithms (at most 4 decades from the configured values, at most 250 passes \
 of the filter over the log). It runs after the stiffness fit, with the fitted stiffnesses (or the \
 configured ones when there is no fit), and the fitted noise goes into the same DIR/<vehicle id>.json, \
 with the adaptation's bounds moved with it so that the adaptive filters start from it; a vehicle \
