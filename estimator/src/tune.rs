@@ -689,6 +689,14 @@ mod tests {
         assert!(tuning.objective < tuning.objective_start, "{tuning:?}");
         let ratio = |i: usize| tuning.measurement_noise[i] / TRUE_MEASUREMENT_NOISE[i];
         eprintln!("{tuning:?}\nR ratios {:?}", [ratio(0), ratio(1), ratio(2)]);
+        // Measured with these options: R 1.13, 1.15 and 0.98 of the truth
+        // from 5900 scored samples, converged after 181 passes (Q_β is not
+        // recovered: 3e-8 for 1e-5; β is seen only through a_y). A variance
+        // from N samples has a relative standard error of √(2/N) ≈ 2 %, R_r
+        // trades off against Q_r·dt (of the same size here), and Nelder–Mead
+        // stops on the simplex spread, not at the exact optimum (tolerance
+        // 1e-5 and 400 passes reached 1.02 and 0.97); a factor 1.5 allows
+        // that and still fails a fit that stays at the start (4×, 16× off).
         for i in 0..2 {
             assert!(
                 (1.0 / 1.5..=1.5).contains(&ratio(i)),
