@@ -454,6 +454,16 @@ impl Tracker {
         self.last_estimate.as_ref()
     }
 
+    /// Forgets the last sample's time: the next sample starts a new track
+    /// (flag INITIALISED) whatever its time, as after a gap longer than
+    /// `max_gap`; the configuration and the filter's noise statistics are
+    /// kept. For a vehicle whose clock went back (a unit that rebooted),
+    /// where time order cannot be kept.
+    pub fn restart_track(&mut self) {
+        self.last = None;
+        self.last_estimate = None;
+    }
+
     /// Processes one sample. On error nothing changes.
     pub fn step(&mut self, sample: &Sample) -> Result<Estimate, SampleError> {
         for (field, value) in [("steer", sample.steer), ("ax", sample.ax)] {

@@ -289,11 +289,14 @@ pub enum RejectReason {
     /// A new vehicle arrived while the service held its maximum number of
     /// vehicles and none was idle long enough to evict.
     VehicleLimit,
+    /// The sample's time is further ahead of the service's clock than the
+    /// configured `max_clock_skew` (a spoofed or broken clock).
+    FutureTime,
 }
 
 impl RejectReason {
     /// Every reason, in wire (discriminant) order.
-    pub const ALL: [RejectReason; 13] = [
+    pub const ALL: [RejectReason; 14] = [
         RejectReason::MalformedPayload,
         RejectReason::Truncated,
         RejectReason::Oversized,
@@ -307,6 +310,7 @@ impl RejectReason {
         RejectReason::UnsupportedVersion,
         RejectReason::ImplausibleInput,
         RejectReason::VehicleLimit,
+        RejectReason::FutureTime,
     ];
 
     /// The snake_case wire name, e.g. `"out_of_order"`.
@@ -325,6 +329,7 @@ impl RejectReason {
             RejectReason::UnsupportedVersion => "unsupported_version",
             RejectReason::ImplausibleInput => "implausible_input",
             RejectReason::VehicleLimit => "vehicle_limit",
+            RejectReason::FutureTime => "future_time",
         }
     }
 }
@@ -403,6 +408,10 @@ pub enum EventKind {
     ConfigChanged,
     /// A filter was created for a vehicle seen for the first time.
     FilterCreated,
+    /// The vehicle's clock went back by more than `clock_reset_after` (a
+    /// unit that rebooted): its track was re-initialised from this sample
+    /// (estimate flag INITIALISED) instead of rejecting every later sample.
+    ClockReset,
 }
 
 /// Something the service reports about one vehicle: the payload of

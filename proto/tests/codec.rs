@@ -43,6 +43,7 @@ fn every_event_kind_and_reason_round_trips() {
         VehicleRestored,
         ConfigChanged,
         FilterCreated,
+        ClockReset,
     ];
     kinds.extend(RejectReason::ALL.map(|reason| SampleRejected { reason }));
     for kind in kinds {

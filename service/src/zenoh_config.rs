@@ -3,30 +3,60 @@
 
 use zenoh::Config;
 
-/// A configuration error: which key, and why Zenoh refused it.
+/// A Zenoh setting the session configuration refused.
 #[derive(Debug)]
-pub struct ConfigError(String);
+pub enum ConfigError {
+    /// Zenoh refused a key or its value (a malformed endpoint, usually).
+    Setting {
+        /// The configuration key, e.g. `listen/endpoints`.
+        key: String,
+        /// The JSON5 value given.
+        value: String,
+        /// What Zenoh said.
+        source: zenoh::Error,
+    },
+    /// The endpoint list could not be written as JSON (does not happen for
+    /// strings).
+    Endpoints(serde_json::Error),
+}
 
 impl std::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
+        match self {
+            ConfigError::Setting { key, value, source } => write!(
+                f,
+                "invalid Zenoh setting {key} = {value}: {source}; endpoints are written PROTOCOL/ADDRESS:PORT, \
+                 e.g. tcp/127.0.0.1:7447"
+            ),
+            ConfigError::Endpoints(e) => write!(f, "cannot write the endpoint list: {e}"),
+        }
     }
 }
 
-impl std::error::Error for ConfigError {}
+impl std::error::Error for ConfigError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            ConfigError::Setting { source, .. } => Some(source.as_ref()),
+            ConfigError::Endpoints(e) => Some(e),
+        }
+    }
+}
 
 fn insert(config: &mut Config, key: &str, json5: &str) -> Result<(), ConfigError> {
     config
         .insert_json5(key, json5)
-        .map_err(|e| ConfigError(format!("invalid Zenoh setting {key} = {json5}: {e}")))
+        .map_err(|source| ConfigError::Setting {
+            key: key.to_owned(),
+            value: json5.to_owned(),
+            source,
+        })
 }
 
 /// A session of `mode` (`router`, `peer` or `client`) listening on `listen`
 /// and connecting to `connect`, multicast scouting off.
 pub fn session(mode: &str, listen: &[String], connect: &[String]) -> Result<Config, ConfigError> {
     let list = |endpoints: &[String]| {
-        serde_json::to_string(endpoints)
-            .map_err(|e| ConfigError(format!("cannot write the endpoint list: {e}")))
+serde_json::to_string(endpoints).map_err(ConfigError::Endpoints)
     };
     let mut config = Config::default();
     insert(&mut config, "mode", &format!("\"{mode}\""))?;

@@ -213,12 +213,12 @@ def test_unknown_error_code_is_malformed() -> None:
 def test_unknown_event_kind_and_reject_reason_are_malformed() -> None:
     data = golden("Event")
     at = data.index(bytes([3, 6]))
-    with pytest.raises(Malformed, match="event kind discriminant 8"):
-        pc(Event, data[:at] + bytes([8]) + data[at + 1:])
-    with pytest.raises(Malformed, match="reject reason discriminant 13"):
-        pc(Event, data[: at + 1] + bytes([13]) + data[at + 2:])
-    # The two appended reasons decode.
-    for reason in (11, 12):
+    with pytest.raises(Malformed, match="event kind discriminant 9"):
+        pc(Event, data[:at] + bytes([9]) + data[at + 1:])
+    with pytest.raises(Malformed, match="reject reason discriminant 14"):
+        pc(Event, data[: at + 1] + bytes([14]) + data[at + 2:])
+    # The appended reasons decode.
+    for reason in (11, 12, 13):
         ev = pc(Event, data[: at + 1] + bytes([reason]) + data[at + 2:])
         assert ev.reason is list(RejectReason)[reason]  # type: ignore[attr-defined]
 

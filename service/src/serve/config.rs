@@ -25,6 +25,7 @@
 
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
@@ -126,6 +127,14 @@ pub struct ServeConfig {
     /// (default 10); otherwise the new vehicle is rejected as
     /// `vehicle_limit`.
     pub displace_after: f64,
+    /// Seconds a sample's `t_us` (µs since the Unix epoch) may be ahead of
+    /// this host's clock; a later one is rejected as `future_time` (default
+    /// 300, `docs/PROTOCOL.md` §4.1).
+    pub max_clock_skew: f64,
+    /// Seconds a sample may be older than its vehicle's last one and still
+    /// be `out_of_order`; an older one is a clock reset (a reboot) and
+    /// restarts the vehicle's track (default 10).
+    pub clock_reset_after: f64,
     /// Intake key expression (default `{prefix}/v1/vehicles/*/samples`).
     /// Set it to serve a partition, e.g. `sideslip/v1/vehicles/eu-$*/samples`;
     /// the state and config queryables cover the same partition.
@@ -175,6 +184,8 @@ impl Default for ServeConfig {
             max_vehicles: 100_000,
             idle_timeout: 600.0,
             displace_after: 10.0,
+            max_clock_skew: 300.0,
+            clock_reset_after: 10.0,
             intake: None,
             queue_capacity: 1024,
             overload: Overload::Block,
@@ -188,13 +199,15 @@ impl Default for ServeConfig {
     }
 }
 
-/// An option with a value that cannot be used.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// An option with a value that cannot be used: the option, what is wrong
+/// and what is allowed, and the underlying error if there is one.
+#[derive(Debug, Clone)]
 pub struct ServeConfigError {
     /// The option, as named in the TOML file (`checkpoint_period`, …).
     pub option: String,
     /// What is wrong and what is allowed.
     pub message: String,
+    source: Option<Arc<dyn std::error::Error + Send + Sync>>,
 }
 
 impl ServeConfigError {
@@ -203,21 +216,126 @@ impl ServeConfigError {
         Self {
             option: option.into(),
             message: message.into(),
+            source: None,
+        }
+    }
+
+    /// A new error for `option` caused by `source` (whose text the message
+    /// should not repeat).
+    pub fn caused_by(
+        option: impl Into<String>,
+        message: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        Self {
+            source: Some(Arc::new(source)),
+            ..Self::new(option, message)
         }
     }
 }
+
+impl PartialEq for ServeConfigError {
+    fn eq(&self, other: &Self) -> bool {
+        self.option == other.option && self.message == other.message
+    }
+}
+
+impl Eq for ServeConfigError {}
 
 impl fmt::Display for ServeConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.option.is_empty() {
-            f.write_str(&self.message)
-        } else {
-            write!(f, "option `{}`: {}", self.option, self.message)
+        write!(f, "option `{}`: {}", self.option, self.message)?;
+        if let Some(source) = &self.source {
+            write!(f, " ({source})")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for ServeConfigError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.source
+            .as_deref()
+            .map(|e| e as &(dyn std::error::Error + 'static))
+    }
+}
+
+/// A configuration file (or TOML text) that cannot be loaded.
+#[derive(Debug)]
+pub enum ConfigFileError {
+    /// The file could not be read.
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the system said.
+        source: std::io::Error,
+    },
+    /// The text is not TOML, or names an option that does not exist, or
+    /// gives an option a value of the wrong type.
+    Parse {
+        /// The file (`None` for text not read from a file).
+        path: Option<PathBuf>,
+        /// Where in the text, 1-based line and column, when TOML knows.
+        position: Option<(usize, usize)>,
+        /// What TOML said.
+        source: toml::de::Error,
+    },
+}
+
+impl ConfigFileError {
+    fn parse(path: Option<&Path>, text: &str, source: toml::de::Error) -> Self {
+        let position = source.span().map(|span| {
+            let before = &text.as_bytes()[..span.start.min(text.len())];
+            let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
+            let column = before.iter().rev().take_while(|&&b| b != b'\n').count() + 1;
+            (line, column)
+        });
+        Self::Parse {
+            path: path.map(Path::to_owned),
+            position,
+            source,
         }
     }
 }
 
-impl std::error::Error for ServeConfigError {}
+impl fmt::Display for ConfigFileError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigFileError::Read { path, source } => write!(
+                f,
+                "cannot read the config file {}: {source}; check the path given to --config",
+                path.display()
+            ),
+            ConfigFileError::Parse {
+                path,
+                position,
+                source,
+            } => {
+                match path {
+                    Some(path) => write!(f, "invalid config file {}", path.display())?,
+                    None => f.write_str("invalid config")?,
+                }
+                if let Some((line, column)) = position {
+                    write!(f, ", line {line}, column {column}")?;
+                }
+                write!(
+                    f,
+                    ": {}; deploy/sideslip.toml lists every option with its default",
+                    source.message().trim_end()
+                )
+            }
+        }
+    }
+}
+
+impl std::error::Error for ConfigFileError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            ConfigFileError::Read { source, .. } => Some(source),
+            ConfigFileError::Parse { source, .. } => Some(source),
+        }
+    }
+}
 
 fn seconds(option: &str, value: f64, min: f64, max: f64) -> Result<(), ServeConfigError> {
     if value.is_finite() && (min..=max).contains(&value) {
@@ -244,16 +362,17 @@ fn count(option: &str, value: usize, min: usize, max: usize) -> Result<(), Serve
 impl ServeConfig {
     /// Parses a TOML document (every field optional; unknown keys are an
     /// error). The result is not validated yet: see [`ServeConfig::validate`].
-    pub fn from_toml_str(text: &str) -> Result<Self, ServeConfigError> {
-        toml::from_str(text).map_err(|e| ServeConfigError::new("", format!("invalid config: {e}")))
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigFileError> {
+        toml::from_str(text).map_err(|e| ConfigFileError::parse(None, text, e))
     }
 
     /// Reads and parses a TOML file.
-    pub fn from_file(path: &Path) -> Result<Self, ServeConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ServeConfigError::new("", format!("cannot read {}: {e}", path.display())))?;
-        toml::from_str(&text)
-            .map_err(|e| ServeConfigError::new("", format!("invalid config file {}: {e}", path.display())))
+    pub fn from_file(path: &Path) -> Result<Self, ConfigFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|e| ConfigFileError::parse(Some(path), &text, e))
     }
 
     /// Checks every option; the error names the first bad one and its
@@ -291,6 +410,8 @@ impl ServeConfig {
             seconds("idle_timeout", self.idle_timeout, 0.01, 31_536_000.0)?;
         }
         seconds("displace_after", self.displace_after, 0.0, 31_536_000.0)?;
+        seconds("max_clock_skew", self.max_clock_skew, 0.0, 31_536_000.0)?;
+        seconds("clock_reset_after", self.clock_reset_after, 0.001, 31_536_000.0)?;
         count("queue_capacity", self.queue_capacity, 1, 1_000_000)?;
         count("max_payload", self.max_payload, 64, 1 << 30)?;
         count("max_batch", self.max_batch, 1, 10_000_000)?;
@@ -377,6 +498,25 @@ mod tests {
             ServeConfig::default(),
             "deploy/sideslip.toml documents the defaults"
         );
+    }
+
+    #[test]
+    fn a_typo_in_a_file_names_the_file_line_and_key() {
+        let dir = std::env::temp_dir().join(format!("sideslip-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("typo.toml");
+        std::fs::write(&path, "workers = 2\n\n[filter]\nkidn = \"ckf\"\n").unwrap();
+        let error = ServeConfig::from_file(&path).unwrap_err();
+        let text = error.to_string();
+        assert!(
+            matches!(error, ConfigFileError::Parse { position: Some((4, 1)), .. }),
+            "{text}"
+        );
+        assert!(text.contains("typo.toml, line 4") && text.contains("kidn"), "{text}");
+        assert!(std::error::Error::source(&error).is_some());
+        let missing = ServeConfig::from_file(&dir.join("absent.toml")).unwrap_err();
+        assert!(matches!(missing, ConfigFileError::Read { .. }), "{missing}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! |---|---|
 //! | [`config`] | [`ServeConfig`]: every option, TOML, validation |
 //! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
+| [`error`] | [`ServeError`]: why the server could not start or stop |
 //! | [`intake`] | the samples subscriber: key check, decode, route |
 //! | [`shards`] | stable FNV-1a routing of vehicles to bounded worker queues |
 //! | [`worker`] | a shard of vehicles: trackers, checkpoints, eviction, queries |
@@ -20,6 +21,7 @@
 //! | [`stats`] | counters behind `ServiceStatus`, rate-limited warnings |
 
 pub mod config;
+pub mod error;
 pub mod intake;
 pub mod publish;
 pub mod queries;
@@ -31,5 +33,7 @@ pub mod vehicle;
 pub mod vehicle_config;
 pub mod worker;
 
-pub use config::{Mode, Overload, ServeConfig, ServeConfigError};
-pub use server::{ServeError, Server};
+pub use config::{ConfigFileError, Mode, Overload, ServeConfig, ServeConfigError};
+pub use error::ServeError;
+pub use server::Server;
+pub use store::StoreError;

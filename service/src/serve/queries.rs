@@ -33,12 +33,30 @@ pub struct Queries {
     pub status_key: String,
 }
 
-/// The codec to answer `query` in, or the error message for a bad
-/// `encoding` parameter.
-pub fn reply_codec(query: &Query) -> Result<Codec, String> {
+/// A selector's `encoding` parameter that names no codec.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownEncoding {
+    /// The value given.
+    pub value: String,
+}
+
+impl std::fmt::Display for UnknownEncoding {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "unknown selector parameter encoding={}; use encoding=json or encoding=postcard",
+            self.value
+        )
+    }
+}
+
+impl std::error::Error for UnknownEncoding {}
+
+/// The codec to answer `query` in (`docs/PROTOCOL.md` §3).
+pub fn reply_codec(query: &Query) -> Result<Codec, UnknownEncoding> {
     if let Some(value) = query.parameters().get("encoding") {
-        return Codec::from_parameter(value).ok_or_else(|| {
-            format!("unknown selector parameter encoding={value}; use encoding=json or encoding=postcard")
+        return Codec::from_parameter(value).ok_or_else(|| UnknownEncoding {
+            value: value.to_owned(),
         });
     }
     Ok(query
@@ -52,9 +70,9 @@ impl Queries {
     fn codec(&self, query: &Query) -> Option<Codec> {
         match reply_codec(query) {
             Ok(codec) => Some(codec),
-            Err(message) => {
+            Err(e) => {
                 self.outbox
-                    .reply_err(query, ErrorCode::InvalidKey, message, Codec::Postcard);
+                    .reply_err(query, ErrorCode::InvalidKey, e.to_string(), Codec::Postcard);
                 None
             }
         }

@@ -5,7 +5,6 @@
 //! takes it all down in the order that loses nothing.
 
 use std::collections::BTreeSet;
-use std::fmt;
 use std::sync::mpsc::sync_channel;
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -22,6 +21,7 @@ use zenoh::query::Queryable;
 use zenoh::Session;
 
 use super::config::{default_instance, Mode, ServeConfig, ServeConfigError};
+use super::error::ServeError;
 use super::intake::Intake;
 use super::publish::Outbox;
 use super::queries::Queries;
@@ -30,24 +30,6 @@ use super::stats::Stats;
 use super::store::Store;
 use super::vehicle_config::resolve;
 use super::worker::{Command, Context, Worker};
-
-/// Why the server could not start or stop cleanly.
-#[derive(Debug)]
-pub struct ServeError(String);
-
-impl fmt::Display for ServeError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for ServeError {}
-
-impl From<ServeConfigError> for ServeError {
-    fn from(e: ServeConfigError) -> Self {
-        ServeError(e.to_string())
-    }
-}
 
 /// A running service instance. Dropping it without [`Server::shutdown`]
 /// stops nothing gracefully: call `shutdown`.
@@ -76,11 +58,18 @@ struct Plan {
 
 fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
     config.validate()?;
-    let prefix =
-        Prefix::new(config.prefix.clone()).map_err(|e| ServeConfigError::new("prefix", e.to_string()))?;
+    let prefix = Prefix::new(config.prefix.clone()).map_err(|e| {
+        ServeConfigError::caused_by(
+            "prefix",
+            format!("`{}` cannot be a key prefix", config.prefix),
+            e,
+        )
+    })?;
     let keys = Keys::new(prefix);
     let instance = config.instance.clone().unwrap_or_else(default_instance);
-    let instance = InstanceId::new(instance).map_err(|e| ServeConfigError::new("instance", e.to_string()))?;
+    let instance = InstanceId::new(instance.clone()).map_err(|e| {
+        ServeConfigError::caused_by("instance", format!("`{instance}` cannot be an instance name"), e)
+    })?;
     let defaults = VehicleConfig {
         version: PROTOCOL_VERSION,
         vehicle: config.vehicle,
@@ -120,9 +109,9 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
 }
 
 fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
-    crate::zenoh_config::session(&config.mode.to_string(), &config.listen, &config.connect)
-        .and_then(|mut zenoh| crate::zenoh_config::set_batching(&mut zenoh, config.batching).map(|()| zenoh))
-        .map_err(|e| ServeError(e.to_string()))
+    let mut zenoh = crate::zenoh_config::session(config.mode.as_str(), &config.listen, &config.connect)?;
+    crate::zenoh_config::set_batching(&mut zenoh, config.batching)?;
+    Ok(zenoh)
 }
 
 impl Server {
@@ -130,10 +119,10 @@ impl Server {
     /// queryable and the liveliness token are declared.
     pub async fn start(config: ServeConfig) -> Result<Server, ServeError> {
         let plan = plan(&config)?;
-        let store = Store::open(&config.db).map_err(|e| ServeError(e.to_string()))?;
+        let store = Store::open(&config.db)?;
         let workers = config.workers;
         let mut stored: Vec<BTreeSet<VehicleId>> = vec![BTreeSet::new(); workers];
-        let ids = store.vehicle_ids().map_err(|e| ServeError(e.to_string()))?;
+        let ids = store.vehicle_ids()?;
         let n_stored = ids.len();
         for id in ids {
             match VehicleId::new(id.clone()) {
@@ -143,12 +132,14 @@ impl Server {
                 Err(e) => tracing::warn!("ignoring stored record `{id}`: {e}"),
             }
         }
-        let session = zenoh::open(zenoh_config(&config)?).await.map_err(|e| {
-            ServeError(format!(
-                "cannot open the Zenoh session ({} mode): {e}",
-                config.mode
-            ))
-        })?;
+        let session = zenoh::open(zenoh_config(&config)?)
+            .await
+            .map_err(|source| ServeError::Session {
+                mode: config.mode,
+                listen: config.listen.clone(),
+                connect: config.connect.clone(),
+                source,
+            })?;
 
         let stats = Arc::new(Stats::new(
             plan.instance.to_string(),
@@ -166,6 +157,8 @@ impl Server {
             idle_timeout: config.idle_duration(),
             displace_after: Duration::from_secs_f64(config.displace_after),
             checkpoint_period: config.checkpoint_interval(),
+            max_clock_skew: Duration::from_secs_f64(config.max_clock_skew),
+            clock_reset_after: Duration::from_secs_f64(config.clock_reset_after),
         });
         let mut senders = Vec::with_capacity(workers);
         let mut handles = Vec::with_capacity(workers);
@@ -175,7 +168,7 @@ impl Server {
             let handle = std::thread::Builder::new()
                 .name(format!("sideslip-worker-{index}"))
                 .spawn(move || worker.run(rx))
-                .map_err(|e| ServeError(format!("cannot start worker thread {index}: {e}")))?;
+                .map_err(|source| ServeError::WorkerThread { index, source })?;
             senders.push(tx);
             handles.push(handle);
         }
@@ -233,10 +226,9 @@ impl Server {
         stats: &Arc<Stats>,
         outbox: &Outbox,
     ) -> Result<(Subscriber<()>, Vec<Queryable<()>>, LivelinessToken), ServeError> {
-        let zerr = |what: &str, key: &str| {
-            let what = what.to_owned();
+        let zerr = |what: &'static str, key: &str| {
             let key = key.to_owned();
-            move |e: zenoh::Error| ServeError(format!("cannot declare the {what} on {key}: {e}"))
+            move |source: zenoh::Error| ServeError::Declare { what, key, source }
         };
         let intake = Intake {
             shards: shards.clone(),
@@ -354,17 +346,12 @@ impl Server {
         })
         .await
         .unwrap_or(false);
-        session
-            .close()
-            .await
-            .map_err(|e| ServeError(format!("cannot close the Zenoh session: {e}")))?;
+        session.close().await.map_err(ServeError::Close)?;
         if joined {
             tracing::info!("stopped; every vehicle checkpointed");
             Ok(())
         } else {
-            Err(ServeError(
-                "a worker thread panicked; its last checkpoint is the one on disk".to_owned(),
-            ))
+            Err(ServeError::WorkerPanicked)
         }
     }
 }

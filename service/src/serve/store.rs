@@ -12,6 +12,8 @@
 
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{PoisonError, RwLock};
 
 use redb::{Database, Durability, ReadableDatabase, ReadableTable, TableDefinition};
 
@@ -23,44 +25,174 @@ const VEHICLES: TableDefinition<&str, &[u8]> = TableDefinition::new("vehicles");
 /// The record format written by this build (the first byte of a record).
 pub const RECORD_FORMAT: u8 = 1;
 
-/// A database failure, with the file and what to do.
+/// A checkpoint-database failure: which file, what the service was doing,
+/// and the underlying redb or codec error as [`std::error::Error::source`].
 #[derive(Debug)]
-pub struct StoreError {
-    path: PathBuf,
-    detail: String,
+pub enum StoreError {
+    /// Another process (or another server in this one) holds the database.
+    AlreadyOpen {
+        /// The database file.
+        path: PathBuf,
+    },
+    /// The file could not be opened or created as a redb database.
+    Open {
+        /// The database file.
+        path: PathBuf,
+        /// What redb said.
+        source: redb::DatabaseError,
+    },
+    /// A read or write transaction failed (disk full, I/O error, damage).
+    Transaction {
+        /// The database file.
+        path: PathBuf,
+        /// What the service was doing, e.g. `"writing a checkpoint"`.
+        action: &'static str,
+        /// What redb said.
+        source: redb::Error,
+    },
+    /// A vehicle could not be encoded as a record (does not happen for a
+    /// vehicle the service built).
+    Encode {
+        /// The database file.
+        path: PathBuf,
+        /// The vehicle.
+        vehicle: String,
+        /// What postcard said.
+        source: postcard::Error,
+    },
+    /// A stored record could not be decoded.
+    Record {
+        /// The database file.
+        path: PathBuf,
+        /// The vehicle whose record it is.
+        vehicle: String,
+        /// Why it cannot be read.
+        source: RecordError,
+    },
 }
 
 impl fmt::Display for StoreError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "checkpoint database {}: {}", self.path.display(), self.detail)
+        match self {
+            StoreError::AlreadyOpen { path } => write!(
+                f,
+                "checkpoint database {} is already open by another process; stop the other sideslip or give another --db",
+                path.display()
+            ),
+            StoreError::Open { path, source } => write!(
+                f,
+                "cannot open the checkpoint database {}: {source}; check that its directory exists and is writable, \
+                 or give another --db",
+                path.display()
+            ),
+            StoreError::Transaction { path, action, source } => write!(
+                f,
+                "checkpoint database {}: {action} failed: {source}; check the disk (space, permissions, errors); \
+                 the filters stay in memory and the next checkpoint period retries",
+                path.display()
+            ),
+            StoreError::Encode { path, vehicle, source } => write!(
+                f,
+                "checkpoint database {}: cannot encode the record of vehicle `{vehicle}`: {source}",
+                path.display()
+            ),
+            StoreError::Record { path, vehicle, source } => write!(
+                f,
+                "checkpoint database {}: the record of vehicle `{vehicle}` is unreadable: {source}",
+                path.display()
+            ),
+        }
     }
 }
 
-impl std::error::Error for StoreError {}
+impl std::error::Error for StoreError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            StoreError::AlreadyOpen { .. } => None,
+            StoreError::Open { source, .. } => Some(source),
+            StoreError::Transaction { source, .. } => Some(source),
+            StoreError::Encode { source, .. } => Some(source),
+            StoreError::Record { source, .. } => Some(source),
+        }
+    }
+}
+
+/// Why a stored record cannot be decoded.
+#[derive(Debug)]
+pub enum RecordError {
+    /// The record has no bytes.
+    Empty,
+    /// The record was written in another format (by a newer build).
+    Format {
+        /// The format byte found.
+        found: u8,
+    },
+    /// The postcard body does not decode (damage, or a build whose
+    /// `Vehicle` differs without a new format number).
+    Decode(postcard::Error),
+}
+
+impl fmt::Display for RecordError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RecordError::Empty => f.write_str("empty record"),
+            RecordError::Format { found } => write!(
+                f,
+                "record format {found}, this build reads format {RECORD_FORMAT}; run the build that wrote it"
+            ),
+            RecordError::Decode(e) => write!(f, "cannot decode it: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for RecordError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            RecordError::Decode(e) => Some(e),
+            _ => None,
+        }
+    }
+}
 
 /// The checkpoint database.
+///
+/// After an I/O error redb fails every later operation of the same handle
+/// (`PreviousIo`) until the file is closed and opened again, which would
+/// turn a transient fault (a full disk) into a service that never
+/// checkpoints again. So an I/O failure marks the handle, and the next
+/// operation reopens the file first.
 #[derive(Debug)]
 pub struct Store {
-    db: Database,
+    db: RwLock<Option<Database>>,
     path: PathBuf,
+    failed: AtomicBool,
+}
+
+/// Opens (or creates) the database file.
+fn open_database(path: &Path) -> Result<Database, StoreError> {
+    Database::create(path).map_err(|source| match source {
+        redb::DatabaseError::DatabaseAlreadyOpen => StoreError::AlreadyOpen {
+            path: path.to_owned(),
+        },
+        source => StoreError::Open {
+            path: path.to_owned(),
+            source,
+        },
+    })
+}
+
+/// Whether redb has latched this error: the handle must be reopened.
+fn latches(error: &redb::Error) -> bool {
+    matches!(error, redb::Error::Io(_) | redb::Error::PreviousIo)
 }
 
 impl Store {
     /// Opens (or creates) the database at `path` and its table.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
-        let fail = |detail: String| StoreError {
-            path: path.to_owned(),
-            detail,
-        };
-        let db = Database::create(path).map_err(|e| match e {
-            redb::DatabaseError::DatabaseAlreadyOpen => fail(
-                "already open by another process; stop the other sideslip or give another --db".to_owned(),
-            ),
-            other => fail(format!("cannot open it: {other}")),
-        })?;
         let store = Self {
-            db,
+            db: RwLock::new(Some(open_database(path)?)),
             path: path.to_owned(),
+            failed: AtomicBool::new(false),
         };
         store.write(|table| {
             let _ = table;
@@ -69,10 +201,56 @@ impl Store {
         Ok(store)
     }
 
-    fn error(&self, e: impl fmt::Display) -> StoreError {
-        StoreError {
-            path: self.path.clone(),
-            detail: e.to_string(),
+    /// The database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Closes and reopens the file after an I/O failure (unless another
+    /// thread already did).
+    fn reopen(&self) -> Result<(), StoreError> {
+        let mut db = self.db.write().unwrap_or_else(PoisonError::into_inner);
+        if !self.failed.load(Ordering::Acquire) && db.is_some() {
+            return Ok(());
+        }
+        // redb refuses a second handle on the same file: close the old one first.
+        drop(db.take());
+        *db = Some(open_database(&self.path)?);
+        self.failed.store(false, Ordering::Release);
+        tracing::warn!(
+            "checkpoint database {} reopened after an I/O error",
+            self.path.display()
+        );
+        Ok(())
+    }
+
+    /// Runs `body` on the database, reopening it first if an earlier I/O
+    /// error latched it.
+    fn with_db<T>(
+        &self,
+        action: &'static str,
+        body: impl FnOnce(&Database) -> Result<T, redb::Error>,
+    ) -> Result<T, StoreError> {
+        loop {
+            if self.failed.load(Ordering::Acquire) {
+                self.reopen()?;
+            }
+            let db = self.db.read().unwrap_or_else(PoisonError::into_inner);
+            if let Some(database) = db.as_ref() {
+                return body(database).map_err(|source| {
+                    if latches(&source) {
+                        self.failed.store(true, Ordering::Release);
+                    }
+                    StoreError::Transaction {
+                        path: self.path.clone(),
+                        action,
+                        source,
+                    }
+                });
+            }
+            // An earlier reopen failed: try again.
+            drop(db);
+            self.failed.store(true, Ordering::Release);
         }
     }
 
@@ -80,8 +258,8 @@ impl Store {
         &self,
         body: impl FnOnce(&mut redb::Table<'_, &str, &[u8]>) -> Result<(), redb::Error>,
     ) -> Result<(), StoreError> {
-        let run = || -> Result<(), redb::Error> {
-            let mut txn = self.db.begin_write()?;
+        self.with_db("writing a checkpoint", |db| {
+            let mut txn = db.begin_write()?;
             txn.set_durability(Durability::Immediate)?;
             {
                 let mut table = txn.open_table(VEHICLES)?;
@@ -89,14 +267,13 @@ impl Store {
             }
             txn.commit()?;
             Ok(())
-        };
-        run().map_err(|e| self.error(e))
+        })
     }
 
     /// Every stored vehicle id.
     pub fn vehicle_ids(&self) -> Result<Vec<String>, StoreError> {
-        let run = || -> Result<Vec<String>, redb::Error> {
-            let txn = self.db.begin_read()?;
+        self.with_db("listing the stored vehicles", |db| {
+            let txn = db.begin_read()?;
             let table = txn.open_table(VEHICLES)?;
             let mut ids = Vec::new();
             for entry in table.iter()? {
@@ -104,25 +281,28 @@ impl Store {
                 ids.push(key.value().to_owned());
             }
             Ok(ids)
-        };
-        run().map_err(|e| self.error(e))
+        })
     }
 
     /// The stored vehicle `id`, if any. A record that cannot be decoded (a
     /// newer format, or damage) is an error naming the vehicle.
     pub fn load(&self, id: &str) -> Result<Option<Vehicle>, StoreError> {
-        let run = || -> Result<Option<Vec<u8>>, redb::Error> {
-            let txn = self.db.begin_read()?;
+        let bytes = self.with_db("reading a checkpoint", |db| {
+            let txn = db.begin_read()?;
             let table = txn.open_table(VEHICLES)?;
             let bytes = table.get(id)?.map(|v| v.value().to_vec());
             Ok(bytes)
-        };
-        let Some(bytes) = run().map_err(|e| self.error(e))? else {
+        })?;
+        let Some(bytes) = bytes else {
             return Ok(None);
         };
         decode_record(&bytes)
             .map(Some)
-            .map_err(|detail| self.error(format!("record of vehicle `{id}` is unreadable: {detail}")))
+            .map_err(|source| StoreError::Record {
+                path: self.path.clone(),
+                vehicle: id.to_owned(),
+                source,
+            })
     }
 
     /// Writes every `(id, vehicle)` in one durable transaction.
@@ -132,7 +312,12 @@ impl Store {
     ) -> Result<usize, StoreError> {
         let mut records = Vec::new();
         for (id, vehicle) in vehicles {
-            records.push((id, encode_record(vehicle).map_err(|e| self.error(e))?));
+            let bytes = encode_record(vehicle).map_err(|source| StoreError::Encode {
+                path: self.path.clone(),
+                vehicle: id.to_owned(),
+                source,
+            })?;
+            records.push((id, bytes));
         }
         if records.is_empty() {
             return Ok(0);
@@ -155,19 +340,18 @@ pub fn encode_record(vehicle: &Vehicle) -> Result<Vec<u8>, postcard::Error> {
 }
 
 /// The vehicle of record bytes.
-pub fn decode_record(bytes: &[u8]) -> Result<Vehicle, String> {
+pub fn decode_record(bytes: &[u8]) -> Result<Vehicle, RecordError> {
     match bytes.split_first() {
-        Some((&RECORD_FORMAT, body)) => postcard::from_bytes(body).map_err(|e| e.to_string()),
-        Some((format, _)) => Err(format!(
-            "record format {format}, this build reads format {RECORD_FORMAT}"
-        )),
-        None => Err("empty record".to_owned()),
+        Some((&RECORD_FORMAT, body)) => postcard::from_bytes(body).map_err(RecordError::Decode),
+        Some((&found, _)) => Err(RecordError::Format { found }),
+        None => Err(RecordError::Empty),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::serve::vehicle::ClockPolicy;
     use sideslip_estimator::TrackerConfig;
 
     #[test]
@@ -187,7 +371,7 @@ mod tests {
                 speed: Some(20.0),
             })
             .collect();
-        vehicle.process(&samples[..25]);
+        vehicle.process(&samples[..25], &ClockPolicy::unbounded());
         {
             let store = Store::open(&path).unwrap();
             assert_eq!(store.save([("car-1", &vehicle)]).unwrap(), 1);
@@ -201,8 +385,8 @@ mod tests {
             encode_record(&vehicle).unwrap()
         );
         assert_eq!(
-            restored.process(&samples[25..]).estimates,
-            vehicle.process(&samples[25..]).estimates
+            restored.process(&samples[25..], &ClockPolicy::unbounded()).estimates,
+            vehicle.process(&samples[25..], &ClockPolicy::unbounded()).estimates
         );
         assert!(store.load("car-2").unwrap().is_none());
         drop(store);
@@ -211,7 +395,9 @@ mod tests {
 
     #[test]
     fn a_record_of_another_format_is_refused() {
-        assert!(decode_record(&[9, 1, 2]).unwrap_err().contains("format 9"));
-        assert!(decode_record(&[]).is_err());
+        let error = decode_record(&[9, 1, 2]).unwrap_err();
+        assert!(matches!(error, RecordError::Format { found: 9 }), "{error}");
+        assert!(error.to_string().contains("format 9"), "{error}");
+        assert!(matches!(decode_record(&[]), Err(RecordError::Empty)));
     }
 }

@@ -5,6 +5,7 @@
 //! bit for bit.
 
 use std::collections::VecDeque;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 use sideslip_estimator::{flags, Estimate, SampleError, Tracker, TrackerConfig};
@@ -51,6 +52,43 @@ pub struct BatchOutcome {
     pub events: Vec<(Option<i64>, EventKind, String)>,
     /// Rejected samples: reason and message (each also has an event).
     pub rejected: Vec<(RejectReason, String)>,
+}
+
+/// The clock policy applied to a batch (`docs/PROTOCOL.md` §4.1): what a
+/// sample's time may be, against the service's clock and the vehicle's
+/// last accepted time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClockPolicy {
+    /// The latest `t_us` accepted: the service's clock (µs since the Unix
+    /// epoch) plus `max_clock_skew`.
+    pub latest_us: i64,
+    /// A sample more than this many µs older than the vehicle's last
+    /// accepted one restarts its track (a clock reset) instead of being
+    /// rejected as out of order.
+    pub reset_after_us: i64,
+}
+
+impl ClockPolicy {
+    /// The policy at the service's clock now.
+    pub fn now(max_clock_skew: Duration, clock_reset_after: Duration) -> Self {
+        let now = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| i64::try_from(d.as_micros()).unwrap_or(i64::MAX));
+        let micros = |d: Duration| i64::try_from(d.as_micros()).unwrap_or(i64::MAX);
+        Self {
+            latest_us: now.saturating_add(micros(max_clock_skew)),
+            reset_after_us: micros(clock_reset_after),
+        }
+    }
+
+    /// A policy that accepts any time and never restarts a track: the
+    /// tracker's own rules alone (for offline tests of a vehicle).
+    pub fn unbounded() -> Self {
+        Self {
+            latest_us: i64::MAX,
+            reset_after_us: i64::MAX,
+        }
+    }
 }
 
 /// One vehicle's filter, counters and latest estimate.
@@ -103,17 +141,36 @@ impl Vehicle {
         self.counters.samples_accepted == 0 && self.counters.samples_rejected == 0
     }
 
-    /// Runs one batch through the tracker, in order.
-    pub fn process(&mut self, samples: &[sideslip_proto::Sample]) -> BatchOutcome {
+    /// Runs one batch through the tracker, in order, under `clock`.
+    pub fn process(&mut self, samples: &[sideslip_proto::Sample], clock: &ClockPolicy) -> BatchOutcome {
         let mut out = BatchOutcome {
             estimates: Vec::with_capacity(samples.len()),
             ..BatchOutcome::default()
         };
         for wire in samples {
             let sample = sample_from_wire(wire);
+            if sample.t_us > clock.latest_us {
+                self.reject(&mut out, sample.t_us, RejectReason::FutureTime, format!(
+                    "sample at t_us = {} is more than max_clock_skew ahead of the service's clock; \
+                     send times in µs since the Unix epoch from a synchronised clock, or from the unit's boot",
+                    sample.t_us
+                ));
+                continue;
+            }
+            let clock_reset = self
+                .last
+                .filter(|last| i128::from(last.t_us) - i128::from(sample.t_us) > i128::from(clock.reset_after_us));
+            // Kept to undo the restart if this sample is rejected anyway.
+            let before_reset = clock_reset.map(|_| {
+                let before = self.tracker.clone();
+                self.tracker.restart_track();
+                before
+            });
             // The tracker restarts on a config change; the service still
-            // keeps each vehicle's time strictly increasing.
+            // keeps each vehicle's time strictly increasing (but for a
+            // clock reset, above).
             let order = match self.last {
+                _ if clock_reset.is_some() => Ok(()),
                 Some(last) if self.tracker.last_estimate().is_none() && sample.t_us == last.t_us => {
                     Err(SampleError::Duplicate { t_us: sample.t_us })
                 }
@@ -127,6 +184,17 @@ impl Vehicle {
             };
             match order.and_then(|()| self.tracker.step(&sample)) {
                 Ok(estimate) => {
+                    if let Some(last) = clock_reset {
+                        out.events.push((
+                            Some(sample.t_us),
+                            EventKind::ClockReset,
+                            format!(
+                                "clock went back from t_us = {} to {} (more than clock_reset_after): \
+                                 track restarted from this sample",
+                                last.t_us, sample.t_us
+                            ),
+                        ));
+                    }
                     self.count(&estimate);
                     for (bit, kind, what) in [
                         (
@@ -153,19 +221,25 @@ impl Vehicle {
                     out.estimates.push(wire_estimate(&estimate));
                 }
                 Err(error) => {
-                    self.counters.samples_rejected += 1;
-                    let reason = reason_of(&error);
-                    let message = error.to_string();
-                    out.events.push((
-                        Some(sample.t_us),
-                        EventKind::SampleRejected { reason },
-                        message.clone(),
-                    ));
-                    out.rejected.push((reason, message));
+                    if let Some(before) = before_reset {
+                        self.tracker = before;
+                    }
+                    self.reject(&mut out, sample.t_us, reason_of(&error), error.to_string());
                 }
             }
         }
         out
+    }
+
+    /// Counts a rejected sample and reports it.
+    fn reject(&mut self, out: &mut BatchOutcome, t_us: i64, reason: RejectReason, message: String) {
+        self.counters.samples_rejected += 1;
+        out.events.push((
+            Some(t_us),
+            EventKind::SampleRejected { reason },
+            message.clone(),
+        ));
+        out.rejected.push((reason, message));
     }
 
     fn count(&mut self, estimate: &Estimate) {
@@ -232,19 +306,66 @@ mod tests {
         }
     }
 
+    /// The service's clock at 1000 s, 5 s of skew allowed, resets beyond 2 s back.
+    const CLOCK: ClockPolicy = ClockPolicy {
+        latest_us: 1_005_000_000,
+        reset_after_us: 2_000_000,
+    };
+
+    #[test]
+    fn a_far_future_time_is_rejected_and_does_not_move_the_vehicles_time() {
+        let mut v = Vehicle::new(TrackerConfig::default()).unwrap();
+        let out = v.process(&[sample(0), sample(1 << 62), sample(10_000)], &CLOCK);
+        assert_eq!(
+            out.estimates.iter().map(|e| e.t_us).collect::<Vec<_>>(),
+            [0, 10_000]
+        );
+        assert_eq!(out.rejected.len(), 1);
+        assert_eq!(out.rejected[0].0, RejectReason::FutureTime);
+        assert!(out.rejected[0].1.contains("max_clock_skew"), "{}", out.rejected[0].1);
+        // Just inside the allowed skew is accepted.
+        let out = v.process(&[sample(CLOCK.latest_us)], &CLOCK);
+        assert_eq!(out.estimates.len(), 1);
+    }
+
+    #[test]
+    fn a_large_step_back_restarts_the_track_and_a_small_one_is_out_of_order() {
+        let mut v = Vehicle::new(TrackerConfig::default()).unwrap();
+        v.process(&[sample(500_000_000), sample(500_010_000)], &CLOCK);
+        let out = v.process(&[sample(499_000_000)], &CLOCK);
+        assert_eq!(out.rejected[0].0, RejectReason::OutOfOrder);
+        // A reboot: the clock starts again at 0.
+        let out = v.process(&[sample(0), sample(10_000), sample(5_000)], &CLOCK);
+        assert_eq!(
+            out.estimates.iter().map(|e| e.t_us).collect::<Vec<_>>(),
+            [0, 10_000]
+        );
+        assert_ne!(out.estimates[0].flags & flags::INITIALISED, 0);
+        assert_eq!(out.estimates[1].flags & flags::INITIALISED, 0);
+        assert!(out
+            .events
+            .iter()
+            .any(|(t, kind, _)| *t == Some(0) && *kind == EventKind::ClockReset));
+        assert_eq!(out.rejected.len(), 1, "a small step back after the reset is out_of_order");
+        assert_eq!((v.counters.samples_accepted, v.counters.samples_rejected), (4, 2));
+    }
+
     #[test]
     fn a_batch_gives_one_estimate_per_accepted_sample_and_events_for_the_rest() {
         let mut v = Vehicle::new(TrackerConfig::default()).unwrap();
         let mut nan = sample(20_000);
         nan.steer = f64::NAN;
-        let out = v.process(&[
-            sample(0),
-            sample(10_000),
-            sample(10_000),
-            nan,
-            sample(5_000),
-            sample(30_000),
-        ]);
+        let out = v.process(
+            &[
+                sample(0),
+                sample(10_000),
+                sample(10_000),
+                nan,
+                sample(5_000),
+                sample(30_000),
+            ],
+            &CLOCK,
+        );
         assert_eq!(
             out.estimates.iter().map(|e| e.t_us).collect::<Vec<_>>(),
             [0, 10_000, 30_000]
@@ -265,10 +386,10 @@ mod tests {
     #[test]
     fn a_config_change_restarts_the_filter_but_keeps_time_increasing() {
         let mut v = Vehicle::new(TrackerConfig::default()).unwrap();
-        v.process(&[sample(0), sample(10_000)]);
+        v.process(&[sample(0), sample(10_000)], &CLOCK);
         v.set_config(TrackerConfig::with_kind(sideslip_estimator::FilterKind::Ckf))
             .unwrap();
-        let out = v.process(&[sample(10_000), sample(5_000), sample(20_000)]);
+        let out = v.process(&[sample(10_000), sample(5_000), sample(20_000)], &CLOCK);
         assert_eq!(out.rejected.len(), 2);
         assert_eq!(out.estimates.len(), 1);
         assert_ne!(out.estimates[0].flags & flags::INITIALISED, 0);

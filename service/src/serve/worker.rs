@@ -24,8 +24,109 @@ use zenoh::query::Query;
 use super::publish::{Outbox, Outlet};
 use super::stats::Stats;
 use super::store::Store;
-use super::vehicle::Vehicle;
-use super::vehicle_config::{resolve, to_wire};
+use super::vehicle::{ClockPolicy, Vehicle};
+use super::vehicle_config::{resolve, to_wire, wire_field_name};
+
+/// Whose config a vehicle that cannot be admitted would have run with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigOrigin {
+    /// The service's default (`[vehicle]` and `[filter]` of its config).
+    Default,
+    /// The vehicle's own, from its checkpoint.
+    Checkpoint,
+}
+
+/// Why a vehicle could not be taken into memory.
+#[derive(Debug)]
+pub enum AdmitError {
+    /// `max_vehicles` vehicles are in memory and none of this shard has
+    /// been idle for `displace_after`.
+    Limit {
+        /// The vehicle limit.
+        max_vehicles: u64,
+        /// The idle time that allows a vehicle to be displaced.
+        displace_after: Duration,
+    },
+    /// The config the vehicle would run with is invalid in this build.
+    InvalidConfig {
+        /// Whose config it is.
+        origin: ConfigOrigin,
+        /// The first bad field, as named on the wire (`filter.max_gap`).
+        field: String,
+        /// What the estimator said.
+        source: sideslip_estimator::ConfigError,
+    },
+}
+
+impl AdmitError {
+    fn invalid(origin: ConfigOrigin, source: sideslip_estimator::ConfigError) -> Self {
+        AdmitError::InvalidConfig {
+            origin,
+            field: wire_field_name(&source.field),
+            source,
+        }
+    }
+
+    /// The reject reason of samples refused for this (`docs/PROTOCOL.md` §8).
+    pub fn reason(&self) -> RejectReason {
+        match self {
+            AdmitError::Limit { .. } => RejectReason::VehicleLimit,
+            AdmitError::InvalidConfig { .. } => RejectReason::InvalidConfig,
+        }
+    }
+
+    /// The error code of a query refused for this (`docs/PROTOCOL.md` §8).
+    pub fn code(&self) -> ErrorCode {
+        match self {
+            AdmitError::Limit { .. } => ErrorCode::Unavailable,
+            AdmitError::InvalidConfig { .. } => ErrorCode::InvalidConfig,
+        }
+    }
+}
+
+impl std::fmt::Display for AdmitError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AdmitError::Limit {
+                max_vehicles,
+                displace_after,
+            } => write!(
+                f,
+                "the vehicle limit is reached (max_vehicles = {max_vehicles}) and no vehicle has been idle \
+                 for displace_after = {} s to make room; retry later, or raise max_vehicles",
+                displace_after.as_secs_f64()
+            ),
+            AdmitError::InvalidConfig {
+                origin: ConfigOrigin::Default,
+                field,
+                source,
+            } => write!(
+                f,
+                "the service's default config is invalid: field `{field}`: {}; fix it in the service's config file",
+                source.message
+            ),
+            AdmitError::InvalidConfig {
+                origin: ConfigOrigin::Checkpoint,
+                field,
+                source,
+            } => write!(
+                f,
+                "its checkpointed config is invalid in this build: field `{field}`: {}; \
+                 set a valid value with a config set on its config key",
+                source.message
+            ),
+        }
+    }
+}
+
+impl std::error::Error for AdmitError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            AdmitError::Limit { .. } => None,
+            AdmitError::InvalidConfig { source, .. } => Some(source),
+        }
+    }
+}
 
 /// What a worker is asked to do.
 pub enum Command {
@@ -82,6 +183,10 @@ pub struct Context {
     pub displace_after: Duration,
     /// Time between checkpoints.
     pub checkpoint_period: Duration,
+    /// How far a sample's time may be ahead of the service's clock.
+    pub max_clock_skew: Duration,
+    /// How far back a vehicle's clock may step before it counts as reset.
+    pub clock_reset_after: Duration,
 }
 
 /// One vehicle in memory.
@@ -272,20 +377,35 @@ impl Worker {
         }
     }
 
-    /// Makes sure `id` is in memory: restored from the store, or created.
-    /// Fails (with the vehicle-limit reason) when there is no room.
-    fn ensure(&mut self, id: &VehicleId, codec: Codec) -> Result<(), RejectReason> {
+    /// Makes sure `id` is in memory: restored from the store, or created
+    /// with the default config. A restored vehicle's config must be valid
+    /// unless the caller is about to replace it (`replacing_config`).
+    fn ensure(&mut self, id: &VehicleId, codec: Codec, replacing_config: bool) -> Result<(), AdmitError> {
         if self.vehicles.contains_key(id) {
             return Ok(());
         }
         if !self.reserve() {
-            return Err(RejectReason::VehicleLimit);
+            return Err(AdmitError::Limit {
+                max_vehicles: self.context.max_vehicles,
+                displace_after: self.context.displace_after,
+            });
         }
-        let stored = if self.checkpointed.remove(id) {
-            self.context
-                .stats
-                .vehicles_checkpointed
-                .fetch_sub(1, Ordering::Relaxed);
+        match self.admit(id, replacing_config) {
+            Ok((vehicle, restored)) => {
+                self.install(id, vehicle, restored, codec);
+                Ok(())
+            }
+            Err(e) => {
+                self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+                Err(e)
+            }
+        }
+    }
+
+    /// The vehicle `id` from the store (true) or new (false), its config
+    /// checked.
+    fn admit(&mut self, id: &VehicleId, replacing_config: bool) -> Result<(Vehicle, bool), AdmitError> {
+        let stored = if self.checkpointed.contains(id) {
             match self.context.store.load(id.as_str()) {
                 Ok(v) => v,
                 Err(e) => {
@@ -296,31 +416,36 @@ impl Worker {
         } else {
             None
         };
-        let restored = stored.is_some();
-        let vehicle = match stored {
-            Some(v) => v,
-            None => match Vehicle::new(self.context.default_config) {
-                Ok(v) => v,
-                Err(e) => {
-                    self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
-                    tracing::error!("the default vehicle config is invalid: {e}");
-                    return Err(RejectReason::InvalidConfig);
+        let (vehicle, restored) = match stored {
+            Some(vehicle) => {
+                if !replacing_config {
+                    // A record does not validate its config when it is decoded.
+                    sideslip_estimator::Tracker::new(*vehicle.config())
+                        .map_err(|e| AdmitError::invalid(ConfigOrigin::Checkpoint, e))?;
                 }
-            },
+                (vehicle, true)
+            }
+            None => (
+                Vehicle::new(self.context.default_config)
+                    .map_err(|e| AdmitError::invalid(ConfigOrigin::Default, e))?,
+                false,
+            ),
         };
-        self.vehicles.insert(
-            id.clone(),
-            Slot {
-                vehicle,
-                last_active: Instant::now(),
-                dirty: !restored,
-                codec,
-                outlet: self.context.outbox.outlet(id),
-            },
-        );
+        if self.checkpointed.remove(id) {
+            self.context
+                .stats
+                .vehicles_checkpointed
+                .fetch_sub(1, Ordering::Relaxed);
+        }
+        Ok((vehicle, restored))
+    }
+
+    /// Puts an admitted vehicle in memory and says if it was restored.
+    fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec) {
+        let outlet = self.context.outbox.outlet(id);
         if restored {
             self.context.outbox.event(
-                self.vehicles.get(id).map(|s| &s.outlet),
+                Some(&outlet),
                 id,
                 None,
                 EventKind::VehicleRestored,
@@ -328,16 +453,23 @@ impl Worker {
                 codec,
             );
         }
-        Ok(())
+        self.vehicles.insert(
+            id.clone(),
+            Slot {
+                vehicle,
+                last_active: Instant::now(),
+                dirty: !restored,
+                codec,
+                outlet,
+            },
+        );
     }
 
     fn samples(&mut self, id: VehicleId, batch: SampleBatch, codec: Codec) {
         let n = batch.samples.len() as u64;
-        if let Err(reason) = self.ensure(&id, codec) {
-            let message = format!(
-                "vehicle `{id}`: batch of {n} samples rejected: {} vehicles in memory (max_vehicles) and none idle to displace",
-                self.context.max_vehicles
-            );
+        if let Err(error) = self.ensure(&id, codec, false) {
+            let reason = error.reason();
+            let message = format!("vehicle `{id}`: batch of {n} samples rejected: {error}");
             self.context.stats.reject(reason, n, &message);
             let t_us = batch.samples.first().map(|s| s.t_us);
             self.context.outbox.event(
@@ -367,7 +499,8 @@ impl Worker {
                 codec,
             );
         }
-        let outcome = slot.vehicle.process(&batch.samples);
+        let clock = ClockPolicy::now(context.max_clock_skew, context.clock_reset_after);
+        let outcome = slot.vehicle.process(&batch.samples, &clock);
         slot.last_active = Instant::now();
         slot.dirty = true;
         slot.codec = codec;
@@ -466,32 +599,41 @@ impl Worker {
                     .reply_err(query, ErrorCode::InvalidConfig, message, codec);
             }
         };
-        if self.ensure(id, codec).is_err() {
-            let message = format!(
-                "vehicle `{id}` cannot be added: {} vehicles in memory (max_vehicles) and none idle to displace; retry later",
-                self.context.max_vehicles
-            );
-            self.context.stats.reject(RejectReason::VehicleLimit, 1, &message);
+        if let Err(error) = self.ensure(id, codec, true) {
+            let message = format!("vehicle `{id}` cannot be configured: {error}");
+            self.context.stats.reject(error.reason(), 1, &message);
             return self
                 .context
                 .outbox
-                .reply_err(query, ErrorCode::Unavailable, message, codec);
+                .reply_err(query, error.code(), message, codec);
         }
         let Some(slot) = self.vehicles.get_mut(id) else {
             return;
         };
         let changed = *slot.vehicle.config() != applied;
         if changed {
-            if let Err(e) = slot.vehicle.set_config(applied) {
+            let mut configured = slot.vehicle.clone();
+            if let Err(e) = configured.set_config(applied) {
                 // `resolve` built a tracker with this config already.
                 return self
                     .context
                     .outbox
                     .reply_err(query, ErrorCode::Internal, e.to_string(), codec);
             }
-            slot.dirty = true;
-            // A config set is persisted before it is acknowledged.
-            self.checkpoint(std::slice::from_ref(id));
+            // Persisted before it is applied and acknowledged
+            // (docs/PROTOCOL.md §9): a set that cannot be written changes
+            // nothing.
+            if let Err(e) = self.context.store.save([(id.as_str(), &configured)]) {
+                tracing::error!(worker = self.index, "config set of vehicle `{id}` not applied: {e}");
+                let message =
+                    format!("the config of vehicle `{id}` was not applied, it could not be persisted: {e}; retry later");
+                return self
+                    .context
+                    .outbox
+                    .reply_err(query, ErrorCode::Unavailable, message, codec);
+            }
+            slot.vehicle = configured;
+            slot.dirty = false;
         }
         self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
         if changed {

@@ -1,9 +1,13 @@
 //! The service over real Zenoh sessions on loopback: estimates equal the
 //! in-process tracker's bit for bit, config get/set and validation, every
 //! kind of bad input counted by reason while other vehicles are served,
+//! admission failures reported by their real cause, config sets persisted
+//! before they are acknowledged, a clock policy that locks no vehicle out,
 //! and restarts that resume from the checkpoint bit-identically (in-process
 //! and as a process, after SIGTERM and after `kill -9`).
 
+mod admission;
+mod clock;
 mod common;
 mod config;
 mod estimates;

@@ -9,7 +9,7 @@ use std::sync::mpsc::{channel, Receiver};
 use std::time::{Duration, Instant};
 
 use sideslip_estimator::TrackerConfig;
-use sideslip_proto::{Codec, Estimate, VehicleState};
+use sideslip_proto::{Codec, ErrorCode, Estimate, FilterKind, VehicleConfig, VehicleState};
 
 use crate::common::*;
 
@@ -22,7 +22,25 @@ struct Process {
 impl Process {
     /// Starts the binary and waits for its readiness line.
     fn start(port: u16, db: &Path) -> Process {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_sideslip"))
+        Self::start_from(Command::new(env!("CARGO_BIN_EXE_sideslip")), port, db)
+    }
+
+    /// Starts the binary with SIGXFSZ ignored, so that a file-size limit
+    /// set on it later (`prlimit`) makes its writes fail with `EFBIG`
+    /// instead of killing it: a real I/O failure of the checkpoint
+    /// database, not a mock.
+    fn start_ignoring_sigxfsz(port: u16, db: &Path) -> Process {
+        let mut command = Command::new("sh");
+        command.args([
+            "-c",
+            "trap '' XFSZ; exec \"$0\" \"$@\"",
+            env!("CARGO_BIN_EXE_sideslip"),
+        ]);
+        Self::start_from(command, port, db)
+    }
+
+    fn start_from(mut command: Command, port: u16, db: &Path) -> Process {
+        let mut child = command
             .args(["serve", "--listen", &format!("tcp/127.0.0.1:{port}"), "--db"])
             .arg(db)
             .args([
@@ -164,4 +182,74 @@ fn sigterm_and_kill_9_restarts_resume_bit_identically() {
         .status()
         .expect("kill -INT");
     assert_eq!(process.wait_exit(), Some(0), "SIGINT is graceful too");
+}
+
+/// Sets the soft file-size limit of process `pid` (`prlimit`, util-linux).
+fn limit_file_size(pid: u32, soft: &str) {
+    let status = Command::new("prlimit")
+        .args(["--pid", &pid.to_string(), &format!("--fsize={soft}:unlimited")])
+        .status()
+        .expect("prlimit (util-linux) runs; this test needs it to make the database's writes fail");
+    assert!(status.success(), "prlimit --fsize={soft}");
+}
+
+#[test]
+fn a_config_set_that_cannot_be_persisted_is_refused_and_changes_nothing() {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let dir = TempDir::new("persist");
+    let db = dir.path("state.redb");
+    let key = "sideslip/v1/vehicles/car-p/config";
+    let set = |kind: &str| {
+        let text = format!(r#"{{"version": 1, "filter": {{"kind": "{kind}"}}}}"#);
+        Some((text.into_bytes(), "application/json".to_owned()))
+    };
+    let kind_of = |config: &VehicleConfig| config.filter.kind.expect("every field set");
+
+    let port = free_port();
+    let mut process = Process::start_ignoring_sigxfsz(port, &db);
+    let pid = process.child.id();
+    runtime.block_on(async {
+        let client = Client::connect(port, "proc-1").await;
+        let (_, applied) = client
+            .query_one::<VehicleConfig>(key, set("ckf"))
+            .await
+            .expect("a config set while the disk works");
+        assert_eq!(kind_of(&applied), FilterKind::Ckf);
+
+        // Every write to a file now fails with EFBIG.
+        limit_file_size(pid, "0");
+        let err = client
+            .query_one::<VehicleConfig>(key, set("ekf"))
+            .await
+            .expect_err("a config set that cannot be persisted");
+        assert_eq!(err.code, ErrorCode::Unavailable);
+        assert!(err.message.contains("not applied"), "{}", err.message);
+        assert!(err.message.contains("state.redb"), "{}", err.message);
+        let (_, current) = client.query_one::<VehicleConfig>(key, None).await.expect("config get");
+        assert_eq!(kind_of(&current), FilterKind::Ckf, "nothing changed");
+
+        // The disk recovers: the store is reopened and the set succeeds.
+        limit_file_size(pid, "unlimited");
+        let (_, applied) = client
+            .query_one::<VehicleConfig>(key, set("ekf"))
+            .await
+            .expect("a config set after the disk recovered");
+        assert_eq!(kind_of(&applied), FilterKind::Ekf);
+    });
+    // Acknowledged means persisted: it survives kill -9 right after the ack.
+    process.child.kill().expect("kill -9");
+    process.wait_exit();
+    let port = free_port();
+    let mut process = Process::start(port, &db);
+    runtime.block_on(async {
+        let client = Client::connect(port, "proc-1").await;
+        let (_, current) = client.query_one::<VehicleConfig>(key, None).await.expect("config get");
+        assert_eq!(kind_of(&current), FilterKind::Ekf);
+    });
+    process.child.kill().expect("kill -9");
+    process.wait_exit();
 }

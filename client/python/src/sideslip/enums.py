@@ -30,6 +30,7 @@ class RejectReason(str, Enum):
     UNSUPPORTED_VERSION = "unsupported_version"
     IMPLAUSIBLE_INPUT = "implausible_input"
     VEHICLE_LIMIT = "vehicle_limit"
+    FUTURE_TIME = "future_time"
 
     def __str__(self) -> str:
         return self.value
@@ -66,6 +67,7 @@ class EventKind(str, Enum):
     VEHICLE_RESTORED = "vehicle_restored"
     CONFIG_CHANGED = "config_changed"
     FILTER_CREATED = "filter_created"
+    CLOCK_RESET = "clock_reset"
 
     def __str__(self) -> str:
         return self.value

@@ -71,6 +71,7 @@ pub fn event_kind_name(kind: &EventKind) -> String {
         EventKind::VehicleRestored => "vehicle_restored".to_owned(),
         EventKind::ConfigChanged => "config_changed".to_owned(),
         EventKind::FilterCreated => "filter_created".to_owned(),
+        EventKind::ClockReset => "clock_reset".to_owned(),
     }
 }
 
