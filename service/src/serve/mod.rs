@@ -9,7 +9,7 @@
 //! |---|---|
 //! | [`config`] | [`ServeConfig`]: every option, TOML, validation |
 //! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
-| [`error`] | [`ServeError`]: why the server could not start or stop |
+//! | [`error`] | [`ServeError`]: why the server could not start or stop |
 //! | [`intake`] | the samples subscriber: key check, decode, route |
 //! | [`shards`] | stable FNV-1a routing of vehicles to bounded worker queues |
 //! | [`worker`] | a shard of vehicles: trackers, checkpoints, eviction, queries |
