@@ -11,6 +11,7 @@
 //! - [`config`]: filter kinds and every tuning option.
 //! - [`smoother`]: offline RTS and correntropy Gauss–Newton smoothing of a whole log.
 //! - [`identify`]: robust re-identification of the cornering stiffnesses from a log.
+//! - [`evaluate`]: scoring estimates against a real log's ground truth (SPEC §6.3).
 //! - [`batch`]: many vehicles at once — any filter kind in structure-of-arrays
 //!   lanes with the tracker's exact semantics (SPEC §3, §4, §4.6):
 //!   [`batch::Lanes`] steps one sample per lane per call, [`batch::run_fleet`]
@@ -34,6 +35,7 @@ pub mod baseline;
 pub mod batch;
 pub mod config;
 pub mod cubature;
+pub mod evaluate;
 pub mod filter;
 pub mod identify;
 pub mod linalg;

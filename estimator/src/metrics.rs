@@ -23,6 +23,22 @@ impl Rmse {
         self.count += 1;
     }
 
+    /// Adds every pair of `other`: the RMSE over both sets of pairs.
+    ///
+    /// ```
+    /// use sideslip_estimator::Rmse;
+    /// let (mut a, mut b) = (Rmse::default(), Rmse::default());
+    /// a.add(3.0, 0.0);
+    /// b.add(0.0, 0.0);
+    /// a.merge(&b);
+    /// assert_eq!(a.count(), 2);
+    /// assert!((a.value().unwrap() - (4.5f64).sqrt()).abs() < 1e-12);
+    /// ```
+    pub fn merge(&mut self, other: &Rmse) {
+        self.sum_squared += other.sum_squared;
+        self.count += other.count;
+    }
+
     /// Number of pairs added.
     pub fn count(&self) -> u64 {
         self.count

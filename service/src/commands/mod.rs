@@ -4,6 +4,7 @@ pub mod batch;
 pub mod bench;
 pub mod compare;
 pub mod demo;
+pub mod evaluate;
 pub mod experiments;
 pub mod serve;
 pub mod simulate;

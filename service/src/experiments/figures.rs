@@ -22,7 +22,7 @@ const FONT_PATHS: [&str; 3] = [
 ];
 
 /// Registers DejaVu Sans as plotters' `sans-serif` font (once per process).
-fn register_font() -> Result<(), String> {
+pub(crate) fn register_font() -> Result<(), String> {
     static REGISTERED: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     REGISTERED
         .get_or_init(|| {
@@ -52,13 +52,18 @@ fn estimates(kind: FilterKind, run: &Run) -> Result<Vec<Option<Estimate>>, Strin
         .collect())
 }
 
-struct Series {
-    name: &'static str,
-    colour: RGBColor,
-    points: Vec<(f64, f64)>,
+/// One line of a panel.
+pub(crate) struct Series {
+    /// Legend text.
+    pub name: &'static str,
+    /// Line colour.
+    pub colour: RGBColor,
+    /// (t, value) points, t from 0.
+    pub points: Vec<(f64, f64)>,
 }
 
-fn panel(
+/// Draws `series` into `area` with a title, a time axis from 0 and a legend.
+pub(crate) fn panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,
     y_label: &str,
