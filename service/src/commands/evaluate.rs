@@ -102,6 +102,14 @@ pub fn run(args: &Args) -> Result<(), String> {
     };
     let kinds = kinds(&args.filter, base.filter.kind)?;
     let log = read(&args.input)?;
+    let plotted = match &args.vehicle {
+        Some(id) => log
+            .tracks
+            .iter()
+            .position(|t| &t.id == id)
+            .ok_or_else(|| format!("--vehicle {id}: no such vehicle in the input"))?,
+        None => 0,
+    };
     let outcomes = kinds
         .iter()
         .map(|&kind| score(&base, kind, &log, args.min_speed))
@@ -114,14 +122,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         print!("{}", markdown(args, &log, &outcomes));
     }
     if let Some(path) = &args.plot {
-        let track = match &args.vehicle {
-            Some(id) => log
-                .tracks
-                .iter()
-                .find(|t| &t.id == id)
-                .ok_or_else(|| format!("--vehicle {id}: no such vehicle in the input"))?,
-            None => &log.tracks[0],
-        };
+        let track = &log.tracks[plotted];
         let series = kinds
             .iter()
             .map(|&kind| Ok((kind.name(), estimates(&with_kind(&base, kind), track)?)))
