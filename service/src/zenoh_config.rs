@@ -55,9 +55,7 @@ fn insert(config: &mut Config, key: &str, json5: &str) -> Result<(), ConfigError
 /// A session of `mode` (`router`, `peer` or `client`) listening on `listen`
 /// and connecting to `connect`, multicast scouting off.
 pub fn session(mode: &str, listen: &[String], connect: &[String]) -> Result<Config, ConfigError> {
-    let list = |endpoints: &[String]| {
-serde_json::to_string(endpoints).map_err(ConfigError::Endpoints)
-    };
+    let list = |endpoints: &[String]| serde_json::to_string(endpoints).map_err(ConfigError::Endpoints);
     let mut config = Config::default();
     insert(&mut config, "mode", &format!("\"{mode}\""))?;
     insert(&mut config, "scouting/multicast/enabled", "false")?;

@@ -278,7 +278,7 @@ pub enum ConfigFileError {
         /// Where in the text, 1-based line and column, when TOML knows.
         position: Option<(usize, usize)>,
         /// What TOML said.
-        source: toml::de::Error,
+        source: Box<toml::de::Error>,
     },
 }
 
@@ -293,7 +293,7 @@ impl ConfigFileError {
         Self::Parse {
             path: path.map(Path::to_owned),
             position,
-            source,
+            source: Box::new(source),
         }
     }
 }
@@ -332,7 +332,7 @@ impl std::error::Error for ConfigFileError {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             ConfigFileError::Read { source, .. } => Some(source),
-            ConfigFileError::Parse { source, .. } => Some(source),
+            ConfigFileError::Parse { source, .. } => Some(source.as_ref()),
         }
     }
 }
@@ -509,10 +509,19 @@ mod tests {
         let error = ServeConfig::from_file(&path).unwrap_err();
         let text = error.to_string();
         assert!(
-            matches!(error, ConfigFileError::Parse { position: Some((4, 1)), .. }),
+            matches!(
+                error,
+                ConfigFileError::Parse {
+                    position: Some((4, 1)),
+                    ..
+                }
+            ),
             "{text}"
         );
-        assert!(text.contains("typo.toml, line 4") && text.contains("kidn"), "{text}");
+        assert!(
+            text.contains("typo.toml, line 4") && text.contains("kidn"),
+            "{text}"
+        );
         assert!(std::error::Error::source(&error).is_some());
         let missing = ServeConfig::from_file(&dir.join("absent.toml")).unwrap_err();
         assert!(matches!(missing, ConfigFileError::Read { .. }), "{missing}");

@@ -155,6 +155,9 @@ mod tests {
         let text = error.to_string();
         assert!(text.contains("listening on tcp/127.0.0.1:7447"), "{text}");
         assert!(text.contains("Change --listen"), "{text}");
-        assert_eq!(error.source().map(|s| s.to_string()).as_deref(), Some("address in use"));
+        assert_eq!(
+            error.source().map(|s| s.to_string()).as_deref(),
+            Some("address in use")
+        );
     }
 }

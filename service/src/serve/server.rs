@@ -59,11 +59,7 @@ struct Plan {
 fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
     config.validate()?;
     let prefix = Prefix::new(config.prefix.clone()).map_err(|e| {
-        ServeConfigError::caused_by(
-            "prefix",
-            format!("`{}` cannot be a key prefix", config.prefix),
-            e,
-        )
+        ServeConfigError::caused_by("prefix", format!("`{}` cannot be a key prefix", config.prefix), e)
     })?;
     let keys = Keys::new(prefix);
     let instance = config.instance.clone().unwrap_or_else(default_instance);

@@ -385,8 +385,12 @@ mod tests {
             encode_record(&vehicle).unwrap()
         );
         assert_eq!(
-            restored.process(&samples[25..], &ClockPolicy::unbounded()).estimates,
-            vehicle.process(&samples[25..], &ClockPolicy::unbounded()).estimates
+            restored
+                .process(&samples[25..], &ClockPolicy::unbounded())
+                .estimates,
+            vehicle
+                .process(&samples[25..], &ClockPolicy::unbounded())
+                .estimates
         );
         assert!(store.load("car-2").unwrap().is_none());
         drop(store);

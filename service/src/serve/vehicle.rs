@@ -157,9 +157,9 @@ impl Vehicle {
                 ));
                 continue;
             }
-            let clock_reset = self
-                .last
-                .filter(|last| i128::from(last.t_us) - i128::from(sample.t_us) > i128::from(clock.reset_after_us));
+            let clock_reset = self.last.filter(|last| {
+                i128::from(last.t_us) - i128::from(sample.t_us) > i128::from(clock.reset_after_us)
+            });
             // Kept to undo the restart if this sample is rejected anyway.
             let before_reset = clock_reset.map(|_| {
                 let before = self.tracker.clone();
@@ -234,11 +234,8 @@ impl Vehicle {
     /// Counts a rejected sample and reports it.
     fn reject(&mut self, out: &mut BatchOutcome, t_us: i64, reason: RejectReason, message: String) {
         self.counters.samples_rejected += 1;
-        out.events.push((
-            Some(t_us),
-            EventKind::SampleRejected { reason },
-            message.clone(),
-        ));
+        out.events
+            .push((Some(t_us), EventKind::SampleRejected { reason }, message.clone()));
         out.rejected.push((reason, message));
     }
 
@@ -322,7 +319,11 @@ mod tests {
         );
         assert_eq!(out.rejected.len(), 1);
         assert_eq!(out.rejected[0].0, RejectReason::FutureTime);
-        assert!(out.rejected[0].1.contains("max_clock_skew"), "{}", out.rejected[0].1);
+        assert!(
+            out.rejected[0].1.contains("max_clock_skew"),
+            "{}",
+            out.rejected[0].1
+        );
         // Just inside the allowed skew is accepted.
         let out = v.process(&[sample(CLOCK.latest_us)], &CLOCK);
         assert_eq!(out.estimates.len(), 1);
@@ -346,7 +347,11 @@ mod tests {
             .events
             .iter()
             .any(|(t, kind, _)| *t == Some(0) && *kind == EventKind::ClockReset));
-        assert_eq!(out.rejected.len(), 1, "a small step back after the reset is out_of_order");
+        assert_eq!(
+            out.rejected.len(),
+            1,
+            "a small step back after the reset is out_of_order"
+        );
         assert_eq!((v.counters.samples_accepted, v.counters.samples_rejected), (4, 2));
     }
 

@@ -602,10 +602,7 @@ impl Worker {
         if let Err(error) = self.ensure(id, codec, true) {
             let message = format!("vehicle `{id}` cannot be configured: {error}");
             self.context.stats.reject(error.reason(), 1, &message);
-            return self
-                .context
-                .outbox
-                .reply_err(query, error.code(), message, codec);
+            return self.context.outbox.reply_err(query, error.code(), message, codec);
         }
         let Some(slot) = self.vehicles.get_mut(id) else {
             return;
@@ -624,7 +621,10 @@ impl Worker {
             // (docs/PROTOCOL.md §9): a set that cannot be written changes
             // nothing.
             if let Err(e) = self.context.store.save([(id.as_str(), &configured)]) {
-                tracing::error!(worker = self.index, "config set of vehicle `{id}` not applied: {e}");
+                tracing::error!(
+                    worker = self.index,
+                    "config set of vehicle `{id}` not applied: {e}"
+                );
                 let message =
                     format!("the config of vehicle `{id}` was not applied, it could not be persisted: {e}; retry later");
                 return self

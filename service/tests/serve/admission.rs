@@ -32,8 +32,10 @@ fn json(text: &str) -> Option<(Vec<u8>, String)> {
 /// unusual valid value in the record.
 fn vehicle_with_negative_max_gap() -> Vehicle {
     let marker = 0.432_198_765_432_1_f64;
-    let mut config = TrackerConfig::default();
-    config.max_gap = marker;
+    let config = TrackerConfig {
+        max_gap: marker,
+        ..TrackerConfig::default()
+    };
     let mut bytes = encode_record(&Vehicle::new(config).expect("valid")).expect("encode");
     let (from, to) = (marker.to_le_bytes(), (-0.5_f64).to_le_bytes());
     let mut replaced = 0;
@@ -79,8 +81,16 @@ async fn a_checkpoint_with_an_invalid_config_is_refused_naming_the_field_until_a
             reason: RejectReason::InvalidConfig
         }
     );
-    assert!(refused.message.contains("`filter.max_gap`"), "{}", refused.message);
-    assert!(refused.message.contains("checkpointed config"), "{}", refused.message);
+    assert!(
+        refused.message.contains("`filter.max_gap`"),
+        "{}",
+        refused.message
+    );
+    assert!(
+        refused.message.contains("checkpointed config"),
+        "{}",
+        refused.message
+    );
     assert!(!refused.message.contains("max_vehicles"), "{}", refused.message);
     let status = client.status().await;
     assert_eq!(status.counters.get(&RejectReason::InvalidConfig), Some(&5));
@@ -130,8 +140,16 @@ async fn at_the_vehicle_limit_samples_and_config_sets_are_told_the_limit() {
             reason: RejectReason::VehicleLimit
         }
     );
-    assert!(refused.message.contains("max_vehicles = 1"), "{}", refused.message);
-    assert!(refused.message.contains("displace_after = 3600 s"), "{}", refused.message);
+    assert!(
+        refused.message.contains("max_vehicles = 1"),
+        "{}",
+        refused.message
+    );
+    assert!(
+        refused.message.contains("displace_after = 3600 s"),
+        "{}",
+        refused.message
+    );
 
     let err = client
         .query_one::<VehicleConfig>(

@@ -47,7 +47,9 @@ async fn a_spoofed_far_future_sample_is_rejected_and_does_not_lock_the_vehicle_o
     client.put_all("car-s", &run(0, 20), 10, Codec::Postcard).await;
     let spoofed = SampleBatch::new(vec![sample(1 << 62)]);
     client.put_batch("car-s", &spoofed, Codec::Json).await;
-    client.put_all("car-s", &run(200_000, 20), 10, Codec::Postcard).await;
+    client
+        .put_all("car-s", &run(200_000, 20), 10, Codec::Postcard)
+        .await;
 
     let got: Vec<i64> = estimates.estimates(40).await[0]
         .1

@@ -229,7 +229,10 @@ fn a_config_set_that_cannot_be_persisted_is_refused_and_changes_nothing() {
         assert_eq!(err.code, ErrorCode::Unavailable);
         assert!(err.message.contains("not applied"), "{}", err.message);
         assert!(err.message.contains("state.redb"), "{}", err.message);
-        let (_, current) = client.query_one::<VehicleConfig>(key, None).await.expect("config get");
+        let (_, current) = client
+            .query_one::<VehicleConfig>(key, None)
+            .await
+            .expect("config get");
         assert_eq!(kind_of(&current), FilterKind::Ckf, "nothing changed");
 
         // The disk recovers: the store is reopened and the set succeeds.
@@ -247,7 +250,10 @@ fn a_config_set_that_cannot_be_persisted_is_refused_and_changes_nothing() {
     let mut process = Process::start(port, &db);
     runtime.block_on(async {
         let client = Client::connect(port, "proc-1").await;
-        let (_, current) = client.query_one::<VehicleConfig>(key, None).await.expect("config get");
+        let (_, current) = client
+            .query_one::<VehicleConfig>(key, None)
+            .await
+            .expect("config get");
         assert_eq!(kind_of(&current), FilterKind::Ekf);
     });
     process.child.kill().expect("kill -9");
