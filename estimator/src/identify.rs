@@ -382,7 +382,7 @@ fn simulate(config: &TrackerConfig, params: &VehicleParams, steps: &[Step], out:
         if step.rows.is_some() {
             out.push([
                 state[YAW_RATE],
-                model.lateral_acceleration(&state, step.controls.steer),
+                model.measure(&state, &step.controls)[LATERAL_ACCELERATION],
             ]);
         }
     }

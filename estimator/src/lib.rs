@@ -2,6 +2,7 @@
 //! computation, no I/O.
 //!
 //! - [`vehicle`]: the 3-DOF single-track model of SPEC §1–2 ([`SingleTrack`]).
+//! - [`tyre`]: the axles' lateral force laws, linear or Fiala (SPEC §1.4).
 //! - [`model`]: the [`Model`] trait every filter is written against.
 //! - [`cubature`]: CKF, SRCKF, MCC-CKF, IMCC-CKF, AICKF and IMCC-AICKF in
 //!   covariance and square-root form (SPEC §4.1–4.4).
@@ -41,6 +42,7 @@ pub mod metrics;
 pub mod model;
 pub mod smoother;
 pub mod tracker;
+pub mod tyre;
 pub mod vehicle;
 
 pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
@@ -53,4 +55,5 @@ pub use filter::{Filter, FilterError, Measurement, UpdateReport};
 pub use metrics::{rmse, Rmse};
 pub use model::{LinearModel, Model};
 pub use tracker::{flags, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig};
+pub use tyre::TyreModel;
 pub use vehicle::{Controls, Integrator, ParamError, SingleTrack, VehicleParams};

@@ -5,6 +5,11 @@
 //! State `x = [r, β, u]` (yaw rate, sideslip angle at the centre of mass,
 //! longitudinal speed); inputs `w = [δ, a_x]` (road-wheel steering angle,
 //! longitudinal acceleration); measurements `z = [r, a_y, u]`.
+//!
+//! The axles' lateral forces follow the vehicle's tyre law
+//! ([`TyreModel`]: the paper's linear tyre or the saturating Fiala tyre,
+//! SPEC §1.4), and the accelerometer may feel gravity through the body's
+//! steady-state roll (SPEC §1.5).
 
 use std::fmt;
 
@@ -12,6 +17,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::model::Model;
+use crate::tyre::{static_axle_loads, AxleTyre, TyreModel, GRAVITY};
 
 /// Number of states: yaw rate, sideslip, longitudinal speed.
 pub const STATES: usize = 3;
@@ -58,6 +64,17 @@ pub struct VehicleParams {
     /// by it to get δ. Default 15; set 1 when samples carry the road-wheel
     /// angle.
     pub steering_ratio: f64,
+    /// The axles' lateral force law, `linear` (default) or `fiala`
+    /// (SPEC §1.4).
+    pub tyre: TyreModel,
+    /// Road friction μ of the Fiala tyre: each axle's force saturates at
+    /// μ·F_z of its static load. Default 1.0; unused by the linear tyre.
+    pub friction: f64,
+    /// Steady-state roll gradient k_φ, rad of body roll per m/s² of lateral
+    /// acceleration: the accelerometer reads `a_y·cos φ + g·sin φ` with
+    /// `φ = k_φ·a_y` (SPEC §1.5). Default 0 (a levelled or roll-free
+    /// sensor); passenger cars roll about 0.005–0.01 rad per m/s².
+    pub roll_gradient: f64,
 }
 
 impl Default for VehicleParams {
@@ -70,6 +87,9 @@ impl Default for VehicleParams {
             cornering_front: 100_000.0,
             cornering_rear: 120_000.0,
             steering_ratio: 15.0,
+            tyre: TyreModel::Linear,
+            friction: 1.0,
+            roll_gradient: 0.0,
         }
     }
 }
@@ -81,14 +101,23 @@ pub struct ParamError {
     pub name: &'static str,
     /// The rejected value.
     pub value: f64,
+    /// What the parameter must be.
+    pub expected: &'static str,
 }
+
+/// What most parameters must be.
+const POSITIVE: &str = "a finite number greater than zero";
+
+/// The largest roll gradient accepted, rad per m/s² (about 28° of roll at
+/// 1 g: beyond any road vehicle).
+pub const MAX_ROLL_GRADIENT: f64 = 0.05;
 
 impl fmt::Display for ParamError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "vehicle parameter `{}` = {} is not physical: it must be a finite number greater than zero",
-            self.name, self.value
+            "vehicle parameter `{}` = {} is not physical: it must be {}",
+            self.name, self.value, self.expected
         )
     }
 }
@@ -96,7 +125,8 @@ impl fmt::Display for ParamError {
 impl std::error::Error for ParamError {}
 
 impl VehicleParams {
-    /// Checks that every parameter is finite and strictly positive.
+    /// Checks that every parameter is finite and strictly positive, and the
+    /// roll gradient between 0 and [`MAX_ROLL_GRADIENT`].
     pub fn validate(&self) -> Result<(), ParamError> {
         let named = [
             ("mass", self.mass),
@@ -106,13 +136,31 @@ impl VehicleParams {
             ("cornering_front", self.cornering_front),
             ("cornering_rear", self.cornering_rear),
             ("steering_ratio", self.steering_ratio),
+            ("friction", self.friction),
         ];
         for (name, value) in named {
             if !(value.is_finite() && value > 0.0) {
-                return Err(ParamError { name, value });
+                return Err(ParamError {
+                    name,
+                    value,
+                    expected: POSITIVE,
+                });
             }
         }
+        if !(0.0..=MAX_ROLL_GRADIENT).contains(&self.roll_gradient) {
+            return Err(ParamError {
+                name: "roll_gradient",
+                value: self.roll_gradient,
+                expected: "between 0 and 0.05 rad per m/s² (passenger cars: about 0.005–0.01; 0 for a levelled sensor)",
+            });
+        }
         Ok(())
+    }
+
+    /// Whether the model is the paper's linear single track: linear tyres
+    /// and no roll term (what the batch lanes implement).
+    pub fn is_linear(&self) -> bool {
+        self.tyre == TyreModel::Linear && self.roll_gradient == 0.0
     }
 }
 
@@ -148,6 +196,9 @@ pub struct SingleTrack {
     /// 1/m and 1/I_z, so a step multiplies instead of dividing.
     inverse_mass: f64,
     inverse_yaw_inertia: f64,
+    /// The axles' tyre laws with their static loads (SPEC §1.4).
+    front: AxleTyre,
+    rear: AxleTyre,
 }
 
 /// ⌈dt/max_substep⌉ equal sub-steps for an interval of `dt` seconds, at
@@ -165,6 +216,7 @@ impl SingleTrack {
     /// The model with SPEC's default discretisation: Euler, sub-steps of at
     /// most 0.02 s, speed guard u_min = 1 m/s.
     pub fn new(params: VehicleParams) -> Self {
+        let (front_load, rear_load) = static_axle_loads(params.mass, params.cg_to_front, params.cg_to_rear);
         Self {
             params,
             max_substep: 0.02,
@@ -172,6 +224,8 @@ impl SingleTrack {
             integrator: Integrator::Euler,
             inverse_mass: 1.0 / params.mass,
             inverse_yaw_inertia: 1.0 / params.yaw_inertia,
+            front: AxleTyre::new(params.tyre, params.cornering_front, front_load, params.friction),
+            rear: AxleTyre::new(params.tyre, params.cornering_rear, rear_load, params.friction),
         }
     }
 
@@ -191,14 +245,41 @@ impl SingleTrack {
         &self.params
     }
 
-    /// Axle lateral forces `(F_yf, F_yr)` (SPEC §1), given `1/u_eff`.
+    /// Axle slip angles `(α_f, α_r)` (SPEC §1), given `1/u_eff`.
     #[inline]
-    fn lateral_forces(&self, state: &Vector3<f64>, steer: f64, inverse_speed: f64) -> (f64, f64) {
+    fn slip_angles(&self, state: &Vector3<f64>, steer: f64, inverse_speed: f64) -> (f64, f64) {
         let p = &self.params;
         let (r, beta) = (state[YAW_RATE], state[SIDESLIP]);
         let slip_front = beta + p.cg_to_front * r * inverse_speed - steer;
         let slip_rear = beta - p.cg_to_rear * r * inverse_speed;
-        (-p.cornering_front * slip_front, -p.cornering_rear * slip_rear)
+        (slip_front, slip_rear)
+    }
+
+    /// Axle lateral forces `(F_yf, F_yr)` (SPEC §1, §1.4), given `1/u_eff`.
+    #[inline]
+    fn lateral_forces(&self, state: &Vector3<f64>, steer: f64, inverse_speed: f64) -> (f64, f64) {
+        let (slip_front, slip_rear) = self.slip_angles(state, steer, inverse_speed);
+        (self.front.force(slip_front), self.rear.force(slip_rear))
+    }
+
+    /// The axle forces and `∂F_y/∂[r, β, u]` of each (SPEC §1.4), at the
+    /// guarded speed `u` (`du` = 0 when the guard holds, else 1).
+    #[inline]
+    fn lateral_force_gradients(
+        &self,
+        state: &Vector3<f64>,
+        steer: f64,
+        u: f64,
+        du: f64,
+    ) -> ((f64, Vector3<f64>), (f64, Vector3<f64>)) {
+        let (a, b) = (self.params.cg_to_front, self.params.cg_to_rear);
+        let r = state[YAW_RATE];
+        let (slip_front, slip_rear) = self.slip_angles(state, steer, 1.0 / u);
+        let (front, slope_front) = self.front.force_and_slope(slip_front);
+        let (rear, slope_rear) = self.rear.force_and_slope(slip_rear);
+        let d_front = Vector3::new(a / u, 1.0, -a * r / (u * u) * du) * slope_front;
+        let d_rear = Vector3::new(-b / u, 1.0, b * r / (u * u) * du) * slope_rear;
+        ((front, d_front), (rear, d_rear))
     }
 
     /// The continuous dynamics `ẋ = f(x, w)`, (P1)–(P3).
@@ -224,11 +305,9 @@ impl SingleTrack {
         let u = state[SPEED].max(self.min_speed);
         let du = if guarded { 0.0 } else { 1.0 };
         let (r, beta) = (state[YAW_RATE], state[SIDESLIP]);
-        let (front, rear) = self.lateral_forces(state, controls.steer, 1.0 / u);
         let (a, b) = (p.cg_to_front, p.cg_to_rear);
-        // Rows of ∂F_y/∂[r, β, u].
-        let d_front = Vector3::new(a / u, 1.0, -a * r / (u * u) * du) * -p.cornering_front;
-        let d_rear = Vector3::new(-b / u, 1.0, b * r / (u * u) * du) * -p.cornering_rear;
+        // Forces and their rows ∂F_y/∂[r, β, u].
+        let ((front, d_front), (rear, d_rear)) = self.lateral_force_gradients(state, controls.steer, u, du);
         let d_yaw = (d_front * a - d_rear * b) / p.yaw_inertia;
         let mut d_sideslip = (d_front + d_rear) / (p.mass * u);
         d_sideslip[0] -= 1.0;
@@ -271,10 +350,36 @@ impl SingleTrack {
         eye + (j1 + j2 * 2.0 + j3 * 2.0 + j4) * (h / 6.0)
     }
 
-    /// The lateral acceleration of (P4) at `state` with steering `steer`.
+    /// The lateral acceleration of (P4) at `state` with steering `steer`:
+    /// the centre of mass's, in the road plane.
     pub fn lateral_acceleration(&self, state: &Vector3<f64>, steer: f64) -> f64 {
         let (front, rear) = self.lateral_forces(state, steer, 1.0 / state[SPEED].max(self.min_speed));
         (front + rear) * self.inverse_mass
+    }
+
+    /// What the body-fixed accelerometer reads for the lateral acceleration
+    /// `lateral`: `a_y·cos φ + g·sin φ` with the steady-state roll
+    /// `φ = k_φ·a_y` (SPEC §1.5); `a_y` itself when k_φ = 0.
+    #[inline]
+    pub fn accelerometer_reading(&self, lateral: f64) -> f64 {
+        let gradient = self.params.roll_gradient;
+        if gradient == 0.0 {
+            return lateral;
+        }
+        let (sin, cos) = (gradient * lateral).sin_cos();
+        lateral * cos + GRAVITY * sin
+    }
+
+    /// `∂(reading)/∂a_y` of [`Self::accelerometer_reading`]:
+    /// `cos φ + k_φ·(g·cos φ − a_y·sin φ)`.
+    #[inline]
+    fn accelerometer_slope(&self, lateral: f64) -> f64 {
+        let gradient = self.params.roll_gradient;
+        if gradient == 0.0 {
+            return 1.0;
+        }
+        let (sin, cos) = (gradient * lateral).sin_cos();
+        cos + gradient * (GRAVITY * cos - lateral * sin)
     }
 }
 
@@ -300,11 +405,12 @@ impl Model<STATES, CHANNELS> for SingleTrack {
         x
     }
 
-    /// `h(x, w) = [r, a_y(x, δ), u]` (SPEC §2).
+    /// `h(x, w) = [r, a_y(x, δ), u]` (SPEC §2), the accelerometer's
+    /// reading of a_y with the roll term of SPEC §1.5.
     fn measure(&self, state: &Vector3<f64>, input: &Controls) -> Vector3<f64> {
         Vector3::new(
             state[YAW_RATE],
-            self.lateral_acceleration(state, input.steer),
+            self.accelerometer_reading(self.lateral_acceleration(state, input.steer)),
             state[SPEED],
         )
     }
@@ -328,17 +434,18 @@ impl Model<STATES, CHANNELS> for SingleTrack {
         jacobian
     }
 
+    /// `∂h/∂x`; the a_y row is `∂(F_yf + F_yr)/∂x / m` times the roll
+    /// term's slope (SPEC §1.4, §1.5).
     fn measurement_jacobian(&self, state: &Vector3<f64>, input: &Controls) -> Matrix3<f64> {
         let p = &self.params;
         let guarded = state[SPEED] <= self.min_speed;
         let u = state[SPEED].max(self.min_speed);
         let du = if guarded { 0.0 } else { 1.0 };
-        let (a, b) = (p.cg_to_front, p.cg_to_rear);
-        let r = state[YAW_RATE];
-        let d_front = Vector3::new(a / u, 1.0, -a * r / (u * u) * du) * -p.cornering_front;
-        let d_rear = Vector3::new(-b / u, 1.0, b * r / (u * u) * du) * -p.cornering_rear;
-        let d_lateral = (d_front + d_rear) / p.mass;
-        let _ = input;
+        let ((front, d_front), (rear, d_rear)) = self.lateral_force_gradients(state, input.steer, u, du);
+        let mut d_lateral = (d_front + d_rear) / p.mass;
+        if p.roll_gradient != 0.0 {
+            d_lateral *= self.accelerometer_slope((front + rear) * self.inverse_mass);
+        }
         Matrix3::from_rows(&[
             Vector3::new(1.0, 0.0, 0.0).transpose(),
             d_lateral.transpose(),
@@ -391,15 +498,38 @@ mod tests {
         j
     }
 
+    /// The paper's model, the Fiala tyre on a wet road, and the Fiala tyre
+    /// with a roll term.
+    fn model_variants() -> [SingleTrack; 3] {
+        let linear = VehicleParams::default();
+        let fiala = VehicleParams {
+            tyre: TyreModel::Fiala,
+            friction: 0.6,
+            ..linear
+        };
+        let rolling = VehicleParams {
+            roll_gradient: 0.009,
+            ..fiala
+        };
+        [linear, fiala, rolling].map(SingleTrack::new)
+    }
+
     #[test]
     fn analytic_jacobians_match_finite_differences() {
         let w = Controls { steer: 0.02, ax: 0.5 };
-        for integrator in [Integrator::Euler, Integrator::Rk4] {
-            let m = SingleTrack {
-                integrator,
-                ..model()
-            };
-            for x in [Vector3::new(0.3, 0.02, 15.0), Vector3::new(-0.1, -0.05, 3.0)] {
+        for (variant, integrator) in model_variants()
+            .into_iter()
+            .flat_map(|m| [Integrator::Euler, Integrator::Rk4].map(|i| (m, i)))
+        {
+            let m = variant.with_discretisation(0.02, 1.0, integrator);
+            // Small slip, both axles part-saturated, both sliding (Fiala),
+            // and near the speed guard.
+            for x in [
+                Vector3::new(0.3, 0.02, 15.0),
+                Vector3::new(0.3, 0.11, 15.0),
+                Vector3::new(0.6, 0.25, 12.0),
+                Vector3::new(-0.1, -0.05, 3.0),
+            ] {
                 for dt in [0.01, 0.07] {
                     let analytic = m.transition_jacobian(&x, &w, dt);
                     let numeric = numeric_jacobian(|s| m.transition(s, &w, dt), &x);
@@ -410,6 +540,46 @@ mod tests {
                 assert!((analytic - numeric).abs().max() < 1e-3 * numeric.abs().max());
             }
         }
+    }
+
+    #[test]
+    fn fiala_saturates_where_the_linear_tyre_does_not() {
+        let [linear, fiala, _] = model_variants();
+        // Small slip (front only): the same a_y to within the cubic's first
+        // correction.
+        let straight = Vector3::new(0.0, 0.0, 20.0);
+        let small = 0.004;
+        let (l, f) = (
+            linear.lateral_acceleration(&straight, small),
+            fiala.lateral_acceleration(&straight, small),
+        );
+        assert!((f - l).abs() < 0.05 * l.abs(), "{f} vs {l}");
+        // Both axles far beyond sliding: the linear tyre's a_y grows without
+        // bound, the Fiala tyre's is μ·g (the whole weight on the static loads).
+        let sliding = Vector3::new(0.0, -0.3, 20.0);
+        let limit = 0.6 * GRAVITY;
+        assert!(linear.lateral_acceleration(&sliding, 0.1) > 3.0 * limit);
+        let saturated = fiala.lateral_acceleration(&sliding, 0.1);
+        assert!((saturated - limit).abs() < 1e-9 * limit, "{saturated} vs {limit}");
+    }
+
+    #[test]
+    fn roll_adds_gravity_to_the_accelerometer() {
+        let [_, fiala, rolling] = model_variants();
+        let x = Vector3::new(0.2, 0.01, 20.0);
+        let w = Controls { steer: 0.02, ax: 0.0 };
+        let lateral = fiala.lateral_acceleration(&x, w.steer);
+        assert_eq!(fiala.measure(&x, &w)[LATERAL_ACCELERATION], lateral);
+        let roll: f64 = 0.009 * lateral;
+        let expected = lateral * roll.cos() + GRAVITY * roll.sin();
+        let read = rolling.measure(&x, &w)[LATERAL_ACCELERATION];
+        assert!((read - expected).abs() < 1e-12);
+        assert!(
+            read > lateral * 1.08,
+            "a left turn reads about 9 % more: {read} vs {lateral}"
+        );
+        // The dynamics do not see the sensor's roll.
+        assert_eq!(rolling.derivative(&x, &w), fiala.derivative(&x, &w));
     }
 
     #[test]
@@ -468,6 +638,23 @@ mod tests {
             let err = params.validate().unwrap_err();
             assert_eq!(err.name, name);
             assert!(err.to_string().contains("greater than zero"));
+        }
+        let err = VehicleParams {
+            friction: 0.0,
+            ..good
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(err.name, "friction");
+        for roll_gradient in [-0.01, 0.5, f64::NAN] {
+            let err = VehicleParams {
+                roll_gradient,
+                ..good
+            }
+            .validate()
+            .unwrap_err();
+            assert_eq!(err.name, "roll_gradient");
+            assert!(err.to_string().contains("0.005"), "{err}");
         }
     }
 }

@@ -10,7 +10,7 @@ use std::cell::Cell;
 
 use common::steering_manoeuvre;
 use sideslip_estimator::batch::Lanes;
-use sideslip_estimator::{FilterKind, Memory, Sample, Tracker, TrackerConfig};
+use sideslip_estimator::{FilterKind, Memory, Sample, Tracker, TrackerConfig, TyreModel};
 
 struct Counting;
 
@@ -89,6 +89,13 @@ fn a_step_allocates_nothing() {
     assert_no_allocation(config, "adaptive kernel with Q adaptation");
     config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     assert_no_allocation(config, "Sage–Husa");
+    for kind in FilterKind::ALL {
+        let mut config = TrackerConfig::with_kind(kind);
+        config.vehicle.tyre = TyreModel::Fiala;
+        config.vehicle.friction = 0.5;
+        config.vehicle.roll_gradient = 0.01;
+        assert_no_allocation(config, &format!("{kind}, Fiala tyre, roll term"));
+    }
 }
 
 /// A `Lanes::step_sequential` over a fleet of mixed kinds (lanes kernel and
@@ -102,6 +109,9 @@ fn a_lanes_step_allocates_nothing() {
         .collect();
     configs.extend([TrackerConfig::default(); 12]);
     configs.push(common::all_options_config());
+    let mut saturating = TrackerConfig::default();
+    saturating.vehicle.tyre = TyreModel::Fiala;
+    configs.push(saturating);
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut out = vec![None; configs.len()];
     let mut row = vec![None; configs.len()];

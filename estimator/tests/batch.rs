@@ -11,7 +11,7 @@ use common::{steering_manoeuvre, Rng, SENSOR_STD};
 use sideslip_estimator::batch::{run_fleet, Lanes, Mode, WIDTH};
 use sideslip_estimator::{
     flags, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Sample, SampleError, Tracker,
-    TrackerConfig,
+    TrackerConfig, TyreModel,
 };
 
 /// Largest relative difference allowed between a lane and its tracker.
@@ -243,6 +243,17 @@ fn scalar_lanes_agree_too() {
     let mut rk4 = TrackerConfig::with_kind(FilterKind::Ckf);
     rk4.integrator = sideslip_estimator::Integrator::Rk4;
     assert_fleet_agrees(rk4, 9, 42, "RK4");
+    // The lanes implement the linear single track only: a saturating tyre
+    // or a roll term runs in its own tracker (SPEC §1.4–1.5).
+    let mut fiala = TrackerConfig::with_kind(FilterKind::ImccAickf);
+    fiala.vehicle.tyre = TyreModel::Fiala;
+    fiala.vehicle.friction = 0.5;
+    let mut roll = TrackerConfig::with_kind(FilterKind::Ckf);
+    roll.vehicle.roll_gradient = 0.008;
+    for (config, seed, label) in [(fiala, 43, "Fiala tyre"), (roll, 44, "roll term")] {
+        assert_eq!(Lanes::new(&[config]).unwrap().mode(0), Mode::Scalar, "{label}");
+        assert_fleet_agrees(config, 9, seed, label);
+    }
 }
 
 #[test]

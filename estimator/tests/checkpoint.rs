@@ -5,7 +5,7 @@
 mod common;
 
 use common::steering_manoeuvre;
-use sideslip_estimator::{Estimate, FilterKind, Memory, Tracker, TrackerConfig};
+use sideslip_estimator::{Estimate, FilterKind, Memory, Tracker, TrackerConfig, TyreModel};
 
 fn bits(e: &Estimate) -> Vec<u64> {
     let mut v = vec![
@@ -53,6 +53,17 @@ fn round_trip(config: TrackerConfig, label: &str) {
 fn checkpoint_round_trip_continues_bit_identically() {
     for kind in FilterKind::ALL {
         round_trip(TrackerConfig::with_kind(kind), kind.name());
+    }
+}
+
+#[test]
+fn checkpoint_round_trip_with_the_saturating_tyre_and_roll() {
+    for kind in FilterKind::ALL {
+        let mut config = TrackerConfig::with_kind(kind);
+        config.vehicle.tyre = TyreModel::Fiala;
+        config.vehicle.friction = 0.5;
+        config.vehicle.roll_gradient = 0.01;
+        round_trip(config, &format!("{kind}, Fiala tyre, roll term"));
     }
 }
 

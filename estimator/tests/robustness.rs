@@ -7,7 +7,9 @@ mod common;
 use common::{steering_manoeuvre, Rng, SENSOR_STD};
 use nalgebra::Matrix3;
 use sideslip_estimator::linalg::cholesky;
-use sideslip_estimator::{flags, Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig};
+use sideslip_estimator::{
+    flags, Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig, TyreModel,
+};
 
 /// The estimates at the outlier step of a clean run, of the same run with
 /// one 100σ a_y outlier there, and of a predict-only step there (no channel),
@@ -158,8 +160,9 @@ impl Hostile {
     }
 }
 
-fn hostile_run(kind: FilterKind, steps: usize, seed: u64) {
-    let mut tracker = Tracker::new(TrackerConfig::with_kind(kind)).unwrap();
+fn hostile_run(config: TrackerConfig, steps: usize, seed: u64) {
+    let kind = config.filter.kind;
+    let mut tracker = Tracker::new(config).unwrap();
     let mut stream = Hostile::new(seed);
     let (mut accepted, mut resets) = (0usize, 0usize);
     let mut flag_counts = [0usize; 11];
@@ -226,27 +229,43 @@ fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
 
 const HOSTILE_STEPS: usize = 1_000_000;
 
+/// The Fiala tyre on a wet road with a roll term (SPEC §1.4–1.5): the
+/// saturating model, whose Jacobian rows vanish when an axle slides.
+fn saturating(kind: FilterKind) -> TrackerConfig {
+    let mut config = TrackerConfig::with_kind(kind);
+    config.vehicle.tyre = TyreModel::Fiala;
+    config.vehicle.friction = 0.5;
+    config.vehicle.roll_gradient = 0.01;
+    config
+}
+
 macro_rules! hostile_tests {
-    ($($name:ident => $kind:expr),* $(,)?) => {
+    ($($name:ident, $saturating:ident => $kind:expr),* $(,)?) => {
         $(
             /// 10⁶ hostile samples keep every covariance finite, symmetric and
             /// positive definite and every estimate finite.
             #[test]
             fn $name() {
-                hostile_run($kind, HOSTILE_STEPS, 0x5eed ^ $kind as u64);
+                hostile_run(TrackerConfig::with_kind($kind), HOSTILE_STEPS, 0x5eed ^ $kind as u64);
+            }
+
+            /// The same with the saturating tyre and the roll term.
+            #[test]
+            fn $saturating() {
+                hostile_run(saturating($kind), HOSTILE_STEPS, 0xf1a1a ^ $kind as u64);
             }
         )*
     };
 }
 
 hostile_tests! {
-    hostile_ckf => FilterKind::Ckf,
-    hostile_srckf => FilterKind::Srckf,
-    hostile_mcc_ckf => FilterKind::MccCkf,
-    hostile_imcc_ckf => FilterKind::ImccCkf,
-    hostile_aickf => FilterKind::Aickf,
-    hostile_imcc_aickf => FilterKind::ImccAickf,
-    hostile_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
-    hostile_ekf => FilterKind::Ekf,
-    hostile_ukf => FilterKind::Ukf,
+    hostile_ckf, hostile_fiala_ckf => FilterKind::Ckf,
+    hostile_srckf, hostile_fiala_srckf => FilterKind::Srckf,
+    hostile_mcc_ckf, hostile_fiala_mcc_ckf => FilterKind::MccCkf,
+    hostile_imcc_ckf, hostile_fiala_imcc_ckf => FilterKind::ImccCkf,
+    hostile_aickf, hostile_fiala_aickf => FilterKind::Aickf,
+    hostile_imcc_aickf, hostile_fiala_imcc_aickf => FilterKind::ImccAickf,
+    hostile_imcc_aickf_sqrt, hostile_fiala_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
+    hostile_ekf, hostile_fiala_ekf => FilterKind::Ekf,
+    hostile_ukf, hostile_fiala_ukf => FilterKind::Ukf,
 }

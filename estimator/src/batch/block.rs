@@ -51,9 +51,9 @@ impl std::ops::AddAssign for StepCounts {
 
 /// The kernel plan of a configuration, or `None` when the lanes kernel
 /// does not cover it: the square-root forms, the EKF and the UKF, RK4,
-/// Sage–Husa memory.
+/// Sage–Husa memory, the Fiala tyre and the roll term (SPEC §1.4–1.5).
 pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
-    if config.integrator != Integrator::Euler {
+    if config.integrator != Integrator::Euler || !config.vehicle.is_linear() {
         return None;
     }
     let f = &config.filter;
