@@ -437,8 +437,7 @@ fn decode_postcard<T: Message>(bytes: &[u8]) -> Result<T, DecodeError> {
     let (version, _) =
         postcard::take_from_bytes::<u16>(bytes).map_err(|e| postcard_error::<T>(e, bytes.len()))?;
     check_version::<T>(version)?;
-    let (msg, rest) =
-        postcard::take_from_bytes::<T>(bytes).map_err(|e| postcard_error::<T>(e, bytes.len()))?;
+    let (msg, rest) = T::take_postcard(bytes).map_err(|e| postcard_error::<T>(e, bytes.len()))?;
     if !rest.is_empty() {
         return Err(DecodeError::Malformed {
             type_name: T::TYPE_NAME,

@@ -101,6 +101,58 @@ impl FromStr for FilterKind {
     }
 }
 
+/// The axles' lateral force law (SPEC §1.4). Wire names as in configs and on
+/// every command line; in postcard discriminant 0 = linear, 1 = fiala.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TyreModel {
+    /// `linear`: F_y = −C·α (the paper's model). The default.
+    #[default]
+    Linear,
+    /// `fiala`: the brush tyre that saturates at μ·F_z.
+    Fiala,
+}
+
+impl TyreModel {
+    /// Every model, in wire (discriminant) order.
+    pub const ALL: [TyreModel; 2] = [TyreModel::Linear, TyreModel::Fiala];
+
+    /// The kebab-case name, e.g. `"fiala"`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            TyreModel::Linear => "linear",
+            TyreModel::Fiala => "fiala",
+        }
+    }
+}
+
+impl fmt::Display for TyreModel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for TyreModel {
+    type Err = UnknownName;
+    /// Parses a name.
+    ///
+    /// ```
+    /// use sideslip_proto::TyreModel;
+    /// assert_eq!("fiala".parse::<TyreModel>().unwrap(), TyreModel::Fiala);
+    /// assert!("pacejka".parse::<TyreModel>().unwrap_err().to_string().contains("linear, fiala"));
+    /// ```
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        TyreModel::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownName {
+                what: "tyre model",
+                given: s.to_owned(),
+                allowed: TyreModel::ALL.iter().map(|k| k.as_str()).collect(),
+            })
+    }
+}
+
 /// Which correntropy kernel the IMCC update uses (SPEC.md §4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -248,8 +300,13 @@ mod tagged {
 }
 
 /// Vehicle parameters (SPEC.md §1). `None` = keep the default.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+///
+/// The last three fields (the tyre law and the roll term, SPEC §1.4–1.5)
+/// are the *model extension*: in JSON they are ordinary fields of
+/// `vehicle`, left out when `None`; in postcard they travel after the whole
+/// [`VehicleConfig`] (docs/PROTOCOL.md §4.5), so a config that does not set
+/// them has the same bytes as before they existed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct VehicleParamsConfig {
     /// Mass m, kg.
     pub mass: Option<f64>,
@@ -265,6 +322,39 @@ pub struct VehicleParamsConfig {
     pub cornering_rear: Option<f64>,
     /// Hand-wheel to road-wheel steering ratio (dimensionless).
     pub steering_ratio: Option<f64>,
+    /// The axles' lateral force law, `linear` or `fiala` (model extension).
+    pub tyre: Option<TyreModel>,
+    /// Road friction μ of the Fiala tyre (model extension).
+    pub friction: Option<f64>,
+    /// Steady-state roll gradient k_φ, rad per m/s², of the accelerometer's
+    /// gravity term (model extension).
+    pub roll_gradient: Option<f64>,
+}
+
+impl VehicleParamsConfig {
+    /// The model extension's fields.
+    fn extension(&self) -> ModelExtension {
+        ModelExtension {
+            tyre: self.tyre,
+            friction: self.friction,
+            roll_gradient: self.roll_gradient,
+        }
+    }
+}
+
+/// The model extension of a [`VehicleConfig`] in postcard: written after
+/// `filter` when any of its fields is set (docs/PROTOCOL.md §4.5).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct ModelExtension {
+    tyre: Option<TyreModel>,
+    friction: Option<f64>,
+    roll_gradient: Option<f64>,
+}
+
+impl ModelExtension {
+    fn is_empty(&self) -> bool {
+        *self == ModelExtension::default()
+    }
 }
 
 /// Filter settings (SPEC.md §3, §4). `None` = keep the default.
@@ -335,17 +425,174 @@ pub struct FilterConfig {
 /// assert_eq!(cfg.filter.kind, Some(FilterKind::Ckf));
 /// assert_eq!(cfg.vehicle.mass, None);
 /// ```
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+///
+/// Encode and decode it with [`crate::codec`], which reads the postcard
+/// model extension; serde's postcard form alone carries the version-1 base.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleConfig {
     /// Protocol version, [`PROTOCOL_VERSION`].
     pub version: u16,
     /// Vehicle parameters (may be omitted in JSON).
-    #[serde(default)]
     pub vehicle: VehicleParamsConfig,
     /// Filter settings (may be omitted in JSON).
-    #[serde(default)]
     pub filter: FilterConfig,
+}
+
+impl VehicleConfig {
+    /// Reads a postcard `VehicleConfig` from the front of `bytes`: the base,
+    /// then the model extension if bytes remain (docs/PROTOCOL.md §4.5).
+    pub(crate) fn take_postcard(bytes: &[u8]) -> postcard::Result<(Self, &[u8])> {
+        let (mut config, rest) = postcard::take_from_bytes::<VehicleConfig>(bytes)?;
+        if rest.is_empty() {
+            return Ok((config, rest));
+        }
+        let (extension, rest) = postcard::take_from_bytes::<ModelExtension>(rest)?;
+        let v = &mut config.vehicle;
+        (v.tyre, v.friction, v.roll_gradient) = (extension.tyre, extension.friction, extension.roll_gradient);
+        Ok((config, rest))
+    }
+}
+
+/// The serde forms of [`VehicleParamsConfig`] and [`VehicleConfig`]: in
+/// JSON every field by name (the model extension's left out when `None`);
+/// in postcard the version-1 fields in order, then the model extension
+/// when it is not empty.
+mod extended {
+    use serde::ser::SerializeStruct;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::{FilterConfig, TyreModel, VehicleConfig, VehicleParamsConfig};
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    #[derive(Default)]
+    struct ParamsJson {
+        mass: Option<f64>,
+        yaw_inertia: Option<f64>,
+        cg_to_front: Option<f64>,
+        cg_to_rear: Option<f64>,
+        cornering_front: Option<f64>,
+        cornering_rear: Option<f64>,
+        steering_ratio: Option<f64>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        tyre: Option<TyreModel>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        friction: Option<f64>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        roll_gradient: Option<f64>,
+    }
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(rename = "VehicleParamsConfig")]
+    struct ParamsBin {
+        mass: Option<f64>,
+        yaw_inertia: Option<f64>,
+        cg_to_front: Option<f64>,
+        cg_to_rear: Option<f64>,
+        cornering_front: Option<f64>,
+        cornering_rear: Option<f64>,
+        steering_ratio: Option<f64>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields, rename = "VehicleConfig")]
+    struct ConfigForm {
+        version: u16,
+        #[serde(default)]
+        vehicle: VehicleParamsConfig,
+        #[serde(default)]
+        filter: FilterConfig,
+    }
+
+    impl Serialize for VehicleParamsConfig {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            let v = *self;
+            if s.is_human_readable() {
+                ParamsJson {
+                    mass: v.mass,
+                    yaw_inertia: v.yaw_inertia,
+                    cg_to_front: v.cg_to_front,
+                    cg_to_rear: v.cg_to_rear,
+                    cornering_front: v.cornering_front,
+                    cornering_rear: v.cornering_rear,
+                    steering_ratio: v.steering_ratio,
+                    tyre: v.tyre,
+                    friction: v.friction,
+                    roll_gradient: v.roll_gradient,
+                }
+                .serialize(s)
+            } else {
+                ParamsBin {
+                    mass: v.mass,
+                    yaw_inertia: v.yaw_inertia,
+                    cg_to_front: v.cg_to_front,
+                    cg_to_rear: v.cg_to_rear,
+                    cornering_front: v.cornering_front,
+                    cornering_rear: v.cornering_rear,
+                    steering_ratio: v.steering_ratio,
+                }
+                .serialize(s)
+            }
+        }
+    }
+
+    impl<'de> Deserialize<'de> for VehicleParamsConfig {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            Ok(if d.is_human_readable() {
+                let p = ParamsJson::deserialize(d)?;
+                VehicleParamsConfig {
+                    mass: p.mass,
+                    yaw_inertia: p.yaw_inertia,
+                    cg_to_front: p.cg_to_front,
+                    cg_to_rear: p.cg_to_rear,
+                    cornering_front: p.cornering_front,
+                    cornering_rear: p.cornering_rear,
+                    steering_ratio: p.steering_ratio,
+                    tyre: p.tyre,
+                    friction: p.friction,
+                    roll_gradient: p.roll_gradient,
+                }
+            } else {
+                let p = ParamsBin::deserialize(d)?;
+                VehicleParamsConfig {
+                    mass: p.mass,
+                    yaw_inertia: p.yaw_inertia,
+                    cg_to_front: p.cg_to_front,
+                    cg_to_rear: p.cg_to_rear,
+                    cornering_front: p.cornering_front,
+                    cornering_rear: p.cornering_rear,
+                    steering_ratio: p.steering_ratio,
+                    ..VehicleParamsConfig::default()
+                }
+            })
+        }
+    }
+
+    impl Serialize for VehicleConfig {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            let extension = self.vehicle.extension();
+            let binary_extension = !s.is_human_readable() && !extension.is_empty();
+            let mut out = s.serialize_struct("VehicleConfig", 3 + usize::from(binary_extension))?;
+            out.serialize_field("version", &self.version)?;
+            out.serialize_field("vehicle", &self.vehicle)?;
+            out.serialize_field("filter", &self.filter)?;
+            if binary_extension {
+                out.serialize_field("model", &extension)?;
+            }
+            out.end()
+        }
+    }
+
+    impl<'de> Deserialize<'de> for VehicleConfig {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let c = ConfigForm::deserialize(d)?;
+            Ok(VehicleConfig {
+                version: c.version,
+                vehicle: c.vehicle,
+                filter: c.filter,
+            })
+        }
+    }
 }
 
 impl Default for VehicleConfig {
@@ -408,15 +655,15 @@ impl VehicleParamsConfig {
     pub fn merged_onto(&self, base: &VehicleParamsConfig) -> VehicleParamsConfig {
         merged!(VehicleParamsConfig, self, base;
             mass, yaw_inertia, cg_to_front, cg_to_rear, cornering_front,
-            cornering_rear, steering_ratio)
+            cornering_rear, steering_ratio, tyre, friction, roll_gradient)
     }
 
     /// Whether every field is set.
     pub fn is_complete(&self) -> bool {
-        self.fields().iter().all(|(_, v)| v.is_some())
+        self.fields().iter().all(|(_, v)| v.is_some()) && self.tyre.is_some()
     }
 
-    fn fields(&self) -> [(&'static str, Option<f64>); 7] {
+    fn fields(&self) -> [(&'static str, Option<f64>); 9] {
         [
             ("mass", self.mass),
             ("yaw_inertia", self.yaw_inertia),
@@ -425,6 +672,8 @@ impl VehicleParamsConfig {
             ("cornering_front", self.cornering_front),
             ("cornering_rear", self.cornering_rear),
             ("steering_ratio", self.steering_ratio),
+            ("friction", self.friction),
+            ("roll_gradient", self.roll_gradient),
         ]
     }
 }

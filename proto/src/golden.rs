@@ -130,6 +130,9 @@ pub fn vehicle_config() -> VehicleConfig {
             cornering_front: None,
             cornering_rear: None,
             steering_ratio: Some(16.0),
+            tyre: None,
+            friction: None,
+            roll_gradient: None,
         },
         filter: FilterConfig {
             kind: Some(FilterKind::ImccAickfSqrt),

@@ -40,7 +40,7 @@ pub mod parquetlog;
 
 pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
 pub use config::{
-    FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, VehicleConfig, VehicleParamsConfig,
+    FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, TyreModel, VehicleConfig, VehicleParamsConfig,
 };
 pub use keys::{Channel, InstanceId, Keys, Prefix, VehicleId};
 pub use messages::{

@@ -41,6 +41,13 @@ pub trait Message: Serialize + DeserializeOwned {
     fn batch_len(&self) -> Option<usize> {
         None
     }
+
+    /// Reads the message from the front of a postcard payload and returns
+    /// it with the bytes after it. The default is serde's postcard form;
+    /// [`VehicleConfig`] also reads its trailing model extension.
+    fn take_postcard(bytes: &[u8]) -> postcard::Result<(Self, &[u8])> {
+        postcard::take_from_bytes(bytes)
+    }
 }
 
 /// One raw sensor sample of one vehicle.
@@ -482,6 +489,10 @@ impl Message for VehicleConfig {
     const TYPE_NAME: &'static str = "VehicleConfig";
     fn version(&self) -> u16 {
         self.version
+    }
+
+    fn take_postcard(bytes: &[u8]) -> postcard::Result<(Self, &[u8])> {
+        VehicleConfig::take_postcard(bytes)
     }
 }
 

@@ -8,7 +8,7 @@ use proptest::prelude::*;
 use sideslip_proto::codec::{self, Codec, DecodeError, Encoding, Limits};
 use sideslip_proto::{
     golden, ErrorCode, Estimate, EstimateBatch, Event, FilterKind, KernelWidth, Memory, Message,
-    RejectReason, Sample, SampleBatch, ServiceStatus, VehicleConfig, VehicleState,
+    RejectReason, Sample, SampleBatch, ServiceStatus, TyreModel, VehicleConfig, VehicleState,
 };
 
 fn roundtrip<T: Message + PartialEq + Debug>(value: T) {
@@ -30,6 +30,72 @@ fn every_message_round_trips_in_both_codecs() {
     roundtrip(golden::error_reply());
     roundtrip(VehicleConfig::default());
     roundtrip(SampleBatch::new(vec![]));
+}
+
+/// The model extension (tyre law, friction, roll gradient): ordinary
+/// `vehicle` fields in JSON, a trailing block in postcard that is absent
+/// when unused, so a config without it has the version-1 bytes.
+#[test]
+fn the_model_extension_is_compatible() {
+    let base = golden::vehicle_config();
+    let (base_bytes, enc) = codec::encode(&base).unwrap();
+    let json = codec::encode_with(&base, Codec::Json).unwrap().0;
+    assert!(
+        !String::from_utf8(json).unwrap().contains("tyre"),
+        "unset: not written"
+    );
+    let mut extended = base;
+    extended.vehicle.tyre = Some(TyreModel::Fiala);
+    extended.vehicle.friction = Some(0.9);
+    roundtrip(extended);
+    extended.vehicle.roll_gradient = Some(0.008);
+    roundtrip(extended);
+    let (bytes, _) = codec::encode(&extended).unwrap();
+    assert_eq!(
+        &bytes[..base_bytes.len()],
+        &base_bytes[..],
+        "the base comes first, unchanged"
+    );
+    // tyre Some(1), friction Some(0.9), roll_gradient Some(0.008).
+    let mut tail = vec![1, 1, 1];
+    tail.extend(0.9f64.to_le_bytes());
+    tail.push(1);
+    tail.extend(0.008f64.to_le_bytes());
+    assert_eq!(&bytes[base_bytes.len()..], &tail[..]);
+    // An extension cut short is truncated, not silently dropped.
+    let cut = &bytes[..bytes.len() - 3];
+    assert!(matches!(
+        codec::decode::<VehicleConfig>(cut, &enc),
+        Err(DecodeError::Truncated { .. })
+    ));
+    // JSON: the fields of `vehicle`; an unknown tyre is named.
+    let cfg: VehicleConfig = codec::decode(
+        br#"{"version": 1, "vehicle": {"tyre": "fiala", "friction": 0.8}}"#,
+        "application/json",
+    )
+    .unwrap();
+    assert_eq!(
+        (cfg.vehicle.tyre, cfg.vehicle.friction),
+        (Some(TyreModel::Fiala), Some(0.8))
+    );
+    let err = codec::decode::<VehicleConfig>(
+        br#"{"version": 1, "vehicle": {"tyre": "magic"}}"#,
+        "application/json",
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("magic"), "{err}");
+    // Merge and the structure check cover the new fields.
+    let mut change = VehicleConfig::default();
+    change.vehicle.roll_gradient = Some(f64::NAN);
+    assert_eq!(
+        change.check_structure().unwrap_err().field,
+        "vehicle.roll_gradient"
+    );
+    change.vehicle.roll_gradient = None;
+    change.vehicle.tyre = Some(TyreModel::Linear);
+    let merged = change.merged_onto(&extended);
+    assert_eq!(merged.vehicle.tyre, Some(TyreModel::Linear));
+    assert_eq!(merged.vehicle.friction, Some(0.9));
 }
 
 #[test]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from pathlib import Path
 
 import pytest
@@ -30,6 +31,7 @@ from sideslip import (
     SageHusaMemory,
     ServiceStatus,
     Truncated,
+    TyreModel,
     UnsupportedVersion,
     VehicleConfig,
     VehicleParamsConfig,
@@ -99,7 +101,7 @@ def test_encoder_rejects_out_of_range_integers() -> None:
 
 def full_config() -> VehicleConfig:
     return VehicleConfig(
-        vehicle=VehicleParamsConfig(1500.0, 2500.0, 1.2, 1.4, 80_000.0, 90_000.0, 16.0),
+        vehicle=VehicleParamsConfig(1500.0, 2500.0, 1.2, 1.4, 80_000.0, 90_000.0, 16.0, TyreModel.FIALA, 0.9, 0.008),
         filter=FilterConfig(
             kind=FilterKind.UKF, process_noise=(1e-4, 1e-6, 1e-2), measurement_noise=(2.5e-5, 2.5e-3, 2.5e-3),
             initial_covariance=(0.01, 0.001, 1.0), initial_speed=10.0, low_speed=2.0, max_gap=0.5,
@@ -123,6 +125,7 @@ MESSAGES = [
     VehicleConfig(),
     full_config(),
     VehicleConfig(filter=FilterConfig(kernel_width=AdaptiveWidth(1.5, 1.0), memory=SageHusaMemory(0.97))),
+    VehicleConfig(vehicle=VehicleParamsConfig(mass=1500.0, tyre=TyreModel.LINEAR)),
     ServiceStatus(instance="i", version_string="sideslip 9", uptime_s=0.0, vehicles=0, vehicles_checkpointed=0,
                   workers=1, samples_in=0, estimates_out=0, events_out=0,
                   counters={r: i for i, r in enumerate(RejectReason)}),
@@ -317,6 +320,26 @@ def test_config_json_rejects_unknown_fields_and_bad_modes() -> None:
         VehicleConfig.from_dict({"filter": {"kind": "kalman"}})
     with pytest.raises(Malformed, match="exactly 3 elements"):
         VehicleConfig.from_dict({"filter": {"process_noise": [1, 2]}})
+
+
+def test_the_model_extension_follows_the_filter_only_when_set() -> None:
+    base = VehicleConfig(vehicle=VehicleParamsConfig(mass=1500.0), filter=FilterConfig(kind=FilterKind.CKF))
+    base_bytes, _ = codec.encode(base, "postcard")
+    assert b"tyre" not in codec.encode(base, "json")[0]
+    extended = VehicleConfig(
+        vehicle=VehicleParamsConfig(mass=1500.0, tyre=TyreModel.FIALA, friction=0.9, roll_gradient=0.008),
+        filter=FilterConfig(kind=FilterKind.CKF),
+    )
+    data, encoding = codec.encode(extended, "postcard")
+    tail = bytes([1, 1, 1]) + struct.pack("<d", 0.9) + bytes([1]) + struct.pack("<d", 0.008)
+    assert data == base_bytes + tail, "the same layout as the Rust codec's test"
+    assert codec.decode(VehicleConfig, data, encoding) == extended
+    with pytest.raises(Truncated):
+        codec.decode(VehicleConfig, data[:-3], encoding)
+    cfg = VehicleConfig.from_dict({"vehicle": {"tyre": "fiala", "friction": 0.8}})
+    assert (cfg.vehicle.tyre, cfg.vehicle.friction) == (TyreModel.FIALA, 0.8)
+    with pytest.raises(Malformed, match="magic"):
+        VehicleConfig.from_dict({"vehicle": {"tyre": "magic"}})
 
 
 def test_minimal_config_set_from_the_protocol() -> None:

@@ -7,6 +7,9 @@
 //! [vehicle]
 //! mass = 1650.0
 //! steering_ratio = 16.0
+//! tyre = "fiala"        # linear (default) or fiala (SPEC §1.4)
+//! friction = 0.9        # μ of the Fiala tyre
+//! roll_gradient = 0.008 # rad per m/s² (SPEC §1.5); 0 for a levelled sensor
 //!
 //! [filter]
 //! kind = "imcc-aickf"
@@ -93,6 +96,9 @@ mod tests {
         let mut t = TrackerConfig::with_kind(FilterKind::ImccAickfSqrt);
         t.vehicle.mass = 1720.0;
         t.vehicle.steering_ratio = 16.5;
+        t.vehicle.tyre = sideslip_estimator::TyreModel::Fiala;
+        t.vehicle.friction = 0.85;
+        t.vehicle.roll_gradient = 0.007;
         t.filter.process_noise = [1e-3, 2e-6, 3e-4];
         t.initial_speed = 12.0;
         t.max_gap = 0.25;
@@ -142,5 +148,9 @@ mod tests {
         assert!(err.contains("mass"), "{err}");
         let err = parse("version = 7", false).unwrap_err();
         assert!(err.contains("version 7"), "{err}");
+        let err = parse("[vehicle]\ntyre = \"magic\"", false).unwrap_err();
+        assert!(err.contains("magic"), "{err}");
+        let err = tracker_config(&parse("[vehicle]\nroll_gradient = 0.2", false).unwrap()).unwrap_err();
+        assert!(err.contains("roll_gradient"), "{err}");
     }
 }

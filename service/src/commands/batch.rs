@@ -34,7 +34,8 @@ line, and never stop the run; an input that cannot be read at all does.
 
 The covariance-form cubature filters (ckf, mcc-ckf, imcc-ckf, aickf, imcc-aickf) run in the \
 estimator's lanes: up to 64 vehicles stepped together, each vehicle's results those of its own \
-tracker; a vehicle with more than 65536 rows, and the other kinds, run one tracker per vehicle.
+tracker; a vehicle with more than 65536 rows, the other kinds, and a vehicle with the Fiala tyre or \
+a roll gradient (the lanes implement the linear single track only) run one tracker per vehicle.
 
 --smooth replaces every vehicle's filtered estimates by smoothed ones that use its whole log, past \
 and future: rts (the default) or gauss-newton. The output columns are the same, with no mark of \

@@ -2,13 +2,15 @@
 //! manoeuvre over several noise seeds, with RMSE against the truth (SPEC §6)
 //! and the time per step.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args as ClapArgs;
-use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig};
+use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig, TyreModel};
 use sideslip_sim::{fleet_vehicle, simulate_truth};
 
 use super::ScenarioArgs;
+use crate::batch::config as vehicle_config;
 use crate::convert::sample_from_sim;
 use crate::experiments::{tables, Stat};
 
@@ -32,12 +34,51 @@ pub struct Args {
     /// Use the adaptive kernel width with this scale c (σ_min = 1).
     #[arg(long)]
     pub adaptive_sigma: Option<f64>,
+    /// The filters' vehicle and filter config (TOML or JSON VehicleConfig,
+    /// as `sideslip batch --config`); each row replaces its kind.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The filters' tyre law: linear or fiala (SPEC §1.4; default: the
+    /// config's).
+    #[arg(long)]
+    pub tyre: Option<String>,
+    /// The road friction μ the filters' Fiala tyre assumes (default: the
+    /// config's, not the simulated road's).
+    #[arg(long)]
+    pub friction: Option<f64>,
+    /// The filters' roll gradient k_φ, rad per m/s² (SPEC §1.5).
+    #[arg(long)]
+    pub roll_gradient: Option<f64>,
 }
 
 impl Args {
+    /// The filters' configuration before the kind: `--config` (or the
+    /// defaults) with the vehicle-model options applied.
+    fn base_config(&self) -> Result<TrackerConfig, String> {
+        let mut config = match &self.config {
+            Some(path) => vehicle_config::load(path)?,
+            None => TrackerConfig::default(),
+        };
+        let vehicle = &mut config.vehicle;
+        if let Some(tyre) = &self.tyre {
+            vehicle.tyre = tyre
+                .parse::<TyreModel>()
+                .map_err(|e| format!("--tyre: {}", e.message))?;
+        }
+        if let Some(friction) = self.friction {
+            vehicle.friction = friction;
+        }
+        if let Some(roll_gradient) = self.roll_gradient {
+            vehicle.roll_gradient = roll_gradient;
+        }
+        config.validate().map_err(|e| e.to_string())?;
+        Ok(config)
+    }
+
     /// The tracker configuration for `kind` with the kernel options applied.
-    fn config(&self, kind: FilterKind) -> TrackerConfig {
-        let mut config = TrackerConfig::with_kind(kind);
+    fn config(&self, base: &TrackerConfig, kind: FilterKind) -> TrackerConfig {
+        let mut config = *base;
+        config.filter.kind = kind;
         let correntropy = &mut config.filter.correntropy;
         if let Some(sigma) = self.sigma {
             correntropy.kernel_width = KernelWidth::Fixed { sigma };
@@ -68,6 +109,7 @@ pub fn run(args: &Args) -> Result<(), String> {
             .map(|f| f.parse().map_err(|e| format!("--filters: {e}")))
             .collect::<Result<_, String>>()?
     };
+    let base = args.base_config()?;
     let (scenario, sensors) = args.scenario.build()?;
     let truth = simulate_truth(&scenario).map_err(|e| e.to_string())?;
     let runs = (0..args.seeds)
@@ -83,6 +125,17 @@ pub fn run(args: &Args) -> Result<(), String> {
         args.seeds,
         runs[0].samples.len()
     );
+    let v = &base.vehicle;
+    println!(
+        "filters: {} tyre{}, roll gradient {}",
+        v.tyre,
+        if v.tyre == TyreModel::Fiala {
+            format!(" (μ = {})", v.friction)
+        } else {
+            String::new()
+        },
+        v.roll_gradient
+    );
     println!("RMSE mean ± std over the seeds; time per tracker step on this machine\n");
     println!("| filter | r (rad/s) | β (rad) | u (m/s) | ns/step |\n|---|---|---|---|---|");
     for kind in kinds {
@@ -90,7 +143,7 @@ pub fn run(args: &Args) -> Result<(), String> {
         let mut steps = 0u64;
         let mut elapsed = 0.0;
         for run in &runs {
-            let mut tracker = Tracker::new(args.config(kind)).map_err(|e| e.to_string())?;
+            let mut tracker = Tracker::new(args.config(&base, kind)).map_err(|e| e.to_string())?;
             let samples: Vec<_> = run.samples.iter().map(sample_from_sim).collect();
             let start = Instant::now();
             let estimates: Vec<_> = samples.iter().map(|s| tracker.step(s)).collect();

@@ -21,7 +21,9 @@ use super::vehicle::Vehicle;
 const VEHICLES: TableDefinition<&str, &[u8]> = TableDefinition::new("vehicles");
 
 /// The record format written by this build (the first byte of a record).
-pub const RECORD_FORMAT: u8 = 1;
+/// Format 2: the vehicle parameters carry the tyre law, friction and roll
+/// gradient (SPEC §1.4–1.5); a format-1 record is reported, not misread.
+pub const RECORD_FORMAT: u8 = 2;
 
 /// A database failure, with the file and what to do.
 #[derive(Debug)]

@@ -70,6 +70,22 @@ pub fn kind_to_wire(kind: est::FilterKind) -> proto::FilterKind {
     }
 }
 
+/// The estimator's tyre law for a wire one (the names are the same).
+pub fn tyre_from_wire(tyre: proto::TyreModel) -> est::TyreModel {
+    match tyre {
+        proto::TyreModel::Linear => est::TyreModel::Linear,
+        proto::TyreModel::Fiala => est::TyreModel::Fiala,
+    }
+}
+
+/// The wire's tyre law for an estimator one.
+pub fn tyre_to_wire(tyre: est::TyreModel) -> proto::TyreModel {
+    match tyre {
+        est::TyreModel::Linear => proto::TyreModel::Linear,
+        est::TyreModel::Fiala => proto::TyreModel::Fiala,
+    }
+}
+
 fn kernel_from_wire(k: proto::KernelKind) -> est::KernelShape {
     match k {
         proto::KernelKind::Joint => est::KernelShape::Joint,
@@ -126,10 +142,15 @@ pub fn apply(wire: &VehicleConfig, base: &TrackerConfig) -> TrackerConfig {
         (&mut p.cornering_front, v.cornering_front),
         (&mut p.cornering_rear, v.cornering_rear),
         (&mut p.steering_ratio, v.steering_ratio),
+        (&mut p.friction, v.friction),
+        (&mut p.roll_gradient, v.roll_gradient),
     ] {
         if let Some(value) = value {
             *target = value;
         }
+    }
+    if let Some(tyre) = v.tyre {
+        p.tyre = tyre_from_wire(tyre);
     }
     let f = &wire.filter;
     let tf = &mut t.filter;
@@ -206,6 +227,9 @@ pub fn to_wire(t: &TrackerConfig) -> VehicleConfig {
             cornering_front: Some(p.cornering_front),
             cornering_rear: Some(p.cornering_rear),
             steering_ratio: Some(p.steering_ratio),
+            tyre: Some(tyre_to_wire(p.tyre)),
+            friction: Some(p.friction),
+            roll_gradient: Some(p.roll_gradient),
         },
         filter: proto::FilterConfig {
             kind: Some(kind_to_wire(f.kind)),
@@ -276,6 +300,9 @@ mod tests {
         let mut t = TrackerConfig::with_kind(est::FilterKind::ImccAickfSqrt);
         t.vehicle.mass = 1800.0;
         t.vehicle.steering_ratio = 1.0;
+        t.vehicle.tyre = est::TyreModel::Fiala;
+        t.vehicle.friction = 0.7;
+        t.vehicle.roll_gradient = 0.008;
         t.filter.process_noise = [1e-3, 2e-6, 3e-4];
         t.filter.correntropy.kernel = est::KernelShape::PerChannel;
         t.filter.correntropy.kernel_width = est::KernelWidth::Fixed { sigma: 2.5 };
@@ -295,8 +322,11 @@ mod tests {
             assert!(wire.vehicle.is_complete());
             assert_eq!(apply(&wire, &TrackerConfig::default()), t);
             assert_eq!(to_wire(&apply(&wire, &TrackerConfig::default())), wire);
-            let bytes = postcard::to_allocvec(&wire).unwrap();
-            assert_eq!(postcard::from_bytes::<VehicleConfig>(&bytes).unwrap(), wire);
+            let (bytes, encoding) = proto::codec::encode(&wire).unwrap();
+            assert_eq!(
+                proto::codec::decode::<VehicleConfig>(&bytes, &encoding).unwrap(),
+                wire
+            );
         }
     }
 
@@ -319,6 +349,10 @@ mod tests {
         for kind in est::FilterKind::ALL {
             assert_eq!(kind_to_wire(kind).as_str(), kind.name());
             assert_eq!(kind_from_wire(kind_to_wire(kind)), kind);
+        }
+        for tyre in est::TyreModel::ALL {
+            assert_eq!(tyre_to_wire(tyre).as_str(), tyre.name());
+            assert_eq!(tyre_from_wire(tyre_to_wire(tyre)), tyre);
         }
     }
 

@@ -19,7 +19,7 @@ from .config import (
     VehicleParamsConfig,
     WindowMemory,
 )
-from .enums import ErrorCode, EventKind, FilterKind, Flags, KernelKind, RejectReason, flag_names
+from .enums import ErrorCode, EventKind, FilterKind, Flags, KernelKind, RejectReason, TyreModel, flag_names
 from .errors import (
     DecodeError,
     EncodeError,
@@ -52,7 +52,7 @@ __all__ = [
     "ErrorCode", "ErrorReply", "Estimate", "EstimateBatch", "Event", "EventKind", "FilterConfig",
     "FilterHealth", "FilterKind", "FixedWidth", "Flags", "KernelKind", "Malformed", "NoReply",
     "RejectReason", "SageHusaMemory", "Sample", "SampleBatch", "ServiceError", "ServiceStatus",
-    "SideslipError", "Subscription", "Truncated", "UnsupportedVersion", "VehicleConfig",
+    "SideslipError", "Subscription", "Truncated", "TyreModel", "UnsupportedVersion", "VehicleConfig",
     "VehicleParamsConfig", "VehicleState", "WindowMemory", "WrongEncoding", "check_vehicle_id",
     "decode", "encode", "encoding_string", "flag_names",
 ]

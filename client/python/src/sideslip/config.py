@@ -3,7 +3,9 @@ and filter settings, as the payload of a config-set query and its reply.
 
 Every field is optional: None means "keep the current value (or the
 default)", and the service merges a partial config onto the vehicle's
-current one. :meth:`VehicleConfig.from_dict` accepts the JSON form, where
+current one. The vehicle's tyre law, friction and roll gradient are the
+*model extension*: fields of ``vehicle`` in JSON, a block after ``filter``
+in postcard that is written only when one of them is set. :meth:`VehicleConfig.from_dict` accepts the JSON form, where
 unknown field names are an error (a typo must not be silently ignored):
 
 >>> cfg = VehicleConfig.from_dict({"filter": {"kind": "ckf", "max_gap": 0.25}})
@@ -18,7 +20,7 @@ from typing import Any, ClassVar, Mapping, Optional, Union
 
 from .codec.jsonform import U32_MAX, JsonReader, required_finite
 from .codec.postcard import Reader, Writer
-from .enums import FILTER_KINDS, KERNEL_KINDS, FilterKind, KernelKind
+from .enums import FILTER_KINDS, KERNEL_KINDS, TYRE_MODELS, FilterKind, KernelKind, TyreModel
 from .errors import EncodeError
 from .wire import PROTOCOL_VERSION, Message, read_enum, write_enum
 
@@ -63,14 +65,21 @@ Memory = Union[WindowMemory, SageHusaMemory]
 
 
 # How each optional config field travels: "f64", "u32", "bool", "triple",
-# "filter_kind", "kernel", "kernel_width", "memory".
-_VEHICLE_FIELDS: tuple[tuple[str, str], ...] = tuple(
+# "filter_kind", "kernel", "kernel_width", "memory", "tyre".
+_VEHICLE_BASE_FIELDS: tuple[tuple[str, str], ...] = tuple(
     (name, "f64")
     for name in (
         "mass", "yaw_inertia", "cg_to_front", "cg_to_rear",
         "cornering_front", "cornering_rear", "steering_ratio",
     )
 )
+# The model extension (docs/PROTOCOL.md §4.5): after ``filter`` in postcard.
+_MODEL_EXTENSION_FIELDS: tuple[tuple[str, str], ...] = (
+    ("tyre", "tyre"),
+    ("friction", "f64"),
+    ("roll_gradient", "f64"),
+)
+_VEHICLE_FIELDS = _VEHICLE_BASE_FIELDS + _MODEL_EXTENSION_FIELDS
 _FILTER_FIELDS: tuple[tuple[str, str], ...] = (
     ("kind", "filter_kind"),
     ("process_noise", "triple"),
@@ -116,6 +125,13 @@ class VehicleParamsConfig:
     """Rear axle cornering stiffness c_r > 0, N/rad."""
     steering_ratio: Optional[float] = None
     """Hand-wheel to road-wheel steering ratio."""
+    tyre: Optional[TyreModel] = None
+    """The axles' lateral force law, linear or fiala (model extension)."""
+    friction: Optional[float] = None
+    """Road friction μ of the Fiala tyre (model extension)."""
+    roll_gradient: Optional[float] = None
+    """Steady-state roll gradient k_φ, rad per m/s², of the accelerometer's
+    gravity term (model extension)."""
 
     FIELDS: ClassVar[tuple[tuple[str, str], ...]] = _VEHICLE_FIELDS
 
@@ -171,6 +187,8 @@ def _write_value(w: Writer, kind: str, value: Any, path: str) -> None:
         write_enum(w, FILTER_KINDS, value)
     elif kind == "kernel":
         write_enum(w, KERNEL_KINDS, value)
+    elif kind == "tyre":
+        write_enum(w, TYRE_MODELS, value)
     elif kind == "kernel_width":
         if isinstance(value, FixedWidth):
             w.varint(0)
@@ -204,6 +222,8 @@ def _read_value(r: Reader, kind: str) -> Any:
         return read_enum(r, FILTER_KINDS)
     if kind == "kernel":
         return read_enum(r, KERNEL_KINDS)
+    if kind == "tyre":
+        return read_enum(r, TYRE_MODELS)
     if kind == "kernel_width":
         if r.enum(2, "kernel width") == 0:
             return FixedWidth(r.f64())
@@ -219,8 +239,8 @@ def _json_value(kind: str, value: Any, path: str) -> Any:
         return required_finite(value, path)
     if kind == "triple":
         return [required_finite(x, f"{path}[{i}]") for i, x in enumerate(value)]
-    if kind in ("filter_kind", "kernel"):
-        return (FilterKind if kind == "filter_kind" else KernelKind)(value).value
+    if kind in ("filter_kind", "kernel", "tyre"):
+        return {"filter_kind": FilterKind, "kernel": KernelKind, "tyre": TyreModel}[kind](value).value
     if kind == "kernel_width":
         if isinstance(value, FixedWidth):
             return {"mode": "fixed", "sigma": required_finite(value.sigma, f"{path}.sigma")}
@@ -249,6 +269,8 @@ def _from_json_value(jr: JsonReader, kind: str, value: Any, path: str) -> Any:
         return jr.enum(FilterKind, value, path)
     if kind == "kernel":
         return jr.enum(KernelKind, value, path)
+    if kind == "tyre":
+        return jr.enum(TyreModel, value, path)
     obj = jr.obj(value, path)
     mode = jr.field(obj, "mode", path)
     if kind == "kernel_width":
@@ -271,8 +293,8 @@ def _from_json_value(jr: JsonReader, kind: str, value: Any, path: str) -> Any:
     raise jr.error(f"{path}.mode", f"unknown mode {mode!r}; expected window or sage-husa")
 
 
-def _write_part(w: Writer, part: Any, path: str) -> None:
-    for name, kind in part.FIELDS:
+def _write_part(w: Writer, part: Any, path: str, names: Optional[tuple[tuple[str, str], ...]] = None) -> None:
+    for name, kind in names or part.FIELDS:
         value = getattr(part, name)
         if value is None:
             w.buf.append(0)
@@ -281,14 +303,16 @@ def _write_part(w: Writer, part: Any, path: str) -> None:
             _write_value(w, kind, value, f"{path}.{name}")
 
 
-def _read_part(r: Reader, cls: Any) -> Any:
-    return cls(*[_read_value(r, kind) if r.option() else None for _, kind in cls.FIELDS])
+def _read_part(r: Reader, cls: Any, names: Optional[tuple[tuple[str, str], ...]] = None) -> Any:
+    return cls(**{name: _read_value(r, kind) if r.option() else None for name, kind in names or cls.FIELDS})
 
 
 def _part_to_obj(part: Any, path: str) -> dict[str, Any]:
+    # The model extension's fields are left out when unset.
     return {
         name: None if getattr(part, name) is None else _json_value(kind, getattr(part, name), f"{path}.{name}")
         for name, kind in part.FIELDS
+        if (name, kind) not in _MODEL_EXTENSION_FIELDS or getattr(part, name) is not None
     }
 
 
@@ -315,19 +339,28 @@ class VehicleConfig(Message):
     filter: FilterConfig = field(default_factory=FilterConfig)
 
     def is_complete(self) -> bool:
-        """Whether every field of both parts is set (as in a service reply)."""
+        """Whether every field of both parts is set (as in a service reply),
+        the model extension's included."""
         return all(
             getattr(part, f.name) is not None for part in (self.vehicle, self.filter) for f in fields(part)
         )
 
     def _write(self, w: Writer) -> None:
         w.u16(self.version)
-        _write_part(w, self.vehicle, "vehicle")
+        _write_part(w, self.vehicle, "vehicle", _VEHICLE_BASE_FIELDS)
         _write_part(w, self.filter, "filter")
+        if any(getattr(self.vehicle, name) is not None for name, _ in _MODEL_EXTENSION_FIELDS):
+            _write_part(w, self.vehicle, "vehicle", _MODEL_EXTENSION_FIELDS)
 
     @classmethod
     def _read(cls, r: Reader) -> VehicleConfig:
-        return cls(_read_part(r, VehicleParamsConfig), _read_part(r, FilterConfig))
+        vehicle = _read_part(r, VehicleParamsConfig, _VEHICLE_BASE_FIELDS)
+        filt = _read_part(r, FilterConfig)
+        if r.pos < len(r.data):
+            extension = _read_part(r, VehicleParamsConfig, _MODEL_EXTENSION_FIELDS)
+            for name, _ in _MODEL_EXTENSION_FIELDS:
+                setattr(vehicle, name, getattr(extension, name))
+        return cls(vehicle, filt)
 
     def _to_obj(self) -> dict[str, Any]:
         return {

@@ -98,6 +98,16 @@ class KernelKind(str, Enum):
         return self.value
 
 
+class TyreModel(str, Enum):
+    """The axles' lateral force law: linear (the paper's) or the saturating Fiala tyre."""
+
+    LINEAR = "linear"
+    FIALA = "fiala"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 class Flags(IntFlag):
     """The bits of ``Estimate.flags`` (docs/PROTOCOL.md §7). Readers ignore unknown bits."""
 
@@ -142,3 +152,4 @@ ERROR_CODES = EnumTable(ErrorCode, "error code")
 EVENT_KINDS = EnumTable(EventKind, "event kind")
 FILTER_KINDS = EnumTable(FilterKind, "filter kind")
 KERNEL_KINDS = EnumTable(KernelKind, "kernel kind")
+TYRE_MODELS = EnumTable(TyreModel, "tyre model")
