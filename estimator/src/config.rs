@@ -150,7 +150,7 @@ pub struct CorrentropyConfig {
     pub lambda_min: f64,
     /// Upper clamp of λ (default 1e8: a gross outlier is ignored).
     pub lambda_max: f64,
-    /// Joint (the paper's) or per-channel kernel.
+    /// Joint (the paper's) or per-channel (default) kernel.
     pub kernel: KernelShape,
     /// Fixed or adaptive σ.
     pub kernel_width: KernelWidth,
@@ -163,7 +163,10 @@ impl Default for CorrentropyConfig {
             tolerance: 1e-6,
             lambda_min: 1.0,
             lambda_max: 1e8,
-            kernel: KernelShape::Joint,
+            // Per channel: on the real logs (results/defaults.md) the joint
+            // kernel set a good gyro aside whenever a_y disagreed with the
+            // model; one kernel per channel keeps the gyro.
+            kernel: KernelShape::PerChannel,
             kernel_width: KernelWidth::default(),
         }
     }
@@ -188,7 +191,11 @@ pub enum Memory {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdaptationConfig {
-    /// Adapt R by (P37). Default on.
+    /// Adapt R by (P37). Default off: on the real logs the residual-based R
+    /// learned the model error's correlation between the gyro and a_y and
+    /// set the gyro aside (yaw-rate RMSE 7× the CKF's on the race track even
+    /// with R floored at its nominal value; results/defaults.md). Turn it on
+    /// to make `aickf` and `imcc-aickf*` adapt R.
     pub adapt_r: bool,
     /// Adapt Q by (P36). Default off: on independent truth it raised the β
     /// error (SPEC §4.4).
@@ -216,16 +223,16 @@ pub struct AdaptationConfig {
 impl Default for AdaptationConfig {
     fn default() -> Self {
         Self {
-            adapt_r: true,
+            adapt_r: false,
             adapt_q: false,
             window: 30,
             weighted: false,
             memory: Memory::Window,
             r_floor: [1e-8, 1e-5, 1e-5],
-            // Twice the nominal R of SPEC §5: residual-based adaptation under
-            // model error otherwise inflates R without bound and the filter
-            // stops listening to its sensors (results/sweep.md).
-            r_ceiling: [5e-5, 5e-3, 5e-3],
+            // Twice the default R: residual-based adaptation under model
+            // error otherwise inflates R without bound and the filter stops
+            // listening to its sensors (results/sweep.md).
+            r_ceiling: [5e-5, 2.0, 5e-3],
             q_floor: [1e-8, 1e-8, 1e-8],
             q_ceiling: [10.0, 10.0, 100.0],
         }
@@ -261,11 +268,17 @@ pub struct FilterConfig {
     /// Which filter (default `imcc-aickf`).
     pub kind: FilterKind,
     /// Diagonal of the process noise rate Q_rate for [r, β, u], unit²/s;
-    /// `Q_k = Q_rate·dt` (SPEC §3). Default [2.5e-3, 1e-6, 1e-4], chosen by
-    /// the sweep that `sideslip experiments` writes to `results/sweep.md`.
+    /// `Q_k = Q_rate·dt` (SPEC §3). Default [1e-2, 1e-4, 1e-4]: the yaw
+    /// rate and β carry the dynamics the model leaves out (load transfer,
+    /// bank, tyre relaxation, drive torque), about 0.1 rad/s and 0.01 rad
+    /// per √s; chosen on real logs and the simulator together
+    /// (results/defaults.md).
     pub process_noise: [f64; 3],
-    /// Diagonal of the measurement noise R for [r, a_y, u], unit² (the
-    /// nominal sensor variances of SPEC §5 by default).
+    /// Diagonal of the measurement noise R for [r, a_y, u], unit². Default
+    /// [(0.005 rad/s)², (1 m/s²)², (0.05 m/s)²]: the gyro and speed at
+    /// their sensor noise (SPEC §5), a_y at the single track's error on a
+    /// real car (about 1 m/s² near the limit), not at the accelerometer's
+    /// own noise (results/defaults.md).
     pub measurement_noise: [f64; 3],
     /// Diagonal of P₀ for [r, β, u], unit².
     pub initial_covariance: [f64; 3],
@@ -281,8 +294,8 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             kind: FilterKind::default(),
-            process_noise: [2.5e-3, 1e-6, 1e-4],
-            measurement_noise: [0.005 * 0.005, 0.05 * 0.05, 0.05 * 0.05],
+            process_noise: [1e-2, 1e-4, 1e-4],
+            measurement_noise: [0.005 * 0.005, 1.0, 0.05 * 0.05],
             initial_covariance: [1e-4, 2.5e-3, 1e-2],
             correntropy: CorrentropyConfig::default(),
             adaptation: AdaptationConfig::default(),

@@ -13,10 +13,15 @@ use sideslip_estimator::{
 
 /// The estimates at the outlier step of a clean run, of the same run with
 /// one 100σ a_y outlier there, and of a predict-only step there (no channel),
-/// for the default configuration of `kind`.
+/// for the default configuration of `kind` told the simulated sensors' noise
+/// (the default a_y noise is the model error of a real car, SPEC §5 and
+/// results/defaults.md, which this model-generated data does not have).
 fn with_and_without_outlier(kind: FilterKind, at: usize) -> (Estimate, Estimate, Estimate) {
     let (samples, _) = steering_manoeuvre(at + 1, 21);
-    let mut clean = Tracker::new(TrackerConfig::with_kind(kind)).unwrap();
+    let mut config = TrackerConfig::with_kind(kind);
+    config.filter.measurement_noise = SENSOR_STD.map(|s| s * s);
+    config.filter.adaptation.r_ceiling = SENSOR_STD.map(|s| 2.0 * s * s);
+    let mut clean = Tracker::new(config).unwrap();
     for s in &samples[..at] {
         clean.step(s).unwrap();
     }
