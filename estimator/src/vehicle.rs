@@ -68,7 +68,10 @@ pub struct VehicleParams {
     /// (SPEC §1.4).
     pub tyre: TyreModel,
     /// Road friction μ of the Fiala tyre: each axle's force saturates at
-    /// μ·F_z of its static load. Default 1.0; unused by the linear tyre.
+    /// μ·F_z of its static load. Default 1.5, above what road tyres reach
+    /// on dry asphalt, so that the model does not saturate before the car
+    /// does (a μ below the car's is the dangerous side: results/defaults.md);
+    /// unused by the linear tyre.
     pub friction: f64,
     /// Steady-state roll gradient k_φ, rad of body roll per m/s² of lateral
     /// acceleration: the accelerometer reads `a_y·cos φ + g·sin φ` with
@@ -88,7 +91,7 @@ impl Default for VehicleParams {
             cornering_rear: 120_000.0,
             steering_ratio: 15.0,
             tyre: TyreModel::Linear,
-            friction: 1.0,
+            friction: 1.5,
             roll_gradient: 0.0,
         }
     }
