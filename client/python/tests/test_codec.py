@@ -186,8 +186,11 @@ def test_every_truncation_of_a_vector_is_truncated(type_name: str) -> None:
 
 @pytest.mark.parametrize("type_name", sorted(MESSAGE_TYPES))
 def test_trailing_bytes_are_malformed(type_name: str) -> None:
+    # Bytes after a VehicleConfig start its model extension (three Options):
+    # the byte after a complete (empty) extension is the trailing one.
+    extension = b"\x00\x00\x00" if type_name == "VehicleConfig" else b""
     with pytest.raises(Malformed, match="1 trailing bytes"):
-        pc(MESSAGE_TYPES[type_name], golden(type_name) + b"\x00")
+        pc(MESSAGE_TYPES[type_name], golden(type_name) + extension + b"\x00")
 
 
 @pytest.mark.parametrize("type_name", sorted(MESSAGE_TYPES))
