@@ -217,7 +217,7 @@ pub struct AdaptationConfig {
     /// three sensors' noises are independent, and the cross-correlation of
     /// the post-fit residuals is model error (a linear tyre's a_y
     /// prediction), which a full R would let pull the gyro's estimate
-    /// towards a_y. Off gives the paper's full P37.
+    /// towards a_y. Off gives the paper's full SPEC §4.4 (P37).
     pub diagonal_r: bool,
     /// Adapt Q by SPEC §4.4 (P36). Default off: on independent truth it raised the β
     /// error (SPEC §4.4).

@@ -722,7 +722,8 @@ mod tests {
         let controls = Controls { steer: 0.02, ax: 0.0 };
         let state = Vector3::new(0.1, 0.01, 20.0);
         let mut z = model.measure(&state, &controls);
-        z[1] += 3.0;
+        let lateral_sigma = crate::config::FilterConfig::default().measurement_noise[1].sqrt();
+        z[1] += 60.0 * lateral_sigma;
         let measurement = Measurement::full(z);
         for form in [Form::Covariance, Form::SquareRoot] {
             for kernel in [KernelShape::Joint, KernelShape::PerChannel] {

@@ -7,9 +7,9 @@
 //! candidate noise and the CKF (the Kalman core every cubature kind shares),
 //! so the sample semantics are the tracker's (SPEC §3, §4.6). For each
 //! scored sample the filter's prior is recomputed from the previous
-//! estimate by the cubature prediction (P10–P14, as the smoother does), and
+//! estimate by the cubature prediction (SPEC §4.1, P10–P14, as the smoother does), and
 //! with it the predicted measurement ẑ and the innovation covariance
-//! `S = P_zz + R` over the present channels (P15–P17). With `S = L·Lᵀ`
+//! `S = P_zz + R` over the present channels (SPEC §4.1, P15–P17). With `S = L·Lᵀ`
 //! (Cholesky) and the whitened innovation `e = L⁻¹(z − ẑ)`, the sample adds
 //!
 //! ```text
@@ -292,7 +292,7 @@ fn score_step(
     c: f64,
     b: f64,
 ) -> Option<Score> {
-    // The prior: the cubature prediction (P10–P14).
+    // The prior: the cubature prediction, SPEC §4.1 (P10–P14).
     let factor = robust_cholesky(&previous.covariance_matrix())?.lower;
     let mean = previous.state();
     let points = CubaturePoints::new(&mean, &factor);
@@ -300,7 +300,7 @@ fn score_step(
     let prior = images.mean();
     let deviations = images.centred(&prior);
     let prior_covariance = symmetrised(&(deviations.cross(&deviations) + process_noise_rate * dt));
-    // The predicted measurement and S (P15–P17).
+    // The predicted measurement and S, SPEC §4.1 (P15–P17).
     let prior_factor = robust_cholesky(&prior_covariance)?.lower;
     let outputs = CubaturePoints::new(&prior, &prior_factor).map(|x| model.measure(x, controls));
     let predicted = outputs.mean();

@@ -26,7 +26,7 @@ pub const GRAVITY: f64 = 9.81;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TyreModel {
-    /// `F_y = −C·α` at any slip: the paper's model (P1–P5).
+    /// `F_y = −C·α` at any slip: the paper's model, SPEC §1.2 (P1–P5).
     #[default]
     Linear,
     /// The Fiala brush tyre: `−C·α` at small slip, saturating smoothly at

@@ -236,10 +236,21 @@ fn causal(config: TrackerConfig, samples: &[Sample]) -> Vec<sideslip_estimator::
     samples.iter().map(|s| tracker.step(s).unwrap()).collect()
 }
 
+/// The tracker configuration for the model data of `steering_manoeuvre`:
+/// its measurement noise is the data's sensor noise (the defaults describe
+/// a real car's model error instead, SPEC §3.5) and its process noise the
+/// small one of a truth that is the filter's own model.
+fn model_data_config(kind: FilterKind) -> TrackerConfig {
+    let mut config = TrackerConfig::with_kind(kind);
+    config.filter.measurement_noise = SENSOR_STD.map(|std| std * std);
+    config.filter.process_noise = [2.5e-3, 1e-6, 1e-4];
+    config
+}
+
 #[test]
 fn smoothing_lowers_the_beta_error_of_every_causal_filter_on_model_data() {
     let (samples, truth) = steering_manoeuvre(2000, 11);
-    let config = TrackerConfig::default();
+    let config = model_data_config(FilterKind::default());
     let rts = rmse_beta(
         &accepted(smooth(&config, SmootherMethod::Rts, &samples).unwrap()),
         &truth,
@@ -249,7 +260,7 @@ fn smoothing_lowers_the_beta_error_of_every_causal_filter_on_model_data() {
         &truth,
     );
     for kind in FilterKind::ALL {
-        let filtered = rmse_beta(&causal(TrackerConfig::with_kind(kind), &samples), &truth);
+        let filtered = rmse_beta(&causal(model_data_config(kind), &samples), &truth);
         assert!(rts < filtered, "rts {rts} vs {kind} {filtered}");
         assert!(gn < filtered, "gauss-newton {gn} vs {kind} {filtered}");
     }
@@ -277,7 +288,7 @@ fn with_outliers(samples: &[Sample], seed: u64) -> Vec<Sample> {
 fn correntropy_gauss_newton_is_robust_to_outliers() {
     let (clean, truth) = steering_manoeuvre(2000, 12);
     let dirty = with_outliers(&clean, 99);
-    let config = TrackerConfig::default();
+    let config = model_data_config(FilterKind::default());
     let method = SmootherMethod::gauss_newton();
     let on_clean = rmse_beta(&accepted(smooth(&config, method, &clean).unwrap()), &truth);
     let robust = smooth(&config, method, &dirty).unwrap();

@@ -19,11 +19,11 @@ use sideslip_proto::VehicleConfig;
 
 // Bounds: the RMSEs measured with the defaults of 2026-12-16 plus 10 %
 // (`sideslip evaluate --input data/race-track/250lm.csv.gz --config
-// data/race-track/vehicle.toml`, default filter imcc-aickf): β 0.01918 rad,
-// r 0.05851 rad/s, u 0.1751 m/s. Tighten them when the defaults improve.
-const MAX_BETA_RMSE: f64 = 0.0211;
-const MAX_YAW_RATE_RMSE: f64 = 0.0644;
-const MAX_SPEED_RMSE: f64 = 0.193;
+// data/race-track/vehicle.toml`, default filter imcc-aickf): β 0.01884 rad,
+// r 0.00286 rad/s, u 0.120 m/s. Tighten them when the defaults improve.
+const MAX_BETA_RMSE: f64 = 0.0207;
+const MAX_YAW_RATE_RMSE: f64 = 0.00315;
+const MAX_SPEED_RMSE: f64 = 0.132;
 
 fn repository(path: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)

@@ -1,4 +1,4 @@
-//! The lanes' counterpart of the cubature points of `filter.rs` (P10–P11):
+//! The lanes' counterpart of the cubature points of `filter.rs`, SPEC §4 (P10–P11):
 //! the 2n points around a mean, their images, means and cross-covariances.
 
 // The loops index by row and column, in the scalar code's order, on purpose.
