@@ -58,7 +58,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::{positive, ConfigError};
 use crate::linalg::solve_lower;
 use crate::model::Model;
-use crate::smoother::{measurement_of, Smoother, SmootherError, SmootherMethod};
+use crate::smoother::{Smoother, SmootherError, SmootherMethod};
+use crate::tracker::measurement_of;
 use crate::tracker::{flags, Estimate, Sample, SampleError, TrackerConfig};
 use crate::vehicle::{Controls, SingleTrack, VehicleParams, LATERAL_ACCELERATION, SPEED, YAW_RATE};
 

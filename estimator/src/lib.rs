@@ -10,8 +10,10 @@
 //! - [`tracker`]: one vehicle's filter with the sample semantics of SPEC §3
 //!   and §4.6 ([`Tracker`]).
 //! - [`config`]: filter kinds and every tuning option.
-//! - [`smoother`]: offline RTS and correntropy Gauss–Newton smoothing of a whole log.
-//! - [`identify`]: robust re-identification of the cornering stiffnesses from a log.
+//! - `smoother` (feature `offline`, on by default): offline RTS and
+//!   correntropy Gauss–Newton smoothing of a whole log.
+//! - `identify` (feature `offline`): robust re-identification of the
+//!   cornering stiffnesses from a log.
 //! - [`tune`]: the process and measurement noise fitted to a log by a robust
 //!   innovation likelihood (SPEC §4.8).
 //! - [`evaluate`]: scoring estimates against a real log's ground truth (SPEC §6.3).
@@ -40,10 +42,12 @@ pub mod config;
 pub mod cubature;
 pub mod evaluate;
 pub mod filter;
+#[cfg(feature = "offline")]
 pub mod identify;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+#[cfg(feature = "offline")]
 pub mod smoother;
 pub mod tracker;
 pub mod tune;

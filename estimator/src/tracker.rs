@@ -669,3 +669,16 @@ impl Tracker {
         }
     }
 }
+
+/// The sample's measurement as the tracker uses it: absent and non-finite
+/// channels absent, and channels beyond `measurement_limits` dropped
+/// (SPEC §3). The offline algorithms read a log through it.
+pub(crate) fn measurement_of(config: &TrackerConfig, sample: &Sample) -> Measurement<3> {
+    let mut channels = [sample.yaw_rate, sample.ay, sample.speed];
+    for (channel, limit) in channels.iter_mut().zip(config.measurement_limits) {
+        if channel.is_some_and(|v| v.abs() > limit) {
+            *channel = None;
+        }
+    }
+    Measurement::from_options(channels)
+}

@@ -59,7 +59,7 @@ use crate::config::{positive, ConfigError, FilterKind};
 use crate::filter::{CubaturePoints, Measurement};
 use crate::linalg::{robust_cholesky, solve_lower, symmetrised};
 use crate::model::Model;
-use crate::smoother::measurement_of;
+use crate::tracker::measurement_of;
 use crate::tracker::{flags, Estimate, Sample, Tracker, TrackerConfig};
 use crate::vehicle::{Controls, SingleTrack, CHANNELS, SPEED};
 

@@ -8,6 +8,8 @@
 //! - [`keys`]: [`keys::VehicleId`], [`keys::Prefix`], key builders and parsers.
 //! - [`codec`]: postcard and JSON by encoding string, with size limits.
 //! - [`csvlog`]: sample and estimate CSV logs.
+//! - [`partition`]: the partition hash of a vehicle id ([`partition::fnv1a64`])
+//!   and fleets split by it.
 //! - `parquetlog` (feature `parquet`): the same logs as Parquet files.
 //! - [`golden`]: the reference values of the golden vectors.
 //!
@@ -37,6 +39,7 @@ pub mod keys;
 pub mod messages;
 #[cfg(feature = "parquet")]
 pub mod parquetlog;
+pub mod partition;
 
 pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
 pub use config::{

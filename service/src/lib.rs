@@ -1,13 +1,13 @@
-//! The sideslip service as a library: the Zenoh service ([`serve`]) and the
-//! conversions between the simulator's, the estimator's and the wire's types
-//! ([`convert`]).
+//! The sideslip estimation service as a library: the Zenoh service
+//! ([`serve`]) and the Zenoh session configuration it builds
+//! ([`zenoh_config`]).
 //!
 //! The `sideslip` binary's `serve` command is a thin shell around
 //! [`serve::Server`]; `sideslip demo`, the load benchmark and the tests run
 //! the same server in-process:
 //!
 //! ```no_run
-//! use sideslip::serve::{ServeConfig, Server};
+//! use sideslip_service::serve::{ServeConfig, Server};
 //! # async fn run() -> Result<(), Box<dyn std::error::Error>> {
 //! let mut config = ServeConfig::default();
 //! config.listen = vec!["tcp/127.0.0.1:7448".into()];
@@ -21,6 +21,5 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
-pub mod convert;
 pub mod serve;
 pub mod zenoh_config;

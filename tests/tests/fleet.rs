@@ -6,10 +6,10 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
-use sideslip::serve::{ServeConfig, Server};
 use sideslip_client::{Client, ClientConfig};
 use sideslip_estimator::{Tracker, TrackerConfig};
 use sideslip_proto::{Sample, VehicleId};
+use sideslip_service::serve::{ServeConfig, Server};
 
 const VEHICLES: usize = 1_000;
 const SAMPLES: usize = 40;

@@ -10,8 +10,8 @@ use std::io::BufReader;
 use std::path::PathBuf;
 
 use flate2::read::GzDecoder;
-use sideslip::convert::sample_from_wire;
-use sideslip::serve::vehicle_config::resolve;
+use sideslip_convert::sample_from_wire;
+use sideslip_convert::vehicle_config::resolve;
 use sideslip_estimator::evaluate::{score_track, Reference, DEFAULT_MIN_SPEED};
 use sideslip_estimator::{Tracker, TrackerConfig};
 use sideslip_proto::csvlog::SampleLogReader;

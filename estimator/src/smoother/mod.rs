@@ -56,7 +56,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::ConfigError;
 use crate::filter::Measurement;
 use crate::tracker::{
-    flags, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig, OUTLIER_INFLATION,
+    flags, measurement_of, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig,
+    OUTLIER_INFLATION,
 };
 use crate::vehicle::{Controls, SingleTrack, CHANNELS, STATES};
 
@@ -404,18 +405,6 @@ impl Smoother {
 /// Whether the tracker restarted at this estimate: a new segment begins.
 fn starts_segment(estimate: &Estimate) -> bool {
     estimate.flags & (flags::INITIALISED | flags::LOW_SPEED | flags::COV_RESET) != 0
-}
-
-/// The sample's measurement as the tracker uses it: absent and non-finite
-/// channels absent, and channels beyond `measurement_limits` dropped.
-pub(crate) fn measurement_of(config: &TrackerConfig, sample: &Sample) -> Measurement<CHANNELS> {
-    let mut channels = [sample.yaw_rate, sample.ay, sample.speed];
-    for (channel, limit) in channels.iter_mut().zip(config.measurement_limits) {
-        if channel.is_some_and(|v| v.abs() > limit) {
-            *channel = None;
-        }
-    }
-    Measurement::from_options(channels)
 }
 
 /// Smooths one vehicle's log with `method`: one entry per input sample, the

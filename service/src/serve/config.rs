@@ -7,7 +7,7 @@
 //! is never silently ignored.
 //!
 //! ```
-//! use sideslip::serve::{Mode, ServeConfig};
+//! use sideslip_service::serve::{Mode, ServeConfig};
 //! let config = ServeConfig::from_toml_str(r#"
 //!     mode = "router"
 //!     listen = ["tcp/127.0.0.1:7447"]
@@ -89,6 +89,20 @@ pub enum Overload {
     /// `sample_rejected` event: for deployments that prefer fresh data over
     /// complete data. Never silent.
     Drop,
+}
+
+impl std::str::FromStr for Overload {
+    type Err = ServeConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "block" => Ok(Overload::Block),
+            "drop" => Ok(Overload::Drop),
+            _ => Err(ServeConfigError::new(
+                "overload",
+                format!("unknown overload policy `{s}`; use block or drop"),
+            )),
+        }
+    }
 }
 
 /// Every option of the service. `Default` gives the same defaults as the

@@ -11,10 +11,9 @@
 //! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
 //! | [`error`] | [`ServeError`]: why the server could not start or stop |
 //! | [`intake`] | the samples subscriber: key check, decode, route |
-//! | [`shards`] | stable FNV-1a routing of vehicles to bounded worker queues |
+//! | [`shards`] | stable routing of vehicles (by their partition hash) to bounded worker queues |
 //! | [`worker`] | a shard of vehicles: trackers, checkpoints, eviction, queries |
 //! | [`vehicle`] | one vehicle: tracker, counters, batch → estimates and events |
-//! | [`vehicle_config`] | wire `VehicleConfig` ↔ estimator `TrackerConfig`, validation |
 //! | [`queries`] | the state, config and status queryables |
 //! | [`publish`] | estimates, events and replies in the caller's codec |
 //! | [`store`] | redb checkpoints, one transaction per worker per period |
@@ -30,7 +29,6 @@ pub mod shards;
 pub mod stats;
 pub mod store;
 pub mod vehicle;
-pub mod vehicle_config;
 pub mod worker;
 
 pub use config::{ConfigFileError, Mode, Overload, ServeConfig, ServeConfigError};

@@ -28,8 +28,8 @@ use super::queries::Queries;
 use super::shards::{shard_of, Shards};
 use super::stats::Stats;
 use super::store::Store;
-use super::vehicle_config::resolve;
 use super::worker::{Command, Context, Worker};
+use sideslip_convert::vehicle_config::resolve;
 
 /// A running service instance. Dropping it without [`Server::shutdown`]
 /// stops nothing gracefully: call `shutdown`.

@@ -1,6 +1,6 @@
-//! Routing of vehicles to workers: a **stable** hash of the vehicle id
-//! (64-bit FNV-1a, the same in every process and every build, unlike std's
-//! randomly seeded `RandomState`) picks one of the N worker queues. Every
+//! Routing of vehicles to workers: the **stable** partition hash of the
+//! vehicle id ([`fnv1a64`], the same in every process and every build)
+//! picks one of the N worker queues. Every
 //! message about a vehicle goes to the same worker, so its samples are
 //! processed in order, by one thread, without locks (SPEC §8).
 //!
@@ -10,28 +10,14 @@
 
 use std::sync::mpsc::{SyncSender, TrySendError};
 
+use sideslip_proto::partition::fnv1a64;
 use sideslip_proto::VehicleId;
 
 use super::worker::Command;
 
-/// 64-bit FNV-1a of `bytes`.
-///
-/// ```
-/// use sideslip::serve::shards::fnv1a;
-/// assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
-/// assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
-/// ```
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-    const PRIME: u64 = 0x0000_0100_0000_01b3;
-    bytes
-        .iter()
-        .fold(OFFSET, |hash, &b| (hash ^ u64::from(b)).wrapping_mul(PRIME))
-}
-
 /// The worker (0..workers) that owns vehicle `id`.
 pub fn shard_of(id: &str, workers: usize) -> usize {
-    (fnv1a(id.as_bytes()) % workers.max(1) as u64) as usize
+    (fnv1a64(id.as_bytes()) % workers.max(1) as u64) as usize
 }
 
 /// The senders of the worker queues.
@@ -103,8 +89,10 @@ mod tests {
     #[test]
     fn routing_is_stable_and_spreads_vehicles() {
         // Fixed values: the routing must not change between builds or runs.
-        assert_eq!(fnv1a(b"car-42"), fnv1a(b"car-42"));
-        assert_eq!(fnv1a(b"foobar"), 0x85944171f73967e8);
+        assert_eq!(
+            shard_of("foobar", 1000),
+            (0x8594_4171_f739_67e8_u64 % 1000) as usize
+        );
         let mut counts = [0usize; 4];
         for k in 0..4000 {
             counts[shard_of(&format!("sim-{k:04}"), 4)] += 1;

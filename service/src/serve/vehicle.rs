@@ -11,9 +11,9 @@ use serde::{Deserialize, Serialize};
 use sideslip_estimator::{flags, Estimate, SampleError, Tracker, TrackerConfig};
 use sideslip_proto::{EventKind, FilterHealth, RejectReason, VehicleState, PROTOCOL_VERSION};
 
-use crate::convert::{sample_from_wire, wire_estimate};
+use sideslip_convert::{sample_from_wire, wire_estimate};
 
-use super::vehicle_config::kind_to_wire;
+use sideslip_convert::vehicle_config::kind_to_wire;
 
 /// How many recent NIS values `FilterHealth::mean_nis` averages.
 pub const NIS_WINDOW: usize = 32;

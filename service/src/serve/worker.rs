@@ -25,7 +25,7 @@ use super::publish::{Outbox, Outlet};
 use super::stats::Stats;
 use super::store::Store;
 use super::vehicle::{ClockPolicy, Vehicle};
-use super::vehicle_config::{resolve, to_wire, wire_field_name};
+use sideslip_convert::vehicle_config::{resolve, to_wire, wire_field_name};
 
 /// Whose config a vehicle that cannot be admitted would have run with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -4,11 +4,11 @@
 //! vehicle limit is reported as the limit, for samples and for config sets
 //! (`docs/PROTOCOL.md` §8).
 
-use sideslip::serve::store::{decode_record, encode_record, Store};
-use sideslip::serve::vehicle::Vehicle;
-use sideslip::serve::Server;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{Codec, ErrorCode, EventKind, RejectReason, Sample, SampleBatch, VehicleConfig};
+use sideslip_service::serve::store::{decode_record, encode_record, Store};
+use sideslip_service::serve::vehicle::Vehicle;
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

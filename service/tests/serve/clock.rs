@@ -4,8 +4,8 @@
 //! whose clock restarts at 0 after a reboot gets a `clock_reset` event and
 //! every sample after the reboot estimated, from a re-initialised track.
 
-use sideslip::serve::Server;
 use sideslip_proto::{flags, Codec, EventKind, RejectReason, Sample, SampleBatch, VehicleState};
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

@@ -7,12 +7,12 @@ use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use sideslip::convert::{wire_estimate, wire_sample_from_sim};
-use sideslip::serve::ServeConfig;
+use sideslip_convert::{wire_estimate, wire_sample_from_sim};
 use sideslip_estimator::{Tracker, TrackerConfig};
 use sideslip_proto::{
     codec, Codec, ErrorReply, Estimate, EstimateBatch, Event, Message, Sample, SampleBatch, ServiceStatus,
 };
+use sideslip_service::serve::ServeConfig;
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
 use zenoh::bytes::Encoding;
 use zenoh::pubsub::Subscriber;
@@ -93,7 +93,7 @@ pub fn reference(samples: &[Sample], config: TrackerConfig) -> Vec<Estimate> {
     samples
         .iter()
         .filter_map(|s| {
-            let sample = sideslip::convert::sample_from_wire(s);
+            let sample = sideslip_convert::sample_from_wire(s);
             tracker.step(&sample).ok().map(|e| wire_estimate(&e))
         })
         .collect()

@@ -2,10 +2,10 @@
 //! returned and used, and an invalid config is refused with a message that
 //! names the field and its range, changing nothing.
 
-use sideslip::serve::vehicle_config::{apply, to_wire};
-use sideslip::serve::Server;
+use sideslip_convert::vehicle_config::{apply, to_wire};
 use sideslip_estimator::{FilterKind, TrackerConfig};
 use sideslip_proto::{Codec, ErrorCode, EventKind, RejectReason, VehicleConfig};
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

@@ -1,9 +1,9 @@
 //! A replayed simulated log gives the in-process tracker's estimates, bit
 //! for bit, in the codec of the samples; state queries answer per vehicle.
 
-use sideslip::serve::Server;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{Codec, VehicleState};
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

@@ -2,9 +2,9 @@
 //! `vehicle_limit` while nobody is idle; an idle vehicle is checkpointed and
 //! evicted, and restored warm on its next sample, continuing bit for bit.
 
-use sideslip::serve::Server;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{Codec, EventKind, RejectReason, SampleBatch};
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

@@ -2,9 +2,9 @@
 //! on the vehicle's events where the id is valid) while another vehicle
 //! keeps being served, bit for bit.
 
-use sideslip::serve::Server;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{codec, Codec, EventKind, RejectReason, Sample, SampleBatch, VehicleState};
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

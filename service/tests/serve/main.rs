@@ -3,8 +3,9 @@
 //! kind of bad input counted by reason while other vehicles are served,
 //! admission failures reported by their real cause, config sets persisted
 //! before they are acknowledged, a clock policy that locks no vehicle out,
-//! and restarts that resume from the checkpoint bit-identically (in-process
-//! and as a process, after SIGTERM and after `kill -9`).
+//! and restarts that resume from the checkpoint bit-identically. The
+//! `sideslip serve` process itself is tested in the `sideslip` crate
+//! (`cli/tests/serve_process.rs`).
 
 mod admission;
 mod clock;
@@ -13,5 +14,4 @@ mod config;
 mod estimates;
 mod eviction;
 mod inputs;
-mod process;
 mod restart;

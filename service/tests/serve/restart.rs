@@ -2,9 +2,9 @@
 //! database resumes every vehicle from its checkpoint, and the estimates
 //! continue bit for bit as if it had never stopped.
 
-use sideslip::serve::Server;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{Codec, EventKind, VehicleState};
+use sideslip_service::serve::Server;
 
 use crate::common::*;
 

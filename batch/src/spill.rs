@@ -1,0 +1,603 @@
+//! Grouping a log by vehicle with bounded memory: samples are spilled as
+//! compact binary records into bucket files by the hash of their vehicle id,
+//! then each bucket is sorted by (id hash, id, time, file, line), in memory
+//! when it fits the budget, otherwise by an external merge sort of sorted
+//! runs.
+//!
+//! A spilled record (little-endian):
+//!
+//! ```text
+//! id length u8 | id bytes | t_us i64 | file u32 | line u64 | steer f64 | ax f64
+//! | presence u8 (bit 0 yaw_rate, 1 ay, 2 speed) | the present channels, f64 each
+//! ```
+//!
+//! The sort key is total (no two rows share file and line), so the order of
+//! the rows in a bucket file does not matter: the result is the same for
+//! any number of reading threads, buckets or memory budget.
+
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+use std::fs::File;
+use std::io::{self, BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use sideslip_estimator::Sample;
+
+use sideslip_proto::partition::fnv1a64;
+
+/// Where a row came from: the input's index and the row's line (CSV, the
+/// header is line 1) or row number (Parquet, from 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct Origin {
+    /// Index of the input file.
+    pub file: u32,
+    /// Line or row number.
+    pub line: u64,
+}
+
+/// One sample of one vehicle, in the order the trackers want them.
+#[derive(Debug, Clone)]
+pub struct SortedRow {
+    /// The vehicle id (shared by all rows of one vehicle).
+    pub vehicle: Arc<str>,
+    /// Where the row came from.
+    pub origin: Origin,
+    /// The sample.
+    pub sample: Sample,
+}
+
+/// The sorted rows of a bucket, as handed to the trackers.
+pub type RowStream<'a> = dyn Iterator<Item = io::Result<SortedRow>> + 'a;
+
+/// Bytes of one row held in memory by the in-memory sort.
+pub const SORT_BYTES_PER_ROW: usize = std::mem::size_of::<MemoryRow>();
+
+const PRESENT_YAW_RATE: u8 = 1;
+const PRESENT_AY: u8 = 2;
+const PRESENT_SPEED: u8 = 4;
+
+/// Appends the record of one row to `out`.
+pub fn encode(vehicle: &str, origin: Origin, s: &Sample, out: &mut Vec<u8>) {
+    debug_assert!(vehicle.len() <= 255);
+    out.push(vehicle.len() as u8);
+    out.extend_from_slice(vehicle.as_bytes());
+    out.extend_from_slice(&s.t_us.to_le_bytes());
+    out.extend_from_slice(&origin.file.to_le_bytes());
+    out.extend_from_slice(&origin.line.to_le_bytes());
+    out.extend_from_slice(&s.steer.to_le_bytes());
+    out.extend_from_slice(&s.ax.to_le_bytes());
+    let channels = [
+        (s.yaw_rate, PRESENT_YAW_RATE),
+        (s.ay, PRESENT_AY),
+        (s.speed, PRESENT_SPEED),
+    ];
+    let mask = channels
+        .iter()
+        .filter(|(v, _)| v.is_some())
+        .fold(0, |m, (_, bit)| m | bit);
+    out.push(mask);
+    for v in channels.iter().filter_map(|(v, _)| *v) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// A record as read back: the id in a reused buffer, the rest by value.
+struct Decoded {
+    origin: Origin,
+    sample: Sample,
+}
+
+fn read_array<const N: usize>(r: &mut impl Read) -> io::Result<[u8; N]> {
+    let mut b = [0; N];
+    r.read_exact(&mut b)?;
+    Ok(b)
+}
+
+/// Reads the next record into `id` and returns the rest; `None` at a clean
+/// end of file.
+fn decode(r: &mut impl Read, id: &mut Vec<u8>) -> io::Result<Option<Decoded>> {
+    let mut len = [0u8; 1];
+    if r.read(&mut len)? == 0 {
+        return Ok(None);
+    }
+    id.resize(usize::from(len[0]), 0);
+    r.read_exact(id)?;
+    let t_us = i64::from_le_bytes(read_array(r)?);
+    let file = u32::from_le_bytes(read_array(r)?);
+    let line = u64::from_le_bytes(read_array(r)?);
+    let steer = f64::from_le_bytes(read_array(r)?);
+    let ax = f64::from_le_bytes(read_array(r)?);
+    let [mask] = read_array::<1>(r)?;
+    let mut channel = |bit: u8| -> io::Result<Option<f64>> {
+        if mask & bit != 0 {
+            Ok(Some(f64::from_le_bytes(read_array(r)?)))
+        } else {
+            Ok(None)
+        }
+    };
+    let sample = Sample {
+        t_us,
+        steer,
+        ax,
+        yaw_rate: channel(PRESENT_YAW_RATE)?,
+        ay: channel(PRESENT_AY)?,
+        speed: channel(PRESENT_SPEED)?,
+    };
+    Ok(Some(Decoded {
+        origin: Origin { file, line },
+        sample,
+    }))
+}
+
+fn id_str(bytes: &[u8]) -> io::Result<&str> {
+    std::str::from_utf8(bytes).map_err(|_| io::Error::new(io::ErrorKind::InvalidData, "corrupt spill file"))
+}
+
+// ---------------------------------------------------------------------------
+// Pass 1: spilling
+
+/// The bucket files of one batch run, shared by the reading threads.
+pub struct Buckets {
+    dir: PathBuf,
+    /// log2 of the number of buckets.
+    bits: u32,
+    files: Vec<Mutex<BucketFile>>,
+    /// Local buffer size of a [`BucketSpiller`], bytes.
+    flush_bytes: usize,
+}
+
+struct BucketFile {
+    file: File,
+    rows: u64,
+}
+
+/// A bucket after spilling: its file and number of rows.
+#[derive(Debug, Clone)]
+pub struct SpilledBucket {
+    /// The bucket's index (buckets are in ascending id-hash order).
+    pub index: usize,
+    /// The file of its records.
+    pub path: PathBuf,
+    /// Rows in it.
+    pub rows: u64,
+}
+
+impl Buckets {
+    /// Creates `2^bits` empty bucket files in `dir`; each spilling thread
+    /// buffers up to `flush_bytes` per bucket.
+    pub fn create(dir: &Path, bits: u32, flush_bytes: usize) -> io::Result<Buckets> {
+        let files = (0..1usize << bits)
+            .map(|b| {
+                let file = File::create(dir.join(format!("bucket-{b:05}.bin")))?;
+                Ok(Mutex::new(BucketFile { file, rows: 0 }))
+            })
+            .collect::<io::Result<Vec<_>>>()?;
+        Ok(Buckets {
+            dir: dir.to_owned(),
+            bits,
+            files,
+            flush_bytes,
+        })
+    }
+
+    /// The bucket of an id hash: its top bits, so that buckets in index
+    /// order hold ascending hashes.
+    pub fn bucket_of(&self, hash: u64) -> usize {
+        if self.bits == 0 {
+            0
+        } else {
+            (hash >> (64 - self.bits)) as usize
+        }
+    }
+
+    /// A per-thread spiller.
+    pub fn spiller(&self) -> BucketSpiller<'_> {
+        BucketSpiller {
+            buckets: self,
+            buffers: vec![(Vec::new(), 0); self.files.len()],
+        }
+    }
+
+    /// Closes the files and lists the buckets in index order.
+    pub fn finish(self) -> io::Result<Vec<SpilledBucket>> {
+        self.files
+            .into_iter()
+            .enumerate()
+            .map(|(index, f)| {
+                let f = f
+                    .into_inner()
+                    .map_err(|_| io::Error::other("a spilling thread panicked"))?;
+                f.file.sync_data().ok();
+                Ok(SpilledBucket {
+                    index,
+                    path: self.dir.join(format!("bucket-{index:05}.bin")),
+                    rows: f.rows,
+                })
+            })
+            .collect()
+    }
+}
+
+/// One reading thread's buffers in front of the shared bucket files.
+pub struct BucketSpiller<'a> {
+    buckets: &'a Buckets,
+    /// Encoded records and their count, per bucket.
+    buffers: Vec<(Vec<u8>, u64)>,
+}
+
+impl BucketSpiller<'_> {
+    /// Spills one row of `vehicle` (whose hash is `hash`).
+    pub fn push(&mut self, vehicle: &str, hash: u64, origin: Origin, sample: &Sample) -> io::Result<()> {
+        let b = self.buckets.bucket_of(hash);
+        let (buf, rows) = &mut self.buffers[b];
+        encode(vehicle, origin, sample, buf);
+        *rows += 1;
+        if buf.len() >= self.buckets.flush_bytes {
+            self.flush_bucket(b)?;
+        }
+        Ok(())
+    }
+
+    fn flush_bucket(&mut self, b: usize) -> io::Result<()> {
+        let (buf, rows) = &mut self.buffers[b];
+        if buf.is_empty() {
+            return Ok(());
+        }
+        let mut file = self.buckets.files[b]
+            .lock()
+            .map_err(|_| io::Error::other("a spilling thread panicked"))?;
+        file.file.write_all(buf)?;
+        file.rows += *rows;
+        buf.clear();
+        *rows = 0;
+        Ok(())
+    }
+
+    /// Writes out everything buffered.
+    pub fn flush(&mut self) -> io::Result<()> {
+        (0..self.buffers.len()).try_for_each(|b| self.flush_bucket(b))
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Pass 2: sorting a bucket
+
+/// A row held by the in-memory sort (the id as an index into the bucket's
+/// id table).
+#[derive(Clone, Copy)]
+struct MemoryRow {
+    vehicle: u32,
+    file: u32,
+    line: u64,
+    sample: Sample,
+}
+
+/// How a bucket was sorted.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SortStats {
+    /// Sorted runs written (0: the bucket was sorted in memory).
+    pub runs: u64,
+}
+
+/// Sorts `bucket` and hands its rows, grouped by vehicle and in time order,
+/// to `consume`. At most `max_rows` rows are held in memory at once; a
+/// larger bucket is sorted in runs of `max_rows` written next to it and
+/// merged.
+pub fn sort_bucket(
+    bucket: &SpilledBucket,
+    max_rows: usize,
+    consume: &mut dyn FnMut(&mut RowStream<'_>) -> io::Result<()>,
+) -> io::Result<SortStats> {
+    let mut reader = BufReader::with_capacity(64 * 1024, File::open(&bucket.path)?);
+    let max_rows = max_rows.max(1);
+    if bucket.rows <= max_rows as u64 {
+        let rows = read_chunk(&mut reader, max_rows, bucket.rows as usize)?;
+        drop(reader);
+        std::fs::remove_file(&bucket.path)?;
+        consume(&mut rows.into_rows())?;
+        return Ok(SortStats { runs: 0 });
+    }
+    let mut runs = Vec::new();
+    loop {
+        let chunk = read_chunk(&mut reader, max_rows, max_rows)?;
+        if chunk.rows.is_empty() {
+            break;
+        }
+        let path = bucket.path.with_extension(format!("run-{}", runs.len()));
+        let mut out = BufWriter::with_capacity(64 * 1024, File::create(&path)?);
+        let mut buf = Vec::with_capacity(256);
+        for row in chunk.into_rows() {
+            let row = row?;
+            buf.clear();
+            encode(&row.vehicle, row.origin, &row.sample, &mut buf);
+            out.write_all(&buf)?;
+        }
+        out.flush()?;
+        runs.push(path);
+    }
+    drop(reader);
+    std::fs::remove_file(&bucket.path)?;
+    let stats = SortStats {
+        runs: runs.len() as u64,
+    };
+    // Each run gets an equal share of the read buffers (4 KiB at least).
+    let buffer = (max_rows * SORT_BYTES_PER_ROW / runs.len()).clamp(4096, 64 * 1024);
+    let mut merge = Merge::open(&runs, buffer)?;
+    consume(&mut merge)?;
+    drop(merge);
+    for path in runs {
+        std::fs::remove_file(path)?;
+    }
+    Ok(stats)
+}
+
+/// One sorted chunk of a bucket, held in memory.
+struct Chunk {
+    /// Vehicle ids, by the index in [`MemoryRow::vehicle`].
+    ids: Vec<Arc<str>>,
+    rows: Vec<MemoryRow>,
+}
+
+/// Reads up to `max_rows` records (`expected` of them, to size the memory
+/// once) and sorts them.
+fn read_chunk(reader: &mut impl Read, max_rows: usize, expected: usize) -> io::Result<Chunk> {
+    let mut index: HashMap<Vec<u8>, u32> = HashMap::new();
+    let mut ids: Vec<Arc<str>> = Vec::new();
+    let mut rows = Vec::with_capacity(expected.min(max_rows));
+    let mut id = Vec::with_capacity(128);
+    while rows.len() < max_rows {
+        let Some(d) = decode(reader, &mut id)? else {
+            break;
+        };
+        let vehicle = match index.get(&id) {
+            Some(&v) => v,
+            None => {
+                let v = u32::try_from(ids.len()).map_err(|_| io::Error::other("too many vehicles"))?;
+                ids.push(Arc::from(id_str(&id)?));
+                index.insert(id.clone(), v);
+                v
+            }
+        };
+        rows.push(MemoryRow {
+            vehicle,
+            file: d.origin.file,
+            line: d.origin.line,
+            sample: d.sample,
+        });
+    }
+    // Rank the ids by (hash, id); then one integer compare orders vehicles.
+    let mut order: Vec<u32> = (0..ids.len() as u32).collect();
+    order.sort_unstable_by(|&a, &b| vehicle_order(&ids[a as usize], &ids[b as usize]));
+    let mut rank = vec![0u32; ids.len()];
+    for (r, &v) in order.iter().enumerate() {
+        rank[v as usize] = r as u32;
+    }
+    rows.sort_unstable_by_key(|r| (rank[r.vehicle as usize], r.sample.t_us, r.file, r.line));
+    Ok(Chunk { ids, rows })
+}
+
+impl Chunk {
+    fn into_rows(self) -> impl Iterator<Item = io::Result<SortedRow>> {
+        let ids = self.ids;
+        self.rows.into_iter().map(move |r| {
+            Ok(SortedRow {
+                vehicle: ids[r.vehicle as usize].clone(),
+                origin: Origin {
+                    file: r.file,
+                    line: r.line,
+                },
+                sample: r.sample,
+            })
+        })
+    }
+}
+
+/// The order of vehicles in a bucket and in the output: by id hash, then id.
+pub fn vehicle_order(a: &str, b: &str) -> Ordering {
+    fnv1a64(a.as_bytes())
+        .cmp(&fnv1a64(b.as_bytes()))
+        .then_with(|| a.cmp(b))
+}
+
+/// The head of one sorted run in the merge.
+struct Head {
+    hash: u64,
+    id: Vec<u8>,
+    row: Decoded,
+    run: usize,
+}
+
+impl Head {
+    fn key(&self) -> (u64, &[u8], i64, Origin) {
+        (self.hash, &self.id, self.row.sample.t_us, self.row.origin)
+    }
+}
+
+impl PartialEq for Head {
+    fn eq(&self, other: &Self) -> bool {
+        self.key() == other.key()
+    }
+}
+impl Eq for Head {}
+impl PartialOrd for Head {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Head {
+    /// Reversed: the heap's top is the smallest key.
+    fn cmp(&self, other: &Self) -> Ordering {
+        other.key().cmp(&self.key())
+    }
+}
+
+/// A k-way merge of sorted runs.
+struct Merge {
+    readers: Vec<BufReader<File>>,
+    heap: BinaryHeap<Head>,
+    last: Option<Arc<str>>,
+    failed: bool,
+}
+
+impl Merge {
+    fn open(runs: &[PathBuf], buffer: usize) -> io::Result<Merge> {
+        let mut merge = Merge {
+            readers: Vec::with_capacity(runs.len()),
+            heap: BinaryHeap::with_capacity(runs.len()),
+            last: None,
+            failed: false,
+        };
+        for (run, path) in runs.iter().enumerate() {
+            merge
+                .readers
+                .push(BufReader::with_capacity(buffer, File::open(path)?));
+            merge.refill(run, Vec::with_capacity(128))?;
+        }
+        Ok(merge)
+    }
+
+    /// Pushes the next record of `run`, read into `id`, onto the heap.
+    fn refill(&mut self, run: usize, mut id: Vec<u8>) -> io::Result<()> {
+        if let Some(row) = decode(&mut self.readers[run], &mut id)? {
+            self.heap.push(Head {
+                hash: fnv1a64(&id),
+                id,
+                row,
+                run,
+            });
+        }
+        Ok(())
+    }
+
+    fn next_row(&mut self) -> io::Result<Option<SortedRow>> {
+        let Some(head) = self.heap.pop() else {
+            return Ok(None);
+        };
+        let vehicle = match &self.last {
+            Some(last) if last.as_bytes() == head.id.as_slice() => last.clone(),
+            _ => {
+                let v: Arc<str> = Arc::from(id_str(&head.id)?);
+                self.last = Some(v.clone());
+                v
+            }
+        };
+        let row = SortedRow {
+            vehicle,
+            origin: head.row.origin,
+            sample: head.row.sample,
+        };
+        self.refill(head.run, head.id)?;
+        Ok(Some(row))
+    }
+}
+
+impl Iterator for Merge {
+    type Item = io::Result<SortedRow>;
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let r = self.next_row().transpose();
+        if matches!(r, Some(Err(_))) {
+            self.failed = true;
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_us: i64, k: u64) -> Sample {
+        Sample {
+            t_us,
+            steer: k as f64 * 0.01,
+            ax: -0.5,
+            yaw_rate: k.is_multiple_of(2).then_some(0.1 + k as f64),
+            ay: k.is_multiple_of(3).then_some(1.5),
+            speed: Some(20.0 + k as f64 * 1e-3),
+        }
+    }
+
+    #[test]
+    fn records_round_trip() {
+        let mut buf = Vec::new();
+        let rows = [("car-1", 5, 3), ("x".repeat(128).as_str(), -7, 4), ("b", 0, 5)].map(|(id, t, k)| {
+            (
+                id.to_owned(),
+                Origin {
+                    file: k as u32,
+                    line: k * 1000,
+                },
+                sample(t, k),
+            )
+        });
+        for (id, o, s) in &rows {
+            encode(id, *o, s, &mut buf);
+        }
+        let mut r = &buf[..];
+        let mut id = Vec::new();
+        for (want_id, o, s) in &rows {
+            let d = decode(&mut r, &mut id).unwrap().unwrap();
+            assert_eq!(id_str(&id).unwrap(), want_id);
+            assert_eq!((d.origin, d.sample), (*o, *s));
+        }
+        assert!(decode(&mut r, &mut id).unwrap().is_none());
+    }
+
+    /// Spills shuffled rows of several vehicles into `bits` buckets and
+    /// returns the rows of every bucket in order, sorted with `max_rows`.
+    fn spill_and_sort(bits: u32, max_rows: usize, dir: &Path) -> (Vec<(String, i64, Origin)>, u64) {
+        std::fs::create_dir_all(dir).unwrap();
+        let buckets = Buckets::create(dir, bits, 100).unwrap();
+        let mut spiller = buckets.spiller();
+        let mut k: u64 = 7;
+        for i in 0..2000u64 {
+            // A deterministic shuffle of (vehicle, time).
+            k = k
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let vehicle = format!("v{}", (k >> 33) % 13);
+            let t = ((k >> 20) % 500) as i64;
+            let origin = Origin { file: 0, line: i + 2 };
+            spiller
+                .push(&vehicle, fnv1a64(vehicle.as_bytes()), origin, &sample(t, i))
+                .unwrap();
+        }
+        spiller.flush().unwrap();
+        drop(spiller);
+        let mut out = Vec::new();
+        let mut runs = 0;
+        for bucket in buckets.finish().unwrap() {
+            let stats = sort_bucket(&bucket, max_rows, &mut |rows| {
+                for r in rows {
+                    let r = r?;
+                    out.push((r.vehicle.to_string(), r.sample.t_us, r.origin));
+                }
+                Ok(())
+            })
+            .unwrap();
+            runs += stats.runs;
+        }
+        std::fs::remove_dir_all(dir).unwrap();
+        (out, runs)
+    }
+
+    #[test]
+    fn external_sort_equals_in_memory_sort_for_any_bucket_count() {
+        let base = std::env::temp_dir().join(format!("sideslip-spill-test-{}", std::process::id()));
+        let (reference, runs) = spill_and_sort(0, usize::MAX, &base.join("a"));
+        assert_eq!(runs, 0);
+        assert_eq!(reference.len(), 2000);
+        let mut expected = reference.clone();
+        expected.sort_by(|a, b| vehicle_order(&a.0, &b.0).then((a.1, a.2).cmp(&(b.1, b.2))));
+        assert_eq!(reference, expected);
+        let (external, runs) = spill_and_sort(0, 97, &base.join("b"));
+        assert!(runs >= 20, "{runs}");
+        assert_eq!(external, reference);
+        let (bucketed, _) = spill_and_sort(3, 50, &base.join("c"));
+        assert_eq!(bucketed, reference);
+    }
+}
