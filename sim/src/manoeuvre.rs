@@ -26,6 +26,7 @@
 use crate::driver::{DriverParams, Steering};
 use crate::error::{check_non_negative, check_positive, check_range, SimError};
 use crate::path::Path;
+use crate::roll::RollParams;
 use crate::tyre::TyreShape;
 use crate::vehicle::VehicleParams;
 use std::fmt;
@@ -433,9 +434,9 @@ pub struct Scenario {
     pub manoeuvre: Manoeuvre,
     /// Road friction μ (use [`Road::friction`] for the named roads). Default 0.9.
     pub friction: f64,
-    /// The vehicle.
+    /// The vehicle, with its body roll (SPEC §5.7).
     pub vehicle: VehicleParams,
-    /// The Magic Formula shape constants.
+    /// The Magic Formula shape constants and the relaxation length (SPEC §5.8).
     pub tyre: TyreShape,
     /// The driver.
     pub driver: DriverParams,
@@ -480,6 +481,22 @@ impl Scenario {
         self.with_friction(road.friction())
     }
 
+    /// The same scenario with a rigid body (no roll, SPEC §5.7) and
+    /// instantaneous tyre forces (relaxation length 0, SPEC §5.8): the
+    /// simulator as it was before those effects, kinder than a real car.
+    /// Together with [`crate::SensorConfig::ideal`] it reproduces that
+    /// simulator's output bit for bit (SPEC §5.10).
+    pub fn ideal(mut self) -> Self {
+        self.vehicle.roll = RollParams::rigid();
+        self.tyre.relaxation_length = 0.0;
+        self
+    }
+
+    /// The integration step `1 / (sample_rate_hz · substeps)` (s).
+    pub fn integration_step_s(&self) -> f64 {
+        1.0 / (f64::from(self.sample_rate_hz) * f64::from(self.substeps))
+    }
+
     /// Number of output samples: `round(duration · rate)`.
     pub fn sample_count(&self) -> usize {
         (self.duration_s * f64::from(self.sample_rate_hz)).round() as usize
@@ -490,7 +507,9 @@ impl Scenario {
         1_000_000 / i64::from(self.sample_rate_hz.max(1))
     }
 
-    /// Checks everything (vehicle, tyre, driver, manoeuvre, friction, timing).
+    /// Checks everything (vehicle, tyre, driver, manoeuvre, friction,
+    /// timing, and that the relaxation and roll are slow enough for the
+    /// integration step).
     pub fn validate(&self) -> Result<(), SimError> {
         self.vehicle.validate()?;
         self.tyre.validate()?;
@@ -530,6 +549,29 @@ impl Scenario {
                 name: "scenario.duration_s",
                 value: self.duration_s,
                 expected: "a duration of at least one sample period",
+            });
+        }
+        self.validate_fast_modes()
+    }
+
+    /// The tyre relaxation (rate u/σ, with margin 2 on the entry speed) and
+    /// the roll mode must each be resolved by the RK4 step: rate·dt ≤ 1.
+    fn validate_fast_modes(&self) -> Result<(), SimError> {
+        let dt = self.integration_step_s();
+        let relaxation = self.tyre.relaxation_length;
+        if relaxation > 0.0 && 2.0 * self.manoeuvre.entry_speed() * dt > relaxation {
+            return Err(SimError::InvalidParameter {
+                name: "tyre.relaxation_length",
+                value: relaxation,
+                expected: "0 or at least 2·entry speed·integration step (m), so that RK4 resolves                            the force lag σ/u; raise substeps or lengthen the relaxation",
+            });
+        }
+        let roll = &self.vehicle.roll;
+        if !roll.is_rigid() && roll.fastest_rate() * dt > 1.0 {
+            return Err(SimError::InvalidParameter {
+                name: "vehicle.roll.roll_inertia",
+                value: roll.roll_inertia,
+                expected: "a roll inertia for which (c_φ/I_φ + √((k_φ − m_s·g·h')/I_φ))·dt <= 1,                            so that RK4 resolves the roll mode; raise substeps or the inertia",
             });
         }
         Ok(())
@@ -610,5 +652,33 @@ mod tests {
             ..Scenario::default()
         };
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn relaxation_and_roll_must_be_resolved_by_the_step() {
+        // 80 km/h at 1 kHz: σ must be at least 2·22.2·0.001 ≈ 0.044 m.
+        let mut scenario = Scenario::default();
+        scenario.tyre.relaxation_length = 0.03;
+        let error = scenario.validate().unwrap_err().to_string();
+        assert!(error.contains("tyre.relaxation_length"), "{error}");
+        scenario.substeps = 20;
+        assert!(scenario.validate().is_ok());
+        let mut scenario = Scenario::default();
+        scenario.vehicle.roll.roll_inertia = 0.5;
+        let error = scenario.validate().unwrap_err().to_string();
+        assert!(error.contains("vehicle.roll.roll_inertia"), "{error}");
+        // A rigid body has no roll mode to resolve; σ = 0 has no lag.
+        let ideal = Scenario {
+            vehicle: VehicleParams {
+                roll: RollParams {
+                    roll_inertia: 0.5,
+                    ..RollParams::rigid()
+                },
+                ..VehicleParams::default()
+            },
+            ..Scenario::default().ideal()
+        };
+        assert!(ideal.validate().is_ok());
+        assert_eq!(ideal.tyre.relaxation_length, 0.0);
     }
 }

@@ -25,7 +25,13 @@
 //! The heavy-tailed models (`contaminated`, `student-t`, `impulsive`) apply
 //! to the measurement channels (yaw rate, ay, speed); the inputs (steer, ax)
 //! stay Gaussian unless [`SensorConfig::model_on_inputs`] is set.
+//!
+//! The lateral accelerometer is body-fixed: its clean value is the truth's
+//! `measured_ay = a_y·cos φ + g·sin φ` (SPEC §5.7), and every model adds
+//! the accelerometer's bias ([`AccelBias`], SPEC §5.9: 0.1 m/s² plus a slow
+//! random walk by default) from a sixth stream of its own.
 
+use crate::bias::{AccelBias, BiasSource};
 use crate::error::{check_non_negative, check_positive, check_range, SimError};
 use crate::output::{validate_vehicle_id, Run, SimSample};
 use crate::rng::{derive_seed, Rng};
@@ -277,6 +283,10 @@ pub struct SensorConfig {
     pub std: ChannelStd,
     /// Apply a heavy-tailed model to the inputs (steer, ax) too. Default false.
     pub model_on_inputs: bool,
+    /// Bias of the lateral accelerometer (SPEC §5.9). Default
+    /// [`AccelBias::default`] (0.1 m/s², walk 0.001 m/s²/√s);
+    /// [`AccelBias::none`] switches it off.
+    pub ay_bias: AccelBias,
 }
 
 impl SensorConfig {
@@ -288,9 +298,16 @@ impl SensorConfig {
         }
     }
 
-    /// Checks the model and that every σ is finite and non-negative.
+    /// The same configuration without the a_y bias (SPEC §5.10).
+    pub fn ideal(mut self) -> Self {
+        self.ay_bias = AccelBias::none();
+        self
+    }
+
+    /// Checks the model, the bias and that every σ is finite and non-negative.
     pub fn validate(&self) -> Result<(), SimError> {
         self.model.validate()?;
+        self.ay_bias.validate()?;
         let expected = "a finite standard deviation >= 0";
         check_non_negative("noise.std.steer", self.std.steer, expected)?;
         check_non_negative("noise.std.ax", self.std.ax, expected)?;
@@ -429,11 +446,15 @@ fn channel_model(config: &SensorConfig, channel: Channel) -> NoiseModel {
     }
 }
 
+/// Random stream of the a_y bias: the one after the channels' streams.
+const BIAS_STREAM: u64 = Channel::ALL.len() as u64;
+
 /// Adds sensor noise to a truth run: the same (truth, config, seed) always
 /// gives bit-identical samples. The sensor values are
-/// `steer = δ·ratio`, `ax = u̇ − v·r`, `yaw_rate = r`, `ay = v̇ + u·r`,
+/// `steer = δ·ratio`, `ax = u̇ − v·r`, `yaw_rate = r`,
+/// `ay = a_y·cos φ + g·sin φ + bias` (body-fixed, SPEC §5.7, §5.9),
 /// `speed = u`, each plus its channel's noise; the truth columns are the
-/// clean r, β and u.
+/// clean r, β and u. The yaw-rate gyro reads r unaffected by the roll.
 pub fn synthesize(
     truth: &Truth,
     config: &SensorConfig,
@@ -459,6 +480,7 @@ pub fn synthesize(
             derive_seed(seed, channel as u64),
         )
     });
+    let mut ay_bias = BiasSource::new(&config.ay_bias, period_s, derive_seed(seed, BIAS_STREAM));
     let samples = truth
         .samples
         .iter()
@@ -469,7 +491,7 @@ pub fn synthesize(
                 steer: clean.hand_wheel_angle + steer.sample(),
                 ax: clean.ax + ax.sample(),
                 yaw_rate: clean.state.yaw_rate + yaw_rate.sample(),
-                ay: clean.ay + ay.sample(),
+                ay: clean.measured_ay + ay.sample() + ay_bias.sample(),
                 speed: clean.state.speed + speed.sample(),
                 true_yaw_rate: clean.state.yaw_rate,
                 true_beta: clean.sideslip,
@@ -621,5 +643,13 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("noise.std.ay"));
+        let config = SensorConfig {
+            ay_bias: AccelBias {
+                offset: f64::INFINITY,
+                random_walk: 0.0,
+            },
+            ..SensorConfig::default()
+        };
+        assert!(config.validate().unwrap_err().to_string().contains("ay_bias"));
     }
 }

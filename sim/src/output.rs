@@ -44,7 +44,8 @@ pub struct SimSample {
     pub ax: f64,
     /// Measured yaw rate (rad/s).
     pub yaw_rate: f64,
-    /// Measured lateral acceleration `v̇ + u·r` (m/s²).
+    /// Measured lateral acceleration: the body-fixed reading
+    /// `(v̇ + u·r)·cos φ + g·sin φ` plus bias and noise (m/s², SPEC §5.5, §5.7, §5.9).
     pub ay: f64,
     /// Measured longitudinal speed (m/s).
     pub speed: f64,

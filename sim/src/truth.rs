@@ -1,7 +1,9 @@
 //! The truth run (SPEC §5): drives the [`TruthModel`] with the
 //! [`Driver`] through a [`Scenario`], integrating with RK4 at
 //! `sample_rate_hz · substeps` (default 1 kHz) and recording the clean
-//! signals at the sample rate (default 100 Hz, first sample at t = 0).
+//! signals at the sample rate (default 100 Hz, first sample at t = 0):
+//! the state (with roll and relaxed tyre forces, SPEC §5.7–§5.8), the
+//! planar a_y and what a body-fixed accelerometer reads of it.
 //! The driver is evaluated at every integration step (zero-order hold over
 //! the step). Sensor noise is added separately ([`crate::noise`]), so one
 //! truth run can serve many noise seeds.
@@ -29,12 +31,21 @@ pub struct TruthSample {
     pub hand_wheel_angle: f64,
     /// Longitudinal specific force `u̇ − v·r` (m/s²).
     pub ax: f64,
-    /// Lateral specific force `v̇ + u·r` (m/s²).
+    /// Lateral specific force at the centre of mass in the road plane,
+    /// `v̇ + u·r` (m/s²): the true a_y.
     pub ay: f64,
+    /// The clean reading of the body-fixed lateral accelerometer,
+    /// `a_y·cos φ + g·sin φ` (m/s², SPEC §5.7; equal to `ay` without roll).
+    /// The sensor channel `ay` is this plus bias and noise.
+    pub measured_ay: f64,
     /// Front slip angle (rad).
     pub front_slip: f64,
     /// Rear slip angle (rad).
     pub rear_slip: f64,
+    /// Front axle lateral force acting on the vehicle (N, relaxed; SPEC §5.8).
+    pub front_lateral_force: f64,
+    /// Rear axle lateral force acting on the vehicle (N, relaxed).
+    pub rear_lateral_force: f64,
     /// Signed lateral deviation of the centre of mass from the reference
     /// path (m, left positive; 0 for open-loop manoeuvres).
     pub lateral_deviation: f64,
@@ -58,6 +69,14 @@ impl Truth {
     /// Largest |a_y| over the run (m/s²).
     pub fn max_abs_ay(&self) -> f64 {
         self.samples.iter().map(|s| s.ay.abs()).fold(0.0, f64::max)
+    }
+
+    /// Largest |roll angle| over the run (rad).
+    pub fn max_abs_roll_angle(&self) -> f64 {
+        self.samples
+            .iter()
+            .map(|s| s.state.roll_angle.abs())
+            .fold(0.0, f64::max)
     }
 
     /// Largest |lateral deviation| from the reference path (m).
@@ -87,7 +106,7 @@ pub fn simulate_truth(scenario: &Scenario) -> Result<Truth, SimError> {
     let sample_count = scenario.sample_count();
     let substeps = scenario.substeps as usize;
     let period_us = scenario.sample_period_us();
-    let dt = 1.0 / (f64::from(scenario.sample_rate_hz) * f64::from(scenario.substeps));
+    let dt = scenario.integration_step_s();
     let mut state = VehicleState {
         speed,
         ..VehicleState::default()
@@ -109,8 +128,11 @@ pub fn simulate_truth(scenario: &Scenario) -> Result<Truth, SimError> {
                     hand_wheel_angle: controls.road_wheel_angle * scenario.vehicle.steering_ratio,
                     ax: evaluation.ax,
                     ay: evaluation.ay,
+                    measured_ay: evaluation.measured_ay,
                     front_slip: evaluation.front_slip,
                     rear_slip: evaluation.rear_slip,
+                    front_lateral_force: evaluation.front_lateral_force,
+                    rear_lateral_force: evaluation.rear_lateral_force,
                     lateral_deviation: driver.lateral_deviation(),
                 });
             }
@@ -245,6 +267,58 @@ mod tests {
                     && s.ay.is_finite()));
             }
         }
+    }
+
+    #[test]
+    fn steady_turn_rolls_by_the_configured_gradient() {
+        let scenario = Scenario::new("constant-radius".parse().unwrap(), Road::Dry);
+        let truth = simulate_truth(&scenario).unwrap();
+        let roll = scenario.vehicle.roll;
+        let degrees_per_g = roll.roll_gradient() * crate::vehicle::GRAVITY * 180.0 / std::f64::consts::PI;
+        assert!((4.0..6.0).contains(&degrees_per_g), "{degrees_per_g} deg/g");
+        for sample in &truth.samples[truth.samples.len() - 500..] {
+            // Left-hand circle: a_y > 0 and the body leans outwards, φ > 0.
+            let steady = roll.roll_gradient() * sample.ay;
+            assert!(sample.ay > 4.0 && steady > 0.0);
+            assert!(
+                (sample.state.roll_angle / steady - 1.0).abs() < 0.02,
+                "φ {} vs φ_ss {steady}",
+                sample.state.roll_angle
+            );
+            let gravity_term = crate::vehicle::GRAVITY * sample.state.roll_angle.sin();
+            let cosine_loss = sample.ay * (1.0 - sample.state.roll_angle.cos());
+            assert!((sample.measured_ay - sample.ay - (gravity_term - cosine_loss)).abs() < 1e-12);
+            assert!(sample.measured_ay > sample.ay + 0.4);
+        }
+    }
+
+    #[test]
+    fn ideal_scenario_has_no_roll_and_instantaneous_forces() {
+        let scenario = Scenario::new("slalom".parse().unwrap(), Road::Dry).ideal();
+        let truth = simulate_truth(&scenario).unwrap();
+        let model = TruthModel::new(scenario.vehicle, &scenario.tyre, scenario.friction).unwrap();
+        for sample in &truth.samples {
+            assert_eq!((sample.state.roll_angle, sample.state.roll_rate), (0.0, 0.0));
+            assert_eq!(sample.measured_ay.to_bits(), sample.ay.to_bits());
+            let evaluation = model.evaluate(&sample.state, &sample.controls);
+            assert_eq!(sample.front_lateral_force, evaluation.steady_front_lateral_force);
+            assert_eq!(sample.rear_lateral_force, evaluation.steady_rear_lateral_force);
+        }
+        // The realistic default lags: somewhere in the slalom the applied
+        // force differs from the steady one by more than 100 N.
+        let scenario = Scenario::new("slalom".parse().unwrap(), Road::Dry);
+        let truth = simulate_truth(&scenario).unwrap();
+        let model = TruthModel::new(scenario.vehicle, &scenario.tyre, scenario.friction).unwrap();
+        let largest_lag = truth
+            .samples
+            .iter()
+            .map(|s| {
+                let steady = model.evaluate(&s.state, &s.controls).steady_front_lateral_force;
+                (s.front_lateral_force - steady).abs()
+            })
+            .fold(0.0, f64::max);
+        assert!(largest_lag > 100.0, "largest lag {largest_lag} N");
+        assert!(truth.max_abs_roll_angle() > 0.05);
     }
 
     #[test]

@@ -16,6 +16,12 @@
 //! is computed once with dry μ = 0.9, so the stiffness scales with μ/0.9 as
 //! well (a harsher model error for the filter on low-μ roads). In both cases
 //! the stiffness at a dynamic load `F_z` is proportional to `F_z`.
+//!
+//! **Relaxation** (SPEC §5.8). The Magic Formula gives the steady-state
+//! force; a real tyre builds its force up over a rolling distance, the
+//! relaxation length σ ([`TyreShape::relaxation_length`], default 0.45 m):
+//! `dF/dt = (u/σ)·(F_ss(α) − F)`, integrated by the truth model
+//! ([`crate::vehicle`]). σ = 0 gives instantaneous forces.
 
 use crate::error::{check_positive, check_range, SimError};
 use std::fmt;
@@ -65,7 +71,15 @@ impl FromStr for StiffnessVsFriction {
     }
 }
 
-/// Shape constants of the Magic Formula shared by both axles.
+/// Default tyre relaxation length σ (m): a passenger-car tyre builds its
+/// lateral force over roughly half a metre of rolling (0.3–0.6 m is typical).
+pub const DEFAULT_RELAXATION_LENGTH: f64 = 0.45;
+
+/// Largest accepted relaxation length (m).
+pub const MAX_RELAXATION_LENGTH: f64 = 5.0;
+
+/// Shape constants of the Magic Formula and the relaxation length, shared
+/// by both axles.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TyreShape {
     /// Shape factor C (dimensionless, 0 < C < 2; the peak exists for C > 1).
@@ -74,6 +88,10 @@ pub struct TyreShape {
     pub curvature_factor: f64,
     /// How the stiffness varies with road friction.
     pub stiffness_vs_friction: StiffnessVsFriction,
+    /// Relaxation length σ of the lateral force (m, SPEC §5.8): the force
+    /// follows its steady-state value with time constant σ/u. 0 makes the
+    /// forces instantaneous. Default [`DEFAULT_RELAXATION_LENGTH`] (0.45 m).
+    pub relaxation_length: f64,
 }
 
 impl Default for TyreShape {
@@ -82,13 +100,16 @@ impl Default for TyreShape {
             shape_factor: 1.3,
             curvature_factor: -1.0,
             stiffness_vs_friction: StiffnessVsFriction::Constant,
+            relaxation_length: DEFAULT_RELAXATION_LENGTH,
         }
     }
 }
 
 impl TyreShape {
     /// Checks the ranges (1 < C < 2 so that the curve has a peak, E ≤ 1 and
-    /// finite so that it is monotonic up to the peak).
+    /// finite so that it is monotonic up to the peak, 0 ≤ σ ≤ 5 m). That σ
+    /// is long enough for the integration step is checked by
+    /// [`crate::Scenario::validate`].
     pub fn validate(&self) -> Result<(), SimError> {
         check_range(
             "tyre.shape_factor",
@@ -103,6 +124,13 @@ impl TyreShape {
             -10.0,
             1.0,
             "a number in [-10, 1] (typical lateral values -2 .. 0.5)",
+        )?;
+        check_range(
+            "tyre.relaxation_length",
+            self.relaxation_length,
+            0.0,
+            MAX_RELAXATION_LENGTH,
+            "a finite length in [0, 5] (m; passenger cars 0.3–0.6, 0 = instantaneous forces)",
         )
     }
 }
@@ -244,6 +272,14 @@ mod tests {
         assert!(PacejkaAxle::calibrate(1e5, FRONT_LOAD, 0.9, &bad).is_err());
         assert!(PacejkaAxle::calibrate(1e5, FRONT_LOAD, 0.0, &TyreShape::default()).is_err());
         assert!(PacejkaAxle::calibrate(1e5, FRONT_LOAD, f64::NAN, &TyreShape::default()).is_err());
+        for relaxation_length in [-0.1, f64::NAN, 6.0] {
+            let bad = TyreShape {
+                relaxation_length,
+                ..TyreShape::default()
+            };
+            let error = bad.validate().unwrap_err().to_string();
+            assert!(error.contains("tyre.relaxation_length"), "{error}");
+        }
         let error = "bogus".parse::<StiffnessVsFriction>().unwrap_err();
         assert!(error.to_string().contains("constant, proportional"));
     }

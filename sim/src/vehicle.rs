@@ -1,28 +1,35 @@
-//! The ground-truth vehicle (SPEC §5): a nonlinear single-track
-//! (bicycle) model in the body frame with Pacejka lateral tyres per axle,
-//! static plus longitudinal load transfer, road friction, aerodynamic drag
-//! and rolling resistance, integrated with classic RK4.
+//! The ground-truth vehicle (SPEC §5.1, §5.7, §5.8): a nonlinear
+//! single-track (bicycle) model in the body frame with Pacejka lateral tyres
+//! per axle, first-order tyre relaxation, static plus longitudinal load
+//! transfer, road friction, aerodynamic drag, rolling resistance and body
+//! roll, integrated with classic RK4.
 //!
-//! State `[X, Y, ψ, u, v, r]` (global position, heading, longitudinal and
-//! lateral speed in the body frame, yaw rate). With the front road-wheel
-//! angle δ and the drive/brake force `F_x` (along the body x axis):
+//! State `[X, Y, ψ, u, v, r, F_yf, F_yr, φ, φ̇]` (global position, heading,
+//! longitudinal and lateral speed in the body frame, yaw rate, the axles'
+//! relaxed lateral forces, roll angle and roll rate). With the front
+//! road-wheel angle δ and the drive/brake force `F_x` (along the body x axis):
 //!
 //! ```text
 //! α_f = δ − atan2(v + a·r, u)        α_r = −atan2(v − b·r, u)
 //! F_zf = m·g·b/L − m·a_x·h/L         F_zr = m·g·a/L + m·a_x·h/L,  a_x = (F_x − F_res)/m
+//! Ḟ_yi = (|u|/σ)·(F_y,ss(α_i, F_zi) − F_yi)     (σ = 0: F_yi = F_y,ss(α_i, F_zi))
 //! m·(u̇ − v·r) = F_x − F_yf·sin δ − F_res      F_res = ½ρ·C_dA·u|u| + f_r·m·g
 //! m·(v̇ + u·r) = F_yf·cos δ + F_yr
 //! I_z·ṙ       = a·F_yf·cos δ − b·F_yr
 //! Ẋ = u·cos ψ − v·sin ψ,   Ẏ = u·sin ψ + v·cos ψ,   ψ̇ = r
+//! I_φ·φ̈ = m_s·h'·a_y + m_s·g·h'·φ − k_φ·φ − c_φ·φ̇      (see [`crate::roll`])
 //! ```
 //!
 //! The sideslip at the centre of mass is `β = atan2(v, u)`. An IMU measures
-//! the specific forces `a_x = u̇ − v·r` and `a_y = v̇ + u·r`. The load transfer
-//! uses the drive and resistance forces only (the small `−F_yf·sin δ` term is
-//! left out to avoid an algebraic loop). Combined slip (drive force reducing
-//! the lateral capacity) and lateral load transfer are not modelled.
+//! the specific forces `a_x = u̇ − v·r` and `a_y = v̇ + u·r`; a body-fixed
+//! lateral accelerometer rolled by φ reads `a_y·cos φ + g·sin φ`. The load
+//! transfer uses the drive and resistance forces only (the small
+//! `−F_yf·sin δ` term is left out to avoid an algebraic loop). Combined slip
+//! (drive force reducing the lateral capacity) and lateral load transfer are
+//! not modelled; the roll does not feed back into the planar dynamics.
 
 use crate::error::{check_non_negative, check_positive, SimError};
+use crate::roll::{body_fixed_lateral_accel, RollParams};
 use crate::tyre::{PacejkaAxle, TyreShape};
 
 /// Standard gravity (m/s²).
@@ -61,6 +68,9 @@ pub struct VehicleParams {
     pub air_density: f64,
     /// Rolling-resistance coefficient f_r. Default 0.012.
     pub rolling_resistance: f64,
+    /// Body roll (SPEC §5.7). Default [`RollParams::default`], about 4.9°
+    /// per g; [`RollParams::rigid`] switches it off.
+    pub roll: RollParams,
 }
 
 impl Default for VehicleParams {
@@ -77,13 +87,15 @@ impl Default for VehicleParams {
             drag_area: 0.65,
             air_density: 1.2,
             rolling_resistance: 0.012,
+            roll: RollParams::default(),
         }
     }
 }
 
 impl VehicleParams {
     /// Checks every parameter (finite; masses, lengths, stiffnesses and the
-    /// steering ratio strictly positive; resistances non-negative).
+    /// steering ratio strictly positive; resistances non-negative; the roll
+    /// as [`RollParams::validate`]).
     pub fn validate(&self) -> Result<(), SimError> {
         check_positive("vehicle.mass", self.mass, "a finite mass > 0 (kg)")?;
         check_positive(
@@ -123,7 +135,8 @@ impl VehicleParams {
             "vehicle.rolling_resistance",
             self.rolling_resistance,
             "a finite coefficient >= 0",
-        )
+        )?;
+        self.roll.validate(self.mass)
     }
 
     /// Wheelbase L = a + b (m).
@@ -162,6 +175,9 @@ impl VehicleParams {
     }
 }
 
+/// Number of truth state components (see [`VehicleState`]).
+pub const STATE_LEN: usize = 10;
+
 /// The truth state in the body frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct VehicleState {
@@ -177,6 +193,16 @@ pub struct VehicleState {
     pub lateral_speed: f64,
     /// Yaw rate r (rad/s, counter-clockwise positive).
     pub yaw_rate: f64,
+    /// Relaxed front axle lateral force F_yf (N, wheel frame; SPEC §5.8).
+    /// Unused (it stays at its initial value) when the relaxation length is 0.
+    pub front_lateral_force: f64,
+    /// Relaxed rear axle lateral force F_yr (N; SPEC §5.8).
+    pub rear_lateral_force: f64,
+    /// Body roll angle φ about the forward axis (rad; positive lifts the left
+    /// side, the outward lean of a left turn; SPEC §5.7).
+    pub roll_angle: f64,
+    /// Roll rate φ̇ (rad/s).
+    pub roll_rate: f64,
 }
 
 impl VehicleState {
@@ -190,7 +216,7 @@ impl VehicleState {
         self.to_array().iter().all(|value| value.is_finite())
     }
 
-    fn to_array(self) -> [f64; 6] {
+    fn to_array(self) -> [f64; STATE_LEN] {
         [
             self.x,
             self.y,
@@ -198,10 +224,14 @@ impl VehicleState {
             self.speed,
             self.lateral_speed,
             self.yaw_rate,
+            self.front_lateral_force,
+            self.rear_lateral_force,
+            self.roll_angle,
+            self.roll_rate,
         ]
     }
 
-    fn from_array(values: [f64; 6]) -> Self {
+    fn from_array(values: [f64; STATE_LEN]) -> Self {
         Self {
             x: values[0],
             y: values[1],
@@ -209,6 +239,10 @@ impl VehicleState {
             speed: values[3],
             lateral_speed: values[4],
             yaw_rate: values[5],
+            front_lateral_force: values[6],
+            rear_lateral_force: values[7],
+            roll_angle: values[8],
+            roll_rate: values[9],
         }
     }
 }
@@ -225,20 +259,29 @@ pub struct Controls {
 /// Everything the model computes at one (state, controls) point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Evaluation {
-    /// Time derivative of `[X, Y, ψ, u, v, r]`.
-    pub derivative: [f64; 6],
+    /// Time derivative of the state, in the order of [`VehicleState`]'s fields.
+    pub derivative: [f64; STATE_LEN],
     /// Longitudinal specific force an IMU measures, `u̇ − v·r` (m/s²).
     pub ax: f64,
-    /// Lateral specific force an IMU measures, `v̇ + u·r` (m/s²).
+    /// Lateral specific force at the centre of mass in the road plane,
+    /// `v̇ + u·r` (m/s²).
     pub ay: f64,
+    /// What a body-fixed lateral accelerometer reads, `a_y·cos φ + g·sin φ`
+    /// (m/s², SPEC §5.7; equal to `ay` without roll).
+    pub measured_ay: f64,
     /// Front slip angle α_f (rad).
     pub front_slip: f64,
     /// Rear slip angle α_r (rad).
     pub rear_slip: f64,
-    /// Front axle lateral force (N, wheel frame).
+    /// Front axle lateral force acting on the vehicle (N, wheel frame): the
+    /// relaxed force of the state, or the steady one without relaxation.
     pub front_lateral_force: f64,
-    /// Rear axle lateral force (N).
+    /// Rear axle lateral force acting on the vehicle (N).
     pub rear_lateral_force: f64,
+    /// Steady-state front force F_y,ss(α_f, F_zf) the relaxed force tends to (N).
+    pub steady_front_lateral_force: f64,
+    /// Steady-state rear force F_y,ss(α_r, F_zr) (N).
+    pub steady_rear_lateral_force: f64,
     /// Front axle normal load (N).
     pub front_load: f64,
     /// Rear axle normal load (N).
@@ -251,11 +294,13 @@ pub struct TruthModel {
     params: VehicleParams,
     front: PacejkaAxle,
     rear: PacejkaAxle,
+    relaxation_length: f64,
 }
 
 impl TruthModel {
     /// Builds the model, calibrating each axle's Magic Formula to the
-    /// nominal cornering stiffness at its static load (see [`crate::tyre`]).
+    /// nominal cornering stiffness at its static load (see [`crate::tyre`])
+    /// and taking the relaxation length from `shape` (SPEC §5.8).
     pub fn new(params: VehicleParams, shape: &TyreShape, friction: f64) -> Result<Self, SimError> {
         params.validate()?;
         let (front_load, rear_load) = params.static_loads();
@@ -263,6 +308,7 @@ impl TruthModel {
             params,
             front: PacejkaAxle::calibrate(params.cornering_front, front_load, friction, shape)?,
             rear: PacejkaAxle::calibrate(params.cornering_rear, rear_load, friction, shape)?,
+            relaxation_length: shape.relaxation_length,
         })
     }
 
@@ -279,6 +325,11 @@ impl TruthModel {
     /// The rear axle's Magic Formula.
     pub fn rear_tyre(&self) -> &PacejkaAxle {
         &self.rear
+    }
+
+    /// The tyre relaxation length σ (m; 0 = instantaneous forces).
+    pub fn relaxation_length(&self) -> f64 {
+        self.relaxation_length
     }
 
     /// Evaluates forces, accelerations and the state derivative.
@@ -301,13 +352,18 @@ impl TruthModel {
         let front_load = (static_front - transfer).max(0.0);
         let rear_load = (static_rear + transfer).max(0.0);
 
-        let front_lateral_force = self.front.lateral_force(front_slip, front_load);
-        let rear_lateral_force = self.rear.lateral_force(rear_slip, rear_load);
+        let steady_front = self.front.lateral_force(front_slip, front_load);
+        let steady_rear = self.rear.lateral_force(rear_slip, rear_load);
+        let (front_lateral_force, rear_lateral_force, force_rates) =
+            self.relax(state, steady_front, steady_rear);
         let (sin_delta, cos_delta) = delta.sin_cos();
 
         let ax = (controls.drive_force - front_lateral_force * sin_delta - resistance) / mass;
         let ay = (front_lateral_force * cos_delta + rear_lateral_force) / mass;
         let yaw_accel = (a * front_lateral_force * cos_delta - b * rear_lateral_force) / params.yaw_inertia;
+        let roll_accel = params
+            .roll
+            .roll_acceleration(state.roll_angle, state.roll_rate, ay);
         let (sin_heading, cos_heading) = state.heading.sin_cos();
 
         Evaluation {
@@ -318,23 +374,47 @@ impl TruthModel {
                 ax + lateral_speed * yaw_rate,
                 ay - speed * yaw_rate,
                 yaw_accel,
+                force_rates[0],
+                force_rates[1],
+                state.roll_rate,
+                roll_accel,
             ],
             ax,
             ay,
+            measured_ay: body_fixed_lateral_accel(ay, state.roll_angle),
             front_slip,
             rear_slip,
             front_lateral_force,
             rear_lateral_force,
+            steady_front_lateral_force: steady_front,
+            steady_rear_lateral_force: steady_rear,
             front_load,
             rear_load,
         }
+    }
+
+    /// The axle forces acting on the vehicle and their rates (SPEC §5.8):
+    /// with σ > 0 the state's relaxed forces and `(|u|/σ)·(F_ss − F)`
+    /// (|u| floored like the slip speed); with σ = 0 the steady forces and
+    /// zero rates.
+    fn relax(&self, state: &VehicleState, steady_front: f64, steady_rear: f64) -> (f64, f64, [f64; 2]) {
+        if self.relaxation_length == 0.0 {
+            return (steady_front, steady_rear, [0.0, 0.0]);
+        }
+        let rate = state.speed.abs().max(MIN_SLIP_SPEED) / self.relaxation_length;
+        let (front, rear) = (state.front_lateral_force, state.rear_lateral_force);
+        (
+            front,
+            rear,
+            [rate * (steady_front - front), rate * (steady_rear - rear)],
+        )
     }
 
     /// One classic fourth-order Runge–Kutta step of length `dt` with the
     /// controls held constant.
     pub fn step_rk4(&self, state: &VehicleState, controls: &Controls, dt: f64) -> VehicleState {
         let start = state.to_array();
-        let offset = |increment: &[f64; 6], scale: f64| {
+        let offset = |increment: &[f64; STATE_LEN], scale: f64| {
             let mut values = start;
             for (value, delta) in values.iter_mut().zip(increment) {
                 *value += scale * delta;
@@ -346,7 +426,7 @@ impl TruthModel {
         let k3 = self.evaluate(&offset(&k2, 0.5 * dt), controls).derivative;
         let k4 = self.evaluate(&offset(&k3, dt), controls).derivative;
         let mut next = start;
-        for i in 0..6 {
+        for i in 0..STATE_LEN {
             next[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
         VehicleState::from_array(next)
@@ -359,6 +439,13 @@ mod tests {
 
     fn model(friction: f64) -> TruthModel {
         TruthModel::new(VehicleParams::default(), &TyreShape::default(), friction).unwrap()
+    }
+
+    fn instantaneous_tyres() -> TyreShape {
+        TyreShape {
+            relaxation_length: 0.0,
+            ..TyreShape::default()
+        }
     }
 
     #[test]
@@ -380,7 +467,7 @@ mod tests {
     fn small_slip_matches_linear_single_track_derivative() {
         // At tiny slips the nonlinear model's v̇ and ṙ must match SPEC §1's
         // linear model (with v = u·β) to first order.
-        let truth = model(0.9);
+        let truth = TruthModel::new(VehicleParams::default(), &instantaneous_tyres(), 0.9).unwrap();
         let params = truth.params();
         let speed = 20.0;
         let state = VehicleState {
@@ -429,6 +516,97 @@ mod tests {
         assert!(coarse / fine > 10.0, "error ratio {}", coarse / fine);
     }
 
+    /// The front force after a slip step at `speed`, with the planar state
+    /// frozen (so the slip and the steady force stay constant), every `dt`.
+    fn relaxed_front_force(truth: &TruthModel, speed: f64, dt: f64, steps: usize) -> (f64, Vec<f64>) {
+        let frozen = VehicleState {
+            speed,
+            ..VehicleState::default()
+        };
+        let controls = Controls {
+            road_wheel_angle: 0.02,
+            drive_force: truth.params().resistance_force(speed),
+        };
+        let steady = truth.evaluate(&frozen, &controls).steady_front_lateral_force;
+        let mut state = frozen;
+        let forces = (0..steps)
+            .map(|_| {
+                let next = truth.step_rk4(&state, &controls, dt);
+                state = VehicleState {
+                    front_lateral_force: next.front_lateral_force,
+                    rear_lateral_force: next.rear_lateral_force,
+                    ..frozen
+                };
+                state.front_lateral_force
+            })
+            .collect();
+        (steady, forces)
+    }
+
+    #[test]
+    fn relaxed_force_lags_a_slip_step_with_time_constant_sigma_over_u() {
+        let truth = model(0.9);
+        let sigma = truth.relaxation_length();
+        assert_eq!(sigma, 0.45);
+        let dt = 1e-4;
+        for speed in [10.0, 25.0] {
+            let time_constant = sigma / speed;
+            let steps = (5.0 * time_constant / dt).round() as usize;
+            let (steady, forces) = relaxed_front_force(&truth, speed, dt, steps);
+            assert!(steady > 1000.0, "not a slip step: {steady}");
+            // Time to 1 − 1/e of the step: the time constant.
+            let rise = forces
+                .iter()
+                .position(|f| *f >= (1.0 - (-1.0f64).exp()) * steady)
+                .map(|i| (i + 1) as f64 * dt)
+                .unwrap_or(f64::INFINITY);
+            assert!(
+                (rise / time_constant - 1.0).abs() < 0.01,
+                "u {speed}: rise {rise} s vs σ/u {time_constant} s"
+            );
+            // And the whole response is the first-order exponential.
+            for (i, force) in forces.iter().enumerate() {
+                let t = (i + 1) as f64 * dt;
+                let expected = steady * (1.0 - (-t / time_constant).exp());
+                assert!(
+                    (force - expected).abs() < 2e-3 * steady,
+                    "u {speed}, t {t}: {force} vs {expected}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn without_relaxation_the_forces_are_instantaneous() {
+        let truth = TruthModel::new(VehicleParams::default(), &instantaneous_tyres(), 0.9).unwrap();
+        let state = VehicleState {
+            speed: 20.0,
+            lateral_speed: 0.3,
+            yaw_rate: 0.2,
+            front_lateral_force: 1234.0,
+            rear_lateral_force: -99.0,
+            ..VehicleState::default()
+        };
+        let controls = Controls {
+            road_wheel_angle: 0.05,
+            drive_force: 500.0,
+        };
+        let evaluation = truth.evaluate(&state, &controls);
+        assert_eq!(
+            evaluation.front_lateral_force,
+            evaluation.steady_front_lateral_force
+        );
+        assert_eq!(
+            evaluation.rear_lateral_force,
+            evaluation.steady_rear_lateral_force
+        );
+        assert_eq!(evaluation.derivative[6..8], [0.0, 0.0]);
+        // With relaxation the same state applies its own (lagging) forces.
+        let relaxed = model(0.9).evaluate(&state, &controls);
+        assert_eq!(relaxed.front_lateral_force, 1234.0);
+        assert!(relaxed.derivative[6] * (relaxed.steady_front_lateral_force - 1234.0) > 0.0);
+    }
+
     #[test]
     fn invalid_params_are_rejected_with_a_helpful_message() {
         let params = VehicleParams {
@@ -443,5 +621,14 @@ mod tests {
         };
         assert!(params.validate().is_err());
         assert!(TruthModel::new(VehicleParams::default(), &TyreShape::default(), -0.3).is_err());
+        let params = VehicleParams {
+            roll: RollParams {
+                sprung_mass: 1600.0,
+                ..RollParams::default()
+            },
+            ..VehicleParams::default()
+        };
+        let error = TruthModel::new(params, &TyreShape::default(), 0.9).unwrap_err();
+        assert!(error.to_string().contains("vehicle.roll.sprung_mass"), "{error}");
     }
 }
