@@ -47,18 +47,19 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
+use sideslip_convert::sample_from_wire;
 use sideslip_estimator::identify::IdentifyConfig;
 use sideslip_estimator::smoother::{SmootherError, SmootherMethod};
 use sideslip_estimator::tune::TuneConfig;
-use sideslip_estimator::{Estimate, Sample, SampleError, TrackerConfig};
+use sideslip_estimator::{Estimate, SampleError, TrackerConfig};
 use sideslip_proto::csvlog::CsvErrorKind;
+use sideslip_proto::partition::{fnv1a64, Partition};
 
 use estimate::{Engine, EngineStats, EstimateSink, Identified, Worker, GROUP_BYTES_PER_ROW};
 use identify::{failure_status, TablePart};
 use input::{InputFile, InputFormat, Rows};
 use output::{OutputFormat, PartWriter};
 use report::{reason_of_parse_error, reason_of_sample_error, IdentifyReport, Rejections, Summary};
-use sideslip_proto::partition::{fnv1a64, Partition};
 use spill::{sort_bucket, Buckets, Origin, SpilledBucket, SORT_BYTES_PER_ROW};
 
 /// Everything a batch run needs.
@@ -290,17 +291,6 @@ struct ReadTotals {
     rejections: Rejections,
 }
 
-fn estimator_sample(s: &sideslip_proto::Sample) -> Sample {
-    Sample {
-        t_us: s.t_us,
-        steer: s.steer,
-        ax: s.ax,
-        yaw_rate: s.yaw_rate,
-        ay: s.ay,
-        speed: s.speed,
-    }
-}
-
 fn bar(options: &Options, len: Option<u64>, template: &str) -> ProgressBar {
     if !options.progress {
         return ProgressBar::hidden();
@@ -367,7 +357,7 @@ fn spill_file(
                         line: rows.line(),
                     };
                     spiller
-                        .push(id, hash, origin, &estimator_sample(&record.sample))
+                        .push(id, hash, origin, &sample_from_wire(&record.sample))
                         .map_err(spill_error)?;
                     totals.samples += 1;
                 }

@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use sideslip_client::{Client, ClientConfig};
+use sideslip_convert::sample_from_wire;
 use sideslip_estimator::{Tracker, TrackerConfig};
 use sideslip_proto::{Sample, VehicleId};
 use sideslip_service::serve::{ServeConfig, Server};
@@ -97,16 +98,7 @@ async fn a_thousand_vehicles_get_every_estimate_in_order() {
         let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
         for (k, estimate) in got.iter().enumerate() {
             let s = sample(v, k);
-            let expected = tracker
-                .step(&sideslip_estimator::Sample {
-                    t_us: s.t_us,
-                    steer: s.steer,
-                    ax: s.ax,
-                    yaw_rate: s.yaw_rate,
-                    ay: s.ay,
-                    speed: s.speed,
-                })
-                .unwrap();
+            let expected = tracker.step(&sample_from_wire(&s)).unwrap();
             assert_eq!(estimate.t_us, expected.t_us);
             assert_eq!(
                 estimate.beta.to_bits(),
