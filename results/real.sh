@@ -16,7 +16,7 @@ me227=$1
 shift
 [ -d "$me227" ] || { echo "$me227: not a directory; convert the ME227 logs first (data/me227/README.md)" >&2; exit 2; }
 if [ -z "${SIDESLIP:-}" ]; then
-    cargo build -q -p sideslip --bin sideslip
+    cargo build -q -p sideslip
     SIDESLIP="${CARGO_TARGET_DIR:-target}/debug/sideslip"
 fi
 kinds="ckf srckf mcc-ckf imcc-ckf aickf imcc-aickf imcc-aickf-sqrt ekf ukf"

@@ -17,7 +17,7 @@ use sideslip_batch::output::OutputFormat;
 use sideslip_batch::{IdentifyOptions, Options};
 use sideslip_convert::config_file;
 use sideslip_convert::vehicle_config::resolve;
-use sideslip_convert::wire_estimate as wire;
+use sideslip_convert::{sample_from_wire, wire_estimate as wire};
 use sideslip_estimator::identify::{identify, IdentifyConfig};
 use sideslip_estimator::smoother::{smooth, SmootherMethod};
 use sideslip_estimator::tune::{objective, TuneConfig};
@@ -134,33 +134,48 @@ impl Run {
     }
 }
 
-/// The documented output of a log: one in-process tracker per vehicle over
-/// its samples in time order, vehicles by (FNV-1a 64 of the id, id).
-fn reference_output(log: &Path, config: TrackerConfig) -> Vec<u8> {
+/// The samples of each vehicle of a log in time order, vehicles by
+/// (FNV-1a 64 of the id, id): the order the output documents.
+fn samples_by_vehicle(log: &Path) -> Vec<(VehicleId, Vec<Sample>)> {
     let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(log).unwrap())).unwrap();
     let mut by_vehicle: BTreeMap<(u64, VehicleId), Vec<Sample>> = BTreeMap::new();
     for rec in reader {
         let rec = rec.unwrap();
-        let s = rec.sample;
         let key = (fnv1a64(rec.vehicle_id.as_str().as_bytes()), rec.vehicle_id);
-        by_vehicle.entry(key).or_default().push(Sample {
-            t_us: s.t_us,
-            steer: s.steer,
-            ax: s.ax,
-            yaw_rate: s.yaw_rate,
-            ay: s.ay,
-            speed: s.speed,
-        });
+        by_vehicle.entry(key).or_default().push(sample_from_wire(&rec.sample));
     }
+    by_vehicle
+        .into_iter()
+        .map(|((_, id), mut samples)| {
+            samples.sort_by_key(|s| s.t_us);
+            (id, samples)
+        })
+        .collect()
+}
+
+/// The documented output of a log: one in-process tracker per vehicle over
+/// its samples in time order, vehicles by (FNV-1a 64 of the id, id).
+fn reference_output(log: &Path, config: TrackerConfig) -> Vec<u8> {
     let mut w = EstimateLogWriter::new(Vec::new()).unwrap();
-    for ((_, id), mut samples) in by_vehicle {
-        samples.sort_by_key(|s| s.t_us);
+    for (id, samples) in samples_by_vehicle(log) {
         let mut tracker = Tracker::new(config).unwrap();
         for s in &samples {
             w.write(&id, &wire(&tracker.step(s).unwrap())).unwrap();
         }
     }
     w.into_inner().unwrap()
+}
+
+/// A CSV table's rows by their `vehicle_id`, each row by column name.
+fn table_by_vehicle(table: &str) -> BTreeMap<String, BTreeMap<&str, String>> {
+    let mut rows = table.lines();
+    let header: Vec<&str> = rows.next().unwrap().split(',').collect();
+    rows.map(|line| {
+        let fields: Vec<String> = line.splitn(header.len(), ',').map(str::to_owned).collect();
+        let row: BTreeMap<&str, String> = header.iter().copied().zip(fields).collect();
+        (row["vehicle_id"].clone(), row)
+    })
+    .collect()
 }
 
 /// The log's data lines, and its header.
@@ -430,32 +445,6 @@ fn a_config_file_sets_every_vehicle_s_tracker() {
     assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), expected));
 }
 
-/// A log's samples by vehicle, vehicles in output order, each in time order.
-fn samples_by_vehicle(log: &Path) -> Vec<(VehicleId, Vec<Sample>)> {
-    let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(log).unwrap())).unwrap();
-    let mut by_vehicle: BTreeMap<(u64, VehicleId), Vec<Sample>> = BTreeMap::new();
-    for rec in reader {
-        let rec = rec.unwrap();
-        let s = rec.sample;
-        let key = (fnv1a64(rec.vehicle_id.as_str().as_bytes()), rec.vehicle_id);
-        by_vehicle.entry(key).or_default().push(Sample {
-            t_us: s.t_us,
-            steer: s.steer,
-            ax: s.ax,
-            yaw_rate: s.yaw_rate,
-            ay: s.ay,
-            speed: s.speed,
-        });
-    }
-    by_vehicle
-        .into_iter()
-        .map(|((_, id), mut samples)| {
-            samples.sort_by_key(|s| s.t_us);
-            (id, samples)
-        })
-        .collect()
-}
-
 #[test]
 fn smoothed_estimates_equal_the_in_process_smoother() {
     sideslip_estimator::smoother::use_sequential_linear_algebra();
@@ -602,15 +591,7 @@ fn identified_configs_round_trip_through_the_service_s_resolve_and_batch_config(
     assert!(fs::read(&out).unwrap() == reference_output(&log, wrong_config));
 
     let table = fs::read_to_string(configs.join("identification.csv")).unwrap();
-    let mut rows = table.lines();
-    let header: Vec<&str> = rows.next().unwrap().split(',').collect();
-    let rows: BTreeMap<String, BTreeMap<&str, String>> = rows
-        .map(|line| {
-            let fields: Vec<String> = line.splitn(header.len(), ',').map(str::to_owned).collect();
-            let row: BTreeMap<&str, String> = header.iter().copied().zip(fields).collect();
-            (row["vehicle_id"].clone(), row)
-        })
-        .collect();
+    let rows = table_by_vehicle(&table);
     assert_eq!(rows.len(), 3, "{table}");
     assert_eq!(rows["straight"]["status"], "no_excitation");
     assert_eq!(rows["straight"]["config"], "");
@@ -685,15 +666,7 @@ fn tuned_configs_decode_and_do_not_worsen_the_innovation_objective() {
         "{stderr}"
     );
     let table = fs::read_to_string(configs.join("tuning.csv")).unwrap();
-    let mut rows = table.lines();
-    let header: Vec<&str> = rows.next().unwrap().split(',').collect();
-    let rows: BTreeMap<String, BTreeMap<&str, String>> = rows
-        .map(|line| {
-            let fields: Vec<String> = line.splitn(header.len(), ',').map(str::to_owned).collect();
-            let row: BTreeMap<&str, String> = header.iter().copied().zip(fields).collect();
-            (row["vehicle_id"].clone(), row)
-        })
-        .collect();
+    let rows = table_by_vehicle(&table);
     assert_eq!(rows.len(), 2, "{table}");
     let defaults = TrackerConfig::default();
     let options = TuneConfig::default();

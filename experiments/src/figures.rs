@@ -70,51 +70,42 @@ pub fn figure(title: &str, run: &Run) -> Result<Figure, String> {
         y_label: y_label.into(),
         series,
     };
-    let panels = vec![
-        panel(
-            "a) yaw rate",
-            "r (rad/s)",
-            three(
-                truth(|s| s.true_yaw_rate),
-                estimated(&ckf, |e| e.yaw_rate),
-                estimated(&robust, |e| e.yaw_rate),
-            ),
-        ),
-        panel(
-            "b) sideslip angle",
-            "β (rad)",
-            three(
-                truth(|s| s.true_beta),
-                estimated(&ckf, |e| e.beta),
-                estimated(&robust, |e| e.beta),
-            ),
-        ),
-        panel(
-            "c) longitudinal speed",
-            "u (m/s)",
-            three(
-                truth(|s| s.true_speed),
-                estimated(&ckf, |e| e.speed),
-                estimated(&robust, |e| e.speed),
-            ),
-        ),
-        panel(
-            "d) error of sideslip angle",
-            "β error (rad)",
-            vec![
-                Series::new("CKF", ckf_colour, ckf_error.clone()),
-                Series::new("IMCC-AICKF", robust_colour, robust_error.clone()),
-            ],
-        ),
-        panel(
-            "e) mean absolute error of sideslip angle",
-            "mean |β error| (rad)",
-            vec![
-                Series::new("CKF", ckf_colour, running_mean_abs(&ckf_error)),
-                Series::new("IMCC-AICKF", robust_colour, running_mean_abs(&robust_error)),
-            ],
-        ),
+    type Channel = (&'static str, &'static str, fn(&sideslip_sim::SimSample) -> f64, fn(&Estimate) -> f64);
+    let channels: [Channel; 3] = [
+        ("a) yaw rate", "r (rad/s)", |s| s.true_yaw_rate, |e| e.yaw_rate),
+        ("b) sideslip angle", "β (rad)", |s| s.true_beta, |e| e.beta),
+        ("c) longitudinal speed", "u (m/s)", |s| s.true_speed, |e| e.speed),
     ];
+    let mut panels: Vec<Panel> = channels
+        .into_iter()
+        .map(|(title, y_label, true_value, estimated_value)| {
+            panel(
+                title,
+                y_label,
+                three(
+                    truth(true_value),
+                    estimated(&ckf, estimated_value),
+                    estimated(&robust, estimated_value),
+                ),
+            )
+        })
+        .collect();
+    let two = |a: Vec<(f64, f64)>, b: Vec<(f64, f64)>| {
+        vec![
+            Series::new("CKF", ckf_colour, a),
+            Series::new("IMCC-AICKF", robust_colour, b),
+        ]
+    };
+    panels.push(panel(
+        "d) error of sideslip angle",
+        "β error (rad)",
+        two(ckf_error.clone(), robust_error.clone()),
+    ));
+    panels.push(panel(
+        "e) mean absolute error of sideslip angle",
+        "mean |β error| (rad)",
+        two(running_mean_abs(&ckf_error), running_mean_abs(&robust_error)),
+    ));
     Ok(Figure {
         title: title.into(),
         size: (1500, 1300),

@@ -201,16 +201,7 @@ mod tests {
 
     /// One sample of each channel plus truth, as the CSV writes it.
     fn row(sample: &SimSample) -> [f64; 8] {
-        [
-            sample.steer,
-            sample.ax,
-            sample.yaw_rate,
-            sample.ay,
-            sample.speed,
-            sample.true_yaw_rate,
-            sample.true_beta,
-            sample.true_speed,
-        ]
+        sample.csv_values()
     }
 
     #[test]

@@ -57,6 +57,23 @@ pub struct SimSample {
     pub true_speed: f64,
 }
 
+impl SimSample {
+    /// The sample's values after its time, in the CSV's column order (SPEC
+    /// §7): steer, ax, yaw_rate, ay, speed, then the three truths.
+    pub fn csv_values(&self) -> [f64; 8] {
+        [
+            self.steer,
+            self.ax,
+            self.yaw_rate,
+            self.ay,
+            self.speed,
+            self.true_yaw_rate,
+            self.true_beta,
+            self.true_speed,
+        ]
+    }
+}
+
 /// One vehicle's simulated sample log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Run {
@@ -83,16 +100,7 @@ impl Run {
             .map_err(|error| io::Error::new(io::ErrorKind::InvalidInput, error))?;
         for sample in &self.samples {
             write!(writer, "{},{}", self.vehicle_id, format_time_us(sample.t_us))?;
-            for value in [
-                sample.steer,
-                sample.ax,
-                sample.yaw_rate,
-                sample.ay,
-                sample.speed,
-                sample.true_yaw_rate,
-                sample.true_beta,
-                sample.true_speed,
-            ] {
+            for value in sample.csv_values() {
                 if value.is_finite() {
                     write!(writer, ",{value}")?;
                 } else {

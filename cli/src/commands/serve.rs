@@ -120,56 +120,43 @@ impl Args {
         if let Some(v) = &self.prefix {
             config.prefix.clone_from(v);
         }
-        if let Some(v) = &self.instance {
-            config.instance = Some(v.clone());
-        }
-        if let Some(v) = self.workers {
-            config.workers = v;
-        }
         if let Some(v) = &self.db {
             config.db.clone_from(v);
         }
-        if let Some(v) = self.checkpoint_period {
-            config.checkpoint_period = v;
+        if self.instance.is_some() {
+            config.instance.clone_from(&self.instance);
         }
-        if let Some(v) = self.max_vehicles {
-            config.max_vehicles = v;
-        }
-        if let Some(v) = self.idle_timeout {
-            config.idle_timeout = v;
-        }
-        if let Some(v) = self.displace_after {
-            config.displace_after = v;
-        }
-        if let Some(v) = self.max_clock_skew {
-            config.max_clock_skew = v;
-        }
-        if let Some(v) = self.clock_reset_after {
-            config.clock_reset_after = v;
-        }
-        if let Some(v) = &self.intake {
-            config.intake = Some(v.clone());
-        }
-        if let Some(v) = self.queue_capacity {
-            config.queue_capacity = v;
+        if self.intake.is_some() {
+            config.intake.clone_from(&self.intake);
         }
         if let Some(v) = &self.overload {
             config.overload = v
                 .parse()
                 .map_err(|e: ServeConfigError| format!("--overload: {}", e.message))?;
         }
-        if let Some(v) = self.max_payload {
-            config.max_payload = v;
+        // The flags that are plain numbers or booleans: each replaces the
+        // file's value when given.
+        macro_rules! given {
+            ($($option:ident),*) => {
+                $(if let Some(v) = self.$option {
+                    config.$option = v;
+                })*
+            };
         }
-        if let Some(v) = self.max_batch {
-            config.max_batch = v;
-        }
-        if let Some(v) = self.log_interval {
-            config.log_interval = v;
-        }
-        if let Some(v) = self.batching {
-            config.batching = v;
-        }
+        given!(
+            workers,
+            checkpoint_period,
+            max_vehicles,
+            idle_timeout,
+            displace_after,
+            max_clock_skew,
+            clock_reset_after,
+            queue_capacity,
+            max_payload,
+            max_batch,
+            log_interval,
+            batching
+        );
         config.validate().map_err(|e| e.to_string())?;
         Ok(config)
     }

@@ -65,14 +65,27 @@ impl fmt::Display for Mode {
 impl std::str::FromStr for Mode {
     type Err = ServeConfigError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "router" => Ok(Mode::Router),
-            "peer" => Ok(Mode::Peer),
-            "client" => Ok(Mode::Client),
-            _ => Err(ServeConfigError::new(
-                "mode",
-                format!("unknown mode `{s}`; use router, peer or client"),
-            )),
+        by_name(
+            "mode",
+            s,
+            &[("router", Mode::Router), ("peer", Mode::Peer), ("client", Mode::Client)],
+        )
+    }
+}
+
+/// The value named `name` among `choices`, or an error for `option` that
+/// lists them.
+fn by_name<T: Copy>(option: &str, name: &str, choices: &[(&str, T)]) -> Result<T, ServeConfigError> {
+    match choices.iter().find(|(n, _)| *n == name) {
+        Some((_, value)) => Ok(*value),
+        None => {
+            let names: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
+            let list = match names.split_last() {
+                Some((last, [])) => (*last).to_owned(),
+                Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+                None => String::new(),
+            };
+            Err(ServeConfigError::new(option, format!("unknown {option} `{name}`; use {list}")))
         }
     }
 }
@@ -94,14 +107,7 @@ pub enum Overload {
 impl std::str::FromStr for Overload {
     type Err = ServeConfigError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "block" => Ok(Overload::Block),
-            "drop" => Ok(Overload::Drop),
-            _ => Err(ServeConfigError::new(
-                "overload",
-                format!("unknown overload policy `{s}`; use block or drop"),
-            )),
-        }
+        by_name("overload", s, &[("block", Overload::Block), ("drop", Overload::Drop)])
     }
 }
 
