@@ -30,6 +30,7 @@
 //! of the vehicles with `hash mod N = i`.
 
 #![forbid(unsafe_code)]
+#![warn(missing_docs)]
 
 pub mod estimate;
 pub mod identify;

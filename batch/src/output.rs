@@ -57,6 +57,7 @@ pub const NO_PARQUET: &str = "this build of sideslip has no Parquet support; \
 pub enum PartWriter {
     /// CSV rows (after a header line, which [`join`] drops).
     Csv {
+        /// The part file's CSV writer.
         writer: EstimateLogWriter<BufWriter<File>>,
         /// The id of the vehicle being written, validated once.
         current: Option<(Arc<str>, VehicleId)>,

@@ -7,6 +7,9 @@
 //! between filters are not differences between noise draws. Work is spread
 //! over all cores with rayon, one (case, seed) pair per task.
 
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
 pub mod figures;
 pub mod reidentify;
 pub mod tables;
