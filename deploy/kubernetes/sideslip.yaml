@@ -1,5 +1,6 @@
 # One sideslip instance with its checkpoint volume, and a Service for
-# vehicles and clients (Zenoh over TCP 7447).
+# vehicles and clients (Zenoh over TCP 7447). Prometheus metrics and the
+# liveness and readiness probes on HTTP 9464 (docs/DEPLOY.md).
 # kubectl apply -f deploy/kubernetes/sideslip.yaml
 apiVersion: v1
 kind: PersistentVolumeClaim
@@ -29,7 +30,7 @@ spec:
       containers:
         - name: sideslip
           image: sideslip:0.1.0
-          args: ["--instance", "$(POD_NAME)"]
+          args: ["--instance", "$(POD_NAME)", "--metrics-listen", "0.0.0.0:9464"]
           env:
             - name: POD_NAME
               valueFrom: { fieldRef: { fieldPath: metadata.name } }
@@ -37,8 +38,16 @@ spec:
               value: info
           ports:
             - { name: zenoh, containerPort: 7447, protocol: TCP }
+            - { name: metrics, containerPort: 9464, protocol: TCP }
+          # 200 while the process runs.
+          livenessProbe:
+            httpGet: { path: /livez, port: metrics }
+            periodSeconds: 10
+            failureThreshold: 3
+          # 200 once the checkpoints are read and the intake subscriber is
+          # declared; 503 before and while shutting down.
           readinessProbe:
-            tcpSocket: { port: zenoh }
+            httpGet: { path: /readyz, port: metrics }
             periodSeconds: 5
           resources:
             requests: { cpu: "1", memory: 256Mi }
@@ -57,3 +66,4 @@ spec:
   selector: { app: sideslip }
   ports:
     - { name: zenoh, port: 7447, targetPort: zenoh, protocol: TCP }
+    - { name: metrics, port: 9464, targetPort: metrics, protocol: TCP }

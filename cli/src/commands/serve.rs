@@ -6,6 +6,7 @@
 //! (`RUST_LOG` filters them, default `info`).
 
 use std::io::{IsTerminal, Write};
+use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use clap::Args as ClapArgs;
@@ -97,6 +98,10 @@ pub struct Args {
     /// sends each message at once, at a large cost in messages per second.
     #[arg(long, value_name = "BOOL")]
     pub batching: Option<bool>,
+    /// Serve Prometheus GET /metrics and the /livez and /readyz probes over
+    /// HTTP on this address, e.g. 127.0.0.1:9464 (default: no endpoint).
+    #[arg(long, value_name = "ADDR")]
+    pub metrics_listen: Option<SocketAddr>,
 }
 
 impl Args {
@@ -128,6 +133,9 @@ impl Args {
         }
         if self.intake.is_some() {
             config.intake.clone_from(&self.intake);
+        }
+        if self.metrics_listen.is_some() {
+            config.metrics_listen = self.metrics_listen;
         }
         if let Some(v) = &self.overload {
             config.overload = v
@@ -261,6 +269,8 @@ mod tests {
                 "7",
                 "--displace-after",
                 "3",
+                "--metrics-listen",
+                "127.0.0.1:9464",
             ])
             .expect("the flags parse");
         let args = <Args as clap::FromArgMatches>::from_arg_matches(&args).expect("the flags convert");
@@ -268,6 +278,10 @@ mod tests {
         assert_eq!(config.overload, sideslip_service::serve::config::Overload::Drop);
         assert_eq!(config.max_batch, 7);
         assert_eq!(config.displace_after, 3.0);
+        assert_eq!(
+            config.metrics_listen,
+            Some(SocketAddr::from(([127, 0, 0, 1], 9464)))
+        );
         let bad = Args::augment_args(clap::Command::new("serve"))
             .try_get_matches_from(["serve", "--overload", "shed"])
             .expect("the flags parse");

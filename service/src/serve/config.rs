@@ -24,6 +24,7 @@
 //! ```
 
 use std::fmt;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
@@ -68,7 +69,11 @@ impl std::str::FromStr for Mode {
         by_name(
             "mode",
             s,
-            &[("router", Mode::Router), ("peer", Mode::Peer), ("client", Mode::Client)],
+            &[
+                ("router", Mode::Router),
+                ("peer", Mode::Peer),
+                ("client", Mode::Client),
+            ],
         )
     }
 }
@@ -85,7 +90,10 @@ fn by_name<T: Copy>(option: &str, name: &str, choices: &[(&str, T)]) -> Result<T
                 Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
                 None => String::new(),
             };
-            Err(ServeConfigError::new(option, format!("unknown {option} `{name}`; use {list}")))
+            Err(ServeConfigError::new(
+                option,
+                format!("unknown {option} `{name}`; use {list}"),
+            ))
         }
     }
 }
@@ -107,7 +115,11 @@ pub enum Overload {
 impl std::str::FromStr for Overload {
     type Err = ServeConfigError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        by_name("overload", s, &[("block", Overload::Block), ("drop", Overload::Drop)])
+        by_name(
+            "overload",
+            s,
+            &[("block", Overload::Block), ("drop", Overload::Drop)],
+        )
     }
 }
 
@@ -177,6 +189,10 @@ pub struct ServeConfig {
     /// (`docs/PERFORMANCE.md`, service load benchmark). Publishers set the
     /// same in their own Zenoh config for their hop.
     pub batching: bool,
+    /// Address of the HTTP endpoint for Prometheus `/metrics` and the
+    /// `/livez` and `/readyz` probes, e.g. `127.0.0.1:9464` (default: none,
+    /// no endpoint; `docs/DEPLOY.md`, "Metrics and probes").
+    pub metrics_listen: Option<SocketAddr>,
     /// Default vehicle parameters for vehicles without their own config
     /// (unset fields: the estimator's defaults).
     pub vehicle: VehicleParamsConfig,
@@ -213,6 +229,7 @@ impl Default for ServeConfig {
             max_batch: sideslip_proto::codec::DEFAULT_MAX_BATCH,
             log_interval: 1.0,
             batching: true,
+            metrics_listen: None,
             vehicle: VehicleParamsConfig::default(),
             filter: FilterConfig::default(),
         }
@@ -501,6 +518,7 @@ mod tests {
             instance: Some("node-1".into()),
             intake: Some("sideslip/v1/vehicles/eu-$*/samples".into()),
             overload: Overload::Drop,
+            metrics_listen: Some("0.0.0.0:9464".parse().unwrap()),
             ..ServeConfig::default()
         };
         c.filter.window = Some(40);

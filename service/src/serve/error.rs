@@ -43,6 +43,14 @@ pub enum ServeError {
         /// What Zenoh said.
         source: zenoh::Error,
     },
+    /// The metrics and probes address (`metrics_listen`) could not be
+    /// bound (in use, not an address of this host, or a privileged port).
+    MetricsBind {
+        /// The address asked for.
+        addr: std::net::SocketAddr,
+        /// What the system said.
+        source: std::io::Error,
+    },
     /// A worker thread could not be started.
     WorkerThread {
         /// The worker's index.
@@ -86,6 +94,12 @@ impl fmt::Display for ServeError {
                 f,
                 "cannot declare the {what} on {key}: {source}; check the prefix and intake key expression"
             ),
+            ServeError::MetricsBind { addr, source } => write!(
+                f,
+                "cannot serve metrics and probes on {addr}: {source}; is the port already in use, or the \
+                 address not one of this host's? Change --metrics-listen (e.g. 127.0.0.1:9464), or leave \
+                 it out to serve no metrics"
+            ),
             ServeError::WorkerThread { index, source } => write!(
                 f,
                 "cannot start worker thread {index}: {source}; lower --workers or raise the process's thread limit"
@@ -108,7 +122,7 @@ impl std::error::Error for ServeError {
             ServeError::Session { source, .. }
             | ServeError::Declare { source, .. }
             | ServeError::Close(source) => Some(source.as_ref()),
-            ServeError::WorkerThread { source, .. } => Some(source),
+            ServeError::WorkerThread { source, .. } | ServeError::MetricsBind { source, .. } => Some(source),
             ServeError::WorkerPanicked => None,
         }
     }
@@ -159,5 +173,19 @@ mod tests {
             error.source().map(|s| s.to_string()).as_deref(),
             Some("address in use")
         );
+    }
+
+    #[test]
+    fn a_metrics_bind_error_names_the_address_the_flag_and_its_source() {
+        let error = ServeError::MetricsBind {
+            addr: "127.0.0.1:9464".parse().expect("an address"),
+            source: std::io::Error::from(std::io::ErrorKind::AddrInUse),
+        };
+        let text = error.to_string();
+        assert!(
+            text.contains("127.0.0.1:9464") && text.contains("--metrics-listen"),
+            "{text}"
+        );
+        assert!(error.source().is_some());
     }
 }

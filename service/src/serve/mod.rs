@@ -17,11 +17,15 @@
 //! | [`queries`] | the state, config and status queryables |
 //! | [`publish`] | estimates, events and replies in the caller's codec |
 //! | [`store`] | redb checkpoints, one transaction per worker per period |
-//! | [`stats`] | counters behind `ServiceStatus`, rate-limited warnings |
+//! | [`stats`] | counters behind `ServiceStatus`, queue depths, rate-limited warnings |
+//! | [`metrics`] | the Prometheus metrics: status counters, queue depths, batch-time histogram |
+//! | [`http`] | the `--metrics-listen` endpoint: `/metrics`, `/livez`, `/readyz` over minimal HTTP/1.1 |
 
 pub mod config;
 pub mod error;
+pub mod http;
 pub mod intake;
+pub mod metrics;
 pub mod publish;
 pub mod queries;
 pub mod server;

@@ -2,9 +2,12 @@
 //! peer or client of `--connect` endpoints; multicast scouting always off),
 //! opens the checkpoint store, starts the workers, declares the intake
 //! subscriber, the queryables and the liveliness token, and on shutdown
-//! takes it all down in the order that loses nothing.
+//! takes it all down in the order that loses nothing. With
+//! `metrics_listen` set, the metrics and probes endpoint is bound first, so
+//! `/livez` answers and `/readyz` says 503 while the rest starts.
 
 use std::collections::BTreeSet;
+use std::net::SocketAddr;
 use std::sync::mpsc::sync_channel;
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -22,7 +25,9 @@ use zenoh::Session;
 
 use super::config::{default_instance, Mode, ServeConfig, ServeConfigError};
 use super::error::ServeError;
+use super::http::{HttpServer, Readiness, Site};
 use super::intake::Intake;
+use super::metrics::Metrics;
 use super::publish::Outbox;
 use super::queries::Queries;
 use super::shards::{shard_of, Shards};
@@ -44,6 +49,8 @@ pub struct Server {
     instance: InstanceId,
     keys: Keys,
     endpoints: String,
+    readiness: Arc<Readiness>,
+    http: Option<HttpServer>,
 }
 
 /// The checked, derived form of a [`ServeConfig`].
@@ -115,6 +122,24 @@ impl Server {
     /// queryable and the liveliness token are declared.
     pub async fn start(config: ServeConfig) -> Result<Server, ServeError> {
         let plan = plan(&config)?;
+        let stats = Arc::new(Stats::new(
+            plan.instance.to_string(),
+            config.workers as u32,
+            Duration::from_secs_f64(config.log_interval),
+        ));
+        let readiness = Arc::new(Readiness::default());
+        let (http, batch_seconds) = match config.metrics_listen {
+            Some(addr) => {
+                let metrics = Arc::new(Metrics::new(stats.clone()));
+                let batch_seconds = metrics.batch_seconds();
+                let site = Site {
+                    metrics,
+                    readiness: readiness.clone(),
+                };
+                (Some(HttpServer::start(addr, site).await?), Some(batch_seconds))
+            }
+            None => (None, None),
+        };
         let store = Store::open(&config.db)?;
         let workers = config.workers;
         let mut stored: Vec<BTreeSet<VehicleId>> = vec![BTreeSet::new(); workers];
@@ -137,11 +162,6 @@ impl Server {
                 source,
             })?;
 
-        let stats = Arc::new(Stats::new(
-            plan.instance.to_string(),
-            workers as u32,
-            Duration::from_secs_f64(config.log_interval),
-        ));
         Stats::add(&stats.vehicles_checkpointed, n_stored as u64);
         let outbox = Outbox::new(session.clone(), plan.keys.clone(), stats.clone());
         let context = Arc::new(Context {
@@ -155,6 +175,7 @@ impl Server {
             checkpoint_period: config.checkpoint_interval(),
             max_clock_skew: Duration::from_secs_f64(config.max_clock_skew),
             clock_reset_after: Duration::from_secs_f64(config.clock_reset_after),
+            batch_seconds,
         });
         let mut senders = Vec::with_capacity(workers);
         let mut handles = Vec::with_capacity(workers);
@@ -169,7 +190,7 @@ impl Server {
             handles.push(handle);
         }
         drop(context);
-        let shards = Shards::new(senders);
+        let shards = Shards::new(senders, stats.clone());
         let limits = Limits {
             max_payload: config.max_payload,
             max_batch: config.max_batch,
@@ -191,12 +212,14 @@ impl Server {
         } else {
             format!("{} connected to {}", config.mode, config.connect.join(", "))
         };
+        readiness.set(true);
         tracing::info!(
             instance = %plan.instance,
             workers,
             stored = n_stored,
             intake = %plan.intake,
             db = %config.db.display(),
+            metrics = %http.as_ref().map_or_else(|| "off".to_owned(), |h| h.addr().to_string()),
             "serving"
         );
         Ok(Server {
@@ -210,6 +233,8 @@ impl Server {
             instance: plan.instance,
             keys: plan.keys,
             endpoints,
+            readiness,
+            http,
         })
     }
 
@@ -288,6 +313,12 @@ impl Server {
         self.stats.snapshot()
     }
 
+    /// The address of the metrics and probes endpoint (the real port when
+    /// `metrics_listen` asked for port 0); `None` without `metrics_listen`.
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.http.as_ref().map(HttpServer::addr)
+    }
+
     /// The instance name.
     pub fn instance(&self) -> &InstanceId {
         &self.instance
@@ -312,7 +343,8 @@ impl Server {
     /// Graceful shutdown: withdraw the liveliness token, stop intake and
     /// the queryables, let every worker finish its queue (publishing the
     /// pending estimates), checkpoint every tracker, close the database and
-    /// the session.
+    /// the session. `/readyz` says 503 from the start; the endpoint stops
+    /// last.
     pub async fn shutdown(self) -> Result<(), ServeError> {
         let Server {
             session,
@@ -321,8 +353,11 @@ impl Server {
             subscriber,
             queryables,
             token,
+            readiness,
+            http,
             ..
         } = self;
+        readiness.set(false);
         if let Err(e) = token.undeclare().await {
             tracing::warn!("cannot withdraw the liveliness token: {e}");
         }
@@ -342,7 +377,11 @@ impl Server {
         })
         .await
         .unwrap_or(false);
-        session.close().await.map_err(ServeError::Close)?;
+        let closed = session.close().await.map_err(ServeError::Close);
+        if let Some(http) = http {
+            http.stop().await;
+        }
+        closed?;
         if joined {
             tracing::info!("stopped; every vehicle checkpointed");
             Ok(())

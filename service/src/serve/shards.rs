@@ -6,13 +6,16 @@
 //!
 //! The queues are bounded: [`Shards::send`] waits for room, which is how
 //! a slow worker pushes back on intake and, through Zenoh's congestion
-//! control, on the publishers.
+//! control, on the publishers. Every command sent is counted in its
+//! worker's queue depth ([`Stats::queued`]) until the worker takes it.
 
 use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::Arc;
 
 use sideslip_proto::partition::fnv1a64;
 use sideslip_proto::VehicleId;
 
+use super::stats::Stats;
 use super::worker::Command;
 
 /// The worker (0..workers) that owns vehicle `id`.
@@ -24,6 +27,7 @@ pub fn shard_of(id: &str, workers: usize) -> usize {
 #[derive(Clone)]
 pub struct Shards {
     senders: Vec<SyncSender<Command>>,
+    stats: Arc<Stats>,
 }
 
 /// A worker queue that is gone (the service is shutting down).
@@ -39,9 +43,10 @@ pub enum TrySend {
 }
 
 impl Shards {
-    /// Shards over these queues, one per worker.
-    pub fn new(senders: Vec<SyncSender<Command>>) -> Self {
-        Self { senders }
+    /// Shards over these queues, one per worker, counting their depths in
+    /// `stats`.
+    pub fn new(senders: Vec<SyncSender<Command>>, stats: Arc<Stats>) -> Self {
+        Self { senders, stats }
     }
 
     /// The number of workers.
@@ -54,29 +59,44 @@ impl Shards {
         self.senders.is_empty()
     }
 
-    fn sender(&self, id: &VehicleId) -> &SyncSender<Command> {
-        &self.senders[shard_of(id.as_str(), self.senders.len())]
+    /// Sends to worker `shard` with `send`, counting the command in the
+    /// queue depth unless it was not sent.
+    fn counted<E>(
+        &self,
+        shard: usize,
+        send: impl FnOnce(&SyncSender<Command>) -> Result<(), E>,
+    ) -> Result<(), E> {
+        self.stats.queued(shard);
+        let sent = send(&self.senders[shard]);
+        if sent.is_err() {
+            self.stats.dequeued(shard);
+        }
+        sent
     }
 
     /// Queues `command` for the worker of `id`, waiting while its queue is
     /// full.
     pub fn send(&self, id: &VehicleId, command: Command) -> Result<(), Closed> {
-        self.sender(id).send(command).map_err(|_| Closed)
+        let shard = shard_of(id.as_str(), self.senders.len());
+        self.counted(shard, |s| s.send(command).map_err(|_| Closed))
     }
 
     /// Queues `command` for the worker of `id` if its queue has room.
     pub fn try_send(&self, id: &VehicleId, command: Command) -> Result<(), TrySend> {
-        self.sender(id).try_send(command).map_err(|e| match e {
-            TrySendError::Full(c) => TrySend::Full(Box::new(c)),
-            TrySendError::Disconnected(_) => TrySend::Closed,
+        let shard = shard_of(id.as_str(), self.senders.len());
+        self.counted(shard, |s| {
+            s.try_send(command).map_err(|e| match e {
+                TrySendError::Full(c) => TrySend::Full(Box::new(c)),
+                TrySendError::Disconnected(_) => TrySend::Closed,
+            })
         })
     }
 
     /// Queues `make()` for every worker (waiting for room); fails if any
     /// worker is gone.
     pub fn broadcast(&self, make: impl Fn() -> Command) -> Result<(), Closed> {
-        for sender in &self.senders {
-            sender.send(make()).map_err(|_| Closed)?;
+        for shard in 0..self.senders.len() {
+            self.counted(shard, |s| s.send(make()).map_err(|_| Closed))?;
         }
         Ok(())
     }

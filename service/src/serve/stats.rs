@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use sideslip_proto::{RejectReason, ServiceStatus, PROTOCOL_VERSION};
 
 /// Counters of one service instance. Every field only grows, except the two
-/// vehicle gauges.
+/// vehicle gauges and the queue depths.
 #[derive(Debug)]
 pub struct Stats {
     started: Instant,
@@ -27,6 +27,9 @@ pub struct Stats {
     /// Vehicles known only from the checkpoint store.
     pub vehicles_checkpointed: AtomicU64,
     rejected: [AtomicU64; RejectReason::ALL.len()],
+    /// Per worker: commands queued and not yet taken, counting a sender
+    /// waiting for room in a full queue.
+    queue_depths: Box<[AtomicU64]>,
     log: RateLimitedLog,
 }
 
@@ -44,6 +47,7 @@ impl Stats {
             vehicles: AtomicU64::new(0),
             vehicles_checkpointed: AtomicU64::new(0),
             rejected: std::array::from_fn(|_| AtomicU64::new(0)),
+            queue_depths: (0..workers).map(|_| AtomicU64::new(0)).collect(),
             log: RateLimitedLog::new(log_interval),
         }
     }
@@ -63,6 +67,31 @@ impl Stats {
     /// The rejections counted under `reason`.
     pub fn rejected(&self, reason: RejectReason) -> u64 {
         self.rejected[reason as usize].load(Ordering::Relaxed)
+    }
+
+    /// Counts one command entering worker `shard`'s queue (called before
+    /// the send, so the worker can never take it first).
+    pub fn queued(&self, shard: usize) {
+        if let Some(depth) = self.queue_depths.get(shard) {
+            depth.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Counts one command leaving worker `shard`'s queue: taken by the
+    /// worker, or not sent after all.
+    pub fn dequeued(&self, shard: usize) {
+        if let Some(depth) = self.queue_depths.get(shard) {
+            // Never below zero, whatever the order of the calls.
+            let _ = depth.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
+        }
+    }
+
+    /// Every worker's queue depth, by worker index.
+    pub fn queue_depths(&self) -> Vec<u64> {
+        self.queue_depths
+            .iter()
+            .map(|d| d.load(Ordering::Relaxed))
+            .collect()
     }
 
     /// The current status (zero counters omitted).
@@ -156,6 +185,17 @@ mod tests {
         assert_eq!(s.counters[&RejectReason::Duplicate], 3);
         assert_eq!(s.rejected_total(), 4);
         assert_eq!(s.workers, 2);
+    }
+
+    #[test]
+    fn queue_depths_follow_sends_and_takes_and_never_go_negative() {
+        let stats = Stats::new("i".into(), 2, Duration::from_secs(1));
+        stats.queued(1);
+        stats.queued(1);
+        stats.dequeued(1);
+        stats.dequeued(0);
+        stats.queued(7);
+        assert_eq!(stats.queue_depths(), [0, 1]);
     }
 
     #[test]

@@ -14,6 +14,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use prometheus_client::metrics::histogram::Histogram;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
     Codec, ErrorCode, EventKind, Keys, RejectReason, SampleBatch, VehicleConfig, VehicleId, VehicleState,
@@ -187,6 +188,10 @@ pub struct Context {
     pub max_clock_skew: Duration,
     /// How far back a vehicle's clock may step before it counts as reset.
     pub clock_reset_after: Duration,
+    /// Seconds from taking a sample batch off the queue to its estimates
+    /// and events handed to Zenoh, when metrics are on
+    /// ([`super::metrics::Metrics::batch_seconds`]).
+    pub batch_seconds: Option<Histogram>,
 }
 
 /// One vehicle in memory.
@@ -229,7 +234,11 @@ impl Worker {
     pub fn run(mut self, queue: Receiver<Command>) {
         loop {
             let wait = self.next_tick.saturating_duration_since(Instant::now());
-            match queue.recv_timeout(wait) {
+            let received = queue.recv_timeout(wait);
+            if received.is_ok() {
+                self.context.stats.dequeued(self.index);
+            }
+            match received {
                 Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => break,
                 Ok(command) => self.handle(command),
                 Err(RecvTimeoutError::Timeout) => {}
@@ -246,7 +255,13 @@ impl Worker {
 
     fn handle(&mut self, command: Command) {
         match command {
-            Command::Samples { id, batch, codec } => self.samples(id, batch, codec),
+            Command::Samples { id, batch, codec } => {
+                let started = Instant::now();
+                self.samples(id, batch, codec);
+                if let Some(histogram) = &self.context.batch_seconds {
+                    histogram.observe(started.elapsed().as_secs_f64());
+                }
+            }
             Command::State {
                 id: Some(id),
                 query,

@@ -3,7 +3,8 @@
 //! kind of bad input counted by reason while other vehicles are served,
 //! admission failures reported by their real cause, config sets persisted
 //! before they are acknowledged, a clock policy that locks no vehicle out,
-//! and restarts that resume from the checkpoint bit-identically. The
+//! restarts that resume from the checkpoint bit-identically, and the
+//! metrics and probes endpoint. The
 //! `sideslip serve` process itself is tested in the `sideslip` crate
 //! (`cli/tests/serve_process.rs`).
 
@@ -14,4 +15,5 @@ mod config;
 mod estimates;
 mod eviction;
 mod inputs;
+mod metrics;
 mod restart;
