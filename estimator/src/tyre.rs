@@ -113,6 +113,21 @@ impl AxleTyre {
         }
     }
 
+    /// The cornering stiffness C, N/rad.
+    pub(crate) fn stiffness(&self) -> f64 {
+        self.stiffness
+    }
+
+    /// `1/α_sl`, 1/rad, as [`Self::force`] uses it.
+    pub(crate) fn inverse_sliding_slip(&self) -> f64 {
+        self.inverse_sliding_slip
+    }
+
+    /// The sliding force μ·F_z, N.
+    pub(crate) fn peak_force(&self) -> f64 {
+        self.peak_force
+    }
+
     /// The lateral force F_y(α), N.
     #[inline]
     pub fn force(&self, slip: f64) -> f64 {

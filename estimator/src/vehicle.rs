@@ -159,12 +159,6 @@ impl VehicleParams {
         }
         Ok(())
     }
-
-    /// Whether the model is the paper's linear single track: linear tyres
-    /// and no roll term (what the batch lanes implement).
-    pub fn is_linear(&self) -> bool {
-        self.tyre == TyreModel::Linear && self.roll_gradient == 0.0
-    }
 }
 
 /// The inputs of one sample: road-wheel steering angle δ (rad) and
@@ -246,6 +240,11 @@ impl SingleTrack {
     /// The physical parameters.
     pub fn params(&self) -> &VehicleParams {
         &self.params
+    }
+
+    /// The front and rear axles' tyre laws (SPEC §1.4).
+    pub(crate) fn tyres(&self) -> (&AxleTyre, &AxleTyre) {
+        (&self.front, &self.rear)
     }
 
     /// Axle slip angles `(α_f, α_r)` (SPEC §1), given `1/u_eff`.

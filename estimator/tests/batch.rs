@@ -9,10 +9,11 @@
 mod common;
 
 use common::{steering_manoeuvre, Rng, SENSOR_STD};
+use nalgebra::Vector3;
 use sideslip_estimator::batch::{run_fleet, Lanes, Mode, WIDTH};
 use sideslip_estimator::{
-    flags, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Sample, SampleError, Tracker,
-    TrackerConfig, TyreModel,
+    flags, Controls, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Model, Sample, SampleError,
+    SingleTrack, Tracker, TrackerConfig, TyreModel, VehicleParams,
 };
 
 /// Largest relative difference allowed between a lane and its tracker.
@@ -299,19 +300,128 @@ fn scalar_lanes_agree_too() {
     let mut rk4 = TrackerConfig::with_kind(FilterKind::Ckf);
     rk4.integrator = sideslip_estimator::Integrator::Rk4;
     assert_fleet_agrees(rk4, 9, 42, "RK4");
-    // The lanes implement the linear single track only: a saturating tyre
-    // or a roll term runs in its own tracker (SPEC §1.4–1.5).
-    let mut fiala = TrackerConfig::with_kind(FilterKind::ImccAickf);
-    fiala.vehicle.tyre = TyreModel::Fiala;
-    fiala.vehicle.friction = 0.5;
-    let mut roll = TrackerConfig::with_kind(FilterKind::Ckf);
-    roll.vehicle.roll_gradient = 0.008;
-    for (config, seed, label) in [(fiala, 43, "Fiala tyre"), (roll, 44, "roll term")] {
-        assert_eq!(Lanes::new(&[config]).unwrap().mode(0), Mode::Scalar, "{label}");
-        assert_fleet_agrees(config, 9, seed, label);
-    }
 }
 
+/// The kinds of the lanes kernel.
+const LANES_KINDS: [FilterKind; 5] = [
+    FilterKind::Ckf,
+    FilterKind::MccCkf,
+    FilterKind::ImccCkf,
+    FilterKind::Aickf,
+    FilterKind::ImccAickf,
+];
+
+/// `base` as lane `l` of a mixed group: linear vehicles and Fiala vehicles
+/// at μ = 0.3, 0.6, 1.0 and 1.5, every third one with a roll term.
+fn mixed_tyre_config(base: TrackerConfig, l: usize) -> TrackerConfig {
+    let mut config = base;
+    match l % 5 {
+        0 => {}
+        k => {
+            config.vehicle.tyre = TyreModel::Fiala;
+            config.vehicle.friction = [0.3, 0.6, 1.0, 1.5][k - 1];
+        }
+    }
+    if l % 3 == 2 {
+        config.vehicle.roll_gradient = 0.008;
+    }
+    config
+}
+
+/// A hard manoeuvre of `steps` samples at 100 Hz: road-wheel steering up
+/// to 0.15 rad at 20 m/s, the truth integrated with a Fiala tyre at μ =
+/// `friction`, so that the axles slide on low-μ lanes.
+fn saturating_manoeuvre(steps: usize, seed: u64, friction: f64) -> Vec<Sample> {
+    let params = VehicleParams {
+        tyre: TyreModel::Fiala,
+        friction,
+        ..VehicleParams::default()
+    };
+    let model = SingleTrack::new(params);
+    let mut rng = Rng::new(seed);
+    let mut truth = Vector3::new(0.0, 0.0, 20.0);
+    (0..steps)
+        .map(|k| {
+            let t = k as f64 * 0.01;
+            let controls = Controls {
+                steer: 0.15 * (2.0 * std::f64::consts::PI * 0.3 * t).sin(),
+                ax: 0.2 * (0.2 * t).sin(),
+            };
+            if k > 0 {
+                for _ in 0..10 {
+                    truth = model.transition(&truth, &controls, 0.001);
+                }
+            }
+            let z = model.measure(&truth, &controls);
+            Sample {
+                t_us: k as i64 * 10_000,
+                steer: controls.steer * params.steering_ratio,
+                ax: controls.ax,
+                yaw_rate: Some(z[0] + SENSOR_STD[0] * rng.normal()),
+                ay: Some(z[1] + SENSOR_STD[1] * rng.normal()),
+                speed: Some(z[2] + SENSOR_STD[2] * rng.normal()),
+            }
+        })
+        .collect()
+}
+
+/// Whether the front axle's slip of `estimate` is beyond the sliding slip
+/// α_sl = 3·μ·F_zf/c_f of `config`'s vehicle (SPEC §1.4).
+fn front_slides(config: &TrackerConfig, estimate: &Estimate, steer: f64) -> bool {
+    let v = &config.vehicle;
+    let front_load = v.mass * 9.81 / (v.cg_to_front + v.cg_to_rear) * v.cg_to_rear;
+    let sliding = 3.0 * v.friction * front_load / v.cornering_front;
+    let u = estimate.speed.max(config.min_speed);
+    let slip = estimate.beta + v.cg_to_front * estimate.yaw_rate / u - steer / v.steering_ratio;
+    slip.abs() >= sliding
+}
+
+/// Fiala vehicles at several μ, with and without a roll term, mixed with
+/// linear vehicles in one group, run in the lanes for every kind of the
+/// kernel, and agree with their trackers on hazardous tracks, half of them
+/// hard enough to slide (SPEC §1.4–1.5).
+#[test]
+fn fiala_and_roll_vehicles_run_in_the_lanes() {
+    for (i, kind) in LANES_KINDS.into_iter().enumerate() {
+        let mut rng = Rng::new(430 + i as u64);
+        let configs: Vec<TrackerConfig> = (0..13)
+            .map(|l| mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l))
+            .collect();
+        let lanes = Lanes::new(&configs).unwrap();
+        assert!((0..configs.len()).all(|l| lanes.mode(l) == Mode::Lanes), "{kind}");
+        let tracks: Vec<Vec<Sample>> = (0..configs.len())
+            .map(|l| {
+                let seed = 4300 + 100 * i as u64 + l as u64;
+                if l % 2 == 0 {
+                    hazardous_track(seed, 500)
+                } else {
+                    // The hazards of the random tracks on a sliding car.
+                    let hard = saturating_manoeuvre(500, seed, 0.5);
+                    hazardous_track(seed, 500)
+                        .into_iter()
+                        .zip(hard)
+                        .map(|(h, s)| Sample {
+                            steer: if h.steer.is_finite() && h.steer.abs() < 10.0 {
+                                s.steer
+                            } else {
+                                h.steer
+                            },
+                            ..h
+                        })
+                        .collect()
+                }
+            })
+            .collect();
+        let (difference, compared, in_lanes, _) = compare(&configs, &configs, &tracks, 440 + i as u64);
+        if let Some(why) = difference {
+            panic!("{kind}, mixed tyres: {why}");
+        }
+        assert!(
+            in_lanes as f64 > 0.6 * compared as f64,
+            "{kind}: only {in_lanes} of {compared} steps in lanes"
+        );
+    }
+}
 #[test]
 fn a_fleet_of_mixed_kinds_agrees() {
     let mut rng = Rng::new(51);
@@ -402,6 +512,53 @@ fn clean_fleets_are_bit_identical() {
             lanes.counts().scalar,
             configs.len() as u64,
             "{kind}: only the first samples"
+        );
+    }
+}
+
+/// Fiala and roll lanes mixed with linear ones repeat the scalar arithmetic
+/// too: on clean tracks, half of them sliding, every estimate is identical
+/// bit for bit, with estimates on both sides of the sliding slip.
+#[test]
+fn clean_mixed_tyre_fleets_are_bit_identical() {
+    for (i, kind) in LANES_KINDS.into_iter().enumerate() {
+        let mut rng = Rng::new(66 + i as u64);
+        let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
+            .map(|l| mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l))
+            .collect();
+        let tracks: Vec<Vec<Sample>> = (0..configs.len())
+            .map(|l| match l % 2 {
+                0 => steering_manoeuvre(400, 660 + l as u64).0,
+                _ => saturating_manoeuvre(400, 660 + l as u64, 0.6),
+            })
+            .collect();
+        let mut lanes = Lanes::new(&configs).unwrap();
+        let mut trackers: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+        let mut out = vec![None; configs.len()];
+        let (mut gripping, mut sliding) = (0, 0);
+        for k in 0..400 {
+            let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
+            lanes.step(&samples, &mut out);
+            for (l, tracker) in trackers.iter_mut().enumerate() {
+                let expected = tracker.step(&tracks[l][k]).unwrap();
+                assert_eq!(out[l], Some(Ok(expected)), "{kind}, lane {l}, sample {k}");
+                if configs[l].vehicle.tyre == TyreModel::Fiala {
+                    if front_slides(&configs[l], &expected, tracks[l][k].steer) {
+                        sliding += 1;
+                    } else {
+                        gripping += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            sliding > 100 && gripping > 100,
+            "{kind}: {sliding} sliding, {gripping} gripping"
+        );
+        let counts = lanes.counts();
+        assert!(
+            counts.lanes as f64 >= 0.95 * (counts.lanes + counts.scalar) as f64,
+            "{kind}: {counts:?}"
         );
     }
 }

@@ -52,10 +52,12 @@ impl std::ops::AddAssign for StepCounts {
 }
 
 /// The kernel plan of a configuration, or `None` when the lanes kernel
-/// does not cover it: the square-root forms, the EKF and the UKF, RK4,
-/// Sage–Husa memory, the Fiala tyre and the roll term (SPEC §1.4–1.5).
+/// does not cover it: the square-root forms, the EKF and the UKF, RK4 and
+/// Sage–Husa memory. Either tyre law and the roll term (SPEC §1.4–1.5) are
+/// per-lane numbers, not part of the plan: linear and Fiala vehicles, with
+/// and without roll, share a block's kernel.
 pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
-    if config.integrator != Integrator::Euler || !config.vehicle.is_linear() {
+    if config.integrator != Integrator::Euler {
         return None;
     }
     let f = &config.filter;
@@ -194,7 +196,7 @@ impl Block {
         let template = &slots[0].tracker;
         let mut block = Self {
             plan: None,
-            params: broadcast_params(template.config()),
+            params: broadcast_params(template),
             filter: broadcast_filter(template),
             window: None,
             history: None,
@@ -278,17 +280,11 @@ impl Block {
 
     fn set_params(&mut self, lane: usize) {
         self.checks[lane] = Checks::of(&self.slots[lane].tracker);
-        let c = self.slots[lane].tracker.config();
+        let tracker = &self.slots[lane].tracker;
+        let c = tracker.config();
         let p = &mut self.params;
-        let v = &c.vehicle;
+        p.vehicle.set(lane, &tracker.model, c.min_speed);
         let set = |pack: &mut Pack, value: f64| pack.0[lane] = value;
-        set(&mut p.vehicle.cg_to_front, v.cg_to_front);
-        set(&mut p.vehicle.cg_to_rear, v.cg_to_rear);
-        set(&mut p.vehicle.negative_cornering_front, -v.cornering_front);
-        set(&mut p.vehicle.negative_cornering_rear, -v.cornering_rear);
-        set(&mut p.vehicle.inverse_mass, 1.0 / v.mass);
-        set(&mut p.vehicle.inverse_yaw_inertia, 1.0 / v.yaw_inertia);
-        set(&mut p.vehicle.min_speed, c.min_speed);
         let k = &c.filter.correntropy;
         set(&mut p.tolerance, k.tolerance);
         set(&mut p.lambda_min, k.lambda_min);
@@ -612,21 +608,13 @@ fn store(m: &mut Symmetric, value: &Matrix3<f64>, lane: usize) {
 
 /// Every lane's parameters set to `config`'s (the unused lanes of a block
 /// keep them, so that the kernel's arithmetic on them stays harmless).
-fn broadcast_params(config: &TrackerConfig) -> ParamLanes {
-    let v = &config.vehicle;
+fn broadcast_params(tracker: &Tracker) -> ParamLanes {
+    let config = tracker.config();
     let k = &config.filter.correntropy;
     let a = &config.filter.adaptation;
     let splat3 = |x: [f64; 3]| x.map(Pack::splat);
     ParamLanes {
-        vehicle: VehicleLanes {
-            cg_to_front: Pack::splat(v.cg_to_front),
-            cg_to_rear: Pack::splat(v.cg_to_rear),
-            negative_cornering_front: Pack::splat(-v.cornering_front),
-            negative_cornering_rear: Pack::splat(-v.cornering_rear),
-            inverse_mass: Pack::splat(1.0 / v.mass),
-            inverse_yaw_inertia: Pack::splat(1.0 / v.yaw_inertia),
-            min_speed: Pack::splat(config.min_speed),
-        },
+        vehicle: VehicleLanes::splat(&tracker.model, config.min_speed),
         tolerance: Pack::splat(k.tolerance),
         lambda_min: Pack::splat(k.lambda_min),
         lambda_max: Pack::splat(k.lambda_max),

@@ -32,7 +32,10 @@
 //!
 //! The kernel covers the covariance-form cubature filters: `ckf`, `mcc-ckf`,
 //! `imcc-ckf`, `aickf` and `imcc-aickf` (windowed adaptation, joint or
-//! per-channel kernel, fixed or adaptive width). The square-root forms
+//! per-channel kernel, fixed or adaptive width), for the linear and the
+//! Fiala tyre (SPEC §1.4, a per-lane selection between the brush law and
+//! its saturated branch) with or without the roll term (SPEC §1.5), mixed
+//! freely in a block. The square-root forms
 //! (`srckf`, `imcc-aickf-sqrt`: Givens rotations with a `hypot` per entry),
 //! the baselines `ekf` and `ukf`, RK4 integration and Sage–Husa memory run
 //! per lane through their scalar tracker ([`Mode::Scalar`]): same results,
@@ -381,9 +384,14 @@ mod tests {
         options.filter.adaptation.weighted = true;
         options.filter.adaptation.adapt_q = true;
         options.filter.correntropy.kernel = KernelShape::PerChannel;
+        let mut fiala = TrackerConfig::with_kind(FilterKind::ImccAickf);
+        fiala.vehicle.tyre = crate::TyreModel::Fiala;
+        fiala.vehicle.friction = 0.3;
+        fiala.vehicle.roll_gradient = 0.008;
         let bases = [
             TrackerConfig::with_kind(FilterKind::ImccAickf),
             options,
+            fiala,
             TrackerConfig::with_kind(FilterKind::Ckf),
             TrackerConfig::with_kind(FilterKind::Aickf),
         ];

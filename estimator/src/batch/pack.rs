@@ -87,6 +87,18 @@ impl Pack {
         self.map(f64::sqrt)
     }
 
+    /// `f64::abs` of each lane.
+    #[inline(always)]
+    pub(crate) fn abs(self) -> Self {
+        self.map(f64::abs)
+    }
+
+    /// `f64::signum` of each lane (±1 by the sign bit, NaN for NaN).
+    #[inline(always)]
+    pub(crate) fn signum(self) -> Self {
+        self.map(f64::signum)
+    }
+
     /// `f64::tan` of each lane (the C library's, lane by lane).
     #[inline(always)]
     pub(crate) fn tan(self) -> Self {

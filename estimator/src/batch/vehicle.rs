@@ -1,13 +1,18 @@
-//! The lanes' counterpart of `vehicle.rs`: the single-track model's numbers
-//! per lane and its transition (with Euler sub-steps) and measurement
-//! functions (SPEC §1–2, P1–P4).
+//! The lanes' counterpart of `vehicle.rs` and `tyre.rs`: the single-track
+//! model's numbers per lane and its transition (with Euler sub-steps) and
+//! measurement functions (SPEC §1–2, P1–P4), with each lane's tyre law —
+//! linear, or the Fiala tyre saturating at μ·F_z (SPEC §1.4) — and roll
+//! term (SPEC §1.5).
 //!
-//! `tan` is the scalar `f64` function, called lane by lane.
+//! `tan`, `sin` and `cos` are the scalar `f64` functions, called lane by
+//! lane.
 
 use super::filter::Points;
 use super::lane::{by_index, select_vector, Vector, ONE};
-use super::pack::{Mask, Pack};
+use super::pack::{Mask, Pack, WIDTH};
 use super::step::StepLanes;
+use crate::tyre::{AxleTyre, TyreModel, GRAVITY};
+use crate::vehicle::SingleTrack;
 
 /// The vehicle model's numbers per lane (SPEC §1), as `SingleTrack` holds
 /// them.
@@ -17,16 +22,139 @@ pub(crate) struct VehicleLanes {
     pub(crate) cg_to_front: Pack,
     /// b, CG to rear axle, m.
     pub(crate) cg_to_rear: Pack,
-    /// −c_f, the paper's k₁.
-    pub(crate) negative_cornering_front: Pack,
-    /// −c_r, the paper's k₂.
-    pub(crate) negative_cornering_rear: Pack,
     /// 1/m, as `SingleTrack` computes it.
     pub(crate) inverse_mass: Pack,
     /// 1/I_z, as `SingleTrack` computes it.
     pub(crate) inverse_yaw_inertia: Pack,
     /// The speed guard u_min.
     pub(crate) min_speed: Pack,
+    /// The front axle's tyre law.
+    pub(crate) front: AxleLanes,
+    /// The rear axle's tyre law.
+    pub(crate) rear: AxleLanes,
+    /// Lanes with the Fiala tyre (the others are linear).
+    pub(crate) fiala: Mask,
+    /// Whether any lane has the Fiala tyre: without, the force law is the
+    /// linear one alone.
+    pub(crate) any_fiala: bool,
+    /// The roll gradient k_φ, rad per m/s² (0: no roll term).
+    pub(crate) roll_gradient: Pack,
+    /// Whether any lane has a roll term.
+    pub(crate) any_roll: bool,
+}
+
+/// One axle's `AxleTyre` per lane (SPEC §1.4).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct AxleLanes {
+    /// −C, the paper's k₁ or k₂, N/rad.
+    pub(crate) negative_stiffness: Pack,
+    /// `1/α_sl = C/(3·μ·F_z)`, as `AxleTyre` computes it.
+    pub(crate) inverse_sliding_slip: Pack,
+    /// −μ·F_z, N.
+    pub(crate) negative_peak_force: Pack,
+}
+
+impl AxleLanes {
+    /// Sets lane `lane` to `tyre`.
+    fn set(&mut self, lane: usize, tyre: &AxleTyre) {
+        self.negative_stiffness.0[lane] = -tyre.stiffness();
+        self.inverse_sliding_slip.0[lane] = tyre.inverse_sliding_slip();
+        self.negative_peak_force.0[lane] = -tyre.peak_force();
+    }
+
+    /// `AxleTyre::force` of each lane's slip angle α: `−C·α` for a linear
+    /// lane; for a Fiala lane `−C·α·(1 − ρ + ρ²/3)` with `ρ = |α|/α_sl`
+    /// while ρ < 1, else `−μ·F_z·sign(α)` (SPEC §1.4).
+    #[inline(always)]
+    fn force(&self, slip: Pack, fiala: Mask, any_fiala: bool) -> Pack {
+        // `-C * α` of the scalar code is `(−C)·α`.
+        let linear = self.negative_stiffness * slip;
+        if !any_fiala {
+            return linear;
+        }
+        let ratio = slip.abs() * self.inverse_sliding_slip;
+        let unsaturated = linear * (Pack::splat(1.0) - ratio + ratio * ratio / Pack::splat(3.0));
+        let saturated = self.negative_peak_force * slip.signum();
+        let brush = Pack::select(ratio.lt(Pack::splat(1.0)), unsaturated, saturated);
+        Pack::select(fiala, brush, linear)
+    }
+}
+
+impl VehicleLanes {
+    /// Every lane set to `model` with the speed guard `min_speed`.
+    pub(crate) fn splat(model: &SingleTrack, min_speed: f64) -> Self {
+        let axle = AxleLanes {
+            negative_stiffness: Pack::zero(),
+            inverse_sliding_slip: Pack::zero(),
+            negative_peak_force: Pack::zero(),
+        };
+        let mut lanes = Self {
+            cg_to_front: Pack::zero(),
+            cg_to_rear: Pack::zero(),
+            inverse_mass: Pack::zero(),
+            inverse_yaw_inertia: Pack::zero(),
+            min_speed: Pack::zero(),
+            front: axle,
+            rear: axle,
+            fiala: Mask::splat(false),
+            any_fiala: false,
+            roll_gradient: Pack::zero(),
+            any_roll: false,
+        };
+        for lane in 0..WIDTH {
+            lanes.set(lane, model, min_speed);
+        }
+        lanes
+    }
+
+    /// Sets lane `lane` to `model` with the speed guard `min_speed`.
+    pub(crate) fn set(&mut self, lane: usize, model: &SingleTrack, min_speed: f64) {
+        let p = model.params();
+        self.cg_to_front.0[lane] = p.cg_to_front;
+        self.cg_to_rear.0[lane] = p.cg_to_rear;
+        self.inverse_mass.0[lane] = 1.0 / p.mass;
+        self.inverse_yaw_inertia.0[lane] = 1.0 / p.yaw_inertia;
+        self.min_speed.0[lane] = min_speed;
+        let (front, rear) = model.tyres();
+        self.front.set(lane, front);
+        self.rear.set(lane, rear);
+        self.fiala.set(lane, p.tyre == TyreModel::Fiala);
+        self.roll_gradient.0[lane] = p.roll_gradient;
+        // A lane out of the kernel may keep these set: that costs time only.
+        self.any_fiala = self.fiala.any();
+        self.any_roll = self.roll_gradient.0.iter().any(|k| *k != 0.0);
+    }
+
+    /// The axle forces `(F_yf, F_yr)` at yaw rate `r`, sideslip `beta`,
+    /// `1/u_eff` and steering `steer` (SPEC §1, §1.4), as
+    /// `SingleTrack::lateral_forces`.
+    #[inline(always)]
+    fn lateral_forces(&self, r: Pack, beta: Pack, inverse_speed: Pack, steer: Pack) -> (Pack, Pack) {
+        let slip_front = beta + self.cg_to_front * r * inverse_speed - steer;
+        let slip_rear = beta - self.cg_to_rear * r * inverse_speed;
+        (
+            self.front.force(slip_front, self.fiala, self.any_fiala),
+            self.rear.force(slip_rear, self.fiala, self.any_fiala),
+        )
+    }
+
+    /// `SingleTrack::accelerometer_reading`: `a_y·cos φ + g·sin φ` with
+    /// `φ = k_φ·a_y` in the lanes with a roll term, `a_y` in the others
+    /// (SPEC §1.5).
+    #[inline(always)]
+    fn accelerometer_reading(&self, lateral: Pack) -> Pack {
+        if !self.any_roll {
+            return lateral;
+        }
+        let mut out = lateral.0;
+        for (value, gradient) in out.iter_mut().zip(self.roll_gradient.0) {
+            if gradient != 0.0 {
+                let (sin, cos) = (gradient * *value).sin_cos();
+                *value = *value * cos + GRAVITY * sin;
+            }
+        }
+        Pack(out)
+    }
 }
 
 /// `SingleTrack::derivative`, SPEC §1.2 (P1)–(P3), given `tan β` of `x`.
@@ -41,10 +169,7 @@ pub(super) fn derivative(
     let u = x[2].max(vehicle.min_speed);
     let inverse_speed = Pack::splat(ONE) / u;
     let (r, beta) = (x[0], x[1]);
-    let slip_front = beta + vehicle.cg_to_front * r * inverse_speed - steer;
-    let slip_rear = beta - vehicle.cg_to_rear * r * inverse_speed;
-    let front = vehicle.negative_cornering_front * slip_front;
-    let rear = vehicle.negative_cornering_rear * slip_rear;
+    let (front, rear) = vehicle.lateral_forces(r, beta, inverse_speed, steer);
     let lateral_speed = u * tan_beta;
     [
         (vehicle.cg_to_front * front - vehicle.cg_to_rear * rear) * vehicle.inverse_yaw_inertia,
@@ -108,12 +233,134 @@ pub(super) fn substep(
     }
 }
 
-/// `SingleTrack::measure`: `h(x, w) = [r, a_y, u]` (SPEC §2, P4).
+/// `SingleTrack::measure`: `h(x, w) = [r, a_y, u]` (SPEC §2, P4), a_y as
+/// the accelerometer reads it (SPEC §1.5).
 #[inline(always)]
 pub(super) fn measure(vehicle: &VehicleLanes, x: &Vector, steer: Pack) -> Vector {
     let inverse_speed = Pack::splat(ONE) / x[2].max(vehicle.min_speed);
-    let (r, beta) = (x[0], x[1]);
-    let front = vehicle.negative_cornering_front * (beta + vehicle.cg_to_front * r * inverse_speed - steer);
-    let rear = vehicle.negative_cornering_rear * (beta - vehicle.cg_to_rear * r * inverse_speed);
-    [r, (front + rear) * vehicle.inverse_mass, x[2]]
+    let (front, rear) = vehicle.lateral_forces(x[0], x[1], inverse_speed, steer);
+    let lateral = (front + rear) * vehicle.inverse_mass;
+    [x[0], vehicle.accelerometer_reading(lateral), x[2]]
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::model::Model;
+    use crate::vehicle::{Controls, VehicleParams};
+
+    /// Four lanes: linear, Fiala on a wet road, Fiala on a dry road with a
+    /// roll term, linear with a roll term.
+    fn models() -> [SingleTrack; WIDTH] {
+        let linear = VehicleParams::default();
+        let wet = VehicleParams {
+            tyre: TyreModel::Fiala,
+            friction: 0.4,
+            mass: 1300.0,
+            ..linear
+        };
+        let dry = VehicleParams {
+            tyre: TyreModel::Fiala,
+            friction: 1.0,
+            roll_gradient: 0.008,
+            cornering_front: 80_000.0,
+            ..linear
+        };
+        let rolling = VehicleParams {
+            roll_gradient: 0.01,
+            ..linear
+        };
+        [linear, wet, dry, rolling].map(SingleTrack::new)
+    }
+
+    /// The lanes' dynamics and measurement equal `SingleTrack`'s bit for
+    /// bit, lane by lane, from small slip to beyond the sliding slip of
+    /// both axles, at either sign.
+    #[test]
+    fn lanes_equal_the_single_track_bit_for_bit() {
+        let models = models();
+        let mut vehicle = VehicleLanes::splat(&models[0], 1.0);
+        for (lane, model) in models.iter().enumerate() {
+            vehicle.set(lane, model, 1.0);
+        }
+        assert!(vehicle.any_fiala && vehicle.any_roll);
+        let (mut unsaturated, mut saturated) = (0, 0);
+        for (r, beta, u) in [
+            (0.05, 0.002, 20.0),
+            (0.3, 0.02, 15.0),
+            (0.3, 0.11, 15.0),
+            (-0.6, -0.25, 12.0),
+            (0.9, 0.4, 25.0),
+            (0.1, -0.05, 0.5),
+        ] {
+            for steer in [-0.3, -0.05, 0.0, 0.01, 0.12, 0.4] {
+                let x = Vector3::new(r, beta, u);
+                let controls = Controls { steer, ax: 0.4 };
+                let lanes_x = [Pack::splat(r), Pack::splat(beta), Pack::splat(u)];
+                let derivative = derivative(
+                    &vehicle,
+                    &lanes_x,
+                    Pack::splat(beta.tan()),
+                    Pack::splat(steer),
+                    Pack::splat(controls.ax),
+                );
+                let measured = measure(&vehicle, &lanes_x, Pack::splat(steer));
+                for (lane, model) in models.iter().enumerate() {
+                    let expected = model.derivative(&x, &controls);
+                    let got = Vector3::from_fn(|i, _| derivative[i].0[lane]);
+                    assert_eq!(got, expected, "lane {lane}, x = {x:?}, δ = {steer}");
+                    let expected = model.measure(&x, &controls);
+                    let got = Vector3::from_fn(|i, _| measured[i].0[lane]);
+                    assert_eq!(got, expected, "lane {lane}, x = {x:?}, δ = {steer}");
+                }
+                // Count the Fiala branches the front axle of the wet lane took.
+                let slip = beta + 1.2 * r / u.max(1.0) - steer;
+                if slip.abs() * vehicle.front.inverse_sliding_slip.0[1] < 1.0 {
+                    unsaturated += 1;
+                } else {
+                    saturated += 1;
+                }
+            }
+        }
+        assert!(unsaturated > 5 && saturated > 5, "{unsaturated}, {saturated}");
+    }
+
+    /// A lane's force law is its `AxleTyre`'s, bit for bit, on either
+    /// side of the sliding slip and exactly at it.
+    #[test]
+    fn axle_forces_equal_the_tyre_law() {
+        let tyres = [
+            AxleTyre::new(TyreModel::Linear, 100_000.0, 8_000.0, 0.5),
+            AxleTyre::new(TyreModel::Fiala, 100_000.0, 8_000.0, 0.5),
+            AxleTyre::new(TyreModel::Fiala, 90_000.0, 6_000.0, 1.2),
+            AxleTyre::new(TyreModel::Fiala, 120_000.0, 7_000.0, 0.2),
+        ];
+        let mut axle = AxleLanes {
+            negative_stiffness: Pack::zero(),
+            inverse_sliding_slip: Pack::zero(),
+            negative_peak_force: Pack::zero(),
+        };
+        let mut fiala = Mask::splat(false);
+        for (lane, tyre) in tyres.iter().enumerate() {
+            axle.set(lane, tyre);
+            fiala.set(lane, lane > 0);
+        }
+        let sliding = 1.0 / tyres[1].inverse_sliding_slip();
+        for slip in [
+            -1.0, -0.3, -sliding, -0.05, -0.0, 0.0, 1e-5, 0.02, sliding, 0.2, 2.0,
+        ] {
+            let forces = axle.force(Pack::splat(slip), fiala, true);
+            let linear_only = axle.force(Pack::splat(slip), fiala, false);
+            assert_eq!(linear_only.0[0], tyres[0].force(slip));
+            for (lane, tyre) in tyres.iter().enumerate() {
+                assert_eq!(
+                    forces.0[lane].to_bits(),
+                    tyre.force(slip).to_bits(),
+                    "lane {lane}, α = {slip}"
+                );
+            }
+        }
+    }
 }
