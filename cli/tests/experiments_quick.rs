@@ -25,6 +25,7 @@ fn quick_experiments_write_sane_results() {
         "extended.md",
         "sweep.md",
         "reidentification.md",
+        "own_model.md",
     ] {
         let text = read(&dir, name);
         let lower = text.to_lowercase();
@@ -135,6 +136,14 @@ fn quick_experiments_write_sane_results() {
                 "reidentification.md lacks {track} {scale}"
             );
         }
+    }
+
+    let own_model = read(&dir, "own_model.md");
+    for row in [
+        "| 1 | R = sensor σ² | double lane change | contaminated |",
+        "| 0.01 | defaults | slalom | gaussian |",
+    ] {
+        assert!(own_model.contains(row), "own_model.md lacks {row}");
     }
 
     for name in ["fig2_dlc.png", "fig3_slalom.png"] {

@@ -8,6 +8,7 @@
 //! over all cores with rayon, one (case, seed) pair per task.
 
 pub mod figures;
+pub mod own_model;
 pub mod reidentify;
 pub mod tables;
 

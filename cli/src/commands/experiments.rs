@@ -1,19 +1,22 @@
 //! `sideslip experiments`: the paper's experiments reproduced and extended
 //! (SPEC §6), written to `results/`: Table 1 and Table 2 beside the paper's
-//! numbers, the extended table and its CSV, Figures 2 and 3, and the sweep
-//! behind the filter defaults.
+//! numbers, the extended table and its CSV, Figures 2 and 3, the sweep
+//! behind the filter defaults, the re-identification and the filter's own
+//! model as truth.
 
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use clap::Args as ClapArgs;
+use clap::{Args as ClapArgs, ValueEnum};
 use sideslip_estimator::smoother::{use_sequential_linear_algebra, SmootherMethod};
 use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Memory, TrackerConfig};
 use sideslip_sim::Road;
 
 use sideslip_experiments::tables;
-use sideslip_experiments::{figures, reidentify, run_cases, Case, CaseResult, Track, Truths, NOISES};
+use sideslip_experiments::{
+    figures, own_model, reidentify, run_cases, Case, CaseResult, Track, Truths, NOISES,
+};
 
 /// Options of `sideslip experiments`.
 #[derive(ClapArgs, Debug)]
@@ -28,6 +31,17 @@ pub struct Args {
     /// a short sweep) that finishes in well under a minute.
     #[arg(long)]
     pub quick: bool,
+    /// Only this table (with `--quick` its reduced set); the others are
+    /// not run.
+    #[arg(long, value_enum)]
+    pub only: Option<Only>,
+}
+
+/// A table `--only` runs by itself.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Only {
+    /// `own_model.md`: the filter's own model as truth (docs/SPEC.md §6.2).
+    OwnModel,
 }
 
 /// The robust filters whose share of removed outlier damage Table 1 reports.
@@ -288,6 +302,17 @@ pub fn run(args: &Args) -> Result<(), String> {
     let scope = Scope::of(args);
     let seeds = scope.seeds;
     fs::create_dir_all(&args.out).map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+    let own_model = own_model::table(&own_model::run(&Track::ALL, scope.noises, seeds)?, seeds);
+    if args.only == Some(Only::OwnModel) {
+        write(&args.out, "own_model.md", &own_model)?;
+        println!("{own_model}");
+        eprintln!(
+            "wrote own_model.md to {} in {:.1} s",
+            args.out.display(),
+            started.elapsed().as_secs_f64()
+        );
+        return Ok(());
+    }
     let mut extended = run_cases(&extended_cases(&scope), seeds, "extended")?;
     let table1 = table1(&scope, &extended)?;
     let table2 = tables::table2(&run_cases(&table2_cases(), seeds, "table 2")?, seeds)?;
@@ -313,9 +338,10 @@ pub fn run(args: &Args) -> Result<(), String> {
         "reidentification.md",
         &reidentify::table(&reidentified, seeds),
     )?;
+    write(&args.out, "own_model.md", &own_model)?;
     println!("{table1}\n{table2}");
     eprintln!(
-        "wrote table1.md, table2.md, extended.md, cases.csv, sweep.md, reidentification.md{figures} to {} in {:.1} s",
+        "wrote table1.md, table2.md, extended.md, cases.csv, sweep.md, reidentification.md, own_model.md{figures} to {} in {:.1} s",
         args.out.display(),
         started.elapsed().as_secs_f64()
     );
