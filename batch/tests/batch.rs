@@ -142,7 +142,10 @@ fn samples_by_vehicle(log: &Path) -> Vec<(VehicleId, Vec<Sample>)> {
     for rec in reader {
         let rec = rec.unwrap();
         let key = (fnv1a64(rec.vehicle_id.as_str().as_bytes()), rec.vehicle_id);
-        by_vehicle.entry(key).or_default().push(sample_from_wire(&rec.sample));
+        by_vehicle
+            .entry(key)
+            .or_default()
+            .push(sample_from_wire(&rec.sample));
     }
     by_vehicle
         .into_iter()

@@ -70,7 +70,12 @@ pub fn figure(title: &str, run: &Run) -> Result<Figure, String> {
         y_label: y_label.into(),
         series,
     };
-    type Channel = (&'static str, &'static str, fn(&sideslip_sim::SimSample) -> f64, fn(&Estimate) -> f64);
+    type Channel = (
+        &'static str,
+        &'static str,
+        fn(&sideslip_sim::SimSample) -> f64,
+        fn(&Estimate) -> f64,
+    );
     let channels: [Channel; 3] = [
         ("a) yaw rate", "r (rad/s)", |s| s.true_yaw_rate, |e| e.yaw_rate),
         ("b) sideslip angle", "β (rad)", |s| s.true_beta, |e| e.beta),

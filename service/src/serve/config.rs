@@ -68,7 +68,11 @@ impl std::str::FromStr for Mode {
         by_name(
             "mode",
             s,
-            &[("router", Mode::Router), ("peer", Mode::Peer), ("client", Mode::Client)],
+            &[
+                ("router", Mode::Router),
+                ("peer", Mode::Peer),
+                ("client", Mode::Client),
+            ],
         )
     }
 }
@@ -85,7 +89,10 @@ fn by_name<T: Copy>(option: &str, name: &str, choices: &[(&str, T)]) -> Result<T
                 Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
                 None => String::new(),
             };
-            Err(ServeConfigError::new(option, format!("unknown {option} `{name}`; use {list}")))
+            Err(ServeConfigError::new(
+                option,
+                format!("unknown {option} `{name}`; use {list}"),
+            ))
         }
     }
 }
@@ -107,7 +114,11 @@ pub enum Overload {
 impl std::str::FromStr for Overload {
     type Err = ServeConfigError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        by_name("overload", s, &[("block", Overload::Block), ("drop", Overload::Drop)])
+        by_name(
+            "overload",
+            s,
+            &[("block", Overload::Block), ("drop", Overload::Drop)],
+        )
     }
 }
 
