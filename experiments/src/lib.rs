@@ -11,6 +11,7 @@
 #![warn(missing_docs)]
 
 pub mod figures;
+pub mod own_model;
 pub mod reidentify;
 pub mod tables;
 
