@@ -40,7 +40,7 @@ pub fn table1(results: &[CaseResult], seeds: u64, robust: &[&str]) -> Result<Str
         md,
         "# Table 1 — β RMSE (rad), contaminated noise\n\n\
          Dry road (μ = 0.9), contaminated Gaussian noise (ε = 0.1, κ = 10) on yaw rate, a_y and speed, \
-         {seeds} seeds of 20 s at 100 Hz each; mean ± std over the seeds. The CKF is given the true nominal R. \
+         {seeds} seeds of 20 s at 100 Hz each; mean ± std over the seeds. Every filter has the default R of SPEC §3.5. \
          Paper values from its Table 1 (CarSim truth; ours is the nonlinear Pacejka single-track of `sim`).\n"
     );
     let _ = writeln!(md, "| manoeuvre | IMCC-AICKF (ours) | CKF (ours) | ratio (ours) | IMCC-AICKF (paper) | CKF (paper) | ratio (paper) |");
