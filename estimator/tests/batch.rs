@@ -499,14 +499,8 @@ fn clean_fleets_are_bit_identical() {
             .collect();
         let mut lanes = Lanes::new(&configs).unwrap();
         let mut trackers: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
-        let mut out = vec![None; configs.len()];
         for k in 0..400 {
-            let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
-            lanes.step(&samples, &mut out);
-            for (l, tracker) in trackers.iter_mut().enumerate() {
-                let expected = tracker.step(&tracks[l][k]).unwrap();
-                assert_eq!(out[l], Some(Ok(expected)), "{kind}, lane {l}, sample {k}");
-            }
+            step_both(&mut lanes, &mut trackers, &tracks, k, kind);
         }
         assert_eq!(
             lanes.counts().scalar,
@@ -514,6 +508,30 @@ fn clean_fleets_are_bit_identical() {
             "{kind}: only the first samples"
         );
     }
+}
+
+/// Steps sample `k` of every track through the lanes and through each
+/// lane's own tracker, asserts that they agree bit for bit, and returns the
+/// trackers' estimates.
+fn step_both(
+    lanes: &mut Lanes,
+    trackers: &mut [Tracker],
+    tracks: &[Vec<Sample>],
+    k: usize,
+    kind: FilterKind,
+) -> Vec<Estimate> {
+    let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
+    let mut out = vec![None; trackers.len()];
+    lanes.step(&samples, &mut out);
+    trackers
+        .iter_mut()
+        .enumerate()
+        .map(|(l, tracker)| {
+            let expected = tracker.step(&tracks[l][k]).unwrap();
+            assert_eq!(out[l], Some(Ok(expected)), "{kind}, lane {l}, sample {k}");
+            expected
+        })
+        .collect()
 }
 
 /// Fiala and roll lanes mixed with linear ones repeat the scalar arithmetic
@@ -534,14 +552,12 @@ fn clean_mixed_tyre_fleets_are_bit_identical() {
             .collect();
         let mut lanes = Lanes::new(&configs).unwrap();
         let mut trackers: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
-        let mut out = vec![None; configs.len()];
         let (mut gripping, mut sliding) = (0, 0);
         for k in 0..400 {
-            let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
-            lanes.step(&samples, &mut out);
-            for (l, tracker) in trackers.iter_mut().enumerate() {
-                let expected = tracker.step(&tracks[l][k]).unwrap();
-                assert_eq!(out[l], Some(Ok(expected)), "{kind}, lane {l}, sample {k}");
+            for (l, expected) in step_both(&mut lanes, &mut trackers, &tracks, k, kind)
+                .into_iter()
+                .enumerate()
+            {
                 if configs[l].vehicle.tyre == TyreModel::Fiala {
                     if front_slides(&configs[l], &expected, tracks[l][k].steer) {
                         sliding += 1;

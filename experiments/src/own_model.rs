@@ -404,11 +404,8 @@ pub fn table(rows: &[Row], seeds: u64) -> String {
     for ckf in rows.iter().filter(|r| r.filter == Filter::CKF) {
         let _ = write!(
             md,
-            "| {} | {} | {} | {} | {} | {} |",
-            ckf.q_scale,
-            ckf.tuning.name(),
-            ckf.track.name(),
-            ckf.noise,
+            "{} {} | {} |",
+            case_cells(ckf),
             stat(&ckf.beta, 5),
             stat(&ckf.predicted_beta, 5)
         );
@@ -443,11 +440,8 @@ pub fn table(rows: &[Row], seeds: u64) -> String {
     for r in rows {
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |",
-            r.q_scale,
-            r.tuning.name(),
-            r.track.name(),
-            r.noise,
+            "{} {} | {} | {} | {} | {} | {:.2} |",
+            case_cells(r),
             r.filter.name(),
             stat(&r.yaw_rate, 4),
             stat(&r.beta, 5),
@@ -457,6 +451,17 @@ pub fn table(rows: &[Row], seeds: u64) -> String {
         );
     }
     md
+}
+
+/// The first cells of a table row: Q scale, tuning, manoeuvre and noise.
+fn case_cells(r: &Row) -> String {
+    format!(
+        "| {} | {} | {} | {} |",
+        r.q_scale,
+        r.tuning.name(),
+        r.track.name(),
+        r.noise
+    )
 }
 
 #[cfg(test)]
