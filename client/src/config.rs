@@ -1,11 +1,14 @@
 //! How the client reaches the service: [`ClientConfig`] (endpoints, Zenoh
-//! mode, key prefix, payload codec, query timeout) and its translation into
-//! a Zenoh configuration with multicast scouting off.
+//! mode, key prefix, payload codec, query timeout, TLS files and
+//! user/password) and its translation into a Zenoh configuration with
+//! multicast scouting off. The TLS files are checked before the session
+//! opens (`sideslip_proto::security`), so an error names the file.
 
 use std::fmt;
 use std::str::FromStr;
 use std::time::Duration;
 
+use sideslip_proto::security::{check_tls, zenoh_settings, Credentials, TlsConfig};
 use sideslip_proto::{Codec, Prefix};
 
 use crate::error::{Error, Result};
@@ -80,6 +83,12 @@ pub struct ClientConfig {
     pub codec: Codec,
     /// How long a query waits for replies.
     pub query_timeout: Duration,
+    /// TLS for `tls/` endpoints: the CA that signed the service's
+    /// certificate (`root_ca_certificate`) and, for a service with mTLS,
+    /// this client's certificate and key (then always presented).
+    pub tls: TlsConfig,
+    /// The user and password to present to a service with a users file.
+    pub credentials: Option<Credentials>,
 }
 
 impl Default for ClientConfig {
@@ -91,13 +100,17 @@ impl Default for ClientConfig {
             prefix: Prefix::default(),
             codec: Codec::Postcard,
             query_timeout: DEFAULT_QUERY_TIMEOUT,
+            tls: TlsConfig::default(),
+            credentials: None,
         }
     }
 }
 
 impl ClientConfig {
     /// The Zenoh configuration: the mode, `connect/endpoints`, no listeners,
-    /// multicast scouting disabled and the query timeout as Zenoh's default.
+    /// multicast scouting disabled, the query timeout as Zenoh's default,
+    /// the TLS files (checked first: [`Error::Security`] names a bad one) and
+    /// the credentials.
     pub fn zenoh_config(&self) -> Result<zenoh::Config> {
         if self.endpoints.is_empty() {
             return Err(Error::InvalidInput(format!(
@@ -117,11 +130,17 @@ impl ClientConfig {
             ("scouting/multicast/enabled", "false".to_owned()),
             ("queries_default_timeout", timeout_ms.to_string()),
         ];
+        check_tls(&self.tls, &[], &self.endpoints).map_err(Error::Security)?;
+        let security = zenoh_settings(&self.tls, self.credentials.as_ref(), None, false);
         let mut config = zenoh::Config::default();
-        for (key, value) in settings {
+        for (key, value) in settings.into_iter().chain(security) {
             config.insert_json5(key, &value).map_err(|e| Error::Connect {
                 endpoints: self.endpoints.clone(),
-                detail: format!("invalid Zenoh setting {key} = {value}: {e}"),
+                // A value may be a password: never in a message.
+                detail: match key.starts_with("transport/auth") {
+                    true => format!("invalid Zenoh setting {key}: {e}"),
+                    false => format!("invalid Zenoh setting {key} = {value}: {e}"),
+                },
             })?;
         }
         Ok(config)
@@ -179,6 +198,32 @@ mod tests {
         };
         let err = config.zenoh_config().unwrap_err();
         assert!(matches!(err, Error::Connect { .. }), "{err}");
+    }
+
+    #[test]
+    fn tls_files_and_credentials_become_zenoh_settings() {
+        let config = ClientConfig {
+            endpoints: vec!["tls/127.0.0.1:7447".into()],
+            credentials: Some(Credentials::new("fleet", "s3cret").expect("valid credentials")),
+            ..ClientConfig::default()
+        };
+        let z = config
+            .zenoh_config()
+            .expect("no TLS file is needed to connect with the Web PKI roots");
+        assert_eq!(
+            z.get_json("transport/auth/usrpwd/user").ok().as_deref(),
+            Some("\"fleet\"")
+        );
+        let missing = ClientConfig {
+            tls: TlsConfig {
+                root_ca_certificate: Some("/nonexistent/ca.pem".into()),
+                ..TlsConfig::default()
+            },
+            ..config
+        };
+        let err = missing.zenoh_config().unwrap_err();
+        assert!(matches!(err, Error::Security(_)), "{err}");
+        assert!(err.to_string().contains("/nonexistent/ca.pem"), "{err}");
     }
 
     #[test]

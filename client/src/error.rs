@@ -65,6 +65,9 @@ pub enum Error {
     },
     /// The caller gave an argument the protocol does not allow.
     InvalidInput(String),
+    /// A TLS file or the credentials cannot be used (the message names the
+    /// file, says why and what to do).
+    Security(sideslip_proto::security::SecurityError),
 }
 
 impl Error {
@@ -136,7 +139,9 @@ impl fmt::Display for Error {
             Error::Connect { endpoints, detail } => write!(
                 f,
                 "cannot open a Zenoh session to {}: {detail}; is `sideslip serve` (or a zenohd router) \
-                 listening there? Use --connect to give another endpoint",
+                 listening there? Use --connect to give another endpoint. Over TLS or with a users \
+                 file, the service may also have refused this client's certificate or user/password \
+                 (its log says which)",
                 endpoints.join(", ")
             ),
             Error::Decode { key, source } => write!(
@@ -157,6 +162,7 @@ impl fmt::Display for Error {
                 )
             }
             Error::InvalidInput(message) => f.write_str(message),
+            Error::Security(e) => write!(f, "{e}"),
         }
     }
 }
@@ -166,6 +172,7 @@ impl std::error::Error for Error {
         match self {
             Error::Decode { source, .. } => Some(source),
             Error::Encode(e) => Some(e),
+            Error::Security(e) => Some(e),
             _ => None,
         }
     }

@@ -12,6 +12,8 @@
 //!   and fleets split by it.
 //! - `parquetlog` (feature `parquet`): the same logs as Parquet files.
 //! - [`golden`]: the reference values of the golden vectors.
+//! - `security` (feature `security`): TLS and user/password options, their
+//!   file checks and Zenoh keys.
 //!
 //! The contract itself is `docs/PROTOCOL.md`.
 //!
@@ -40,6 +42,8 @@ pub mod messages;
 #[cfg(feature = "parquet")]
 pub mod parquetlog;
 pub mod partition;
+#[cfg(feature = "security")]
+pub mod security;
 
 pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
 pub use config::{

@@ -1,6 +1,10 @@
 //! Zenoh session configurations the way this project opens every session:
-//! multicast scouting off and explicit endpoints (SPEC §8, PROTOCOL.md §1).
+//! multicast scouting off and explicit endpoints (SPEC §8, PROTOCOL.md §1),
+//! TLS and user/password authentication when configured.
 
+use std::path::Path;
+
+use sideslip_proto::security::{zenoh_settings, Credentials, TlsConfig};
 use zenoh::Config;
 
 /// A Zenoh setting the session configuration refused.
@@ -74,6 +78,31 @@ pub fn set_batching(config: &mut Config, enabled: bool) -> Result<(), ConfigErro
         "transport/link/tx/queue/batching/enabled",
         if enabled { "true" } else { "false" },
     )
+}
+
+/// Adds the TLS files and user/password options to `config`, for a session
+/// that `listens` (router, peer) or only connects (client). Check them
+/// first (`sideslip_proto::security::check_tls`, `AuthConfig::resolve`):
+/// Zenoh's own errors do not name the file.
+pub fn secure(
+    config: &mut Config,
+    tls: &TlsConfig,
+    credentials: Option<&Credentials>,
+    users_file: Option<&Path>,
+    listens: bool,
+) -> Result<(), ConfigError> {
+    for (key, value) in zenoh_settings(tls, credentials, users_file, listens) {
+        insert(config, key, &value).map_err(|e| match e {
+            // The value may be a password: never in a message.
+            ConfigError::Setting { key, source, .. } => ConfigError::Setting {
+                key,
+                value: "(hidden)".to_owned(),
+                source,
+            },
+            other => other,
+        })?;
+    }
+    Ok(())
 }
 
 /// A router listening on `listen`.

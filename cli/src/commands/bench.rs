@@ -20,7 +20,10 @@
 //! - two **references**: the raw Zenoh put → subscriber message rate from a
 //!   client session to a router session (the subscriber only counts), and
 //!   the in-process [`Tracker`] rate with rayon over the same vehicles on the
-//!   same cores.
+//!   same cores;
+//! - with `--tls`, each throughput case again with every link over TLS
+//!   (a throwaway CA and certificates made in a temporary directory at run
+//!   time), and the TLS / plain ratio.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -31,6 +34,8 @@ use std::time::{Duration, Instant};
 use clap::Args as ClapArgs;
 use rayon::prelude::*;
 use sideslip_estimator::{Tracker, TrackerConfig};
+use sideslip_proto::security::throwaway::Pki;
+use sideslip_proto::security::TlsConfig;
 use sideslip_proto::{encode_with, Channel, Codec, EstimateBatch, Keys, Prefix, SampleBatch, VehicleId};
 use sideslip_service::serve::{ServeConfig, Server};
 use sideslip_service::zenoh_config;
@@ -74,6 +79,10 @@ pub struct Args {
     /// Also write the results table (markdown) to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Run each throughput case over TLS too (a throwaway CA and
+    /// certificates made at run time) and report TLS / plain.
+    #[arg(long)]
+    pub tls: bool,
 }
 
 /// Distinct simulated cars whose samples the benchmark fleet reuses (car `v`
@@ -94,6 +103,11 @@ pub fn run(args: &Args) -> Result<(), String> {
         );
     }
     let runs = simulated_runs()?;
+    let pki = if args.tls {
+        Some(ThrowawayPki::new()?)
+    } else {
+        None
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -116,11 +130,15 @@ pub fn run(args: &Args) -> Result<(), String> {
         );
         eprintln!("raw Zenoh put → subscriber: {raw:.0} messages/s");
 
+        let (tls_head, tls_rule) = match pki {
+            Some(_) => (" TLS samples/s | TLS / plain |", "---|---|"),
+            None => ("", ""),
+        };
         let _ = writeln!(
             report,
-            "\n| vehicles | samples/message | warm-up s | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
+            "\n| vehicles | samples/message | warm-up s | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |{tls_head}"
         );
-        let _ = writeln!(report, "|---|---|---|---|---|---|---|");
+        let _ = writeln!(report, "|---|---|---|---|---|---|---|{tls_rule}");
         for &vehicles in &args.vehicles {
             for &per_message in &args.per_message {
                 let total = if per_message == 1 { single } else { batched };
@@ -133,7 +151,7 @@ pub fn run(args: &Args) -> Result<(), String> {
                 };
                 let tracker = tracker_rate(&runs, &case);
                 let (service, delivered, warm_up) =
-                    runtime.block_on(service_rate(&runs, &case, args.workers))?;
+                    runtime.block_on(service_rate(&runs, &case, args.workers, None))?;
                 let messages_per_s = service / per_message as f64;
                 let note = if delivered < case.samples() {
                     format!(
@@ -150,8 +168,21 @@ pub fn run(args: &Args) -> Result<(), String> {
                 } else {
                     "—".to_owned()
                 };
+                let over_tls = match &pki {
+                    Some(pki) => {
+                        let (tls, delivered, _) =
+                            runtime.block_on(service_rate(&runs, &case, args.workers, Some(&pki.files)))?;
+                        let note = if delivered < case.samples() {
+                            " (incomplete)"
+                        } else {
+                            ""
+                        };
+                        format!(" {tls:.0}{note} | {:.2} |", tls / service)
+                    }
+                    None => String::new(),
+                };
                 let line = format!(
-                    "| {vehicles} | {per_message} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {of_raw} | {:.2} |",
+                    "| {vehicles} | {per_message} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {of_raw} | {:.2} |{over_tls}",
                     service / tracker
                 );
                 eprintln!("{line}");
@@ -272,12 +303,15 @@ struct Rig {
 }
 
 impl Rig {
-    async fn start(workers: Option<usize>, batching: bool) -> Result<Self, String> {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    /// The rig over plain TCP, or over TLS with `tls`'s files.
+    async fn start(workers: Option<usize>, batching: bool, tls: Option<&Pki>) -> Result<Self, String> {
+        let protocol = if tls.is_some() { "tls" } else { "tcp" };
+        let endpoint = format!("{protocol}/127.0.0.1:{}", free_port()?);
         let db = tempdir::TempDb::new("bench")?;
         let mut config = ServeConfig {
             listen: vec![endpoint.clone()],
             db: db.path.clone(),
+            tls: tls.map(server_tls).unwrap_or_default(),
             ..ServeConfig::default()
         };
         if let Some(workers) = workers {
@@ -287,8 +321,9 @@ impl Rig {
         let server = Server::start(config)
             .await
             .map_err(|e| format!("cannot start the service: {e}"))?;
-        let gateway = connect(&endpoint, batching).await?;
-        let backend = connect(&endpoint, batching).await?;
+        let client_tls = tls.map(client_tls).unwrap_or_default();
+        let gateway = connect_secure(&endpoint, batching, &client_tls).await?;
+        let backend = connect_secure(&endpoint, batching, &client_tls).await?;
         Ok(Self {
             server,
             gateway,
@@ -324,8 +359,9 @@ async fn service_rate(
     runs: &[Vec<sideslip_estimator::Sample>],
     case: &Case,
     workers: Option<usize>,
+    tls: Option<&Pki>,
 ) -> Result<(f64, u64, f64), String> {
-    let rig = Rig::start(workers, true).await?;
+    let rig = Rig::start(workers, true, tls).await?;
     let received = Arc::new(AtomicU64::new(0));
     let subscriber = {
         let received = Arc::clone(&received);
@@ -521,7 +557,7 @@ async fn latency(
     const PERIOD: Duration = Duration::from_millis(10);
     // Step 0 is an unmeasured warm-up round that creates the vehicles.
     let steps = (seconds * 100.0).ceil() as u64 + 1;
-    let rig = Rig::start(workers, batching).await?;
+    let rig = Rig::start(workers, batching, None).await?;
     let start = Instant::now();
     // Put instants, ns since start, per vehicle and step.
     let sent: Arc<Vec<AtomicU64>> = Arc::new((0..VEHICLES * steps).map(|_| AtomicU64::new(0)).collect());
@@ -732,11 +768,57 @@ async fn raw_zenoh_latency(seconds: f64, slots: u64, batching: bool) -> Result<[
 
 /// A client session connected to `endpoint`, with Zenoh's batching on or off.
 async fn connect(endpoint: &str, batching: bool) -> Result<zenoh::Session, String> {
+    connect_secure(endpoint, batching, &TlsConfig::default()).await
+}
+
+/// A client session connected to `endpoint` with `tls`.
+async fn connect_secure(endpoint: &str, batching: bool, tls: &TlsConfig) -> Result<zenoh::Session, String> {
     let mut config = zenoh_config::client(&[endpoint.to_owned()]).map_err(|e| e.to_string())?;
     zenoh_config::set_batching(&mut config, batching).map_err(|e| e.to_string())?;
+    zenoh_config::secure(&mut config, tls, None, None, false).map_err(|e| e.to_string())?;
     zenoh::open(config)
         .await
         .map_err(|e| format!("cannot connect to {endpoint}: {e}"))
+}
+
+/// The service's TLS with the throwaway files.
+fn server_tls(pki: &Pki) -> TlsConfig {
+    TlsConfig {
+        root_ca_certificate: Some(pki.ca.clone()),
+        certificate: Some(pki.server.certificate.clone()),
+        private_key: Some(pki.server.private_key.clone()),
+        ..TlsConfig::default()
+    }
+}
+
+/// A client's TLS with the throwaway CA.
+fn client_tls(pki: &Pki) -> TlsConfig {
+    TlsConfig {
+        root_ca_certificate: Some(pki.ca.clone()),
+        ..TlsConfig::default()
+    }
+}
+
+/// A throwaway CA and certificates in a temporary directory, removed on
+/// drop.
+struct ThrowawayPki {
+    files: Pki,
+    dir: PathBuf,
+}
+
+impl ThrowawayPki {
+    fn new() -> Result<Self, String> {
+        let dir = std::env::temp_dir().join(format!("sideslip-bench-tls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let files = Pki::generate(&dir)?;
+        Ok(Self { files, dir })
+    }
+}
+
+impl Drop for ThrowawayPki {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
 
 /// Puts sample `step` of car `v` alone in one message.

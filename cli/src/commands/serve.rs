@@ -19,8 +19,10 @@ Every flag overrides the same option of the --config file. The file alone sets t
 default vehicle and filter of vehicles without their own config: the [vehicle] table \
 (mass, yaw_inertia, front_axle, rear_axle, front_stiffness, rear_stiffness, \
 steering_ratio, tyre, friction, roll_gradient) and the [filter] table (kind, \
-process_noise, measurement_noise, kernel_width, max_gap, ...). deploy/sideslip.toml \
-lists every option with its default and meaning.";
+process_noise, measurement_noise, kernel_width, max_gap, ...). The --tls-* flags set the \
+[tls] table and --users-file, --user and --password-file the [auth] table \
+(docs/DEPLOY.md, \"TLS, step by step\"). deploy/sideslip.toml lists every option with its \
+default and meaning.";
 
 /// Options of `sideslip serve`. Each overrides the same option of the
 /// `--config` file.
@@ -102,6 +104,34 @@ pub struct Args {
     /// HTTP on this address, e.g. 127.0.0.1:9464 (default: no endpoint).
     #[arg(long, value_name = "ADDR")]
     pub metrics_listen: Option<SocketAddr>,
+    /// This service's TLS certificate (PEM), for tls/ endpoints (tls.certificate).
+    #[arg(long, value_name = "FILE.pem")]
+    pub tls_certificate: Option<PathBuf>,
+    /// The private key of --tls-certificate (PEM, unencrypted; tls.private_key).
+    #[arg(long, value_name = "FILE.key")]
+    pub tls_private_key: Option<PathBuf>,
+    /// CA certificate(s) that signed the clients' (with --mtls) and the
+    /// routers' certificates (tls.root_ca_certificate).
+    #[arg(long, value_name = "FILE.pem")]
+    pub tls_root_ca: Option<PathBuf>,
+    /// Mutual TLS: only clients presenting a certificate signed by
+    /// --tls-root-ca get in (default false; tls.mtls).
+    #[arg(long, value_name = "BOOL")]
+    pub mtls: Option<bool>,
+    /// When connecting over TLS, check that the router's certificate names
+    /// the host (default true; tls.verify_name).
+    #[arg(long, value_name = "BOOL")]
+    pub tls_verify_name: Option<bool>,
+    /// File of user:password lines, the users allowed to connect; every
+    /// client must then authenticate (auth.users_file).
+    #[arg(long, value_name = "FILE")]
+    pub users_file: Option<PathBuf>,
+    /// User the service presents when it connects to a router (auth.user).
+    #[arg(long, value_name = "NAME")]
+    pub user: Option<String>,
+    /// File whose first line is --user's password (auth.password_file).
+    #[arg(long, value_name = "FILE")]
+    pub password_file: Option<PathBuf>,
 }
 
 impl Args {
@@ -137,6 +167,7 @@ impl Args {
         if self.metrics_listen.is_some() {
             config.metrics_listen = self.metrics_listen;
         }
+        self.security(&mut config);
         if let Some(v) = &self.overload {
             config.overload = v
                 .parse()
@@ -167,6 +198,34 @@ impl Args {
         );
         config.validate().map_err(|e| e.to_string())?;
         Ok(config)
+    }
+}
+
+impl Args {
+    /// The TLS and user/password flags over the file's `[tls]` and
+    /// `[auth]`.
+    fn security(&self, config: &mut ServeConfig) {
+        let (tls, auth) = (&mut config.tls, &mut config.auth);
+        for (flag, option) in [
+            (&self.tls_certificate, &mut tls.certificate),
+            (&self.tls_private_key, &mut tls.private_key),
+            (&self.tls_root_ca, &mut tls.root_ca_certificate),
+            (&self.users_file, &mut auth.users_file),
+            (&self.password_file, &mut auth.password_file),
+        ] {
+            if flag.is_some() {
+                option.clone_from(flag);
+            }
+        }
+        if self.user.is_some() {
+            auth.user.clone_from(&self.user);
+        }
+        if let Some(v) = self.mtls {
+            tls.mtls = v;
+        }
+        if let Some(v) = self.tls_verify_name {
+            tls.verify_name = v;
+        }
     }
 }
 

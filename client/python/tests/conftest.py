@@ -17,7 +17,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Iterator, Optional, Sequence
 
 import pytest
 
@@ -97,15 +97,18 @@ class Service:
         return self.process.returncode
 
 
-def start_service(binary: Path, workdir: Path, instance: str = "pytest") -> Service:
-    """Starts ``sideslip serve`` on a free port and waits for its readiness line."""
+def start_service(
+    binary: Path, workdir: Path, instance: str = "pytest", protocol: str = "tcp", extra: Sequence[str] = ()
+) -> Service:
+    """Starts ``sideslip serve`` on a free port (``protocol`` ``tcp`` or
+    ``tls``, ``extra`` flags) and waits for its readiness line."""
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{protocol}/127.0.0.1:{port}"
     db = workdir / "x.redb"
     stderr_path = workdir / "serve.stderr"
     stderr = open(stderr_path, "w")
     process = subprocess.Popen(
-        [str(binary), "serve", "--listen", endpoint, "--db", str(db), "--instance", instance],
+        [str(binary), "serve", "--listen", endpoint, "--db", str(db), "--instance", instance, *extra],
         stdout=subprocess.PIPE, stderr=stderr, text=True, cwd=workdir,
         env={**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "info")},
     )

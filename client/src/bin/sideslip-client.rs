@@ -48,7 +48,7 @@ fn init_logging() {
 }
 
 async fn run(cli: Cli) -> Result<(), Failure> {
-    let config = cli.global.client_config();
+    let config = cli.global.client_config().map_err(Failure::Input)?;
     let json = cli.global.json;
     let client = Client::connect(config).await?;
     let result = match cli.command {

@@ -30,6 +30,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
+use sideslip_proto::security::{AuthConfig, TlsConfig};
 use sideslip_proto::{FilterConfig, VehicleParamsConfig};
 
 /// How the service's Zenoh session joins the network.
@@ -193,6 +194,14 @@ pub struct ServeConfig {
     /// `/livez` and `/readyz` probes, e.g. `127.0.0.1:9464` (default: none,
     /// no endpoint; `docs/DEPLOY.md`, "Metrics and probes").
     pub metrics_listen: Option<SocketAddr>,
+    /// TLS of the service's `tls/` endpoints (`[tls]`: certificate, key,
+    /// root CA, mTLS; `docs/DEPLOY.md`, "TLS, step by step"). Checked
+    /// before the session opens.
+    pub tls: TlsConfig,
+    /// User/password authentication (`[auth]`): the users file of the
+    /// clients allowed in, the user and password file the service presents
+    /// to a router.
+    pub auth: AuthConfig,
     /// Default vehicle parameters for vehicles without their own config
     /// (unset fields: the estimator's defaults).
     pub vehicle: VehicleParamsConfig,
@@ -230,6 +239,8 @@ impl Default for ServeConfig {
             log_interval: 1.0,
             batching: true,
             metrics_listen: None,
+            tls: TlsConfig::default(),
+            auth: AuthConfig::default(),
             vehicle: VehicleParamsConfig::default(),
             filter: FilterConfig::default(),
         }
@@ -459,7 +470,22 @@ impl ServeConfig {
                 "give a file path for the checkpoint database",
             ));
         }
-        Ok(())
+        self.credentials()?;
+        sideslip_proto::security::check_tls(&self.tls, self.listened(), &self.connect).map_err(security)
+    }
+
+    /// The endpoints listened on: none in client mode.
+    pub fn listened(&self) -> &[String] {
+        match self.mode {
+            Mode::Client => &[],
+            Mode::Router | Mode::Peer => &self.listen,
+        }
+    }
+
+    /// The users file checked and the password read: the credentials the
+    /// service presents when it connects, if `auth.user` is set.
+    pub fn credentials(&self) -> Result<Option<sideslip_proto::security::Credentials>, ServeConfigError> {
+        self.auth.resolve().map_err(security)
     }
 
     /// `checkpoint_period` as a duration.
@@ -472,6 +498,12 @@ impl ServeConfig {
     pub fn idle_duration(&self) -> Option<Duration> {
         (self.idle_timeout > 0.0).then(|| Duration::from_secs_f64(self.idle_timeout))
     }
+}
+
+/// A security option's error as an option error: the TOML key, and the
+/// message naming the file.
+fn security(e: sideslip_proto::security::SecurityError) -> ServeConfigError {
+    ServeConfigError::new(e.key(), e.to_string())
 }
 
 /// The default instance name: `{hostname}-{pid}`, with every character
@@ -536,6 +568,32 @@ mod tests {
             ServeConfig::default(),
             "deploy/sideslip.toml documents the defaults"
         );
+    }
+
+    /// The commented `[tls]` and `[auth]` examples of deploy/sideslip.toml,
+    /// uncommented, are options of the file.
+    #[test]
+    fn the_deployed_security_examples_are_options() {
+        let text = include_str!("../../../deploy/sideslip.toml");
+        let start = text
+            .find("# [tls]")
+            .expect("deploy/sideslip.toml has a [tls] example");
+        let example: String = text[start..]
+            .lines()
+            .take_while(|line| line.starts_with('#'))
+            .filter_map(|line| line.strip_prefix("# "))
+            .filter(|line| {
+                line.starts_with('[')
+                    || line
+                        .split_once(" = ")
+                        .is_some_and(|(key, _)| key.chars().all(|c| c.is_ascii_lowercase() || c == '_'))
+            })
+            .map(|line| format!("{line}\n"))
+            .collect();
+        let c = ServeConfig::from_toml_str(&example).unwrap();
+        assert!(c.tls.mtls && c.tls.certificate.is_some() && c.tls.root_ca_certificate.is_some());
+        assert_eq!(c.auth.user.as_deref(), Some("sideslip"));
+        assert!(c.auth.users_file.is_some() && c.auth.password_file.is_some());
     }
 
     #[test]

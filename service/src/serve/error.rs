@@ -88,7 +88,15 @@ impl fmt::Display for ServeError {
                     f,
                     "): {source}; is the port already in use (another sideslip or zenohd), or the router \
                      to connect to not running? Change --listen or --connect"
-                )
+                )?;
+                if connect.iter().any(|e| e.starts_with("tls/")) {
+                    f.write_str(
+                        ". Over TLS the router may also have refused this service's certificate or \
+                         user/password, or this service the router's certificate (wrong CA, or a name \
+                         other than the host in the endpoint; see its log and docs/DEPLOY.md, \"TLS, step by step\")",
+                    )?;
+                }
+                Ok(())
             }
             ServeError::Declare { what, key, source } => write!(
                 f,

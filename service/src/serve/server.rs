@@ -114,6 +114,14 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
 fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
     let mut zenoh = crate::zenoh_config::session(config.mode.as_str(), &config.listen, &config.connect)?;
     crate::zenoh_config::set_batching(&mut zenoh, config.batching)?;
+    let credentials = config.credentials()?;
+    crate::zenoh_config::secure(
+        &mut zenoh,
+        &config.tls,
+        credentials.as_ref(),
+        config.auth.users_file.as_deref(),
+        config.mode != Mode::Client,
+    )?;
     Ok(zenoh)
 }
 

@@ -32,6 +32,7 @@ from .errors import (
     WrongEncoding,
 )
 from .keys import ALL, check_vehicle_id
+from .security import TlsFileError, check_tls_files
 from .messages import (
     ErrorReply,
     Estimate,
@@ -52,7 +53,7 @@ __all__ = [
     "ErrorCode", "ErrorReply", "Estimate", "EstimateBatch", "Event", "EventKind", "FilterConfig",
     "FilterHealth", "FilterKind", "FixedWidth", "Flags", "KernelKind", "Malformed", "NoReply",
     "RejectReason", "SageHusaMemory", "Sample", "SampleBatch", "ServiceError", "ServiceStatus",
-    "SideslipError", "Subscription", "Truncated", "TyreModel", "UnsupportedVersion", "VehicleConfig",
-    "VehicleParamsConfig", "VehicleState", "WindowMemory", "WrongEncoding", "check_vehicle_id",
+    "SideslipError", "Subscription", "TlsFileError", "Truncated", "TyreModel", "UnsupportedVersion", "VehicleConfig",
+    "VehicleParamsConfig", "VehicleState", "WindowMemory", "WrongEncoding", "check_tls_files", "check_vehicle_id",
     "decode", "encode", "encoding_string", "flag_names",
 ]

@@ -28,6 +28,7 @@ from .config import VehicleConfig
 from .errors import DecodeError, NoReply, ServiceError, SideslipError
 from .keys import ALL, Keys, check_vehicle_id
 from .messages import ErrorReply, EstimateBatch, Event, Sample, SampleBatch, ServiceStatus, VehicleState
+from .security import check_tls_files, zenoh_settings
 
 log = logging.getLogger("sideslip")
 
@@ -190,9 +191,20 @@ class Client:
         mode: Zenoh session mode, ``"client"`` (default) or ``"peer"``.
         batch_size: samples per ``SampleBatch`` when publishing lists or
             columns (the service accepts at most 10 000).
+        tls_root_ca: for ``tls/`` endpoints, the CA certificate (PEM) that
+            signed the service's certificate (default: the Web PKI roots).
+        tls_certificate, tls_private_key: this client's certificate and key
+            (PEM), for a service with mTLS; always presented when given.
+        tls_verify_name: check that the service's certificate names the
+            host connected to (default True; turn off only for tests).
+        user, password: the credentials for a service with a users file.
 
     Raises:
-        ConnectError: nothing answers on ``connect``.
+        ConnectError: nothing answers on ``connect``, or the service refused
+            the client's certificate or user/password.
+        TlsFileError: a TLS file is missing, unreadable, not PEM, expired,
+            not the certificate's key, or not signed by the CA (the message
+            names the file).
     """
 
     def __init__(
@@ -204,6 +216,12 @@ class Client:
         timeout: float = 5.0,
         mode: str = "client",
         batch_size: int = 100,
+        tls_root_ca: Optional[str] = None,
+        tls_certificate: Optional[str] = None,
+        tls_private_key: Optional[str] = None,
+        tls_verify_name: bool = True,
+        user: Optional[str] = None,
+        password: Optional[str] = None,
     ) -> None:
         endpoints = [connect] if isinstance(connect, str) else list(connect)
         if not endpoints:
@@ -219,18 +237,23 @@ class Client:
         self.timeout = float(timeout)
         self.batch_size = batch_size
         self.endpoints = endpoints
+        check_tls_files(tls_root_ca, tls_certificate, tls_private_key)
+        security = zenoh_settings(tls_root_ca, tls_certificate, tls_private_key, tls_verify_name, user, password)
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("connect/endpoints", json.dumps(endpoints))
         conf.insert_json5("scouting/multicast/enabled", "false")
         if mode == "peer":
             conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+        for key, value in security:
+            conf.insert_json5(key, value)
         try:
             self.session: zenoh.Session = zenoh.open(conf)
         except zenoh.ZError as exc:
             raise ConnectError(
                 f"cannot connect to {', '.join(endpoints)}: {exc}; is `sideslip serve` (or a zenoh "
-                "router) running and listening there?"
+                "router) running and listening there? Over TLS or with a users file, the service may "
+                "also have refused this client's certificate or user/password (its log says which)"
             ) from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscriptions: list[Subscription[Any]] = []

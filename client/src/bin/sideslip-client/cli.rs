@@ -2,9 +2,11 @@
 //! and one subcommand per task. Each command's own arguments live with the
 //! command in `commands/`.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use sideslip_client::proto::security::{read_password_file, Credentials, TlsConfig};
 use sideslip_client::{ClientConfig, Codec, Mode, Prefix, DEFAULT_ENDPOINT};
 
 use crate::commands;
@@ -49,6 +51,26 @@ pub struct Global {
     /// Payload codec on the wire.
     #[arg(long, value_name = "CODEC", global = true, value_enum, default_value_t = WireCodec::Postcard)]
     pub codec: WireCodec,
+    /// CA certificate (PEM) that signed the service's certificate, for
+    /// tls/ endpoints (default: the Web PKI roots).
+    #[arg(long, value_name = "FILE.pem", global = true)]
+    pub tls_root_ca: Option<PathBuf>,
+    /// This client's certificate (PEM), for a service with mTLS.
+    #[arg(long, value_name = "FILE.pem", global = true, requires = "tls_private_key")]
+    pub tls_certificate: Option<PathBuf>,
+    /// The private key of --tls-certificate (PEM, unencrypted).
+    #[arg(long, value_name = "FILE.key", global = true, requires = "tls_certificate")]
+    pub tls_private_key: Option<PathBuf>,
+    /// Do not check that the service's certificate names the host
+    /// connected to (tests only).
+    #[arg(long, global = true)]
+    pub tls_no_verify_name: bool,
+    /// User to present to a service with a users file.
+    #[arg(long, value_name = "NAME", global = true, requires = "password_file")]
+    pub user: Option<String>,
+    /// File whose first line is --user's password.
+    #[arg(long, value_name = "FILE", global = true, requires = "user")]
+    pub password_file: Option<PathBuf>,
 }
 
 /// The payload codecs, as command-line values.
@@ -61,9 +83,18 @@ pub enum WireCodec {
 }
 
 impl Global {
-    /// The client configuration these flags describe.
-    pub fn client_config(&self) -> ClientConfig {
-        ClientConfig {
+    /// The client configuration these flags describe; the error names an
+    /// unusable password file or user name. (The TLS files are checked when
+    /// the client connects.)
+    pub fn client_config(&self) -> Result<ClientConfig, String> {
+        let credentials = match (&self.user, &self.password_file) {
+            (Some(user), Some(path)) => {
+                let password = read_password_file(path).map_err(|e| e.to_string())?;
+                Some(Credentials::new(user, password).map_err(|e| e.to_string())?)
+            }
+            _ => None,
+        };
+        Ok(ClientConfig {
             endpoints: self.connect.clone(),
             // The value parser admits only the two names.
             mode: self.mode.parse().unwrap_or(Mode::Client),
@@ -73,7 +104,15 @@ impl Global {
                 WireCodec::Json => Codec::Json,
             },
             query_timeout: self.timeout,
-        }
+            tls: TlsConfig {
+                root_ca_certificate: self.tls_root_ca.clone(),
+                certificate: self.tls_certificate.clone(),
+                private_key: self.tls_private_key.clone(),
+                mtls: false,
+                verify_name: !self.tls_no_verify_name,
+            },
+            credentials,
+        })
     }
 }
 
@@ -133,7 +172,7 @@ mod tests {
             "json",
         ])
         .expect("valid command line");
-        let config = cli.global.client_config();
+        let config = cli.global.client_config().expect("a valid config");
         assert_eq!(config.endpoints, ["tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001"]);
         assert_eq!(config.mode, Mode::Peer);
         assert_eq!(config.prefix.as_str(), "fleet/eu");
@@ -144,7 +183,74 @@ mod tests {
     #[test]
     fn defaults_match_the_service_defaults() {
         let cli = Cli::try_parse_from(["sideslip-client", "status"]).expect("valid");
-        assert_eq!(cli.global.client_config(), ClientConfig::default());
+        assert_eq!(cli.global.client_config(), Ok(ClientConfig::default()));
+    }
+
+    #[test]
+    fn tls_and_password_flags_build_the_client_config() {
+        let dir = std::env::temp_dir().join(format!("sideslip-client-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a temporary directory");
+        let password = dir.join("password");
+        std::fs::write(&password, "s3cret\n").expect("write the password file");
+        let password = password.to_string_lossy().into_owned();
+        let args = [
+            "sideslip-client",
+            "status",
+            "--connect",
+            "tls/127.0.0.1:7447",
+            "--tls-root-ca",
+            "ca.pem",
+            "--tls-certificate",
+            "me.pem",
+            "--tls-private-key",
+            "me.key",
+            "--user",
+            "fleet",
+            "--password-file",
+            &password,
+        ];
+        let config = Cli::try_parse_from(args)
+            .expect("valid")
+            .global
+            .client_config()
+            .expect("valid");
+        assert_eq!(
+            config.tls.root_ca_certificate.as_deref(),
+            Some(std::path::Path::new("ca.pem"))
+        );
+        assert_eq!(
+            config.tls.private_key.as_deref(),
+            Some(std::path::Path::new("me.key"))
+        );
+        assert_eq!(
+            config.credentials,
+            Some(Credentials::new("fleet", "s3cret").expect("valid"))
+        );
+        let missing = [
+            "sideslip-client",
+            "status",
+            "--user",
+            "fleet",
+            "--password-file",
+            "/nonexistent/pw",
+        ];
+        let error = Cli::try_parse_from(missing)
+            .expect("valid")
+            .global
+            .client_config()
+            .unwrap_err();
+        assert!(
+            error.contains("/nonexistent/pw") && error.contains("no such file"),
+            "{error}"
+        );
+        // A certificate without its key, a user without a password: usage errors.
+        for args in [
+            &["sideslip-client", "status", "--tls-certificate", "me.pem"][..],
+            &["sideslip-client", "status", "--user", "fleet"],
+        ] {
+            assert_eq!(Cli::try_parse_from(args).unwrap_err().exit_code(), 2, "{args:?}");
+        }
+        std::fs::remove_dir_all(&dir).expect("remove the directory");
     }
 
     #[test]
