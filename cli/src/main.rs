@@ -24,6 +24,9 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once at start and moved into its command: the size of the largest
+// variant (`serve`'s options) costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Run the estimation service on Zenoh until SIGINT or SIGTERM.
