@@ -7,7 +7,8 @@
 //! every filter of the family on it; `sideslip simulate` writes a simulated fleet's sample log
 //! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
 //! figures (SPEC §6); `sideslip batch` re-estimates stored logs; `sideslip evaluate`
-//! scores filters on a log with truth columns (SPEC §6.3). Every command has `--help`.
+//! scores filters on a log with truth columns (SPEC §6.3); `sideslip acl` writes
+//! the Zenoh access-control rules of a fleet. Every command has `--help`.
 
 mod commands;
 mod figures;
@@ -42,6 +43,8 @@ enum Command {
     Batch(commands::batch::Args),
     /// Score filters on a sample log with truth columns: RMSE beside β = 0 and the CKF (SPEC §6.3).
     Evaluate(commands::evaluate::Args),
+    /// Write the Zenoh access-control rules of a fleet: each gateway puts only its vehicles' samples.
+    Acl(commands::acl::Args),
 }
 
 fn main() -> ExitCode {
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Experiments(args) => commands::experiments::run(&args),
         Command::Batch(args) => commands::batch::run(&args),
         Command::Evaluate(args) => commands::evaluate::run(&args),
+        Command::Acl(args) => commands::acl::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,6 @@
 //! The sideslip estimation service as a library: the Zenoh service
-//! ([`serve`]) and the Zenoh session configuration it builds
-//! ([`zenoh_config`]).
+//! ([`serve`]), the Zenoh session configuration it builds
+//! ([`zenoh_config`]) and the access-control rules by role ([`acl`]).
 //!
 //! The `sideslip` binary's `serve` command is a thin shell around
 //! [`serve::Server`]; `sideslip demo`, the load benchmark and the tests run
@@ -21,5 +21,6 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod acl;
 pub mod serve;
 pub mod zenoh_config;

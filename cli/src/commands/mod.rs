@@ -1,5 +1,6 @@
 //! One module per `sideslip` subcommand.
 
+pub mod acl;
 pub mod batch;
 pub mod bench;
 pub mod compare;

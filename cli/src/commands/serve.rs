@@ -19,8 +19,9 @@ Every flag overrides the same option of the --config file. The file alone sets t
 default vehicle and filter of vehicles without their own config: the [vehicle] table \
 (mass, yaw_inertia, front_axle, rear_axle, front_stiffness, rear_stiffness, \
 steering_ratio, tyre, friction, roll_gradient) and the [filter] table (kind, \
-process_noise, measurement_noise, kernel_width, max_gap, ...). deploy/sideslip.toml \
-lists every option with its default and meaning.";
+process_noise, measurement_noise, kernel_width, max_gap, ...), and the [auth] table \
+(users_file, user, password_file: user/password authentication of the Zenoh session). \
+deploy/sideslip.toml lists every option with its default and meaning.";
 
 /// Options of `sideslip serve`. Each overrides the same option of the
 /// `--config` file.
@@ -102,6 +103,10 @@ pub struct Args {
     /// HTTP on this address, e.g. 127.0.0.1:9464 (default: no endpoint).
     #[arg(long, value_name = "ADDR")]
     pub metrics_listen: Option<SocketAddr>,
+    /// Access control by role: a JSON5 file with Zenoh's access_control
+    /// section (written by `sideslip acl`), enforced by the embedded router.
+    #[arg(long, value_name = "FILE.json5")]
+    pub access_control: Option<PathBuf>,
 }
 
 impl Args {
@@ -136,6 +141,9 @@ impl Args {
         }
         if self.metrics_listen.is_some() {
             config.metrics_listen = self.metrics_listen;
+        }
+        if self.access_control.is_some() {
+            config.access_control.clone_from(&self.access_control);
         }
         if let Some(v) = &self.overload {
             config.overload = v

@@ -32,6 +32,8 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use sideslip_proto::{FilterConfig, VehicleParamsConfig};
 
+pub use super::auth::AuthConfig;
+
 /// How the service's Zenoh session joins the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -193,6 +195,14 @@ pub struct ServeConfig {
     /// `/livez` and `/readyz` probes, e.g. `127.0.0.1:9464` (default: none,
     /// no endpoint; `docs/DEPLOY.md`, "Metrics and probes").
     pub metrics_listen: Option<SocketAddr>,
+    /// Access control by role: a JSON5 file with the `access_control`
+    /// section of a Zenoh config (`sideslip acl` writes one), enforced by
+    /// the embedded router on every link (router or peer mode; default:
+    /// none, no access control). `docs/DEPLOY.md`, "Access control by role".
+    pub access_control: Option<PathBuf>,
+    /// User/password authentication (the `[auth]` table): the users the
+    /// embedded router accepts and the user the service presents.
+    pub auth: AuthConfig,
     /// Default vehicle parameters for vehicles without their own config
     /// (unset fields: the estimator's defaults).
     pub vehicle: VehicleParamsConfig,
@@ -230,6 +240,8 @@ impl Default for ServeConfig {
             log_interval: 1.0,
             batching: true,
             metrics_listen: None,
+            access_control: None,
+            auth: AuthConfig::default(),
             vehicle: VehicleParamsConfig::default(),
             filter: FilterConfig::default(),
         }
@@ -453,6 +465,14 @@ impl ServeConfig {
         count("max_payload", self.max_payload, 64, 1 << 30)?;
         count("max_batch", self.max_batch, 1, 10_000_000)?;
         seconds("log_interval", self.log_interval, 0.0, 3600.0)?;
+        if self.access_control.is_some() && self.mode == Mode::Client {
+            return Err(ServeConfigError::new(
+                "access_control",
+                "in client mode the router the service connects to enforces access control: \
+                 put the section in that router's config (e.g. deploy/zenohd.json5)",
+            ));
+        }
+        self.auth.validate()?;
         if self.db.as_os_str().is_empty() {
             return Err(ServeConfigError::new(
                 "db",
@@ -519,6 +539,11 @@ mod tests {
             intake: Some("sideslip/v1/vehicles/eu-$*/samples".into()),
             overload: Overload::Drop,
             metrics_listen: Some("0.0.0.0:9464".parse().unwrap()),
+            access_control: Some("/etc/sideslip/acl.json5".into()),
+            auth: AuthConfig {
+                users_file: Some("/etc/sideslip/users".into()),
+                ..AuthConfig::default()
+            },
             ..ServeConfig::default()
         };
         c.filter.window = Some(40);

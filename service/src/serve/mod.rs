@@ -8,6 +8,7 @@
 //! | module | role |
 //! |---|---|
 //! | [`config`] | [`ServeConfig`]: every option, TOML, validation |
+//! | [`auth`] | the `[auth]` table: user/password authentication of the session |
 //! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
 //! | [`error`] | [`ServeError`]: why the server could not start or stop |
 //! | [`intake`] | the samples subscriber: key check, decode, route |
@@ -21,6 +22,7 @@
 //! | [`metrics`] | the Prometheus metrics: status counters, queue depths, batch-time histogram |
 //! | [`http`] | the `--metrics-listen` endpoint: `/metrics`, `/livez`, `/readyz` over minimal HTTP/1.1 |
 
+pub mod auth;
 pub mod config;
 pub mod error;
 pub mod http;

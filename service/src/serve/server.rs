@@ -114,6 +114,14 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
 fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
     let mut zenoh = crate::zenoh_config::session(config.mode.as_str(), &config.listen, &config.connect)?;
     crate::zenoh_config::set_batching(&mut zenoh, config.batching)?;
+    for (key, value) in config.auth.zenoh_settings()? {
+        zenoh
+            .insert_json5(key, &value)
+            .map_err(|e| ServeConfigError::new("auth", format!("Zenoh refused the setting {key}: {e}")))?;
+    }
+    if let Some(path) = &config.access_control {
+        crate::acl::load(&mut zenoh, path)?;
+    }
     Ok(zenoh)
 }
 

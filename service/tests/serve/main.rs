@@ -4,10 +4,12 @@
 //! admission failures reported by their real cause, config sets persisted
 //! before they are acknowledged, a clock policy that locks no vehicle out,
 //! restarts that resume from the checkpoint bit-identically, and the
-//! metrics and probes endpoint. The
+//! metrics and probes endpoint; access control by role (users and the
+//! rules of `sideslip acl`). The
 //! `sideslip serve` process itself is tested in the `sideslip` crate
 //! (`cli/tests/serve_process.rs`).
 
+mod acl;
 mod admission;
 mod clock;
 mod common;

@@ -1,0 +1,615 @@
+//! Access control by role (`docs/DEPLOY.md`, "Access control by role";
+//! the keys of `docs/PROTOCOL.md` §2): the `access_control` section of the
+//! Zenoh config of the router every session goes through, generated for a
+//! fleet.
+//!
+//! Zenoh's rules name key expressions, not "the vehicles of this
+//! identity", so the one role that depends on data — a gateway may put
+//! samples for the vehicles it owns, and no others — is written out per
+//! gateway from the fleet file ([`Fleet`], `FLEET.csv`). The other roles are
+//! the same rules whatever the fleet: the service publishes estimates and
+//! events and answers queries, backends subscribe to estimates and events
+//! and query state and status, operators do what backends do and set
+//! configs. Everything else is denied (`default_permission: "deny"`).
+//!
+//! The text is pure data and lives here, beside [`crate::zenoh_config`],
+//! because the test of its form is Zenoh's own parser; `sideslip acl`
+//! writes it and `sideslip serve --access-control` loads it.
+//!
+//! ```
+//! use sideslip_proto::Keys;
+//! use sideslip_service::acl::{access_control, Fleet, Roles, SubjectKind};
+//! let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,gw-north\ncar-2,gw-north\n").unwrap();
+//! let roles = Roles {
+//!     subject: SubjectKind::Username,
+//!     services: vec!["sideslip-service".into()],
+//!     backends: vec!["dashboard".into()],
+//!     operators: vec![],
+//! };
+//! let acl = access_control(&Keys::default(), &fleet, &roles).unwrap();
+//! let text = serde_json::to_string(&acl).unwrap();
+//! assert!(text.contains("sideslip/v1/vehicles/car-2/samples"));
+//! let mut config = zenoh::Config::default();
+//! config.insert_json5("access_control", &text).unwrap();
+//! ```
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use serde_json::{json, Value};
+use sideslip_proto::{Channel, Keys, VehicleId};
+
+use crate::serve::ServeConfigError;
+
+/// Which authenticated property of a link an identity is: a user/password
+/// user name or the common name of a client certificate (mutual TLS).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SubjectKind {
+    /// `transport/auth/usrpwd` user names (ACL subject field `usernames`).
+    #[default]
+    Username,
+    /// TLS client certificate common names (`cert_common_names`; needs
+    /// `transport/link/tls/enable_mtls` on the router).
+    CertCommonName,
+}
+
+impl SubjectKind {
+    /// The ACL subject field: `usernames` or `cert_common_names`.
+    pub const fn field(self) -> &'static str {
+        match self {
+            SubjectKind::Username => "usernames",
+            SubjectKind::CertCommonName => "cert_common_names",
+        }
+    }
+}
+
+impl FromStr for SubjectKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "username" => Ok(SubjectKind::Username),
+            "cert-common-name" => Ok(SubjectKind::CertCommonName),
+            other => Err(format!(
+                "unknown identity kind `{other}`; use username or cert-common-name"
+            )),
+        }
+    }
+}
+
+/// Checks an identity (a user name or certificate common name): 1 to 256
+/// characters, no surrounding spaces, no control characters, no `,` or `"`
+/// (the fleet file is plain CSV) and no `:` (Zenoh's user/password
+/// dictionary is `user:password` lines).
+pub fn check_identity(identity: &str) -> Result<(), String> {
+    if identity.is_empty() || identity.chars().count() > 256 {
+        return Err(format!("identity `{identity}` must be 1 to 256 characters long"));
+    }
+    if identity.trim() != identity {
+        return Err(format!("identity `{identity}` has leading or trailing spaces"));
+    }
+    if let Some(ch) = identity
+        .chars()
+        .find(|c| c.is_control() || matches!(c, ',' | '"' | ':'))
+    {
+        return Err(format!(
+            "identity `{identity}` contains {ch:?}; control characters, ',', '\"' and ':' are not allowed"
+        ));
+    }
+    Ok(())
+}
+
+/// A line of the fleet file that cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FleetError {
+    /// 1-based line number.
+    pub line: usize,
+    /// What is wrong and what is expected.
+    pub message: String,
+}
+
+impl fmt::Display for FleetError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "fleet file line {}: {}", self.line, self.message)
+    }
+}
+
+impl std::error::Error for FleetError {}
+
+/// The fleet file's header line.
+pub const FLEET_HEADER: &str = "vehicle_id,gateway";
+
+/// Which gateway identity owns which vehicles: the contents of `FLEET.csv`.
+///
+/// The file is CSV with the header `vehicle_id,gateway` and one vehicle a
+/// line: its id (`docs/PROTOCOL.md` §2) and the identity (user name or
+/// certificate common name) of the gateway that publishes its samples. A
+/// vehicle that publishes for itself names its own identity. Each vehicle
+/// has exactly one owner; a gateway owns any number. Blank lines and lines
+/// starting with `#` are skipped; fields are trimmed.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Fleet {
+    gateways: BTreeMap<String, BTreeSet<VehicleId>>,
+}
+
+impl Fleet {
+    /// Parses the fleet file's text; the error names the line.
+    pub fn from_csv(text: &str) -> Result<Fleet, FleetError> {
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .map(|(n, l)| (n + 1, l.trim()))
+            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+        let error = |line, message: String| FleetError { line, message };
+        match lines.next() {
+            Some((_, header)) if header.split(',').map(str::trim).eq(FLEET_HEADER.split(',')) => {}
+            Some((line, header)) => {
+                return Err(error(
+                    line,
+                    format!("header `{header}` should be `{FLEET_HEADER}`"),
+                ))
+            }
+            None => {
+                return Err(error(
+                    1,
+                    format!("empty file; expected the header `{FLEET_HEADER}`"),
+                ))
+            }
+        }
+        let mut fleet = Fleet::default();
+        let mut owner_of: BTreeMap<VehicleId, (String, usize)> = BTreeMap::new();
+        for (line, text) in lines {
+            let fields: Vec<&str> = text.split(',').map(str::trim).collect();
+            let [vehicle, gateway] = fields[..] else {
+                return Err(error(
+                    line,
+                    format!("`{text}` has {} fields; write vehicle_id,gateway", fields.len()),
+                ));
+            };
+            let id = VehicleId::new(vehicle).map_err(|e| error(line, e.to_string()))?;
+            check_identity(gateway).map_err(|e| error(line, e))?;
+            if let Some((other, first)) = owner_of.get(&id) {
+                return Err(error(
+                    line,
+                    format!("vehicle `{id}` is already owned by `{other}` (line {first}); a vehicle has one gateway"),
+                ));
+            }
+            owner_of.insert(id.clone(), (gateway.to_owned(), line));
+            fleet.gateways.entry(gateway.to_owned()).or_default().insert(id);
+        }
+        Ok(fleet)
+    }
+
+    /// Each gateway identity with the vehicles it owns, by identity.
+    pub fn gateways(&self) -> impl Iterator<Item = (&str, &BTreeSet<VehicleId>)> {
+        self.gateways.iter().map(|(g, v)| (g.as_str(), v))
+    }
+
+    /// The number of vehicles.
+    pub fn vehicles(&self) -> usize {
+        self.gateways.values().map(BTreeSet::len).sum()
+    }
+}
+
+/// The identities of the roles that do not depend on the fleet.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Roles {
+    /// What the identities are (user names or certificate common names).
+    pub subject: SubjectKind,
+    /// The service instances' identities: publish estimates and events,
+    /// declare the state, config and status queryables and reply, hold the
+    /// liveliness token. Needed when the service is a client of a separate
+    /// router; the embedded router's own session is not subject to the ACL.
+    pub services: Vec<String>,
+    /// Backends: subscribe to estimates and events, query state and status,
+    /// watch the services' liveliness.
+    pub backends: Vec<String>,
+    /// Operators: a backend's rights and config queries (get and set).
+    pub operators: Vec<String>,
+}
+
+/// Why the roles cannot be written as rules.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RolesError(pub String);
+
+impl fmt::Display for RolesError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for RolesError {}
+
+/// One ACL rule: allow `messages` in `flow` on `key_exprs`, seen from the
+/// remote session's link (`ingress` is what it sends, `egress` what the
+/// router sends it).
+fn rule(id: &str, flow: &str, messages: &[&str], key_exprs: &[String]) -> Value {
+    json!({
+        "id": id,
+        "permission": "allow",
+        "flows": [flow],
+        "messages": messages,
+        "key_exprs": key_exprs,
+    })
+}
+
+/// One rule of `role`, with id `{role}-{name}`.
+fn role_rule(role: &str, name: &str, flow: &str, messages: &[&str], key_exprs: &[String]) -> (String, Value) {
+    let id = format!("{role}-{name}");
+    let value = rule(&id, flow, messages, key_exprs);
+    (id, value)
+}
+
+/// The rules of the fleet-independent roles (and the one rule every
+/// gateway shares), by role: `(rule id, rule)`.
+fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
+    let all = |channel: Channel| keys.all_vehicles(channel);
+    let published = [all(Channel::Estimates), all(Channel::Events)];
+    let queried = [all(Channel::State), all(Channel::Config), keys.all_status()];
+    let read = [all(Channel::State), keys.all_status()];
+    let config = [all(Channel::Config)];
+    let liveliness = [keys.all_liveliness()];
+    let samples = [all(Channel::Samples)];
+    let service = |name, flow, messages: &[&str], key_exprs: &[String]| {
+        role_rule("service", name, flow, messages, key_exprs)
+    };
+    let backend = |name, flow, messages: &[&str], key_exprs: &[String]| {
+        role_rule("backend", name, flow, messages, key_exprs)
+    };
+    let mut roles = BTreeMap::new();
+    roles.insert(
+        "service",
+        vec![
+            service("subscribe-samples", "ingress", &["declare_subscriber"], &samples),
+            service("receive-samples", "egress", &["put"], &samples),
+            service("publish", "ingress", &["put"], &published),
+            service("see-subscribers", "egress", &["declare_subscriber"], &published),
+            service("answer", "ingress", &["declare_queryable", "reply"], &queried),
+            service("receive-queries", "egress", &["query"], &queried),
+            service("liveliness", "ingress", &["liveliness_token"], &liveliness),
+        ],
+    );
+    roles.insert(
+        "backend",
+        vec![
+            backend("subscribe", "ingress", &["declare_subscriber"], &published),
+            backend("receive", "egress", &["put"], &published),
+            backend("query", "ingress", &["query"], &read),
+            backend(
+                "receive-replies",
+                "egress",
+                &["reply", "declare_queryable"],
+                &read,
+            ),
+            backend(
+                "watch-services",
+                "ingress",
+                &["declare_liveliness_subscriber", "liveliness_query"],
+                &liveliness,
+            ),
+            backend("see-services", "egress", &["liveliness_token"], &liveliness),
+        ],
+    );
+    roles.insert(
+        "operator",
+        vec![
+            role_rule("operator", "query-config", "ingress", &["query"], &config),
+            role_rule(
+                "operator",
+                "receive-config",
+                "egress",
+                &["reply", "declare_queryable"],
+                &config,
+            ),
+        ],
+    );
+    roles.insert(
+        "gateway",
+        vec![role_rule(
+            "gateway",
+            "see-intake",
+            "egress",
+            &["declare_subscriber"],
+            &samples,
+        )],
+    );
+    roles
+}
+
+/// The `access_control` section for `fleet` and `roles` under `keys`'
+/// prefix: enabled, default deny, one subject and policy per role and per
+/// gateway. Fails if an identity is invalid or has two roles.
+pub fn access_control(keys: &Keys, fleet: &Fleet, roles: &Roles) -> Result<Value, RolesError> {
+    let mut role_of: BTreeMap<&str, &str> = BTreeMap::new();
+    let gateways = fleet.gateways().map(|(g, _)| ("gateway", g));
+    let others = [
+        ("service", &roles.services),
+        ("backend", &roles.backends),
+        ("operator", &roles.operators),
+    ];
+    let listed = others
+        .iter()
+        .flat_map(|(role, ids)| ids.iter().map(move |id| (*role, id.as_str())));
+    for (role, identity) in gateways.chain(listed) {
+        check_identity(identity).map_err(RolesError)?;
+        if let Some(other) = role_of.insert(identity, role) {
+            return Err(RolesError(format!(
+                "identity `{identity}` is both a {other} and a {role}; give each identity one role"
+            )));
+        }
+    }
+
+    let field = roles.subject.field();
+    let table = role_rules(keys);
+    let mut rules: Vec<Value> = Vec::new();
+    let mut subjects: Vec<Value> = Vec::new();
+    let mut policies: Vec<Value> = Vec::new();
+    let mut emitted: BTreeSet<&str> = BTreeSet::new();
+    let mut grant = |role: &'static str, rules: &mut Vec<Value>| -> Vec<String> {
+        let list = &table[role];
+        if emitted.insert(role) {
+            rules.extend(list.iter().map(|(_, v)| v.clone()));
+        }
+        list.iter().map(|(id, _)| id.clone()).collect()
+    };
+
+    for (role, identities, with) in [
+        ("service", &roles.services, &[][..]),
+        ("backend", &roles.backends, &[][..]),
+        ("operator", &roles.operators, &["backend"][..]),
+    ] {
+        if identities.is_empty() {
+            continue;
+        }
+        let mut ids = grant(role, &mut rules);
+        for extra in with {
+            ids.extend(grant(extra, &mut rules));
+        }
+        let subject = format!("{role}s");
+        subjects.push(json!({ "id": subject, field: identities }));
+        policies.push(json!({ "id": subject, "rules": ids, "subjects": [subject] }));
+    }
+    for (gateway, vehicles) in fleet.gateways() {
+        let mut ids = grant("gateway", &mut rules);
+        let id = format!("gateway-{gateway}");
+        let samples: Vec<String> = vehicles.iter().map(|v| keys.samples(v)).collect();
+        let own = format!("{id}-samples");
+        rules.push(rule(&own, "ingress", &["put"], &samples));
+        ids.push(own);
+        subjects.push(json!({ "id": id, field: [gateway] }));
+        policies.push(json!({ "id": id, "rules": ids, "subjects": [id] }));
+    }
+    Ok(json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }))
+}
+
+/// Reads the `access_control` file at `path` (a JSON5 object, as
+/// [`to_json5`] writes it) into the session configuration `zenoh`. The
+/// error names the option and the file, and says what Zenoh refused.
+pub fn load(zenoh: &mut zenoh::Config, path: &Path) -> Result<(), ServeConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        ServeConfigError::caused_by(
+            "access_control",
+            format!("cannot read {}; write one with `sideslip acl`", path.display()),
+            e,
+        )
+    })?;
+    zenoh.insert_json5("access_control", &text).map_err(|e| {
+        ServeConfigError::new(
+            "access_control",
+            format!(
+                "{} is not a Zenoh access_control section: {e}; docs/DEPLOY.md, \"Access control by role\", shows its form",
+                path.display()
+            ),
+        )
+    })
+}
+
+/// The section as a JSON5 file: `header` as `//` comment lines, then the
+/// value (JSON is JSON5).
+pub fn to_json5(header: &str, access_control: &Value) -> String {
+    let mut text = String::new();
+    for line in header.lines() {
+        text.push_str("// ");
+        text.push_str(line);
+        text.push('\n');
+    }
+    // A `Value` always serialises.
+    text.push_str(&serde_json::to_string_pretty(access_control).unwrap_or_default());
+    text.push('\n');
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sideslip_proto::Prefix;
+
+    const FLEET: &str = "# the test fleet\nvehicle_id,gateway\ncar-1, gw-a\ncar-2,gw-a\n\ntruck-9,gw-b\n";
+
+    fn roles() -> Roles {
+        Roles {
+            subject: SubjectKind::Username,
+            services: vec!["svc".into()],
+            backends: vec!["dash".into(), "archive".into()],
+            operators: vec!["ops".into()],
+        }
+    }
+
+    /// The rules of `policy` (by policy id) and their key expressions for
+    /// `message` in `flow`.
+    fn allowed(acl: &Value, policy: &str, flow: &str, message: &str) -> BTreeSet<String> {
+        let policy = acl["policies"]
+            .as_array()
+            .and_then(|p| p.iter().find(|p| p["id"] == policy))
+            .unwrap_or_else(|| panic!("policy {policy}"));
+        let ids: Vec<&Value> = policy["rules"].as_array().expect("rule ids").iter().collect();
+        let mut keys = BTreeSet::new();
+        for rule in acl["rules"].as_array().expect("rules") {
+            if ids.contains(&&rule["id"])
+                && rule["flows"].as_array().is_some_and(|f| f.contains(&json!(flow)))
+                && rule["messages"]
+                    .as_array()
+                    .is_some_and(|m| m.contains(&json!(message)))
+            {
+                for k in rule["key_exprs"].as_array().expect("keys") {
+                    keys.insert(k.as_str().expect("a key").to_owned());
+                }
+            }
+        }
+        keys
+    }
+
+    fn set(keys: &[&str]) -> BTreeSet<String> {
+        keys.iter().map(|k| (*k).to_owned()).collect()
+    }
+
+    #[test]
+    fn the_fleet_file_maps_each_vehicle_to_one_gateway() {
+        let fleet = Fleet::from_csv(FLEET).expect("the fleet parses");
+        assert_eq!(fleet.vehicles(), 3);
+        let gateways: Vec<(&str, Vec<&str>)> = fleet
+            .gateways()
+            .map(|(g, v)| (g, v.iter().map(VehicleId::as_str).collect()))
+            .collect();
+        assert_eq!(
+            gateways,
+            [("gw-a", vec!["car-1", "car-2"]), ("gw-b", vec!["truck-9"])]
+        );
+    }
+
+    #[test]
+    fn a_bad_fleet_file_names_the_line() {
+        let cases = [
+            ("", 1, "expected the header"),
+            ("id,owner\n", 1, "should be `vehicle_id,gateway`"),
+            ("vehicle_id,gateway\ncar-1\n", 2, "has 1 fields"),
+            ("vehicle_id,gateway\ncar/1,gw\n", 2, "'/'"),
+            ("vehicle_id,gateway\ncar-1,\n", 2, "1 to 256"),
+            ("vehicle_id,gateway\ncar-1,gw:x\n", 2, "':'"),
+            (
+                "vehicle_id,gateway\ncar-1,gw-a\n# c\ncar-1,gw-b\n",
+                4,
+                "already owned by `gw-a` (line 2)",
+            ),
+        ];
+        for (text, line, needle) in cases {
+            let err = Fleet::from_csv(text).expect_err(text);
+            assert_eq!(err.line, line, "{text:?}: {err}");
+            assert!(err.to_string().contains(needle), "{text:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn each_gateway_may_put_only_its_own_vehicles_samples() {
+        let fleet = Fleet::from_csv(FLEET).expect("fleet");
+        let acl = access_control(&Keys::default(), &fleet, &roles()).expect("acl");
+        assert_eq!(acl["enabled"], true);
+        assert_eq!(acl["default_permission"], "deny");
+        assert_eq!(
+            allowed(&acl, "gateway-gw-a", "ingress", "put"),
+            set(&[
+                "sideslip/v1/vehicles/car-1/samples",
+                "sideslip/v1/vehicles/car-2/samples"
+            ])
+        );
+        assert_eq!(
+            allowed(&acl, "gateway-gw-b", "ingress", "put"),
+            set(&["sideslip/v1/vehicles/truck-9/samples"])
+        );
+        for message in [
+            "declare_subscriber",
+            "query",
+            "declare_queryable",
+            "reply",
+            "delete",
+        ] {
+            assert!(
+                allowed(&acl, "gateway-gw-a", "ingress", message).is_empty(),
+                "{message}"
+            );
+        }
+        assert!(allowed(&acl, "gateway-gw-a", "egress", "put").is_empty());
+        let subject = acl["subjects"]
+            .as_array()
+            .and_then(|s| s.iter().find(|s| s["id"] == "gateway-gw-a"))
+            .expect("the gateway's subject");
+        assert_eq!(subject["usernames"], json!(["gw-a"]));
+    }
+
+    #[test]
+    fn only_the_service_publishes_and_answers_and_only_operators_touch_configs() {
+        let keys = Keys::new(Prefix::new("fleet/eu").expect("prefix"));
+        let acl = access_control(&keys, &Fleet::default(), &roles()).expect("acl");
+        let published = set(&[
+            "fleet/eu/v1/vehicles/*/estimates",
+            "fleet/eu/v1/vehicles/*/events",
+        ]);
+        assert_eq!(allowed(&acl, "services", "ingress", "put"), published);
+        assert_eq!(
+            allowed(&acl, "backends", "ingress", "declare_subscriber"),
+            published
+        );
+        assert_eq!(allowed(&acl, "backends", "egress", "put"), published);
+        for role in ["backends", "operators"] {
+            for message in ["put", "delete", "declare_queryable", "reply", "liveliness_token"] {
+                assert!(
+                    allowed(&acl, role, "ingress", message).is_empty(),
+                    "{role} {message}"
+                );
+            }
+        }
+        let read = set(&["fleet/eu/v1/vehicles/*/state", "fleet/eu/v1/service/*/status"]);
+        assert_eq!(allowed(&acl, "backends", "ingress", "query"), read);
+        let mut operator = read.clone();
+        operator.insert("fleet/eu/v1/vehicles/*/config".to_owned());
+        assert_eq!(allowed(&acl, "operators", "ingress", "query"), operator);
+        assert_eq!(allowed(&acl, "operators", "egress", "reply"), operator);
+        assert!(allowed(&acl, "services", "ingress", "reply").contains("fleet/eu/v1/vehicles/*/config"));
+        assert!(acl["policies"]
+            .as_array()
+            .expect("policies")
+            .iter()
+            .all(|p| !p["id"].as_str().unwrap_or_default().starts_with("gateway")));
+    }
+
+    #[test]
+    fn zenoh_accepts_the_section_for_both_subject_kinds() {
+        let fleet = Fleet::from_csv(FLEET).expect("fleet");
+        for subject in [SubjectKind::Username, SubjectKind::CertCommonName] {
+            let roles = Roles { subject, ..roles() };
+            let acl = access_control(&Keys::default(), &fleet, &roles).expect("acl");
+            let text = to_json5("generated\nfor a test", &acl);
+            assert!(text.starts_with("// generated\n// for a test\n{"), "{text}");
+            let mut config = zenoh::Config::default();
+            config
+                .insert_json5("access_control", &text)
+                .unwrap_or_else(|e| panic!("{}: {e}\n{text}", subject.field()));
+            assert!(text.contains(subject.field()));
+        }
+    }
+
+    #[test]
+    fn an_identity_has_one_role() {
+        let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,dash\n").expect("fleet");
+        let err = access_control(&Keys::default(), &fleet, &roles()).expect_err("two roles");
+        assert!(
+            err.to_string().contains("`dash` is both a gateway and a backend"),
+            "{err}"
+        );
+        let roles = Roles {
+            operators: vec!["bad,name".into()],
+            ..roles()
+        };
+        let err = access_control(&Keys::default(), &Fleet::default(), &roles).expect_err("a comma");
+        assert!(err.to_string().contains("','"), "{err}");
+        assert_eq!("cert-common-name".parse(), Ok(SubjectKind::CertCommonName));
+        assert!("cn".parse::<SubjectKind>().is_err());
+    }
+}
