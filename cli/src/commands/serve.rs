@@ -21,8 +21,9 @@ default vehicle and filter of vehicles without their own config: the [vehicle] t
 steering_ratio, tyre, friction, roll_gradient) and the [filter] table (kind, \
 process_noise, measurement_noise, kernel_width, max_gap, ...). The --tls-* flags set the \
 [tls] table and --users-file, --user and --password-file the [auth] table \
-(docs/DEPLOY.md, \"TLS, step by step\"). deploy/sideslip.toml lists every option with its \
-default and meaning.";
+(docs/DEPLOY.md, \"TLS, step by step\"); --access-control loads access-control rules \
+(docs/DEPLOY.md, \"Access control by role\"). deploy/sideslip.toml lists every option with \
+its default and meaning.";
 
 /// Options of `sideslip serve`. Each overrides the same option of the
 /// `--config` file.
@@ -132,6 +133,10 @@ pub struct Args {
     /// File whose first line is --user's password (auth.password_file).
     #[arg(long, value_name = "FILE")]
     pub password_file: Option<PathBuf>,
+    /// Access control by role: a JSON5 file with Zenoh's access_control
+    /// section (written by `sideslip acl`), enforced by the embedded router.
+    #[arg(long, value_name = "FILE.json5")]
+    pub access_control: Option<PathBuf>,
 }
 
 impl Args {
@@ -168,6 +173,9 @@ impl Args {
             config.metrics_listen = self.metrics_listen;
         }
         self.security(&mut config);
+        if self.access_control.is_some() {
+            config.access_control.clone_from(&self.access_control);
+        }
         if let Some(v) = &self.overload {
             config.overload = v
                 .parse()

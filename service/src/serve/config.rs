@@ -198,6 +198,11 @@ pub struct ServeConfig {
     /// root CA, mTLS; `docs/DEPLOY.md`, "TLS, step by step"). Checked
     /// before the session opens.
     pub tls: TlsConfig,
+    /// Access control by role: a JSON5 file with the `access_control`
+    /// section of a Zenoh config (`sideslip acl` writes one), enforced by
+    /// the embedded router on every link (router or peer mode; default:
+    /// none, no access control). `docs/DEPLOY.md`, "Access control by role".
+    pub access_control: Option<PathBuf>,
     /// User/password authentication (`[auth]`): the users file of the
     /// clients allowed in, the user and password file the service presents
     /// to a router.
@@ -240,6 +245,7 @@ impl Default for ServeConfig {
             batching: true,
             metrics_listen: None,
             tls: TlsConfig::default(),
+            access_control: None,
             auth: AuthConfig::default(),
             vehicle: VehicleParamsConfig::default(),
             filter: FilterConfig::default(),
@@ -464,6 +470,13 @@ impl ServeConfig {
         count("max_payload", self.max_payload, 64, 1 << 30)?;
         count("max_batch", self.max_batch, 1, 10_000_000)?;
         seconds("log_interval", self.log_interval, 0.0, 3600.0)?;
+        if self.access_control.is_some() && self.mode == Mode::Client {
+            return Err(ServeConfigError::new(
+                "access_control",
+                "in client mode the router the service connects to enforces access control: \
+                 put the section in that router's config (e.g. deploy/zenohd.json5)",
+            ));
+        }
         if self.db.as_os_str().is_empty() {
             return Err(ServeConfigError::new(
                 "db",
@@ -551,6 +564,11 @@ mod tests {
             intake: Some("sideslip/v1/vehicles/eu-$*/samples".into()),
             overload: Overload::Drop,
             metrics_listen: Some("0.0.0.0:9464".parse().unwrap()),
+            access_control: Some("/etc/sideslip/acl.json5".into()),
+            auth: AuthConfig {
+                users_file: Some("/etc/sideslip/users".into()),
+                ..AuthConfig::default()
+            },
             ..ServeConfig::default()
         };
         c.filter.window = Some(40);

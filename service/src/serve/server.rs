@@ -122,6 +122,9 @@ fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
         config.auth.users_file.as_deref(),
         config.mode != Mode::Client,
     )?;
+    if let Some(path) = &config.access_control {
+        crate::acl::load(&mut zenoh, path)?;
+    }
     Ok(zenoh)
 }
 
