@@ -3,7 +3,8 @@
 //! `sideslip serve` runs the estimation service (the library's
 //! `sideslip_service::serve::Server`) until SIGINT or SIGTERM; `sideslip demo`
 //! runs it with a simulated fleet publishing over Zenoh; `sideslip bench` is
-//! its load benchmark; `sideslip compare` simulates a manoeuvre and runs
+//! its load benchmark; `sideslip router` runs a bare Zenoh router for the
+//! service and its clients to meet at; `sideslip compare` simulates a manoeuvre and runs
 //! every filter of the family on it; `sideslip simulate` writes a simulated fleet's sample log
 //! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
 //! figures (SPEC §6); `sideslip batch` re-estimates stored logs; `sideslip evaluate`
@@ -28,6 +29,8 @@ struct Cli {
 enum Command {
     /// Run the estimation service on Zenoh until SIGINT or SIGTERM.
     Serve(commands::serve::Args),
+    /// Run a bare Zenoh router (multicast scouting off) until SIGINT or SIGTERM.
+    Router(commands::router::Args),
     /// Start the service and a simulated fleet that publishes over Zenoh; show live figures.
     Demo(commands::demo::Args),
     /// Load benchmark of the service: throughput, latency, and their references.
@@ -48,6 +51,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => commands::serve::run(&args),
+        Command::Router(args) => commands::router::run(&args),
         Command::Demo(args) => commands::demo::run(&args),
         Command::Bench(args) => commands::bench::run(&args),
         Command::Compare(args) => commands::compare::run(&args),

@@ -5,6 +5,7 @@
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
 
 use sideslip_proto::codec::encode_with;
 use sideslip_proto::keys::{Channel, KeyTarget, Keys};
@@ -14,11 +15,14 @@ use sideslip_proto::{
 };
 use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannel;
-use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::query::{QueryTarget, ReplyError};
 use zenoh::sample::Sample as ZenohSample;
 use zenoh::Session;
+use zenoh_ext::{
+    AdvancedPublisher, AdvancedPublisherBuilderExt, AdvancedSubscriberBuilderExt, CacheConfig,
+    MissDetectionConfig, RecoveryConfig,
+};
 
 use crate::config::ClientConfig;
 use crate::error::{Error, Result};
@@ -34,8 +38,12 @@ pub struct Client {
     config: ClientConfig,
     keys: Keys,
     /// One declared publisher per vehicle, declared on its first batch.
-    publishers: Mutex<HashMap<VehicleId, Arc<Publisher<'static>>>>,
+    publishers: Mutex<HashMap<VehicleId, Arc<AdvancedPublisher<'static>>>>,
 }
+
+/// How often a vehicle's publisher tells the service its last sequence
+/// number, when it changed (so that lost last batches are noticed too).
+const HEARTBEAT: Duration = Duration::from_secs(1);
 
 /// The decoded replies to one query.
 struct Replies<T> {
@@ -92,6 +100,13 @@ impl Client {
     /// waits instead of dropping samples. The service answers with one
     /// [`EstimateBatch`] per batch on the vehicle's `estimates` key.
     ///
+    /// With [`ClientConfig::publisher_cache`] > 0 (the default) it is a
+    /// zenoh-ext advanced publisher: batches carry sequence numbers, the
+    /// last `publisher_cache` are kept, and a sporadic heartbeat (1 s)
+    /// announces the last one, so that the service recovers batches lost in
+    /// a link cut or a router restart (`docs/PROTOCOL.md` §1.1). Keep the
+    /// client open until the service has them: closing it drops the cache.
+    ///
     /// Keep batches to a few hundred samples: the service rejects a batch
     /// of more than 10 000 samples or 1 MiB (by default) as `oversized`.
     pub async fn publish(&self, vehicle: &VehicleId, samples: &[Sample]) -> Result<()> {
@@ -110,19 +125,27 @@ impl Client {
     }
 
     /// The declared publisher for `vehicle`'s samples.
-    async fn publisher(&self, vehicle: &VehicleId) -> Result<Arc<Publisher<'static>>> {
+    async fn publisher(&self, vehicle: &VehicleId) -> Result<Arc<AdvancedPublisher<'static>>> {
         if let Some(p) = self.lock_publishers().get(vehicle) {
             return Ok(Arc::clone(p));
         }
         // Declared without holding the lock; if another task raced us, the
         // first one inserted wins and ours is undeclared on drop.
-        let declared = self
+        let builder = self
             .session
             .declare_publisher(self.keys.samples(vehicle))
             .congestion_control(CongestionControl::Block)
-            .encoding(Encoding::from(self.config.codec.encoding_for::<SampleBatch>()))
-            .await
-            .map_err(|e| Error::zenoh(format!("declaring the sample publisher of {vehicle}"), e))?;
+            .encoding(Encoding::from(self.config.codec.encoding_for::<SampleBatch>()));
+        let declared = match self.config.publisher_cache {
+            0 => builder.advanced().await,
+            cache => {
+                builder
+                    .cache(CacheConfig::default().max_samples(cache))
+                    .sample_miss_detection(MissDetectionConfig::default().sporadic_heartbeat(HEARTBEAT))
+                    .await
+            }
+        }
+        .map_err(|e| Error::zenoh(format!("declaring the sample publisher of {vehicle}"), e))?;
         let mut publishers = self.lock_publishers();
         let entry = publishers
             .entry(vehicle.clone())
@@ -130,7 +153,9 @@ impl Client {
         Ok(Arc::clone(entry))
     }
 
-    fn lock_publishers(&self) -> std::sync::MutexGuard<'_, HashMap<VehicleId, Arc<Publisher<'static>>>> {
+    fn lock_publishers(
+        &self,
+    ) -> std::sync::MutexGuard<'_, HashMap<VehicleId, Arc<AdvancedPublisher<'static>>>> {
         // The map holds no invariant a panicking holder could break.
         self.publishers.lock().unwrap_or_else(PoisonError::into_inner)
     }
@@ -159,13 +184,19 @@ impl Client {
             Some(id) => self.keys.vehicle(id, channel),
             None => self.keys.all_vehicles(channel),
         };
+        // An advanced subscriber: the service's estimates carry sequence
+        // numbers, and one lost on the way is asked for again from its
+        // cache (`docs/PROTOCOL.md` §1.1); events arrive as plain puts.
         let subscriber = self
             .session
             .declare_subscriber(key.clone())
             .with(FifoChannel::new(Subscription::<T>::CAPACITY))
+            .recovery(RecoveryConfig::default())
             .await
             .map_err(|e| Error::zenoh(format!("subscribing to {key}"), e))?;
-        Ok(Subscription::new(subscriber, self.keys.clone(), channel))
+        Subscription::new(subscriber, self.keys.clone(), channel)
+            .await
+            .map_err(|e| Error::zenoh(format!("watching {key} for lost messages"), e))
     }
 
     /// The latest estimate and filter health of `vehicle`.

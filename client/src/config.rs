@@ -1,5 +1,5 @@
 //! How the client reaches the service: [`ClientConfig`] (endpoints, Zenoh
-//! mode, key prefix, payload codec, query timeout) and its translation into
+//! mode, key prefix, payload codec, query timeout, publisher cache) and its translation into
 //! a Zenoh configuration with multicast scouting off.
 
 use std::fmt;
@@ -14,6 +14,9 @@ use crate::error::{Error, Result};
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 /// The default query timeout.
 pub const DEFAULT_QUERY_TIMEOUT: Duration = Duration::from_secs(5);
+/// The default number of sample batches each vehicle's publisher keeps for
+/// recovery (`docs/PROTOCOL.md` §1.1): about 10 s at 100 batches a second.
+pub const DEFAULT_PUBLISHER_CACHE: usize = 1024;
 
 /// The Zenoh mode of the client's session.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -80,10 +83,16 @@ pub struct ClientConfig {
     pub codec: Codec,
     /// How long a query waits for replies.
     pub query_timeout: Duration,
+    /// Sample batches each vehicle's publisher keeps, so that the service
+    /// recovers the ones lost in a link cut or router restart
+    /// (`docs/PROTOCOL.md` §1.1); 0 publishes without sequence numbers or
+    /// cache (no recovery). Memory: vehicles × this × the batch size.
+    pub publisher_cache: usize,
 }
 
 impl Default for ClientConfig {
-    /// `tcp/127.0.0.1:7447`, client mode, prefix `sideslip`, postcard, 5 s.
+    /// `tcp/127.0.0.1:7447`, client mode, prefix `sideslip`, postcard, 5 s,
+    /// a cache of 1024 batches per vehicle.
     fn default() -> Self {
         Self {
             endpoints: vec![DEFAULT_ENDPOINT.to_owned()],
@@ -91,6 +100,7 @@ impl Default for ClientConfig {
             prefix: Prefix::default(),
             codec: Codec::Postcard,
             query_timeout: DEFAULT_QUERY_TIMEOUT,
+            publisher_cache: DEFAULT_PUBLISHER_CACHE,
         }
     }
 }

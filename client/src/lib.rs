@@ -7,7 +7,8 @@
 //!   [`Client::states`], [`Client::config`], [`Client::set_config`],
 //!   [`Client::status`] and [`Client::instances`].
 //! - [`ClientConfig`]: endpoints, Zenoh mode, key prefix, codec, query
-//!   timeout. Multicast scouting is always off.
+//!   timeout, the publishers' cache for recovery. Multicast scouting is
+//!   always off.
 //! - [`Error`]: the service's refusals ([`Error::Service`]) and everything
 //!   else that can go wrong, each with a message that says what to do.
 //! - [`replay`]: turning a SPEC §7 sample log into paced per-vehicle
@@ -59,7 +60,7 @@ pub mod replay;
 mod subscription;
 
 pub use client::Client;
-pub use config::{ClientConfig, Mode, DEFAULT_ENDPOINT, DEFAULT_QUERY_TIMEOUT};
+pub use config::{ClientConfig, Mode, DEFAULT_ENDPOINT, DEFAULT_PUBLISHER_CACHE, DEFAULT_QUERY_TIMEOUT};
 pub use error::{Error, Result};
 pub use subscription::Subscription;
 

@@ -1,15 +1,20 @@
 //! Live streams of what the service publishes: a [`Subscription`] receives
 //! the messages of one per-vehicle channel (`estimates` or `events`) for one
 //! vehicle or all of them, decoded, with the vehicle id taken from the key.
+//! It is a zenoh-ext advanced subscriber: estimate batches lost on the way
+//! are recovered from the service's cache, in order, and those that could
+//! not be are counted ([`Subscription::missed`]).
 
 use std::marker::PhantomData;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use sideslip_proto::codec::Limits;
 use sideslip_proto::keys::{Channel, KeyTarget, Keys};
 use sideslip_proto::{Message, VehicleId};
 use zenoh::handlers::FifoChannelHandler;
-use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
+use zenoh_ext::AdvancedSubscriber;
 
 use crate::error::{Error, Result};
 
@@ -30,7 +35,8 @@ pub(crate) const RECEIVE_LIMITS: Limits = Limits {
 /// delivery rather than losing messages. Dropping the subscription
 /// undeclares it.
 pub struct Subscription<T> {
-    subscriber: Subscriber<FifoChannelHandler<Sample>>,
+    subscriber: AdvancedSubscriber<FifoChannelHandler<Sample>>,
+    missed: Arc<AtomicU64>,
     keys: Keys,
     channel: Channel,
     message: PhantomData<fn() -> T>,
@@ -40,17 +46,33 @@ impl<T: Message> Subscription<T> {
     /// Messages queued before [`Subscription::recv`] takes them.
     pub const CAPACITY: usize = 4096;
 
-    pub(crate) fn new(
-        subscriber: Subscriber<FifoChannelHandler<Sample>>,
+    pub(crate) async fn new(
+        subscriber: AdvancedSubscriber<FifoChannelHandler<Sample>>,
         keys: Keys,
         channel: Channel,
-    ) -> Self {
-        Self {
+    ) -> zenoh::Result<Self> {
+        let missed = Arc::new(AtomicU64::new(0));
+        let count = Arc::clone(&missed);
+        subscriber
+            .sample_miss_listener()
+            .callback(move |miss| {
+                count.fetch_add(u64::from(miss.nb()), Ordering::Relaxed);
+            })
+            .background()
+            .await?;
+        Ok(Self {
             subscriber,
+            missed,
             keys,
             channel,
             message: PhantomData,
-        }
+        })
+    }
+
+    /// Messages of a sequenced publisher (the service's estimates) that
+    /// were lost on the way and could not be recovered, since subscribing.
+    pub fn missed(&self) -> u64 {
+        self.missed.load(Ordering::Relaxed)
     }
 
     /// The next message and the vehicle it is about; `None` once the

@@ -305,11 +305,16 @@ pub enum RejectReason {
     /// The sample's time is further ahead of the service's clock than the
     /// configured `max_clock_skew` (a spoofed or broken clock).
     FutureTime,
+    /// Sample batches that a sequenced (advanced) publisher sent but that
+    /// never arrived and could not be recovered from its cache; counted
+    /// per batch, not per sample (`docs/PROTOCOL.md` §1.1). Not a rejection
+    /// by the service but a loss upstream of it.
+    BatchesLost,
 }
 
 impl RejectReason {
     /// Every reason, in wire (discriminant) order.
-    pub const ALL: [RejectReason; 14] = [
+    pub const ALL: [RejectReason; 15] = [
         RejectReason::MalformedPayload,
         RejectReason::Truncated,
         RejectReason::Oversized,
@@ -324,6 +329,7 @@ impl RejectReason {
         RejectReason::ImplausibleInput,
         RejectReason::VehicleLimit,
         RejectReason::FutureTime,
+        RejectReason::BatchesLost,
     ];
 
     /// The snake_case wire name, e.g. `"out_of_order"`.
@@ -343,6 +349,7 @@ impl RejectReason {
             RejectReason::ImplausibleInput => "implausible_input",
             RejectReason::VehicleLimit => "vehicle_limit",
             RejectReason::FutureTime => "future_time",
+            RejectReason::BatchesLost => "batches_lost",
         }
     }
 }
@@ -425,6 +432,11 @@ pub enum EventKind {
     /// unit that rebooted): its track was re-initialised from this sample
     /// (estimate flag INITIALISED) instead of rejecting every later sample.
     ClockReset,
+    /// Sample batches of this vehicle were lost on the way to the service
+    /// and could not be recovered from the publisher's cache (counted under
+    /// `batches_lost`; the message says how many). The estimates resume
+    /// with the next batch that arrived (`docs/PROTOCOL.md` §1.1).
+    BatchesLost,
 }
 
 /// Something the service reports about one vehicle: the payload of
@@ -540,9 +552,23 @@ pub struct ServiceStatus {
 }
 
 impl ServiceStatus {
-    /// The total number of rejections over all reasons.
+    /// The total number of rejections over all reasons (`batches_lost`,
+    /// a loss upstream of the service, is not one).
     pub fn rejected_total(&self) -> u64 {
-        self.counters.values().copied().fold(0, u64::saturating_add)
+        self.counters
+            .iter()
+            .filter(|(r, _)| **r != RejectReason::BatchesLost)
+            .map(|(_, n)| *n)
+            .fold(0, u64::saturating_add)
+    }
+
+    /// Sample batches lost on the way to the service and not recovered
+    /// (the `batches_lost` counter).
+    pub fn batches_lost(&self) -> u64 {
+        self.counters
+            .get(&RejectReason::BatchesLost)
+            .copied()
+            .unwrap_or(0)
     }
 }
 

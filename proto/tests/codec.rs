@@ -110,6 +110,7 @@ fn every_event_kind_and_reason_round_trips() {
         ConfigChanged,
         FilterCreated,
         ClockReset,
+        BatchesLost,
     ];
     kinds.extend(RejectReason::ALL.map(|reason| SampleRejected { reason }));
     for kind in kinds {

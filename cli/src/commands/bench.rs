@@ -9,7 +9,10 @@
 //!   estimate received, with 1 and with 100 samples per message, for 1, 100,
 //!   1,000 and 10,000 vehicles, after an untimed warm-up round in which every
 //!   vehicle sends its first message (its filter and its publishers are
-//!   created; the warm-up time is reported too);
+//!   created; the warm-up time is reported too, and before it the time the
+//!   gateway's publisher declarations took to reach the service's router);
+//!   `--advanced-fleet` makes them zenoh-ext advanced publishers with a
+//!   cache and sample-miss detection, as the clients declare them;
 //! - **latency** from put to estimate received, p50 and p99, with the fleet
 //!   paced at 10,000 samples/s (100 vehicles at 100 Hz, one sample a
 //!   message): with the vehicles' sampling phases spread over the 10 ms
@@ -68,6 +71,11 @@ pub struct Args {
     /// Skip the paced latency run.
     #[arg(long)]
     pub no_latency: bool,
+    /// The throughput cases' gateway declares zenoh-ext advanced publishers
+    /// (a cache of 1024 batches, sample-miss detection with a 1 s sporadic
+    /// heartbeat), as the Rust and Python clients do, instead of plain ones.
+    #[arg(long)]
+    pub advanced_fleet: bool,
     /// Skip the throughput cases (and the references).
     #[arg(long, conflicts_with = "no_latency")]
     pub no_throughput: bool,
@@ -118,9 +126,9 @@ pub fn run(args: &Args) -> Result<(), String> {
 
         let _ = writeln!(
             report,
-            "\n| vehicles | samples/message | warm-up s | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
+            "\n| vehicles | samples/message | declare s | warm-up s | service samples/s | Tracker samples/s | service / raw Zenoh msg | service / Tracker |"
         );
-        let _ = writeln!(report, "|---|---|---|---|---|---|---|");
+        let _ = writeln!(report, "|---|---|---|---|---|---|---|---|");
         for &vehicles in &args.vehicles {
             for &per_message in &args.per_message {
                 let total = if per_message == 1 { single } else { batched };
@@ -132,8 +140,8 @@ pub fn run(args: &Args) -> Result<(), String> {
                     rounds,
                 };
                 let tracker = tracker_rate(&runs, &case);
-                let (service, delivered, warm_up) =
-                    runtime.block_on(service_rate(&runs, &case, args.workers))?;
+                let (service, delivered, declare, warm_up) =
+                    runtime.block_on(service_rate(&runs, &case, args.workers, args.advanced_fleet))?;
                 let messages_per_s = service / per_message as f64;
                 let note = if delivered < case.samples() {
                     format!(
@@ -151,7 +159,7 @@ pub fn run(args: &Args) -> Result<(), String> {
                     "—".to_owned()
                 };
                 let line = format!(
-                    "| {vehicles} | {per_message} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {of_raw} | {:.2} |",
+                    "| {vehicles} | {per_message} | {declare:.2} | {warm_up:.2} | {service:.0}{note} | {tracker:.0} | {of_raw} | {:.2} |",
                     service / tracker
                 );
                 eprintln!("{line}");
@@ -324,7 +332,8 @@ async fn service_rate(
     runs: &[Vec<sideslip_estimator::Sample>],
     case: &Case,
     workers: Option<usize>,
-) -> Result<(f64, u64, f64), String> {
+    advanced_fleet: bool,
+) -> Result<(f64, u64, f64, f64), String> {
     let rig = Rig::start(workers, true).await?;
     let received = Arc::new(AtomicU64::new(0));
     let subscriber = {
@@ -342,7 +351,9 @@ async fn service_rate(
             .await
             .map_err(|e| format!("cannot subscribe: {e}"))?
     };
-    let publishers = declare_publishers(&rig, case.vehicles).await?;
+    let declare_start = Instant::now();
+    let publishers = declare_fleet(&rig, case.vehicles, advanced_fleet).await?;
+    let declare = declare_start.elapsed().as_secs_f64();
     let put_round = |round: u64| {
         let publishers = &publishers;
         async move {
@@ -392,7 +403,61 @@ async fn service_rate(
     drop(subscriber);
     drop(publishers);
     rig.stop().await?;
-    Ok((delivered as f64 / seconds, delivered, warm_up))
+    Ok((delivered as f64 / seconds, delivered, declare, warm_up))
+}
+
+/// A gateway's publisher of one vehicle's samples.
+enum GatewayPublisher {
+    Plain(zenoh::pubsub::Publisher<'static>),
+    Advanced(zenoh_ext::AdvancedPublisher<'static>),
+}
+
+impl GatewayPublisher {
+    async fn put(&self, payload: Vec<u8>) -> zenoh::Result<()> {
+        match self {
+            GatewayPublisher::Plain(p) => p.put(payload).await,
+            GatewayPublisher::Advanced(p) => p.put(payload).await,
+        }
+    }
+}
+
+/// Declares the gateway's publishers, plain or advanced (as the clients
+/// declare them), and waits until the service's router has them.
+async fn declare_fleet(rig: &Rig, vehicles: u64, advanced: bool) -> Result<Vec<GatewayPublisher>, String> {
+    use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+    if !advanced {
+        let plain = declare_publishers(rig, vehicles).await?;
+        return Ok(plain.into_iter().map(GatewayPublisher::Plain).collect());
+    }
+    let mut publishers = Vec::with_capacity(vehicles as usize);
+    for v in 0..vehicles {
+        let id = VehicleId::new(format!("bench-v{v}")).map_err(|e| e.to_string())?;
+        publishers.push(GatewayPublisher::Advanced(
+            rig.gateway
+                .declare_publisher(rig.keys.samples(&id))
+                .congestion_control(CongestionControl::Block)
+                .encoding(Encoding::from(Codec::Postcard.encoding_for::<SampleBatch>()))
+                .cache(CacheConfig::default().max_samples(1024))
+                .sample_miss_detection(
+                    MissDetectionConfig::default().sporadic_heartbeat(Duration::from_secs(1)),
+                )
+                .await
+                .map_err(|e| format!("cannot declare an advanced publisher: {e}"))?,
+        ));
+    }
+    // As in `declare_publishers`: a query answered after the declarations.
+    let replies = rig
+        .gateway
+        .get(rig.keys.all_status())
+        .timeout(Duration::from_secs(WARM_UP_TIMEOUT_S))
+        .await
+        .map_err(|e| format!("cannot query the service status: {e}"))?;
+    if replies.recv_async().await.is_err() {
+        return Err(format!(
+            "the service did not answer a status query within {WARM_UP_TIMEOUT_S} s of the publisher declarations"
+        ));
+    }
+    Ok(publishers)
 }
 
 /// Declares one blocking publisher per vehicle `bench-v{n}`.

@@ -171,7 +171,8 @@ impl Args {
 }
 
 /// Waits for SIGINT or SIGTERM.
-async fn terminated() -> Result<&'static str, String> {
+/// Waits for SIGINT or SIGTERM (Ctrl-C elsewhere); the signal's name.
+pub async fn terminated() -> Result<&'static str, String> {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{signal, SignalKind};

@@ -10,12 +10,21 @@
 //! publishers' links and their `Block` congestion control slows them down.
 //! Under [`Overload::Drop`] the batch is dropped and counted as
 //! `queue_full` instead.
+//!
+//! The subscriber is a zenoh-ext advanced subscriber (`docs/PROTOCOL.md`
+//! §1.1): batches of a sequenced publisher arrive once each and in order,
+//! a gap is filled from the publisher's cache before later batches are
+//! delivered, and what could not be recovered is reported by
+//! [`Intake::on_miss`] for the vehicle whose publisher it was.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use sideslip_proto::keys::KeyTarget;
-use sideslip_proto::{Channel, Codec, EventKind, Limits, RejectReason, SampleBatch};
+use sideslip_proto::{Channel, Codec, EventKind, Limits, RejectReason, SampleBatch, VehicleId};
 use zenoh::sample::Sample;
+use zenoh::session::EntityGlobalId;
+use zenoh_ext::Miss;
 
 use super::config::Overload;
 use super::publish::Outbox;
@@ -35,9 +44,81 @@ pub struct Intake {
     pub stats: Arc<Stats>,
     /// For `sample_rejected` events.
     pub outbox: Outbox,
+    /// The vehicle of each sequenced publisher seen.
+    pub sources: Arc<Sources>,
+}
+
+/// Which vehicle each sequenced publisher (source id) publishes for, and
+/// in which codec, learnt from its batches: a miss names only the source.
+/// At most one source per vehicle is remembered (the latest), so the map
+/// is bounded by the vehicles seen.
+#[derive(Default)]
+pub struct Sources {
+    maps: Mutex<SourceMaps>,
+}
+
+#[derive(Default)]
+struct SourceMaps {
+    vehicle_of: HashMap<EntityGlobalId, (VehicleId, Codec)>,
+    source_of: HashMap<VehicleId, EntityGlobalId>,
+}
+
+impl Sources {
+    /// Remembers that `source` publishes `id`'s batches in `codec`.
+    pub fn record(&self, source: EntityGlobalId, id: &VehicleId, codec: Codec) {
+        let mut maps = self.maps.lock().unwrap_or_else(PoisonError::into_inner);
+        if maps
+            .vehicle_of
+            .get(&source)
+            .is_some_and(|(v, c)| v == id && *c == codec)
+        {
+            return;
+        }
+        maps.vehicle_of.insert(source, (id.clone(), codec));
+        if let Some(old) = maps.source_of.insert(id.clone(), source) {
+            if old != source {
+                maps.vehicle_of.remove(&old);
+            }
+        }
+    }
+
+    /// The vehicle and codec of `source`, if it was seen.
+    pub fn vehicle(&self, source: &EntityGlobalId) -> Option<(VehicleId, Codec)> {
+        let maps = self.maps.lock().unwrap_or_else(PoisonError::into_inner);
+        maps.vehicle_of.get(source).cloned()
+    }
 }
 
 impl Intake {
+    /// Handles a miss reported by the advanced subscriber: `miss.nb()`
+    /// batches of one publisher that could not be recovered. The vehicle's
+    /// worker counts them and puts a `batches_lost` event (in order with
+    /// the vehicle's batches: the next one is delivered right after).
+    pub fn on_miss(&self, miss: &Miss) {
+        let batches = u64::from(miss.nb());
+        let Some((id, codec)) = self.sources.vehicle(&miss.source()) else {
+            let message = format!(
+                "{batches} sample batch(es) of an unknown publisher {:?} lost and not recoverable",
+                miss.source()
+            );
+            return self.stats.reject(RejectReason::BatchesLost, batches, &message);
+        };
+        if self
+            .shards
+            .send(
+                &id,
+                Command::Lost {
+                    id: id.clone(),
+                    batches,
+                    codec,
+                },
+            )
+            .is_err()
+        {
+            tracing::warn!("vehicle `{id}`: {batches} lost batch(es) reported during shutdown");
+        }
+    }
+
     /// Handles one put on the intake key expression.
     pub fn on_sample(&self, sample: &Sample) {
         let key = sample.key_expr().as_str();
@@ -60,6 +141,9 @@ impl Intake {
         };
         let encoding = sample.encoding().to_string();
         let codec = sideslip_proto::codec::Encoding::parse(&encoding).map_or(Codec::Postcard, |e| e.codec);
+        if let Some(info) = sample.source_info() {
+            self.sources.record(*info.source_id(), &id, codec);
+        }
         let payload = sample.payload().to_bytes();
         let batch: SampleBatch = match self.limits.decode(&payload, &encoding) {
             Ok(batch) => batch,

@@ -5,7 +5,9 @@
 //! - the counters and gauges of [`ServiceStatus`] (`docs/PROTOCOL.md` §4.6),
 //!   read from [`Stats`] at each scrape, so the two can never disagree:
 //!   samples received, estimates and events published, rejections by
-//!   reason (every reason, zeros included), vehicles in memory and only
+//!   reason (every reason, zeros included), sample batches lost upstream
+//!   and not recovered (`batches_lost`, a counter of its own since it is
+//!   no rejection), vehicles in memory and only
 //!   checkpointed, workers, uptime;
 //! - every worker's queue depth;
 //! - the histogram of the time a worker takes for one sample batch: from
@@ -131,10 +133,20 @@ impl Collector for StatusCollector {
             None,
             <ConstCounter as TypedMetric>::TYPE,
         )?;
-        for reason in RejectReason::ALL {
+        for reason in RejectReason::ALL
+            .into_iter()
+            .filter(|r| *r != RejectReason::BatchesLost)
+        {
             let labels = [("reason", reason.as_str())];
             ConstCounter::new(self.stats.rejected(reason)).encode(family.encode_family(&labels)?)?;
         }
+        plain(
+            e,
+            "sample_batches_lost",
+            "Sample batches a sequenced publisher sent that never arrived and could not be recovered from its cache.",
+            None,
+            ConstCounter::new(self.stats.rejected(RejectReason::BatchesLost)),
+        )?;
         plain(
             e,
             "estimates_published",
@@ -207,6 +219,7 @@ mod tests {
         let stats = Arc::new(Stats::new("node-1".into(), 2, Duration::from_secs(1)));
         Stats::add(&stats.samples_in, 42);
         stats.reject(RejectReason::OutOfOrder, 3, "late");
+        stats.reject(RejectReason::BatchesLost, 2, "lost");
         stats.queued(1);
         let metrics = Metrics::new(stats.clone());
         metrics.batch_seconds().observe(0.002);
@@ -226,6 +239,12 @@ mod tests {
             Some("0"),
             "every reason is listed: {text}"
         );
+        assert_eq!(
+            value(&text, "sideslip_sample_batches_lost_total"),
+            Some("2"),
+            "{text}"
+        );
+        assert!(!text.contains("reason=\"batches_lost\""), "no rejection: {text}");
         assert_eq!(
             value(&text, "sideslip_worker_queue_depth{worker=\"0\"}"),
             Some("0"),

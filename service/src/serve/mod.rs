@@ -16,6 +16,7 @@
 //! | [`vehicle`] | one vehicle: tracker, counters, batch → estimates and events |
 //! | [`queries`] | the state, config and status queryables |
 //! | [`publish`] | estimates, events and replies in the caller's codec |
+//! | [`recovery`] | sequenced estimates, the workers' estimate caches, recovery queries |
 //! | [`store`] | redb checkpoints, one transaction per worker per period |
 //! | [`stats`] | counters behind `ServiceStatus`, queue depths, rate-limited warnings |
 //! | [`metrics`] | the Prometheus metrics: status counters, queue depths, batch-time histogram |
@@ -28,6 +29,7 @@ pub mod intake;
 pub mod metrics;
 pub mod publish;
 pub mod queries;
+pub mod recovery;
 pub mod server;
 pub mod shards;
 pub mod stats;

@@ -7,7 +7,9 @@
 //! caches the route of a declared key expression, whereas each put on an
 //! undeclared key is matched against the routing tables, whose size grows
 //! with the number of vehicles (`docs/PERFORMANCE.md`, service load
-//! benchmark).
+//! benchmark). Its estimates carry a sequence number, and its worker keeps
+//! them for the recovery queries of advanced subscribers
+//! ([`super::recovery`]).
 //!
 //! These calls are synchronous (`zenoh::Wait`): they run on the worker
 //! threads and in Zenoh callbacks, never on an async task.
@@ -17,25 +19,29 @@ use std::sync::Arc;
 use sideslip_proto::{
     Codec, ErrorCode, ErrorReply, EstimateBatch, Event, EventKind, Keys, Message, VehicleId, PROTOCOL_VERSION,
 };
-use zenoh::bytes::Encoding;
+use zenoh::bytes::{Encoding, ZBytes};
+use zenoh::config::ZenohId;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
 
+use super::recovery::{source_info, Cache, Sequence};
 use super::stats::Stats;
 
-/// The declared publishers of one vehicle in memory; dropping it
-/// undeclares them.
+/// The declared publishers of one vehicle in memory and the sequence of its
+/// estimate batches; dropping it undeclares the publishers.
 pub struct Outlet {
     estimates: Option<Publisher<'static>>,
     events: Option<Publisher<'static>>,
+    sequence: Sequence,
 }
 
 /// The service's sending side.
 #[derive(Clone)]
 pub struct Outbox {
     session: Session,
+    zid: ZenohId,
     keys: Keys,
     stats: Arc<Stats>,
 }
@@ -43,7 +49,18 @@ pub struct Outbox {
 impl Outbox {
     /// An outbox on `session` under `keys`' prefix, counting into `stats`.
     pub fn new(session: Session, keys: Keys, stats: Arc<Stats>) -> Self {
-        Self { session, keys, stats }
+        let zid = session.zid();
+        Self {
+            session,
+            zid,
+            keys,
+            stats,
+        }
+    }
+
+    /// The Zenoh id of the session (of every estimates source id).
+    pub fn zid(&self) -> ZenohId {
+        self.zid
     }
 
     /// The key builder.
@@ -52,9 +69,10 @@ impl Outbox {
     }
 
     /// Declares `id`'s estimates and events publishers (congestion control
-    /// `Block`). One that cannot be declared is logged and left out: its
+    /// `Block`); its estimates source is the made-up entity id `eid`. A
+    /// publisher that cannot be declared is logged and left out: its
     /// messages then go out by plain puts, which work, only slower.
-    pub fn outlet(&self, id: &VehicleId) -> Outlet {
+    pub fn outlet(&self, id: &VehicleId, eid: u32) -> Outlet {
         let declare = |key: String| match self
             .session
             .declare_publisher(key.clone())
@@ -70,6 +88,7 @@ impl Outbox {
         Outlet {
             estimates: declare(self.keys.estimates(id)),
             events: declare(self.keys.events(id)),
+            sequence: Sequence::new(eid),
         }
     }
 
@@ -108,11 +127,14 @@ impl Outbox {
         }
     }
 
-    /// Publishes one `EstimateBatch` on `…/{id}/estimates`, through the
-    /// vehicle's [`Outlet`] when it has one; nothing for an empty batch.
+    /// Publishes one `EstimateBatch` on `…/{id}/estimates` through the
+    /// vehicle's [`Outlet`], with the next sequence number of its source,
+    /// and keeps it in the worker's `cache` (also when the put failed: a
+    /// subscriber then recovers it); nothing for an empty batch.
     pub fn estimates(
         &self,
-        outlet: Option<&Outlet>,
+        outlet: &Outlet,
+        cache: &mut Cache,
         id: &VehicleId,
         estimates: Vec<sideslip_proto::Estimate>,
         codec: Codec,
@@ -121,14 +143,29 @@ impl Outbox {
             return;
         }
         let n = estimates.len() as u64;
-        let publisher = outlet.and_then(|o| o.estimates.as_ref());
-        if self.put(
-            publisher,
-            || self.keys.estimates(id),
-            &EstimateBatch::new(estimates),
-            codec,
-        ) {
-            Stats::add(&self.stats.estimates_out, n);
+        let batch = EstimateBatch::new(estimates);
+        let payload = match codec.encode(&batch) {
+            Ok(b) => ZBytes::from(b),
+            Err(e) => return tracing::error!("{e}"),
+        };
+        let encoding = Encoding::from(codec.encoding_for::<EstimateBatch>());
+        let sequence = &outlet.sequence;
+        let sn = sequence.take();
+        cache.keep(sequence.eid(), sn, id, payload.clone(), encoding.clone());
+        let info = source_info(self.zid, sequence.eid(), sn);
+        let result = match &outlet.estimates {
+            Some(publisher) => publisher.put(payload).encoding(encoding).source_info(info).wait(),
+            None => self
+                .session
+                .put(self.keys.estimates(id), payload)
+                .encoding(encoding)
+                .source_info(info)
+                .congestion_control(CongestionControl::Block)
+                .wait(),
+        };
+        match result {
+            Ok(()) => Stats::add(&self.stats.estimates_out, n),
+            Err(e) => tracing::error!("cannot publish the estimates of `{id}`: {e}"),
         }
     }
 

@@ -1,7 +1,9 @@
 //! The server: opens the Zenoh session (an embedded router by default, or a
 //! peer or client of `--connect` endpoints; multicast scouting always off),
 //! opens the checkpoint store, starts the workers, declares the intake
-//! subscriber, the queryables and the liveliness token, and on shutdown
+//! subscriber (a zenoh-ext advanced subscriber that recovers lost batches
+//! from the publishers' caches), the queryables (with the one that answers
+//! recovery queries for estimates) and the liveliness token, and on shutdown
 //! takes it all down in the order that loses nothing. With
 //! `metrics_listen` set, the metrics and probes endpoint is bound first, so
 //! `/livez` answers and `/readyz` says 503 while the rest starts.
@@ -19,17 +21,18 @@ use sideslip_proto::{
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
-use zenoh::pubsub::Subscriber;
 use zenoh::query::Queryable;
 use zenoh::Session;
+use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, RecoveryConfig};
 
 use super::config::{default_instance, Mode, ServeConfig, ServeConfigError};
 use super::error::ServeError;
 use super::http::{HttpServer, Readiness, Site};
-use super::intake::Intake;
+use super::intake::{Intake, Sources};
 use super::metrics::Metrics;
 use super::publish::Outbox;
 use super::queries::Queries;
+use super::recovery::{owner, Request};
 use super::shards::{shard_of, Shards};
 use super::stats::Stats;
 use super::store::Store;
@@ -43,7 +46,7 @@ pub struct Server {
     stats: Arc<Stats>,
     shards: Shards,
     workers: Vec<JoinHandle<()>>,
-    subscriber: Subscriber<()>,
+    subscriber: AdvancedSubscriber<()>,
     queryables: Vec<Queryable<()>>,
     token: LivelinessToken,
     instance: InstanceId,
@@ -61,6 +64,8 @@ struct Plan {
     intake: String,
     state: String,
     config: String,
+    /// The vehicles' estimates keys (`{base}/estimates`).
+    estimates: String,
 }
 
 fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
@@ -107,6 +112,7 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
         default_config,
         state: format!("{base}/state"),
         config: format!("{base}/config"),
+        estimates: format!("{base}/estimates"),
         intake,
     })
 }
@@ -166,6 +172,7 @@ impl Server {
         let outbox = Outbox::new(session.clone(), plan.keys.clone(), stats.clone());
         let context = Arc::new(Context {
             outbox: outbox.clone(),
+            workers,
             stats: stats.clone(),
             store: Arc::new(store),
             default_config: plan.default_config,
@@ -246,7 +253,7 @@ impl Server {
         config: &ServeConfig,
         stats: &Arc<Stats>,
         outbox: &Outbox,
-    ) -> Result<(Subscriber<()>, Vec<Queryable<()>>, LivelinessToken), ServeError> {
+    ) -> Result<(AdvancedSubscriber<()>, Vec<Queryable<()>>, LivelinessToken), ServeError> {
         let zerr = |what: &'static str, key: &str| {
             let key = key.to_owned();
             move |source: zenoh::Error| ServeError::Declare { what, key, source }
@@ -257,12 +264,24 @@ impl Server {
             overload: config.overload,
             stats: stats.clone(),
             outbox: outbox.clone(),
+            sources: Arc::new(Sources::default()),
         };
+        let intake = Arc::new(intake);
+        let on_sample = intake.clone();
+        // Heartbeats let it notice lost last batches of a publisher that
+        // went quiet; gaps are noticed at the next batch anyway.
         let subscriber = session
             .declare_subscriber(plan.intake.clone())
-            .callback(move |sample| intake.on_sample(&sample))
+            .callback(move |sample| on_sample.on_sample(&sample))
+            .recovery(RecoveryConfig::default().heartbeat())
             .await
             .map_err(zerr("intake subscriber", &plan.intake))?;
+        subscriber
+            .sample_miss_listener()
+            .callback(move |miss| intake.on_miss(&miss))
+            .background()
+            .await
+            .map_err(zerr("intake miss listener", &plan.intake))?;
         let queries = Arc::new(Queries {
             shards: shards.clone(),
             limits,
@@ -288,6 +307,30 @@ impl Server {
                 .callback(move |query| q.on_config(query))
                 .await
                 .map_err(zerr("config queryable", &plan.config))?,
+        );
+        let recovery_key = format!("{}/@adv/pub/{}/*/_", plan.estimates, session.zid().into_keyexpr());
+        let recovery_shards = shards.clone();
+        let workers = shards.len();
+        queryables.push(
+            session
+                .declare_queryable(recovery_key.clone())
+                .callback(move |query| {
+                    let parameters = query.parameters();
+                    let request = Request::parse(
+                        query.key_expr().as_str(),
+                        parameters.get("_sn"),
+                        parameters.get("_max"),
+                    );
+                    // A query that names no source of ours (a history
+                    // query) ends unanswered.
+                    if let Some(request) = request {
+                        if let Some(shard) = owner(request.eid, workers) {
+                            let _ = recovery_shards.send_to(shard, Command::Recover { request, query });
+                        }
+                    }
+                })
+                .await
+                .map_err(zerr("estimates recovery queryable", &recovery_key))?,
         );
         let status_key = queries.status_key.clone();
         let q = queries.clone();

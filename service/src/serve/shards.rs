@@ -81,6 +81,14 @@ impl Shards {
         self.counted(shard, |s| s.send(command).map_err(|_| Closed))
     }
 
+    /// Queues `command` for worker `shard`, waiting while its queue is full.
+    pub fn send_to(&self, shard: usize, command: Command) -> Result<(), Closed> {
+        if shard >= self.senders.len() {
+            return Err(Closed);
+        }
+        self.counted(shard, |s| s.send(command).map_err(|_| Closed))
+    }
+
     /// Queues `command` for the worker of `id` if its queue has room.
     pub fn try_send(&self, id: &VehicleId, command: Command) -> Result<(), TrySend> {
         let shard = shard_of(id.as_str(), self.senders.len());

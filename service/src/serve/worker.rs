@@ -1,7 +1,8 @@
 //! A worker: one thread that owns a shard of the vehicles (SPEC §8). It
 //! takes commands from its bounded queue in order — sample batches, state
-//! and config queries — runs the trackers, publishes estimates and events,
-//! and every checkpoint period writes its changed vehicles to the store in
+//! and config queries, recovery queries for its cached estimates, reports
+//! of lost sample batches — runs the trackers, publishes estimates and
+//! events, and every checkpoint period writes its changed vehicles to the store in
 //! one transaction and evicts the idle ones.
 //!
 //! Vehicles known only from the store (evicted, or from before a restart)
@@ -23,6 +24,7 @@ use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
 use super::publish::{Outbox, Outlet};
+use super::recovery::{Cache, Request, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::Store;
 use super::vehicle::{ClockPolicy, Vehicle};
@@ -161,6 +163,24 @@ pub enum Command {
         /// The reply codec.
         codec: Codec,
     },
+    /// Answer an advanced subscriber's recovery query from this worker's
+    /// estimates cache (`docs/PROTOCOL.md` §1.1).
+    Recover {
+        /// Which batches.
+        request: Request,
+        /// The query to answer.
+        query: Query,
+    },
+    /// Count and report sample batches of `id` that a sequenced publisher
+    /// sent and that could not be recovered.
+    Lost {
+        /// The vehicle.
+        id: VehicleId,
+        /// How many batches.
+        batches: u64,
+        /// The codec of the vehicle's batches (the event's).
+        codec: Codec,
+    },
     /// Finish the queue, checkpoint every vehicle and stop.
     Shutdown,
 }
@@ -169,6 +189,8 @@ pub enum Command {
 pub struct Context {
     /// The sending side.
     pub outbox: Outbox,
+    /// The number of workers.
+    pub workers: usize,
     /// The counters.
     pub stats: Arc<Stats>,
     /// The checkpoint database.
@@ -214,18 +236,25 @@ pub struct Worker {
     /// Vehicles of this shard known only from the store.
     checkpointed: BTreeSet<VehicleId>,
     next_tick: Instant,
+    /// The estimates source ids of this worker's vehicles.
+    sources: SourceIds,
+    /// Its last estimate batches, for recovery.
+    cache: Cache,
 }
 
 impl Worker {
     /// Worker `index` with the stored vehicles `checkpointed` of its shard.
     pub fn new(index: usize, context: Arc<Context>, checkpointed: BTreeSet<VehicleId>) -> Self {
         let next_tick = Instant::now() + context.checkpoint_period;
+        let sources = SourceIds::new(index, context.workers);
         Self {
             index,
             context,
             vehicles: HashMap::new(),
             checkpointed,
             next_tick,
+            sources,
+            cache: Cache::new(CACHE_BATCHES),
         }
     }
 
@@ -278,6 +307,17 @@ impl Worker {
                 query,
                 codec,
             } => self.config(&id, change, &query, codec),
+            Command::Recover { request, query } => {
+                let outbox = &self.context.outbox;
+                let sent = self.cache.answer(&request, &query, outbox.keys(), outbox.zid());
+                tracing::debug!(
+                    worker = self.index,
+                    eid = request.eid,
+                    sent,
+                    "recovery query answered"
+                );
+            }
+            Command::Lost { id, batches, codec } => self.lost(&id, batches, codec),
             Command::Shutdown => {}
         }
     }
@@ -457,7 +497,7 @@ impl Worker {
 
     /// Puts an admitted vehicle in memory and says if it was restored.
     fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec) {
-        let outlet = self.context.outbox.outlet(id);
+        let outlet = self.context.outbox.outlet(id, self.sources.next_id());
         if restored {
             self.context.outbox.event(
                 Some(&outlet),
@@ -521,7 +561,7 @@ impl Worker {
         slot.codec = codec;
         context
             .outbox
-            .estimates(Some(&slot.outlet), &id, outcome.estimates, codec);
+            .estimates(&slot.outlet, &mut self.cache, &id, outcome.estimates, codec);
         for (reason, message) in &outcome.rejected {
             context
                 .stats
@@ -532,6 +572,23 @@ impl Worker {
                 .outbox
                 .event(Some(&slot.outlet), &id, t_us, kind, message, codec);
         }
+    }
+
+    /// Counts `batches` lost batches of `id` and says so on its events key.
+    fn lost(&mut self, id: &VehicleId, batches: u64, codec: Codec) {
+        let message = format!(
+            "{batches} sample batch(es) lost on the way and not recoverable from the publisher's cache; \
+             estimates resume with the next batch received"
+        );
+        self.context.stats.reject(
+            RejectReason::BatchesLost,
+            batches,
+            &format!("vehicle `{id}`: {message}"),
+        );
+        let outlet = self.vehicles.get(id).map(|s| &s.outlet);
+        self.context
+            .outbox
+            .event(outlet, id, None, EventKind::BatchesLost, message, codec);
     }
 
     /// The state of `id` from memory or from the store.

@@ -9,6 +9,12 @@ state, configuration and status over Zenoh (docs/PROTOCOL.md).
 
 Every session this client opens disables multicast scouting and connects
 only to the endpoints given (mode ``client`` by default).
+
+Samples go out through zenoh-ext advanced publishers (sequence numbers, a
+cache of ``publisher_cache`` batches per vehicle, a sporadic heartbeat) and
+estimates come in through advanced subscribers with recovery, so that a
+link cut or a router restart loses nothing the caches still hold
+(docs/PROTOCOL.md §1.1).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import threading
 from typing import Any, Callable, Generic, Iterable, Iterator, Mapping, Optional, Sequence, TypeVar, Union
 
 import zenoh
+import zenoh.ext
 
 from . import codec as wire
 from .codec import Codec, check_codec
@@ -39,6 +46,12 @@ DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 
 MAX_BATCH = 10_000
 """The service's default maximum number of samples in one batch."""
+
+DEFAULT_PUBLISHER_CACHE = 1024
+"""Sample batches each vehicle's publisher keeps for recovery (docs/PROTOCOL.md §1.1)."""
+
+HEARTBEAT_S = 1.0
+"""Period of the publishers' sporadic heartbeat (their last sequence number, when it changed)."""
 
 
 class ConnectError(SideslipError, ConnectionError):
@@ -76,7 +89,9 @@ class Subscription(Generic[T]):
     Zenoh thread) and iterating is an error.
 
     Payloads that cannot be decoded are skipped, logged on the ``sideslip``
-    logger and counted in :attr:`undecodable`.
+    logger and counted in :attr:`undecodable`. It is an advanced subscriber:
+    estimate batches lost on the way are recovered from the service's cache,
+    in order; those that could not be are counted in :attr:`missed`.
     """
 
     def __init__(
@@ -92,6 +107,7 @@ class Subscription(Generic[T]):
     ) -> None:
         self.key = key
         self.undecodable = 0
+        self.missed = 0
         self._type = message_type
         self._keys = keys
         self._callback = callback
@@ -99,7 +115,14 @@ class Subscription(Generic[T]):
         self._remaining = limit
         self._closed = threading.Event()
         self._queue: queue.Queue[tuple[str, T]] = queue.Queue(maxsize=queue_size)
-        self._subscriber = session.declare_subscriber(key, self._on_sample)
+        self._subscriber = zenoh.ext.declare_advanced_subscriber(
+            session, key, self._on_sample, recovery=zenoh.ext.RecoveryConfig(heartbeat=True)
+        )
+        self._miss_listener = self._subscriber.sample_miss_listener(self._on_miss)
+
+    def _on_miss(self, miss: zenoh.ext.Miss) -> None:
+        self.missed += miss.nb
+        log.warning("%d message(s) on %s lost and not recoverable", miss.nb, self.key)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if self._closed.is_set():
@@ -190,6 +213,10 @@ class Client:
         mode: Zenoh session mode, ``"client"`` (default) or ``"peer"``.
         batch_size: samples per ``SampleBatch`` when publishing lists or
             columns (the service accepts at most 10 000).
+        publisher_cache: sample batches each vehicle's publisher keeps so
+            that the service recovers those lost in a link cut or router
+            restart (docs/PROTOCOL.md §1.1); 0 publishes plain puts (no
+            recovery). Memory: vehicles × this × the batch size.
 
     Raises:
         ConnectError: nothing answers on ``connect``.
@@ -204,6 +231,7 @@ class Client:
         timeout: float = 5.0,
         mode: str = "client",
         batch_size: int = 100,
+        publisher_cache: int = DEFAULT_PUBLISHER_CACHE,
     ) -> None:
         endpoints = [connect] if isinstance(connect, str) else list(connect)
         if not endpoints:
@@ -214,6 +242,9 @@ class Client:
             raise ValueError(f"batch_size must be in 1..{MAX_BATCH}, not {batch_size}")
         if timeout <= 0:
             raise ValueError(f"timeout must be positive, not {timeout}")
+        if publisher_cache < 0:
+            raise ValueError(f"publisher_cache must be 0 or more, not {publisher_cache}")
+        self.publisher_cache = publisher_cache
         self.keys = Keys(prefix)
         self.codec: Codec = check_codec(codec)
         self.timeout = float(timeout)
@@ -232,7 +263,7 @@ class Client:
                 f"cannot connect to {', '.join(endpoints)}: {exc}; is `sideslip serve` (or a zenoh "
                 "router) running and listening there?"
             ) from None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[str, Union[zenoh.Publisher, zenoh.ext.AdvancedPublisher]] = {}
         self._subscriptions: list[Subscription[Any]] = []
         self._lock = threading.Lock()
         self._closed = False
@@ -259,15 +290,25 @@ class Client:
 
     # -- publishing ------------------------------------------------------
 
-    def _publisher(self, vehicle_id: str) -> zenoh.Publisher:
+    def _publisher(self, vehicle_id: str) -> Union[zenoh.Publisher, zenoh.ext.AdvancedPublisher]:
         with self._lock:
             pub = self._publishers.get(vehicle_id)
             if pub is None:
-                pub = self.session.declare_publisher(
-                    self.keys.vehicle(vehicle_id, "samples"),
-                    encoding=zenoh.Encoding(wire.encoding_string(SampleBatch.TYPE_NAME, self.codec)),
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                )
+                key = self.keys.vehicle(vehicle_id, "samples")
+                encoding = zenoh.Encoding(wire.encoding_string(SampleBatch.TYPE_NAME, self.codec))
+                if self.publisher_cache > 0:
+                    pub = zenoh.ext.declare_advanced_publisher(
+                        self.session,
+                        key,
+                        encoding=encoding,
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        cache=zenoh.ext.CacheConfig(self.publisher_cache),
+                        sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT_S),
+                    )
+                else:
+                    pub = self.session.declare_publisher(
+                        key, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK
+                    )
                 self._publishers[vehicle_id] = pub
             return pub
 

@@ -31,6 +31,7 @@ class RejectReason(str, Enum):
     IMPLAUSIBLE_INPUT = "implausible_input"
     VEHICLE_LIMIT = "vehicle_limit"
     FUTURE_TIME = "future_time"
+    BATCHES_LOST = "batches_lost"
 
     def __str__(self) -> str:
         return self.value
@@ -68,6 +69,7 @@ class EventKind(str, Enum):
     CONFIG_CHANGED = "config_changed"
     FILTER_CREATED = "filter_created"
     CLOCK_RESET = "clock_reset"
+    BATCHES_LOST = "batches_lost"
 
     def __str__(self) -> str:
         return self.value

@@ -73,6 +73,7 @@ impl Global {
                 WireCodec::Json => Codec::Json,
             },
             query_timeout: self.timeout,
+            publisher_cache: sideslip_client::config::DEFAULT_PUBLISHER_CACHE,
         }
     }
 }

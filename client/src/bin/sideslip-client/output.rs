@@ -72,6 +72,7 @@ pub fn event_kind_name(kind: &EventKind) -> String {
         EventKind::ConfigChanged => "config_changed".to_owned(),
         EventKind::FilterCreated => "filter_created".to_owned(),
         EventKind::ClockReset => "clock_reset".to_owned(),
+        EventKind::BatchesLost => "batches_lost".to_owned(),
     }
 }
 
