@@ -44,7 +44,8 @@ const KILL_AT_ROUND: usize = 80;
 /// How long the router stays down.
 const DOWN: Duration = Duration::from_millis(400);
 
-/// A child process killed on drop, with its stderr kept for the failure message.
+/// A child process killed on drop; its stderr goes to the test's
+/// (`SIDESLIP_TEST_LOG` sets its `RUST_LOG`, e.g. `sideslip=debug`).
 struct Process {
     child: Child,
     name: &'static str,
@@ -55,7 +56,10 @@ impl Process {
     fn start(name: &'static str, args: &[String], ready: &str) -> Process {
         let mut child = Command::new(env!("CARGO_BIN_EXE_sideslip"))
             .args(args)
-            .env("RUST_LOG", "sideslip=info,zenoh=warn")
+            .env(
+                "RUST_LOG",
+                std::env::var("SIDESLIP_TEST_LOG").unwrap_or_else(|_| "sideslip=info,zenoh=warn".to_owned()),
+            )
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -313,7 +317,7 @@ fn runtime() -> tokio::runtime::Runtime {
 #[test]
 fn a_router_restart_loses_no_sample_the_publisher_still_caches() {
     let runtime = runtime();
-    // 4096 batches per vehicle: far more than the ~1.5 s outage's 150.
+    // 4096 batches per vehicle: far more than the outage's (about 40 each).
     let run =
         with_router_and_service(|port, router| runtime.block_on(stream_across_a_restart(port, router, 4096)));
     eprintln!(

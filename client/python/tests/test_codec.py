@@ -219,10 +219,10 @@ def test_unknown_error_code_is_malformed() -> None:
 def test_unknown_event_kind_and_reject_reason_are_malformed() -> None:
     data = golden("Event")
     at = data.index(bytes([3, 6]))
-    with pytest.raises(Malformed, match="event kind discriminant 9"):
-        pc(Event, data[:at] + bytes([9]) + data[at + 1:])
-    with pytest.raises(Malformed, match="reject reason discriminant 14"):
-        pc(Event, data[: at + 1] + bytes([14]) + data[at + 2:])
+    with pytest.raises(Malformed, match=f"event kind discriminant {len(EventKind)}"):
+        pc(Event, data[:at] + bytes([len(EventKind)]) + data[at + 1:])
+    with pytest.raises(Malformed, match=f"reject reason discriminant {len(RejectReason)}"):
+        pc(Event, data[: at + 1] + bytes([len(RejectReason)]) + data[at + 2:])
     # The appended reasons decode.
     for reason in (11, 12, 13):
         ev = pc(Event, data[: at + 1] + bytes([reason]) + data[at + 2:])

@@ -3,8 +3,8 @@
 //! kind of bad input counted by reason while other vehicles are served,
 //! admission failures reported by their real cause, config sets persisted
 //! before they are acknowledged, a clock policy that locks no vehicle out,
-//! restarts that resume from the checkpoint bit-identically, and the
-//! metrics and probes endpoint. The
+//! restarts that resume from the checkpoint bit-identically, estimates
+//! that a recovery query gets resent, and the metrics and probes endpoint. The
 //! `sideslip serve` process itself is tested in the `sideslip` crate
 //! (`cli/tests/serve_process.rs`).
 
@@ -16,4 +16,5 @@ mod estimates;
 mod eviction;
 mod inputs;
 mod metrics;
+mod recovery;
 mod restart;
