@@ -1,8 +1,9 @@
 //! How the client reaches the service: [`ClientConfig`] (endpoints, Zenoh
 //! mode, key prefix, payload codec, query timeout, TLS files and
-//! user/password) and its translation into a Zenoh configuration with
-//! multicast scouting off. The TLS files are checked before the session
-//! opens (`sideslip_proto::security`), so an error names the file.
+//! user/password, publisher cache) and its translation into a Zenoh
+//! configuration with multicast scouting off. The TLS files are checked
+//! before the session opens (`sideslip_proto::security`), so an error names
+//! the file.
 
 use std::fmt;
 use std::str::FromStr;
@@ -17,6 +18,9 @@ use crate::error::{Error, Result};
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 /// The default query timeout.
 pub const DEFAULT_QUERY_TIMEOUT: Duration = Duration::from_secs(5);
+/// The default number of sample batches each vehicle's publisher keeps for
+/// recovery (`docs/PROTOCOL.md` §1.1): about 10 s at 100 batches a second.
+pub const DEFAULT_PUBLISHER_CACHE: usize = 1024;
 
 /// The Zenoh mode of the client's session.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -89,10 +93,16 @@ pub struct ClientConfig {
     pub tls: TlsConfig,
     /// The user and password to present to a service with a users file.
     pub credentials: Option<Credentials>,
+    /// Sample batches each vehicle's publisher keeps, so that the service
+    /// recovers the ones lost in a link cut or router restart
+    /// (`docs/PROTOCOL.md` §1.1); 0 publishes without sequence numbers or
+    /// cache (no recovery). Memory: vehicles × this × the batch size.
+    pub publisher_cache: usize,
 }
 
 impl Default for ClientConfig {
-    /// `tcp/127.0.0.1:7447`, client mode, prefix `sideslip`, postcard, 5 s.
+    /// `tcp/127.0.0.1:7447`, client mode, prefix `sideslip`, postcard, 5 s,
+    /// a cache of 1024 batches per vehicle.
     fn default() -> Self {
         Self {
             endpoints: vec![DEFAULT_ENDPOINT.to_owned()],
@@ -102,6 +112,7 @@ impl Default for ClientConfig {
             query_timeout: DEFAULT_QUERY_TIMEOUT,
             tls: TlsConfig::default(),
             credentials: None,
+            publisher_cache: DEFAULT_PUBLISHER_CACHE,
         }
     }
 }

@@ -3,9 +3,9 @@
 //! kind of bad input counted by reason while other vehicles are served,
 //! admission failures reported by their real cause, config sets persisted
 //! before they are acknowledged, a clock policy that locks no vehicle out,
-//! restarts that resume from the checkpoint bit-identically, and the
-//! metrics and probes endpoint; access control by role (users and the
-//! rules of `sideslip acl`). The
+//! restarts that resume from the checkpoint bit-identically, estimates
+//! that a recovery query gets resent, the metrics and probes endpoint, and
+//! access control by role (users and the rules of `sideslip acl`). The
 //! `sideslip serve` process itself is tested in the `sideslip` crate
 //! (`cli/tests/serve_process.rs`).
 
@@ -18,4 +18,5 @@ mod estimates;
 mod eviction;
 mod inputs;
 mod metrics;
+mod recovery;
 mod restart;

@@ -112,6 +112,7 @@ impl Global {
                 verify_name: !self.tls_no_verify_name,
             },
             credentials,
+            publisher_cache: sideslip_client::config::DEFAULT_PUBLISHER_CACHE,
         })
     }
 }
