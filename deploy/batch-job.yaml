@@ -4,12 +4,24 @@
 # the pods need no coordination, and the union of the N outputs is the
 # output of one run over the whole fleet.
 #
+# The input is a bucketed layout (docs/SPEC.md §7.6): /logs/fleet-64/bucket=K/
+# for K = 0 … 63, written once from the raw logs by deploy/repartition-job.yaml
+# (`sideslip repartition --buckets 64`). Bucket K holds the vehicles with
+# fnv1a64(id) mod 64 = K, so pod i of 8 opens only the 8 buckets with
+# K mod 8 = i: an eighth of the bytes instead of all of them (its summary's
+# `input:` line says how many bytes it read). Keep N a divisor of 64
+# (1, 2, 4, 8, 16, 32, 64); any other N still gives the right estimates but
+# reads more buckets, with a warning. Pointed at the raw logs instead, every
+# pod reads everything, as before.
+#
 # To use: set the image, the two volumes (the logs, read-only, and a
 # writable volume for the outputs; each pod spills its temporary files
 # beside its output, so that volume needs about the size of the logs' share
 # of one partition free), and PARTITIONS in both places below (`completions`
 # and `parallelism` must equal N in the --partition argument).
 #
+#   kubectl apply -f deploy/repartition-job.yaml     # once, when the logs change
+#   kubectl wait --for=condition=complete job/sideslip-repartition --timeout=6h
 #   kubectl apply -f deploy/batch-job.yaml
 #   kubectl wait --for=condition=complete job/sideslip-batch --timeout=6h
 #
@@ -49,7 +61,7 @@ spec:
           args:
             - batch
             - --input
-            - /logs
+            - /logs/fleet-64
             - --output
             - /out/estimates-$(JOB_COMPLETION_INDEX)-of-8.parquet
             - --partition

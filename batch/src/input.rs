@@ -1,16 +1,26 @@
 //! The inputs of a batch run: sample-log files named on the command line or
 //! found in directories, and a row-by-row reader for each (CSV, gzip'd CSV
-//! decompressed as it streams, Parquet by row groups).
+//! decompressed as it streams, Parquet by row groups) that counts the bytes
+//! it reads.
+//!
+//! A directory with `bucket=K` subdirectories is a bucketed layout (SPEC
+//! §7.6, written by `sideslip repartition`): the files under `bucket=K` hold
+//! exactly the vehicles with `fnv1a64(id) mod B = K`, B the number of bucket
+//! directories. Partition i/N of such a layout reads only the buckets that
+//! can hold its vehicles ([`buckets_for`]).
 
 use std::collections::HashSet;
 use std::fs::File;
-use std::io::{BufRead, BufReader};
+use std::io::{self, BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use flate2::read::MultiGzDecoder;
 use sideslip_proto::csvlog::{CsvError, SampleLogReader, SampleRecord};
 #[cfg(feature = "parquet")]
 use sideslip_proto::parquetlog::SampleParquetReader;
+use sideslip_proto::partition::Partition;
 
 /// How an input file is stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,6 +52,23 @@ impl InputFormat {
     }
 }
 
+/// One bucket of a bucketed layout: the files of `bucket=index` of a
+/// layout of `count` buckets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Bucket {
+    /// K, from 0.
+    pub index: u64,
+    /// B, the layout's number of buckets.
+    pub count: u64,
+}
+
+impl Bucket {
+    /// Whether a vehicle of id hash `hash` belongs in this bucket.
+    pub fn holds(&self, hash: u64) -> bool {
+        hash % self.count == self.index
+    }
+}
+
 /// One input file.
 #[derive(Debug, Clone)]
 pub struct InputFile {
@@ -51,50 +78,194 @@ pub struct InputFile {
     pub format: InputFormat,
     /// Its size in bytes.
     pub len: u64,
+    /// The bucket it is in, if it is part of a bucketed layout.
+    pub bucket: Option<Bucket>,
 }
 
-/// The input files of `paths`: files as given, directories searched
-/// recursively for `*.csv`, `*.csv.gz` and `*.parquet` (in path order). A
-/// file named twice is read once.
+/// The inputs one partition of a run reads.
+#[derive(Debug, Clone, Default)]
+pub struct Discovery {
+    /// The files to read, in order (the index is the `file` of an origin).
+    pub files: Vec<InputFile>,
+    /// Bytes of all the input files, those of buckets left out included.
+    pub total_bytes: u64,
+    /// Files left out: in buckets that hold none of the partition's
+    /// vehicles.
+    pub skipped_files: usize,
+    /// The bucketed layouts among the inputs.
+    pub layouts: Vec<LayoutRead>,
+}
+
+/// How much of one bucketed layout a partition reads.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LayoutRead {
+    /// The layout's directory.
+    pub dir: PathBuf,
+    /// Its number of buckets, B.
+    pub buckets: u64,
+    /// The buckets read.
+    pub read: Vec<u64>,
+}
+
+impl LayoutRead {
+    /// A warning if the partition reads more than its share of the layout
+    /// because the partition count does not divide B.
+    pub fn warning(&self, partition: Partition) -> Option<String> {
+        (self.read.len() as u64 * partition.count > self.buckets).then(|| {
+            format!(
+                "{}: {} buckets, which {} partitions do not divide: partition {partition} reads {} of them \
+                 (B a multiple of N reads B/N)",
+                self.dir.display(),
+                self.buckets,
+                partition.count,
+                self.read.len()
+            )
+        })
+    }
+}
+
+/// The buckets of a layout of `buckets` buckets that can hold vehicles of
+/// `partition` (SPEC §7.6): a vehicle of hash h is in bucket h mod B and in
+/// partition h mod N, so bucket K can hold vehicles of partition i exactly
+/// when K ≡ i (mod gcd(B, N)). When N divides B these are the B/N buckets
+/// with K mod N = i; otherwise more (all of them when B and N are coprime).
+pub fn buckets_for(buckets: u64, partition: Partition) -> Vec<u64> {
+    let g = gcd(buckets, partition.count);
+    (0..buckets).filter(|k| k % g == partition.index % g).collect()
+}
+
+fn gcd(mut a: u64, mut b: u64) -> u64 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a.max(1)
+}
+
+/// The input files of `paths`, every one of them: files as given,
+/// directories searched recursively for `*.csv`, `*.csv.gz` and
+/// `*.parquet` (in path order; a bucketed layout's buckets in bucket
+/// order). A file named twice is read once.
 pub fn discover(paths: &[PathBuf]) -> Result<Vec<InputFile>, String> {
-    let mut found = Vec::new();
+    Ok(discover_partition(paths, Partition { index: 0, count: 1 })?.files)
+}
+
+/// The input files partition `partition` reads: as [`discover`], but of a
+/// bucketed layout only the buckets that can hold its vehicles.
+pub fn discover_partition(paths: &[PathBuf], partition: Partition) -> Result<Discovery, String> {
+    let mut found: Vec<(PathBuf, Option<Bucket>)> = Vec::new();
+    let mut discovery = Discovery::default();
     for path in paths {
         let meta = std::fs::metadata(path).map_err(|e| format!("input {}: {e}", path.display()))?;
-        if meta.is_dir() {
-            let mut inside = Vec::new();
-            walk(path, &mut inside)?;
-            if inside.is_empty() {
-                return Err(format!(
-                    "input directory {} holds no *.csv, *.csv.gz or *.parquet file",
-                    path.display()
-                ));
-            }
-            inside.sort();
-            found.extend(inside);
-        } else {
-            found.push(path.clone());
+        if !meta.is_dir() {
+            found.push((path.clone(), None));
+            continue;
         }
+        if let Some(buckets) = bucket_dirs(path)? {
+            let count = buckets.len() as u64;
+            let read = buckets_for(count, partition);
+            for (index, dir) in buckets.iter().enumerate() {
+                let mut inside = Vec::new();
+                walk(dir, &mut inside)?;
+                inside.sort();
+                let bucket = Bucket {
+                    index: index as u64,
+                    count,
+                };
+                if read.contains(&bucket.index) {
+                    found.extend(inside.into_iter().map(|p| (p, Some(bucket))));
+                } else {
+                    discovery.skipped_files += inside.len();
+                    discovery.total_bytes += inside.iter().map(|p| file_len(p)).sum::<Result<u64, _>>()?;
+                }
+            }
+            discovery.layouts.push(LayoutRead {
+                dir: path.clone(),
+                buckets: count,
+                read,
+            });
+            continue;
+        }
+        let mut inside = Vec::new();
+        walk(path, &mut inside)?;
+        if inside.is_empty() {
+            return Err(format!(
+                "input directory {} holds no *.csv, *.csv.gz or *.parquet file",
+                path.display()
+            ));
+        }
+        inside.sort();
+        found.extend(inside.into_iter().map(|p| (p, None)));
     }
     let mut seen = HashSet::new();
-    let mut files = Vec::new();
-    for path in found {
+    for (path, bucket) in found {
         let canonical = std::fs::canonicalize(&path).map_err(|e| format!("input {}: {e}", path.display()))?;
         if !seen.insert(canonical) {
             continue;
         }
-        let len = std::fs::metadata(&path)
-            .map_err(|e| format!("input {}: {e}", path.display()))?
-            .len();
-        files.push(InputFile {
+        let len = file_len(&path)?;
+        discovery.total_bytes += len;
+        discovery.files.push(InputFile {
             format: InputFormat::of(&path),
             path,
             len,
+            bucket,
         });
     }
-    if files.len() > u32::MAX as usize {
+    if discovery.files.len() > u32::MAX as usize {
         return Err("more than 4294967295 input files".into());
     }
-    Ok(files)
+    Ok(discovery)
+}
+
+fn file_len(path: &Path) -> Result<u64, String> {
+    std::fs::metadata(path)
+        .map(|m| m.len())
+        .map_err(|e| format!("input {}: {e}", path.display()))
+}
+
+/// The bucket directories `bucket=0` … `bucket=B-1` of `dir` in bucket
+/// order, or `None` if `dir` has no `bucket=K` subdirectory. A layout with
+/// a gap in its buckets, or with logs beside its bucket directories, is
+/// refused: its B would be wrong, or its extra rows unaccounted for.
+fn bucket_dirs(dir: &Path) -> Result<Option<Vec<PathBuf>>, String> {
+    let list_error = |e: io::Error| format!("cannot list {}: {e}", dir.display());
+    let mut buckets: Vec<(u64, PathBuf)> = Vec::new();
+    let mut others: Vec<PathBuf> = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(list_error)? {
+        let entry = entry.map_err(list_error)?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        let is_dir = entry.file_type().map_err(list_error)?.is_dir();
+        match name.strip_prefix("bucket=").map(str::parse::<u64>) {
+            Some(Ok(k)) if is_dir => buckets.push((k, entry.path())),
+            _ if is_dir || InputFormat::is_log_name(&name) => others.push(entry.path()),
+            _ => {}
+        }
+    }
+    if buckets.is_empty() {
+        return Ok(None);
+    }
+    if let Some(other) = others.first() {
+        return Err(format!(
+            "input directory {} is a bucketed layout (bucket=K directories) but also holds {}: \
+             a layout holds only its bucket directories",
+            dir.display(),
+            other.display()
+        ));
+    }
+    buckets.sort();
+    let count = buckets.len() as u64;
+    if buckets.iter().enumerate().any(|(i, (k, _))| *k != i as u64) {
+        let found: Vec<String> = buckets.iter().map(|(k, _)| k.to_string()).collect();
+        return Err(format!(
+            "input directory {} is a bucketed layout of {count} bucket directories, so they must be \
+             bucket=0 … bucket={}; found bucket={}: a layout keeps every bucket's directory, empty ones too",
+            dir.display(),
+            count - 1,
+            found.join(", ")
+        ));
+    }
+    Ok(Some(buckets.into_iter().map(|(_, p)| p).collect()))
 }
 
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), String> {
@@ -114,6 +285,76 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), String> {
     Ok(())
 }
 
+/// A shared count of bytes read from the inputs.
+pub type ReadCounter = Arc<AtomicU64>;
+
+/// A reader that adds what it reads to a [`ReadCounter`].
+pub struct Counted<R> {
+    inner: R,
+    counter: ReadCounter,
+}
+
+impl<R> Counted<R> {
+    /// Counts the bytes read from `inner` into `counter`.
+    pub fn new(inner: R, counter: ReadCounter) -> Self {
+        Counted { inner, counter }
+    }
+}
+
+impl<R: Read> Read for Counted<R> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.counter.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+}
+
+/// A Parquet input file whose reads are counted: the bytes the Parquet
+/// decoder asks for (footer, page headers, pages of the columns read).
+#[cfg(feature = "parquet")]
+pub struct CountedFile {
+    file: File,
+    len: u64,
+    counter: ReadCounter,
+}
+
+#[cfg(feature = "parquet")]
+impl parquet::file::reader::Length for CountedFile {
+    fn len(&self) -> u64 {
+        self.len
+    }
+}
+
+#[cfg(feature = "parquet")]
+impl parquet::file::reader::ChunkReader for CountedFile {
+    /// Counted above the buffer: the bytes the decoder takes, not the
+    /// buffer's read-ahead past a page header.
+    type T = Counted<BufReader<File>>;
+
+    fn get_read(&self, start: u64) -> parquet::errors::Result<Self::T> {
+        use std::io::{Seek, SeekFrom};
+        let mut file = self.file.try_clone()?;
+        file.seek(SeekFrom::Start(start))?;
+        Ok(Counted::new(BufReader::new(file), self.counter.clone()))
+    }
+
+    fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<bytes::Bytes> {
+        use std::io::{Seek, SeekFrom};
+        let mut file = self.file.try_clone()?;
+        file.seek(SeekFrom::Start(start))?;
+        let mut buffer = Vec::with_capacity(length);
+        let read = Counted::new(file, self.counter.clone())
+            .take(length as u64)
+            .read_to_end(&mut buffer)?;
+        if read != length {
+            return Err(parquet::errors::ParquetError::EOF(format!(
+                "expected to read {length} bytes at {start}, read only {read}"
+            )));
+        }
+        Ok(buffer.into())
+    }
+}
+
 /// The rows of one input file.
 pub enum Rows {
     /// A (decompressed) CSV log.
@@ -127,21 +368,36 @@ impl Rows {
     /// Opens `input` and reads its header (or Parquet schema); fails if the
     /// file cannot be opened or is not a sample log.
     pub fn open(input: &InputFile) -> Result<Rows, String> {
+        Rows::open_counted(input, &ReadCounter::default())
+    }
+
+    /// As [`Rows::open`], adding every byte read from the file to `counter`.
+    pub fn open_counted(input: &InputFile, counter: &ReadCounter) -> Result<Rows, String> {
         let path = &input.path;
         let file = File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+        let counted = Counted::new(file, counter.clone());
         let reader: Box<dyn BufRead + Send> = match input.format {
             #[cfg(not(feature = "parquet"))]
             InputFormat::Parquet => return Err(format!("{}: {}", path.display(), crate::output::NO_PARQUET)),
             #[cfg(feature = "parquet")]
             InputFormat::Parquet => {
+                let file = CountedFile {
+                    len: counted
+                        .inner
+                        .metadata()
+                        .map_err(|e| format!("cannot open {}: {e}", path.display()))?
+                        .len(),
+                    file: counted.inner,
+                    counter: counter.clone(),
+                };
                 return SampleParquetReader::new(file)
                     .map(Rows::Parquet)
                     .map_err(|e| format!("{}: {e}", path.display()));
             }
-            InputFormat::Csv => Box::new(BufReader::with_capacity(256 * 1024, file)),
+            InputFormat::Csv => Box::new(BufReader::with_capacity(256 * 1024, counted)),
             InputFormat::CsvGz => Box::new(BufReader::with_capacity(
                 256 * 1024,
-                MultiGzDecoder::new(BufReader::new(file)),
+                MultiGzDecoder::new(BufReader::new(counted)),
             )),
         };
         SampleLogReader::new(reader)
@@ -151,6 +407,15 @@ impl Rows {
 }
 
 impl Rows {
+    /// Whether the file has any of the truth columns.
+    pub fn has_truth(&self) -> bool {
+        match self {
+            Rows::Csv(r) => r.has_truth(),
+            #[cfg(feature = "parquet")]
+            Rows::Parquet(r) => r.has_truth(),
+        }
+    }
+
     /// The line (CSV; the header is line 1) or row number (Parquet, from 1)
     /// of the record returned last.
     pub fn line(&self) -> u64 {
@@ -169,6 +434,52 @@ impl Iterator for Rows {
             Rows::Csv(r) => r.next(),
             #[cfg(feature = "parquet")]
             Rows::Parquet(r) => r.next(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn partition(index: u64, count: u64) -> Partition {
+        Partition { index, count }
+    }
+
+    #[test]
+    fn a_partition_reads_exactly_the_buckets_that_can_hold_its_vehicles() {
+        assert_eq!(buckets_for(8, partition(1, 4)), [1, 5]);
+        assert_eq!(buckets_for(8, partition(0, 1)), (0..8).collect::<Vec<_>>());
+        assert_eq!(buckets_for(4, partition(6, 8)), [2]);
+        assert_eq!(buckets_for(6, partition(1, 4)), [1, 3, 5]);
+        assert_eq!(buckets_for(5, partition(1, 3)), (0..5).collect::<Vec<_>>());
+        // Every vehicle of the partition is in a bucket read.
+        for (b, n) in [(8, 4), (4, 8), (6, 4), (5, 3), (16, 16), (1, 3)] {
+            for i in 0..n {
+                let read = buckets_for(b, partition(i, n));
+                for k in 0..2000u64 {
+                    let hash = sideslip_proto::partition::fnv1a64(format!("car-{k}").as_bytes());
+                    if partition(i, n).contains(hash) {
+                        assert!(read.contains(&(hash % b)), "B {b}, {i}/{n}, hash {hash}");
+                    }
+                }
+                let layout = LayoutRead {
+                    dir: PathBuf::new(),
+                    buckets: b,
+                    read: read.clone(),
+                };
+                // A warning exactly when it reads more than 1/N of the buckets.
+                assert_eq!(
+                    layout.warning(partition(i, n)).is_some(),
+                    read.len() as u64 * n > b,
+                    "B {b}, {i}/{n}"
+                );
+                assert_eq!(
+                    layout.warning(partition(i, n)).is_some(),
+                    b % n != 0,
+                    "B {b}, {i}/{n}"
+                );
+            }
         }
     }
 }

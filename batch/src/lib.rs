@@ -2,7 +2,9 @@
 //! estimate log out, with memory that does not grow with the logs.
 //!
 //! 1. **Spill.** Every input is read once, row by row (gzip decompressed as
-//!    it streams, Parquet by row groups), the input files in parallel. Rows
+//!    it streams, Parquet by row groups), the input files in parallel; of a
+//!    bucketed layout ([`repartition`], SPEC §7.6) only the buckets that can
+//!    hold the partition's vehicles, and the bytes read are counted. Rows
 //!    of the vehicles of this `--partition` are appended as compact binary
 //!    records to bucket files chosen by the top bits of the FNV-1a 64 hash
 //!    of the vehicle id ([`spill`]), in a temporary directory beside the
@@ -36,6 +38,7 @@ pub mod estimate;
 pub mod identify;
 pub mod input;
 pub mod output;
+pub mod repartition;
 pub mod report;
 pub mod spill;
 pub mod tune;
@@ -58,10 +61,10 @@ use sideslip_proto::partition::{fnv1a64, Partition};
 
 use estimate::{Engine, EngineStats, EstimateSink, Identified, Worker, GROUP_BYTES_PER_ROW};
 use identify::{failure_status, TablePart};
-use input::{InputFile, InputFormat, Rows};
+use input::{InputFile, InputFormat, ReadCounter, Rows};
 use output::{OutputFormat, PartWriter};
-use report::{reason_of_parse_error, reason_of_sample_error, IdentifyReport, Rejections, Summary};
-use spill::{sort_bucket, Buckets, Origin, SpilledBucket, SORT_BYTES_PER_ROW};
+use report::{reason_of_parse_error, reason_of_sample_error, IdentifyReport, InputRead, Rejections, Summary};
+use spill::{sort_bucket, Buckets, Origin, SortStats, SpilledBucket, SORT_BYTES_PER_ROW};
 
 /// Everything a batch run needs.
 #[derive(Debug, Clone)]
@@ -128,13 +131,15 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         // rayon already spreads the buckets over the cores.
         sideslip_estimator::smoother::use_sequential_linear_algebra();
     }
-    let files = input::discover(&options.inputs)?;
-    if files.is_empty() {
+    let discovery = input::discover_partition(&options.inputs, options.partition)?;
+    let files = &discovery.files;
+    if files.is_empty() && discovery.layouts.is_empty() {
         return Err("no input files".into());
     }
+    let read_bytes = ReadCounter::default();
     // Fail before any work if an input is not a sample log at all.
-    for f in &files {
-        Rows::open(f)?;
+    for f in files {
+        Rows::open_counted(f, &read_bytes)?;
     }
     if let Some(identify) = &options.identify {
         identify::prepare_dir(&identify.dir)?;
@@ -149,7 +154,7 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         .max(1024);
     let bits = options
         .bucket_bits
-        .unwrap_or_else(|| choose_bucket_bits(&files, max_rows, options.jobs));
+        .unwrap_or_else(|| choose_bucket_bits(files, max_rows, options.jobs));
     // Each reading thread holds one buffer per bucket: a quarter of its share.
     let flush_bytes = usize::try_from(per_worker / 4 / (1u64 << bits))
         .unwrap_or(usize::MAX)
@@ -158,7 +163,7 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     let buckets = Buckets::create(&scratch.dir, bits, flush_bytes)
         .map_err(|e| format!("cannot create spill files in {}: {e}", scratch.dir.display()))?;
     let reading = Instant::now();
-    let read = pool.install(|| spill_inputs(&files, &buckets, options))?;
+    let read = pool.install(|| spill_inputs(files, &buckets, options, &read_bytes))?;
     let spilled = buckets
         .finish()
         .map_err(|e| format!("cannot write spill files in {}: {e}", scratch.dir.display()))?;
@@ -197,7 +202,7 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     let mut stats = EngineStats::default();
     let mut estimates = 0;
     let mut external_buckets = 0;
-    let mut runs = 0;
+    let mut sort = SortStats::default();
     let mut identify_report = identified.map(|(dir, table, tuning_table)| IdentifyReport {
         dir,
         table,
@@ -207,8 +212,8 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     for b in estimated {
         stats += b.stats;
         estimates += b.estimates;
-        external_buckets += usize::from(b.runs > 0);
-        runs += b.runs;
+        external_buckets += usize::from(b.sort.runs > 0);
+        sort += b.sort;
         rejections.merge(b.rejections);
         if let (Some(report), Some(bucket)) = (identify_report.as_mut(), b.identify) {
             report.merge(bucket);
@@ -219,8 +224,20 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         report.tuned = stats.tuned;
         report.not_tuned = stats.not_tuned;
     }
+    let warnings = discovery
+        .layouts
+        .iter()
+        .filter_map(|l| l.warning(options.partition))
+        .collect();
     Ok(Summary {
-        files: files.into_iter().map(|f| f.path).collect(),
+        input: InputRead {
+            read_bytes: read_bytes.load(Ordering::Relaxed),
+            total_bytes: discovery.total_bytes,
+            skipped_files: discovery.skipped_files,
+            layouts: discovery.layouts,
+            warnings,
+        },
+        files: discovery.files.into_iter().map(|f| f.path).collect(),
         rows: read.rows,
         samples: read.samples,
         vehicles: stats.vehicles,
@@ -228,7 +245,7 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         rejections,
         buckets: spilled.len(),
         external_buckets,
-        runs,
+        sort,
         wall: started.elapsed(),
         phases,
         filter: options.tracker.filter.kind,
@@ -308,7 +325,12 @@ fn bar(options: &Options, len: Option<u64>, template: &str) -> ProgressBar {
 }
 
 /// Pass 1: reads every input and spills the rows of this partition.
-fn spill_inputs(files: &[InputFile], buckets: &Buckets, options: &Options) -> Result<ReadTotals, String> {
+fn spill_inputs(
+    files: &[InputFile],
+    buckets: &Buckets,
+    options: &Options,
+    read_bytes: &ReadCounter,
+) -> Result<ReadTotals, String> {
     let progress = bar(
         options,
         None,
@@ -317,7 +339,14 @@ fn spill_inputs(files: &[InputFile], buckets: &Buckets, options: &Options) -> Re
     let totals = files
         .par_iter()
         .enumerate()
-        .map(|(index, file)| spill_file(index as u32, file, buckets, options.partition, &progress))
+        .map(|(index, file)| {
+            let source = Source {
+                index: index as u32,
+                file,
+                read_bytes,
+            };
+            spill_file(&source, buckets, options.partition, &progress)
+        })
         .try_reduce(ReadTotals::default, |mut a, b| {
             a.rows += b.rows;
             a.samples += b.samples;
@@ -328,19 +357,26 @@ fn spill_inputs(files: &[InputFile], buckets: &Buckets, options: &Options) -> Re
     totals
 }
 
-fn spill_file(
+/// An input file being spilled: its index, and where its bytes are counted.
+struct Source<'a> {
     index: u32,
-    file: &InputFile,
+    file: &'a InputFile,
+    read_bytes: &'a ReadCounter,
+}
+
+fn spill_file(
+    source: &Source<'_>,
     buckets: &Buckets,
     partition: Partition,
     progress: &ProgressBar,
 ) -> Result<ReadTotals, String> {
+    let (index, file) = (source.index, source.file);
     let path = &file.path;
     let spill_error = |e: std::io::Error| format!("cannot write spill files: {e}");
     let mut totals = ReadTotals::default();
     let mut spiller = buckets.spiller();
     let mut unreported = 0;
-    let mut rows = Rows::open(file)?;
+    let mut rows = Rows::open_counted(file, source.read_bytes)?;
     while let Some(row) = rows.next() {
         totals.rows += 1;
         unreported += 1;
@@ -352,6 +388,18 @@ fn spill_file(
             Ok(record) => {
                 let id = record.vehicle_id.as_str();
                 let hash = fnv1a64(id.as_bytes());
+                if let Some(bucket) = file.bucket.filter(|b| !b.holds(hash)) {
+                    return Err(format!(
+                        "{}: row {}: vehicle {id} belongs in bucket={} of a layout of {} buckets \
+                         (fnv1a64 of its id mod {}), not in bucket={}: this is not a layout `sideslip repartition` wrote",
+                        path.display(),
+                        rows.line(),
+                        hash % bucket.count,
+                        bucket.count,
+                        bucket.count,
+                        bucket.index
+                    ));
+                }
                 if partition.contains(hash) {
                     let origin = Origin {
                         file: index,
@@ -392,7 +440,7 @@ fn spill_file(
 struct EstimatedBucket {
     part: PathBuf,
     estimates: u64,
-    runs: u64,
+    sort: SortStats,
     stats: EngineStats,
     rejections: Rejections,
     /// The bucket's part of the identification table.
@@ -572,7 +620,7 @@ fn estimate_buckets(
             Ok(EstimatedBucket {
                 part,
                 estimates,
-                runs: sorted.runs,
+                sort: sorted,
                 stats,
                 rejections,
                 table,

@@ -11,7 +11,8 @@ use sideslip_estimator::{FilterKind, SampleError};
 use sideslip_proto::csvlog::{CsvError, CsvErrorKind};
 
 use super::estimate::{piece_samples, EngineStats, Method, MAX_LANE_ROWS};
-use super::spill::Origin;
+use super::input::LayoutRead;
+use super::spill::{Origin, SortStats};
 
 /// How many examples are kept per reason: the first rows, by file and line.
 pub const EXAMPLES_PER_REASON: usize = 3;
@@ -24,7 +25,7 @@ pub fn reason_of_parse_error(e: &CsvError) -> &'static str {
         CsvErrorKind::FieldCount { .. } => "malformed_row",
         CsvErrorKind::VehicleId(_) => "invalid_vehicle_id",
         CsvErrorKind::Empty if column == Some("vehicle_id") => "invalid_vehicle_id",
-        CsvErrorKind::BadTime(_) => "bad_time",
+        CsvErrorKind::BadTime(_) | CsvErrorKind::BadTimeValue(_) => "bad_time",
         CsvErrorKind::Empty if column == Some("t") => "bad_time",
         CsvErrorKind::NonFinite(_) => "non_finite_input",
         _ => "bad_number",
@@ -129,9 +130,48 @@ impl IdentifyReport {
     }
 }
 
+/// The lines on rejected rows: the count, and by reason the count and the
+/// first examples, each with its file (of `files`, by index) and line.
+pub fn render_rejections(rejections: &Rejections, files: &[PathBuf], s: &mut String) {
+    let total = rejections.total();
+    if total == 0 {
+        let _ = writeln!(s, "rejected rows: none");
+        return;
+    }
+    let _ = writeln!(s, "rejected rows: {total}");
+    for (reason, r) in &rejections.by_reason {
+        let _ = writeln!(s, "  {reason}: {}", r.count);
+        for (origin, message) in &r.examples {
+            let file = files
+                .get(origin.file as usize)
+                .map(|p| p.display().to_string())
+                .unwrap_or_default();
+            let _ = writeln!(s, "    {file}:{}: {message}", origin.line);
+        }
+    }
+}
+
+/// What a run read of its inputs.
+#[derive(Debug, Clone, Default)]
+pub struct InputRead {
+    /// Bytes read from the input files (headers and footers included).
+    pub read_bytes: u64,
+    /// Bytes of all the input files, those of buckets left out included.
+    pub total_bytes: u64,
+    /// Files of a bucketed layout left out: none of the partition's
+    /// vehicles can be in them.
+    pub skipped_files: usize,
+    /// The bucketed layouts among the inputs, and the buckets read.
+    pub layouts: Vec<LayoutRead>,
+    /// Partitions that read more than their share of a layout.
+    pub warnings: Vec<String>,
+}
+
 /// What a batch run did.
 #[derive(Debug, Clone)]
 pub struct Summary {
+    /// What was read of the inputs.
+    pub input: InputRead,
     /// Input files read, in index order (the `file` of an [`Origin`]).
     pub files: Vec<PathBuf>,
     /// Rows read (data rows, parsed or not).
@@ -149,8 +189,9 @@ pub struct Summary {
     pub buckets: usize,
     /// Buckets sorted by external merge.
     pub external_buckets: usize,
-    /// Sorted runs written by the external merges.
-    pub runs: u64,
+    /// Sorted runs written by the external merges, and the vehicles found
+    /// already in time order (not sorted) and sorted.
+    pub sort: SortStats,
     /// Wall time of the whole run.
     pub wall: Duration,
     /// Wall time of the phases: reading and spilling, sorting and
@@ -189,34 +230,52 @@ impl Summary {
         );
         let _ = writeln!(
             s,
-            "sort: {} buckets, {} sorted by external merge ({} runs); read {:.2} s, sort and estimate {:.2} s, join {:.2} s",
+            "sort: {} buckets, {} sorted by external merge ({} runs), {} vehicles already in time order (not sorted), {} sorted; read {:.2} s, sort and estimate {:.2} s, join {:.2} s",
             self.buckets,
             self.external_buckets,
-            self.runs,
+            self.sort.runs,
+            self.sort.in_order,
+            self.sort.sorted,
             self.phases[0].as_secs_f64(),
             self.phases[1].as_secs_f64(),
             self.phases[2].as_secs_f64()
         );
+        self.render_input(&mut s);
         self.render_estimation(&mut s);
-        let total = self.rejections.total();
-        if total == 0 {
-            let _ = writeln!(s, "rejected rows: none");
-        } else {
-            let _ = writeln!(s, "rejected rows: {total}");
-            for (reason, r) in &self.rejections.by_reason {
-                let _ = writeln!(s, "  {reason}: {}", r.count);
-                for (origin, message) in &r.examples {
-                    let file = self
-                        .files
-                        .get(origin.file as usize)
-                        .map(|p| p.display().to_string())
-                        .unwrap_or_default();
-                    let _ = writeln!(s, "    {file}:{}: {message}", origin.line);
-                }
-            }
-        }
+        render_rejections(&self.rejections, &self.files, &mut s);
         self.render_identification(&mut s);
         s
+    }
+
+    /// The lines on what was read of the inputs.
+    fn render_input(&self, s: &mut String) {
+        let input = &self.input;
+        let percent = if input.total_bytes > 0 {
+            100.0 * input.read_bytes as f64 / input.total_bytes as f64
+        } else {
+            0.0
+        };
+        let _ = write!(
+            s,
+            "input: {} bytes read of {} bytes of input files ({percent:.1} %)",
+            input.read_bytes, input.total_bytes
+        );
+        for layout in &input.layouts {
+            let _ = write!(
+                s,
+                "; bucketed layout {}: {} of {} buckets read",
+                layout.dir.display(),
+                layout.read.len(),
+                layout.buckets
+            );
+        }
+        if input.skipped_files > 0 {
+            let _ = write!(s, ", {} files left out", input.skipped_files);
+        }
+        let _ = writeln!(s);
+        for warning in &input.warnings {
+            let _ = writeln!(s, "warning: {warning}");
+        }
     }
 
     /// The line on how the estimates were made.

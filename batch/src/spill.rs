@@ -14,6 +14,13 @@
 //! The sort key is total (no two rows share file and line), so the order of
 //! the rows in a bucket file does not matter: the result is the same for
 //! any number of reading threads, buckets or memory budget.
+//!
+//! Sorting a chunk of rows in memory is a stable counting sort by vehicle
+//! (linear), then, for each vehicle, a linear check of whether its rows are
+//! already in (time, file, line) order; only the vehicles whose rows are not
+//! are sorted. A log written vehicle by vehicle or in time order (each
+//! vehicle's rows in time order in one file, the usual case) is therefore
+//! never compared row against row.
 
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
@@ -50,8 +57,9 @@ pub struct SortedRow {
 /// The sorted rows of a bucket, as handed to the trackers.
 pub type RowStream<'a> = dyn Iterator<Item = io::Result<SortedRow>> + 'a;
 
-/// Bytes of one row held in memory by the in-memory sort.
-pub const SORT_BYTES_PER_ROW: usize = std::mem::size_of::<MemoryRow>();
+/// Bytes of one row held in memory by the in-memory sort: the row and its
+/// place in the order.
+pub const SORT_BYTES_PER_ROW: usize = std::mem::size_of::<MemoryRow>() + std::mem::size_of::<u32>();
 
 const PRESENT_YAW_RATE: u8 = 1;
 const PRESENT_AY: u8 = 2;
@@ -274,10 +282,24 @@ struct MemoryRow {
 }
 
 /// How a bucket was sorted.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SortStats {
     /// Sorted runs written (0: the bucket was sorted in memory).
     pub runs: u64,
+    /// Vehicles whose rows in a chunk were found already in time order, so
+    /// not sorted (a vehicle counts once per chunk it has rows in: once,
+    /// unless the bucket was sorted by external merge).
+    pub in_order: u64,
+    /// Vehicles whose rows in a chunk had to be sorted (counted likewise).
+    pub sorted: u64,
+}
+
+impl std::ops::AddAssign for SortStats {
+    fn add_assign(&mut self, other: SortStats) {
+        self.runs += other.runs;
+        self.in_order += other.in_order;
+        self.sorted += other.sorted;
+    }
 }
 
 /// Sorts `bucket` and hands its rows, grouped by vehicle and in time order,
@@ -290,13 +312,16 @@ pub fn sort_bucket(
     consume: &mut dyn FnMut(&mut RowStream<'_>) -> io::Result<()>,
 ) -> io::Result<SortStats> {
     let mut reader = BufReader::with_capacity(64 * 1024, File::open(&bucket.path)?);
-    let max_rows = max_rows.max(1);
+    // A chunk's order is a list of u32 row indices.
+    let max_rows = max_rows.clamp(1, u32::MAX as usize);
+    let mut stats = SortStats::default();
     if bucket.rows <= max_rows as u64 {
         let rows = read_chunk(&mut reader, max_rows, bucket.rows as usize)?;
         drop(reader);
         std::fs::remove_file(&bucket.path)?;
+        stats += rows.stats;
         consume(&mut rows.into_rows())?;
-        return Ok(SortStats { runs: 0 });
+        return Ok(stats);
     }
     let mut runs = Vec::new();
     loop {
@@ -304,6 +329,7 @@ pub fn sort_bucket(
         if chunk.rows.is_empty() {
             break;
         }
+        stats += chunk.stats;
         let path = bucket.path.with_extension(format!("run-{}", runs.len()));
         let mut out = BufWriter::with_capacity(64 * 1024, File::create(&path)?);
         let mut buf = Vec::with_capacity(256);
@@ -318,9 +344,7 @@ pub fn sort_bucket(
     }
     drop(reader);
     std::fs::remove_file(&bucket.path)?;
-    let stats = SortStats {
-        runs: runs.len() as u64,
-    };
+    stats.runs = runs.len() as u64;
     // Each run gets an equal share of the read buffers (4 KiB at least).
     let buffer = (max_rows * SORT_BYTES_PER_ROW / runs.len()).clamp(4096, 64 * 1024);
     let mut merge = Merge::open(&runs, buffer)?;
@@ -336,7 +360,12 @@ pub fn sort_bucket(
 struct Chunk {
     /// Vehicle ids, by the index in [`MemoryRow::vehicle`].
     ids: Vec<Arc<str>>,
+    /// The rows as read.
     rows: Vec<MemoryRow>,
+    /// Indices into `rows` in sorted order.
+    order: Vec<u32>,
+    /// Vehicles found in order and sorted.
+    stats: SortStats,
 }
 
 /// Reads up to `max_rows` records (`expected` of them, to size the memory
@@ -367,20 +396,63 @@ fn read_chunk(reader: &mut impl Read, max_rows: usize, expected: usize) -> io::R
         });
     }
     // Rank the ids by (hash, id); then one integer compare orders vehicles.
-    let mut order: Vec<u32> = (0..ids.len() as u32).collect();
-    order.sort_unstable_by(|&a, &b| vehicle_order(&ids[a as usize], &ids[b as usize]));
+    let mut by_rank: Vec<u32> = (0..ids.len() as u32).collect();
+    by_rank.sort_unstable_by(|&a, &b| vehicle_order(&ids[a as usize], &ids[b as usize]));
     let mut rank = vec![0u32; ids.len()];
-    for (r, &v) in order.iter().enumerate() {
+    for (r, &v) in by_rank.iter().enumerate() {
         rank[v as usize] = r as u32;
     }
-    rows.sort_unstable_by_key(|r| (rank[r.vehicle as usize], r.sample.t_us, r.file, r.line));
-    Ok(Chunk { ids, rows })
+    let (order, stats) = order_rows(&rows, &rank);
+    Ok(Chunk {
+        ids,
+        rows,
+        order,
+        stats,
+    })
+}
+
+/// The order of `rows` by (vehicle rank, time, file, line), as indices into
+/// `rows` (fewer than 2³² of them): a stable counting sort by rank, then each
+/// vehicle's rows sorted only if a linear check finds them out of order.
+fn order_rows(rows: &[MemoryRow], rank: &[u32]) -> (Vec<u32>, SortStats) {
+    let key = |i: &u32| {
+        let r = &rows[*i as usize];
+        (r.sample.t_us, r.file, r.line)
+    };
+    // starts[v]: the first place of the vehicle of rank v, then its next.
+    let mut starts = vec![0usize; rank.len() + 1];
+    for r in rows {
+        starts[rank[r.vehicle as usize] as usize + 1] += 1;
+    }
+    for v in 1..starts.len() {
+        starts[v] += starts[v - 1];
+    }
+    let bounds = starts.clone();
+    let mut order = vec![0u32; rows.len()];
+    for (i, r) in rows.iter().enumerate() {
+        let next = &mut starts[rank[r.vehicle as usize] as usize];
+        order[*next] = i as u32;
+        *next += 1;
+    }
+    let mut stats = SortStats::default();
+    for segment in bounds.windows(2) {
+        let vehicle = &mut order[segment[0]..segment[1]];
+        if vehicle.is_sorted_by_key(key) {
+            stats.in_order += 1;
+        } else {
+            vehicle.sort_unstable_by_key(key);
+            stats.sorted += 1;
+        }
+    }
+    (order, stats)
 }
 
 impl Chunk {
     fn into_rows(self) -> impl Iterator<Item = io::Result<SortedRow>> {
         let ids = self.ids;
-        self.rows.into_iter().map(move |r| {
+        let rows = self.rows;
+        self.order.into_iter().map(move |i| {
+            let r = rows[i as usize];
             Ok(SortedRow {
                 vehicle: ids[r.vehicle as usize].clone(),
                 origin: Origin {
@@ -547,31 +619,44 @@ mod tests {
         assert!(decode(&mut r, &mut id).unwrap().is_none());
     }
 
-    /// Spills shuffled rows of several vehicles into `bits` buckets and
-    /// returns the rows of every bucket in order, sorted with `max_rows`.
-    fn spill_and_sort(bits: u32, max_rows: usize, dir: &Path) -> (Vec<(String, i64, Origin)>, u64) {
+    /// 2000 rows of 13 vehicles in a deterministic shuffle of (vehicle,
+    /// time), each with its own line.
+    fn shuffled_rows() -> Vec<(String, Origin, Sample)> {
+        let mut k: u64 = 7;
+        (0..2000u64)
+            .map(|i| {
+                k = k
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let vehicle = format!("v{}", (k >> 33) % 13);
+                let t = ((k >> 20) % 500) as i64;
+                (vehicle, Origin { file: 0, line: i + 2 }, sample(t, i))
+            })
+            .collect()
+    }
+
+    /// Spills `rows` in their order into `bits` buckets and returns the
+    /// rows of every bucket in order, sorted with `max_rows`, and how.
+    fn spill_and_sort(
+        rows: &[(String, Origin, Sample)],
+        bits: u32,
+        max_rows: usize,
+        dir: &Path,
+    ) -> (Vec<(String, i64, Origin)>, SortStats) {
         std::fs::create_dir_all(dir).unwrap();
         let buckets = Buckets::create(dir, bits, 100).unwrap();
         let mut spiller = buckets.spiller();
-        let mut k: u64 = 7;
-        for i in 0..2000u64 {
-            // A deterministic shuffle of (vehicle, time).
-            k = k
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let vehicle = format!("v{}", (k >> 33) % 13);
-            let t = ((k >> 20) % 500) as i64;
-            let origin = Origin { file: 0, line: i + 2 };
+        for (vehicle, origin, sample) in rows {
             spiller
-                .push(&vehicle, fnv1a64(vehicle.as_bytes()), origin, &sample(t, i))
+                .push(vehicle, fnv1a64(vehicle.as_bytes()), *origin, sample)
                 .unwrap();
         }
         spiller.flush().unwrap();
         drop(spiller);
         let mut out = Vec::new();
-        let mut runs = 0;
+        let mut stats = SortStats::default();
         for bucket in buckets.finish().unwrap() {
-            let stats = sort_bucket(&bucket, max_rows, &mut |rows| {
+            stats += sort_bucket(&bucket, max_rows, &mut |rows| {
                 for r in rows {
                     let r = r?;
                     out.push((r.vehicle.to_string(), r.sample.t_us, r.origin));
@@ -579,25 +664,74 @@ mod tests {
                 Ok(())
             })
             .unwrap();
-            runs += stats.runs;
         }
         std::fs::remove_dir_all(dir).unwrap();
-        (out, runs)
+        (out, stats)
     }
 
     #[test]
     fn external_sort_equals_in_memory_sort_for_any_bucket_count() {
         let base = std::env::temp_dir().join(format!("sideslip-spill-test-{}", std::process::id()));
-        let (reference, runs) = spill_and_sort(0, usize::MAX, &base.join("a"));
-        assert_eq!(runs, 0);
+        let rows = shuffled_rows();
+        let (reference, stats) = spill_and_sort(&rows, 0, usize::MAX, &base.join("a"));
+        assert_eq!(stats.runs, 0);
         assert_eq!(reference.len(), 2000);
         let mut expected = reference.clone();
         expected.sort_by(|a, b| vehicle_order(&a.0, &b.0).then((a.1, a.2).cmp(&(b.1, b.2))));
         assert_eq!(reference, expected);
-        let (external, runs) = spill_and_sort(0, 97, &base.join("b"));
-        assert!(runs >= 20, "{runs}");
+        let (external, stats) = spill_and_sort(&rows, 0, 97, &base.join("b"));
+        assert!(stats.runs >= 20, "{stats:?}");
         assert_eq!(external, reference);
-        let (bucketed, _) = spill_and_sort(3, 50, &base.join("c"));
+        let (bucketed, _) = spill_and_sort(&rows, 3, 50, &base.join("c"));
         assert_eq!(bucketed, reference);
+    }
+
+    #[test]
+    fn rows_already_in_time_order_skip_the_sort_and_give_the_same_output() {
+        let base = std::env::temp_dir().join(format!("sideslip-presorted-test-{}", std::process::id()));
+        let shuffled = shuffled_rows();
+        // The same rows as a log in time order (vehicles interleaved).
+        let mut in_time_order = shuffled.clone();
+        in_time_order.sort_by_key(|(_, origin, s)| (s.t_us, *origin));
+        for (bits, max_rows) in [(0, usize::MAX), (2, usize::MAX), (0, 97)] {
+            let (sorted, sorting) = spill_and_sort(&shuffled, bits, max_rows, &base.join("s"));
+            let (skipped, skipping) = spill_and_sort(&in_time_order, bits, max_rows, &base.join("t"));
+            assert_eq!(skipped, sorted, "bits {bits}, max_rows {max_rows}");
+            assert_eq!(skipping.sorted, 0, "{skipping:?}");
+            assert!(sorting.sorted > 0, "{sorting:?}");
+            if max_rows == usize::MAX {
+                // In memory, each vehicle is checked once.
+                assert_eq!((skipping.in_order, sorting.in_order + sorting.sorted), (13, 13));
+            }
+        }
+    }
+
+    #[test]
+    fn the_counting_order_equals_a_full_sort() {
+        let rows: Vec<MemoryRow> = shuffled_rows()
+            .into_iter()
+            .map(|(v, o, s)| MemoryRow {
+                vehicle: v[1..].parse().unwrap(),
+                file: o.file,
+                line: o.line,
+                sample: s,
+            })
+            .collect();
+        // Any ranking of the 13 vehicles.
+        let rank: Vec<u32> = (0..13).map(|v| (v * 5) % 13).collect();
+        let (order, stats) = order_rows(&rows, &rank);
+        let mut expected: Vec<u32> = (0..rows.len() as u32).collect();
+        expected.sort_by_key(|&i| {
+            let r = &rows[i as usize];
+            (rank[r.vehicle as usize], r.sample.t_us, r.file, r.line)
+        });
+        assert_eq!(order, expected);
+        assert_eq!(stats.sorted, 13);
+        let (again, stats) = order_rows(
+            &order.iter().map(|&i| rows[i as usize]).collect::<Vec<_>>(),
+            &rank,
+        );
+        assert_eq!(again, (0..rows.len() as u32).collect::<Vec<_>>());
+        assert_eq!((stats.in_order, stats.sorted), (13, 0));
     }
 }

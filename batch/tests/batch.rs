@@ -125,6 +125,10 @@ impl Run {
         }
         self
     }
+    /// Runs the batch; returns its summary, or why it failed.
+    fn summary(self) -> Result<sideslip_batch::report::Summary, String> {
+        sideslip_batch::run(&self.0)
+    }
     /// Runs the batch; returns its summary as `sideslip batch` prints it.
     fn run(self) -> String {
         match sideslip_batch::run(&self.0) {
@@ -228,6 +232,11 @@ fn estimates_equal_in_process_trackers_bit_for_bit() {
         "{stderr}"
     );
     assert!(stderr.contains("rejected rows: none"), "{stderr}");
+    // Each vehicle's rows are in time order in the log: none was sorted.
+    assert!(
+        stderr.contains("6 vehicles already in time order (not sorted), 0 sorted"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -238,8 +247,13 @@ fn shuffled_rows_give_the_same_output() {
     let shuffled = dir.join("shuffled.csv");
     write_log(&shuffled, &header, &lines);
     let out = dir.join("estimates.csv");
-    Run::new(&shuffled, &out).jobs(2).run();
+    let stderr = Run::new(&shuffled, &out).jobs(2).run();
     assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
+    // The sorted path, where the test above took the one that skips it.
+    assert!(
+        stderr.contains("0 vehicles already in time order (not sorted), 6 sorted"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -729,4 +743,213 @@ fn an_input_that_is_not_a_sample_log_stops_the_run_with_its_name() {
         "{error}"
     );
     assert!(!dir.join("out.csv").exists());
+}
+
+/// A fleet log of `vehicles` short model vehicles (`steps` samples each at
+/// 100 Hz), written in time order with the vehicles interleaved, as a
+/// fleet's logger writes it.
+fn interleaved_fleet_log(path: &Path, vehicles: u64, steps: i64) {
+    let runs: Vec<(String, Vec<Sample>)> = (0..vehicles)
+        .map(|v| (format!("car-{v:05}"), model_vehicle(steps, v + 1, 1.0)))
+        .collect();
+    let mut text = String::from("vehicle_id,t,steer,ax,yaw_rate,ay,speed\n");
+    for k in 0..steps {
+        for (id, samples) in &runs {
+            text.push_str(&log_row(id, k, &samples[k as usize]));
+            text.push('\n');
+        }
+    }
+    fs::write(path, text).unwrap();
+}
+
+fn repartitioned(input: &Path, output: &Path, buckets: u64) -> String {
+    let options = sideslip_batch::repartition::RepartitionOptions {
+        inputs: vec![input.to_path_buf()],
+        output: output.to_path_buf(),
+        buckets,
+        memory_budget: 64 << 20,
+    };
+    match sideslip_batch::repartition::repartition(&options) {
+        Ok(summary) => summary.render(),
+        Err(e) => panic!("repartition failed: {e}"),
+    }
+}
+
+#[test]
+fn partitions_of_a_bucketed_layout_read_only_their_share_and_give_the_same_estimates() {
+    let dir = workdir("layout");
+    let log = dir.join("fleet.csv");
+    interleaved_fleet_log(&log, 3000, 10);
+    let whole = dir.join("whole.csv");
+    Run::new(&log, &whole).run();
+    let whole_text = fs::read_to_string(&whole).unwrap();
+    let whole_lines: Vec<&str> = whole_text.lines().skip(1).collect();
+    assert_eq!(whole_lines.len(), 30_000);
+
+    let layout = dir.join("layout");
+    let stderr = repartitioned(&log, &layout, 8);
+    assert!(
+        stderr.contains("repartition: 30000 of 30000 rows of 1 file(s) into 8 buckets"),
+        "{stderr}"
+    );
+    for k in 0..8 {
+        assert!(layout
+            .join(format!("bucket={k}"))
+            .join("part-00000.parquet")
+            .is_file());
+    }
+    // The whole layout gives the bytes of the whole log, without a sort.
+    let from_layout = dir.join("from-layout.csv");
+    let summary = Run::new(&layout, &from_layout).summary().unwrap();
+    assert!(fs::read(&from_layout).unwrap() == whole_text.as_bytes());
+    assert_eq!(
+        (summary.sort.sorted, summary.sort.in_order),
+        (0, 3000),
+        "{:?}",
+        summary.sort
+    );
+    assert!(summary.input.warnings.is_empty());
+    let total = summary.input.total_bytes;
+    assert!(
+        summary.input.read_bytes as f64 >= 0.9 * total as f64,
+        "{:?}",
+        summary.input
+    );
+
+    for n in [2u64, 4, 8] {
+        for i in 0..n {
+            let out = dir.join(format!("part-{i}-of-{n}.csv"));
+            let summary = Run::new(&layout, &out)
+                .partition(&format!("{i}/{n}"))
+                .summary()
+                .unwrap();
+            let input = &summary.input;
+            assert_eq!(input.total_bytes, total);
+            assert!(
+                input.read_bytes as f64 <= 1.1 * total as f64 / n as f64,
+                "partition {i}/{n} read {} of {total} bytes",
+                input.read_bytes
+            );
+            assert_eq!(input.layouts[0].read.len() as u64, 8 / n);
+            assert!(input.warnings.is_empty(), "{:?}", input.warnings);
+            assert!(
+                summary.render().contains(&format!("{} of 8 buckets read", 8 / n)),
+                "{}",
+                summary.render()
+            );
+            let text = fs::read_to_string(&out).unwrap();
+            let expected: Vec<&str> = whole_lines
+                .iter()
+                .copied()
+                .filter(|l| fnv1a64(l.split(',').next().unwrap().as_bytes()) % n == i)
+                .collect();
+            let lines: Vec<&str> = text.lines().skip(1).collect();
+            assert!(!lines.is_empty());
+            assert!(
+                lines == expected,
+                "partition {i}/{n} differs from the whole run's share"
+            );
+        }
+    }
+
+    // 3 does not divide 8: every bucket is read, with a warning, and the
+    // estimates are still the partition's.
+    let out = dir.join("part-1-of-3.csv");
+    let summary = Run::new(&layout, &out).partition("1/3").summary().unwrap();
+    assert_eq!(summary.input.layouts[0].read.len(), 8);
+    assert_eq!(summary.input.warnings.len(), 1);
+    assert!(summary.render().contains("warning: "), "{}", summary.render());
+    let text = fs::read_to_string(&out).unwrap();
+    let expected: Vec<&str> = whole_lines
+        .iter()
+        .copied()
+        .filter(|l| fnv1a64(l.split(',').next().unwrap().as_bytes()) % 3 == 1)
+        .collect();
+    assert!(text.lines().skip(1).collect::<Vec<_>>() == expected);
+
+    // Unbucketed input: partitions read everything, as before.
+    let out = dir.join("plain-0-of-4.csv");
+    let summary = Run::new(&log, &out).partition("0/4").summary().unwrap();
+    assert!(summary.input.layouts.is_empty());
+    assert!(summary.input.read_bytes >= summary.input.total_bytes);
+}
+
+#[test]
+fn a_damaged_bucketed_layout_is_refused_with_a_clear_error() {
+    let dir = workdir("layout-damaged");
+    let log = dir.join("fleet.csv");
+    interleaved_fleet_log(&log, 40, 5);
+    let out = dir.join("out.csv");
+    // A gap in the buckets.
+    let gap = dir.join("gap");
+    repartitioned(&log, &gap, 4);
+    fs::remove_dir_all(gap.join("bucket=2")).unwrap();
+    let err = Run::new(&gap, &out).summary().unwrap_err();
+    assert!(
+        err.contains("must be bucket=0 … bucket=2; found bucket=0, 1, 3"),
+        "{err}"
+    );
+    // The last bucket lost: B looks like 3, and the rows say otherwise.
+    let short = dir.join("short");
+    repartitioned(&log, &short, 4);
+    fs::remove_dir_all(short.join("bucket=3")).unwrap();
+    let err = Run::new(&short, &out).summary().unwrap_err();
+    assert!(err.contains("not a layout `sideslip repartition` wrote"), "{err}");
+    // Logs beside the buckets.
+    let mixed = dir.join("mixed");
+    repartitioned(&log, &mixed, 2);
+    fs::copy(&log, mixed.join("extra.csv")).unwrap();
+    let err = Run::new(&mixed, &out).summary().unwrap_err();
+    assert!(err.contains("also holds"), "{err}");
+    // An existing output directory is never overwritten.
+    let options = sideslip_batch::repartition::RepartitionOptions {
+        inputs: vec![log.clone()],
+        output: mixed.clone(),
+        buckets: 2,
+        memory_budget: 64 << 20,
+    };
+    let err = sideslip_batch::repartition::repartition(&options).unwrap_err();
+    assert!(err.contains("exists"), "{err}");
+}
+
+#[test]
+fn parquet_time_columns_of_other_tools_give_the_same_estimates() {
+    use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray};
+    use std::sync::Arc;
+    // The fleet log as pandas writes it: float64 seconds.
+    let dir = workdir("float-time");
+    let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(fleet_log()).unwrap())).unwrap();
+    let records: Vec<_> = reader.map(Result::unwrap).collect();
+    let floats = |f: &dyn Fn(&sideslip_proto::Sample) -> Option<f64>| -> ArrayRef {
+        Arc::new(Float64Array::from(
+            records.iter().map(|r| f(&r.sample)).collect::<Vec<_>>(),
+        ))
+    };
+    let batch = RecordBatch::try_from_iter(vec![
+        (
+            "vehicle_id",
+            Arc::new(StringArray::from(
+                records
+                    .iter()
+                    .map(|r| r.vehicle_id.as_str().to_owned())
+                    .collect::<Vec<_>>(),
+            )) as ArrayRef,
+        ),
+        ("t", floats(&|s| Some(s.t_us as f64 / 1e6))),
+        ("steer", floats(&|s| Some(s.steer))),
+        ("ax", floats(&|s| Some(s.ax))),
+        ("yaw_rate", floats(&|s| s.yaw_rate)),
+        ("ay", floats(&|s| s.ay)),
+        ("speed", floats(&|s| s.speed)),
+    ])
+    .unwrap();
+    let input = dir.join("pandas.parquet");
+    let mut w = parquet::arrow::ArrowWriter::try_new(fs::File::create(&input).unwrap(), batch.schema(), None)
+        .unwrap();
+    w.write(&batch).unwrap();
+    w.close().unwrap();
+    let out = dir.join("estimates.csv");
+    let stderr = Run::new(&input, &out).run();
+    assert!(stderr.contains("rejected rows: none"), "{stderr}");
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
 }

@@ -6,7 +6,8 @@
 //! its load benchmark; `sideslip compare` simulates a manoeuvre and runs
 //! every filter of the family on it; `sideslip simulate` writes a simulated fleet's sample log
 //! (SPEC §7); `sideslip experiments` reproduces the paper's tables and
-//! figures (SPEC §6); `sideslip batch` re-estimates stored logs; `sideslip evaluate`
+//! figures (SPEC §6); `sideslip batch` re-estimates stored logs, which `sideslip
+//! repartition` rewrites as a bucketed layout for partitioned runs; `sideslip evaluate`
 //! scores filters on a log with truth columns (SPEC §6.3). Every command has `--help`.
 
 mod commands;
@@ -40,6 +41,8 @@ enum Command {
     Experiments(commands::experiments::Args),
     /// Re-estimate a fleet from sample logs into one estimate log (docs/SPEC.md §7).
     Batch(commands::batch::Args),
+    /// Rewrite sample logs as a bucketed layout, so that each batch partition reads only its share (SPEC §7.6).
+    Repartition(commands::repartition::Args),
     /// Score filters on a sample log with truth columns: RMSE beside β = 0 and the CKF (SPEC §6.3).
     Evaluate(commands::evaluate::Args),
 }
@@ -54,6 +57,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Experiments(args) => commands::experiments::run(&args),
         Command::Batch(args) => commands::batch::run(&args),
+        Command::Repartition(args) => commands::repartition::run(&args),
         Command::Evaluate(args) => commands::evaluate::run(&args),
     };
     match result {

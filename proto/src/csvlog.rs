@@ -127,6 +127,9 @@ pub enum CsvErrorKind {
     NotAnInteger(String),
     /// The time is not a decimal number of seconds, or is out of range.
     BadTime(String),
+    /// A binary time (a Parquet `t` cell) that is not finite or does not
+    /// fit an `i64` of microseconds; the text says which value and where.
+    BadTimeValue(String),
     /// The vehicle id is invalid.
     VehicleId(IdError),
 }
@@ -168,6 +171,10 @@ impl fmt::Display for CsvErrorKind {
             CsvErrorKind::BadTime(t) => write!(
                 f,
                 "`{t}` is not a time: give seconds as a decimal number such as 12.345678"
+            ),
+            CsvErrorKind::BadTimeValue(t) => write!(
+                f,
+                "{t}: a time must be finite and fit an i64 of microseconds (|t| < 9.2e12 s)"
             ),
             CsvErrorKind::VehicleId(e) => write!(f, "{e}"),
         }

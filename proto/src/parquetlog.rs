@@ -14,13 +14,26 @@
 //! `flags` `UInt32`.
 //!
 //! Readers are as forgiving as the CSV readers: columns are found by name,
-//! in any order, unknown columns are not even read, `t` may be a decimal of
-//! any scale (rounded exactly to the microsecond, ties away from zero),
-//! strings may be `Utf8`, `LargeUtf8` or `Utf8View`, floats `Float64` or
-//! `Float32`. A non-finite measurement is read as absent. A bad row yields a
-//! [`CsvError`] whose `line` is the 1-based row number and does not stop the
-//! file. Readers decode one batch of rows at a time and writers buffer one
-//! row group, so memory does not grow with the file.
+//! in any order, unknown columns are not even read, strings may be `Utf8`,
+//! `LargeUtf8` or `Utf8View`, floats `Float64` or `Float32`. A non-finite
+//! measurement is read as absent. A bad row yields a [`CsvError`] whose
+//! `line` is the 1-based row number and does not stop the file. Readers
+//! decode one batch of rows at a time and writers buffer one row group, so
+//! memory does not grow with the file.
+//!
+//! The `t` column of a file read may be any of the types data tools write
+//! (SPEC §7.4), each converted once to integer microseconds:
+//!
+//! | `t` type | meaning | conversion |
+//! |---|---|---|
+//! | `Decimal32/64/128(p, s)` | seconds, any scale | exact, to the nearest µs, ties away from zero |
+//! | `Timestamp(s \| ms \| µs \| ns, tz)` | time since the epoch; the timezone is ignored (Arrow stores UTC) | exact; ns to the nearest µs, ties away from zero |
+//! | `Int64` | microseconds | as is |
+//! | `Float64` | seconds | `t × 10⁶` in double precision, then to the nearest integer, ties to even |
+//!
+//! A time that is not finite (a float NaN or ±∞) or does not fit an `i64`
+//! of microseconds is a row error ([`CsvErrorKind::BadTimeValue`]) naming
+//! the value, the row group and the row within it.
 //!
 //! ```
 //! use sideslip_proto::csvlog::{SampleRecord, Truth};
@@ -45,12 +58,14 @@ use std::sync::Arc;
 
 use arrow_array::cast::AsArray;
 use arrow_array::types::{
-    Decimal128Type, Decimal32Type, Decimal64Type, Float32Type, Float64Type, UInt32Type, UInt8Type,
+    Decimal128Type, Decimal32Type, Decimal64Type, Float32Type, Float64Type, Int64Type,
+    TimestampMicrosecondType, TimestampMillisecondType, TimestampNanosecondType, TimestampSecondType,
+    UInt32Type, UInt8Type,
 };
 use arrow_array::{
     Array, ArrayRef, Decimal128Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt8Array,
 };
-use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use arrow_schema::{DataType, Field, Schema, SchemaRef, TimeUnit};
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::Compression;
@@ -182,7 +197,12 @@ impl Expect {
             Expect::Text => matches!(t, DataType::Utf8 | DataType::LargeUtf8 | DataType::Utf8View),
             Expect::Time => matches!(
                 t,
-                DataType::Decimal32(..) | DataType::Decimal64(..) | DataType::Decimal128(..)
+                DataType::Decimal32(..)
+                    | DataType::Decimal64(..)
+                    | DataType::Decimal128(..)
+                    | DataType::Timestamp(..)
+                    | DataType::Int64
+                    | DataType::Float64
             ),
             Expect::Float => matches!(t, DataType::Float64 | DataType::Float32),
             Expect::U8 => matches!(t, DataType::UInt8),
@@ -193,7 +213,10 @@ impl Expect {
     fn describe(self) -> &'static str {
         match self {
             Expect::Text => "a string (Utf8)",
-            Expect::Time => "seconds as a decimal (Decimal128(18, 6))",
+            Expect::Time => {
+                "seconds as a decimal (e.g. Decimal128(18, 6)), a Timestamp (s, ms, us or ns), \
+                 Int64 microseconds or Float64 seconds"
+            }
             Expect::Float => "Float64",
             Expect::U8 => "UInt8",
             Expect::U32 => "UInt32",
@@ -215,6 +238,8 @@ struct Rows {
     row_base: u64,
     /// Rows in the file, from its footer.
     total: u64,
+    /// The first row (from 0) of each row group after the first.
+    group_starts: Vec<u64>,
     failed: bool,
 }
 
@@ -226,6 +251,16 @@ impl Rows {
         let builder = ParquetRecordBatchReaderBuilder::try_new(input)?;
         let schema = builder.schema().clone();
         let total = u64::try_from(builder.metadata().file_metadata().num_rows()).unwrap_or(0);
+        let group_starts = builder
+            .metadata()
+            .row_groups()
+            .iter()
+            .scan(0u64, |start, g| {
+                *start += u64::try_from(g.num_rows()).unwrap_or(0);
+                Some(*start)
+            })
+            .collect::<Vec<_>>();
+        let group_starts = group_starts[..group_starts.len().saturating_sub(1)].to_vec();
         let mut missing = Vec::new();
         let mut roots = Vec::new();
         for (name, expect, required) in wanted {
@@ -269,6 +304,7 @@ impl Rows {
             pos: 0,
             row_base: 0,
             total,
+            group_starts,
             failed: false,
         })
     }
@@ -301,6 +337,19 @@ impl Rows {
                 }
             }
         }
+    }
+
+    /// The row group (from 0) of row `row` (from 1), and the row's number
+    /// in it (from 1).
+    fn locate(&self, row: u64) -> (usize, u64) {
+        let index = row.saturating_sub(1);
+        let group = self.group_starts.partition_point(|&start| start <= index);
+        let start = if group == 0 {
+            0
+        } else {
+            self.group_starts[group - 1]
+        };
+        (group, index - start + 1)
     }
 
     /// The current row's cell of wanted column `k`, `None` if the file lacks
@@ -350,6 +399,37 @@ impl Cell<'_> {
             })
     }
 
+    /// The time: an integer with its decimal scale (decimals, timestamps,
+    /// Int64 microseconds) or float seconds; `None` if null.
+    fn time(&self) -> Option<TimeCell> {
+        if self.is_null() {
+            return None;
+        }
+        let a = self.array;
+        let row = self.row;
+        let scaled = |v: i64, scale: i8| Some(TimeCell::Scaled(i128::from(v), scale));
+        match a.data_type() {
+            DataType::Timestamp(unit, _) => {
+                let scale = match unit {
+                    TimeUnit::Second => 0,
+                    TimeUnit::Millisecond => 3,
+                    TimeUnit::Microsecond => 6,
+                    TimeUnit::Nanosecond => 9,
+                };
+                let v = match unit {
+                    TimeUnit::Second => a.as_primitive_opt::<TimestampSecondType>()?.value(row),
+                    TimeUnit::Millisecond => a.as_primitive_opt::<TimestampMillisecondType>()?.value(row),
+                    TimeUnit::Microsecond => a.as_primitive_opt::<TimestampMicrosecondType>()?.value(row),
+                    TimeUnit::Nanosecond => a.as_primitive_opt::<TimestampNanosecondType>()?.value(row),
+                };
+                scaled(v, scale)
+            }
+            DataType::Int64 => scaled(a.as_primitive_opt::<Int64Type>()?.value(row), 6),
+            DataType::Float64 => Some(TimeCell::Seconds(a.as_primitive_opt::<Float64Type>()?.value(row))),
+            _ => self.decimal().map(|(v, s)| TimeCell::Scaled(v, s)),
+        }
+    }
+
     /// The decimal's unscaled value and scale.
     fn decimal(&self) -> Option<(i128, i8)> {
         if self.is_null() {
@@ -372,6 +452,50 @@ impl Cell<'_> {
                     .map(|x| i128::from(x.value(self.row)))
             })?;
         Some((v, scale))
+    }
+}
+
+/// A `t` cell as stored.
+#[derive(Debug, Clone, Copy)]
+enum TimeCell {
+    /// `value × 10^−scale` seconds (decimals, timestamps, Int64 µs).
+    Scaled(i128, i8),
+    /// Float seconds.
+    Seconds(f64),
+}
+
+impl TimeCell {
+    /// The time in microseconds (SPEC §7.4), `None` if not finite or out
+    /// of the `i64` range.
+    fn micros(self) -> Option<i64> {
+        match self {
+            TimeCell::Scaled(value, scale) => decimal_to_micros(value, scale),
+            TimeCell::Seconds(seconds) => float_seconds_to_micros(seconds),
+        }
+    }
+}
+
+impl fmt::Display for TimeCell {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TimeCell::Scaled(value, scale) => write!(f, "{value}e-{scale} s"),
+            TimeCell::Seconds(seconds) => write!(f, "{seconds} s (Float64)"),
+        }
+    }
+}
+
+/// Converts float seconds to microseconds: `seconds × 10⁶` in double
+/// precision, rounded to the nearest integer, ties to even (SPEC §7.4);
+/// `None` if not finite or outside the `i64` range.
+fn float_seconds_to_micros(seconds: f64) -> Option<i64> {
+    /// 2⁶³, exactly representable.
+    const LIMIT: f64 = 9_223_372_036_854_775_808.0;
+    let micros = (seconds * 1e6).round_ties_even();
+    // The range excludes NaN and ±∞ too.
+    if (-LIMIT..LIMIT).contains(&micros) {
+        Some(micros as i64)
+    } else {
+        None
     }
 }
 
@@ -418,13 +542,20 @@ impl RowView<'_> {
     }
 
     fn time(&self, k: usize) -> Result<i64, CsvError> {
-        let (value, scale) = self
+        let cell = self
             .rows
             .cell(k)
-            .and_then(|c| c.decimal())
+            .and_then(|c| c.time())
             .ok_or_else(|| self.err(k, CsvErrorKind::Empty))?;
-        decimal_to_micros(value, scale)
-            .ok_or_else(|| self.err(k, CsvErrorKind::BadTime(format!("{value}e-{scale}"))))
+        cell.micros().ok_or_else(|| {
+            let (group, row) = self.rows.locate(self.row);
+            self.err(
+                k,
+                CsvErrorKind::BadTimeValue(format!(
+                    "t = {cell} in row group {group}, row {row} of the group"
+                )),
+            )
+        })
     }
 
     fn finite(&self, k: usize) -> Result<f64, CsvError> {
@@ -502,6 +633,11 @@ impl SampleParquetReader {
     /// The number of rows in the file (from its footer).
     pub fn num_rows(&self) -> u64 {
         self.total
+    }
+
+    /// Whether the file has any of the truth columns.
+    pub fn has_truth(&self) -> bool {
+        self.rows.columns[7..].iter().any(Option::is_some)
     }
 
     /// The row number (from 1) of the record (or error) returned last.
@@ -613,10 +749,10 @@ impl Iterator for EstimateParquetReader {
 // ---------------------------------------------------------------------------
 // Writing
 
-fn writer_properties() -> WriterProperties {
+fn writer_properties(group_rows: usize) -> WriterProperties {
     WriterProperties::builder()
         .set_compression(Compression::SNAPPY)
-        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        .set_max_row_group_row_count(Some(group_rows))
         .build()
 }
 
@@ -638,6 +774,8 @@ pub struct SampleParquetWriter<W: Write + Send> {
     writer: ArrowWriter<W>,
     schema: SchemaRef,
     with_truth: bool,
+    /// Rows per row group (and rows buffered at most).
+    group_rows: usize,
     ids: Vec<String>,
     times: Vec<i128>,
     /// steer, ax, yaw_rate, ay, speed, then the three truth columns.
@@ -647,12 +785,21 @@ pub struct SampleParquetWriter<W: Write + Send> {
 impl<W: Write + Send> SampleParquetWriter<W> {
     /// Starts the file; with `with_truth` the truth columns are written too.
     pub fn new(out: W, with_truth: bool) -> Result<Self, ParquetLogError> {
+        Self::with_row_groups(out, with_truth, ROW_GROUP_ROWS)
+    }
+
+    /// As [`SampleParquetWriter::new`], with row groups of `group_rows`
+    /// rows (at least 1) instead of [`ROW_GROUP_ROWS`]: the writer buffers
+    /// one row group, so many writers open at once may want smaller ones.
+    pub fn with_row_groups(out: W, with_truth: bool, group_rows: usize) -> Result<Self, ParquetLogError> {
+        let group_rows = group_rows.max(1);
         let schema = sample_schema(with_truth);
-        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties()))?;
+        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties(group_rows)))?;
         Ok(Self {
             writer,
             schema,
             with_truth,
+            group_rows,
             ids: Vec::new(),
             times: Vec::new(),
             values: Default::default(),
@@ -680,7 +827,7 @@ impl<W: Write + Send> SampleParquetWriter<W> {
         for (column, v) in self.values.iter_mut().zip(row) {
             column.push(v);
         }
-        if self.ids.len() >= ROW_GROUP_ROWS {
+        if self.ids.len() >= self.group_rows {
             self.flush_rows()?;
         }
         Ok(())
@@ -743,7 +890,7 @@ impl<W: Write + Send> EstimateParquetWriter<W> {
     /// Starts the file.
     pub fn new(out: W) -> Result<Self, ParquetLogError> {
         let schema = estimate_schema();
-        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties()))?;
+        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties(ROW_GROUP_ROWS)))?;
         Ok(Self {
             writer,
             schema,
@@ -893,7 +1040,8 @@ mod tests {
     #[test]
     fn missing_columns_and_wrong_types_are_refused_up_front() {
         let f: ArrayRef = Arc::new(Float64Array::from(vec![1.0]));
-        let err = SampleParquetReader::new(file_of(vec![("t", f.clone())]))
+        let text: ArrayRef = Arc::new(StringArray::from(vec!["1.0"]));
+        let err = SampleParquetReader::new(file_of(vec![("t", text)]))
             .err()
             .unwrap();
         assert!(
@@ -939,6 +1087,186 @@ mod tests {
             assert_eq!(rec.sample.yaw_rate.is_some(), !(k - 1).is_multiple_of(3));
         }
         assert_eq!(k, n);
+    }
+
+    /// A sample file whose `t` column is `t` and whose other columns are
+    /// those of `expected_times.len()` fixed rows, in row groups of
+    /// `group_rows`.
+    fn file_with_times(t: ArrayRef, group_rows: usize) -> bytes::Bytes {
+        let n = t.len();
+        let f = |v: f64| -> ArrayRef { Arc::new(Float64Array::from(vec![v; n])) };
+        let ids: ArrayRef = Arc::new(StringArray::from(vec!["car-1"; n]));
+        let batch = RecordBatch::try_from_iter(vec![
+            ("vehicle_id", ids),
+            ("t", t),
+            ("steer", f(0.25)),
+            ("ax", f(-0.5)),
+            ("yaw_rate", f(0.125)),
+            ("ay", f(1.5)),
+            ("speed", f(22.5)),
+        ])
+        .unwrap();
+        let props = WriterProperties::builder()
+            .set_max_row_group_row_count(Some(group_rows))
+            .build();
+        let mut w = ArrowWriter::try_new(Vec::new(), batch.schema(), Some(props)).unwrap();
+        w.write(&batch).unwrap();
+        bytes::Bytes::from(w.into_inner().unwrap())
+    }
+
+    /// The times read back from a file, or each row's error.
+    fn times_of(bytes: bytes::Bytes) -> Vec<Result<i64, CsvError>> {
+        SampleParquetReader::new(bytes)
+            .unwrap()
+            .map(|r| r.map(|rec| rec.sample.t_us))
+            .collect()
+    }
+
+    #[test]
+    fn every_time_type_data_tools_write_reads_back_to_the_same_samples() {
+        use arrow_array::{
+            Int64Array, TimestampMicrosecondArray, TimestampMillisecondArray, TimestampNanosecondArray,
+            TimestampSecondArray,
+        };
+        // Whole seconds, so that every unit can hold them exactly.
+        let micros: Vec<i64> = vec![-3_000_000, 0, 1_000_000, 1_766_102_400_000_000];
+        let seconds: Vec<i64> = micros.iter().map(|m| m / 1_000_000).collect();
+        let scaled = |k: i64| micros.iter().map(|m| m / k).collect::<Vec<i64>>();
+        let reference = {
+            let t = Decimal128Array::from(micros.iter().map(|&m| i128::from(m)).collect::<Vec<_>>())
+                .with_precision_and_scale(TIME_PRECISION, TIME_SCALE)
+                .unwrap();
+            file_with_times(Arc::new(t), 1024)
+        };
+        let expected: Vec<SampleRecord> = SampleParquetReader::new(reference)
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(expected.iter().map(|r| r.sample.t_us).collect::<Vec<_>>(), micros);
+        let ns: Vec<i64> = micros.iter().map(|m| m * 1000).collect();
+        let columns: Vec<(&str, ArrayRef)> = vec![
+            (
+                "timestamp[s]",
+                Arc::new(TimestampSecondArray::from(seconds.clone())),
+            ),
+            (
+                "timestamp[s, UTC]",
+                Arc::new(TimestampSecondArray::from(seconds.clone()).with_timezone("UTC")),
+            ),
+            (
+                "timestamp[ms]",
+                Arc::new(TimestampMillisecondArray::from(scaled(1000))),
+            ),
+            (
+                "timestamp[ms, +02:00]",
+                Arc::new(TimestampMillisecondArray::from(scaled(1000)).with_timezone("+02:00")),
+            ),
+            (
+                "timestamp[us]",
+                Arc::new(TimestampMicrosecondArray::from(micros.clone())),
+            ),
+            (
+                "timestamp[us, Europe/Berlin]",
+                Arc::new(TimestampMicrosecondArray::from(micros.clone()).with_timezone("Europe/Berlin")),
+            ),
+            (
+                "timestamp[ns]",
+                Arc::new(TimestampNanosecondArray::from(ns.clone())),
+            ),
+            (
+                "timestamp[ns, UTC]",
+                Arc::new(TimestampNanosecondArray::from(ns).with_timezone("UTC")),
+            ),
+            ("int64 us", Arc::new(Int64Array::from(micros.clone()))),
+            (
+                "float64 s",
+                Arc::new(Float64Array::from(
+                    micros.iter().map(|&m| m as f64 / 1e6).collect::<Vec<_>>(),
+                )),
+            ),
+            (
+                "decimal128(20, 9) s",
+                Arc::new(
+                    Decimal128Array::from(micros.iter().map(|&m| i128::from(m) * 1000).collect::<Vec<_>>())
+                        .with_precision_and_scale(20, 9)
+                        .unwrap(),
+                ),
+            ),
+        ];
+        for (name, t) in columns {
+            let back: Vec<SampleRecord> = SampleParquetReader::new(file_with_times(t, 1024))
+                .unwrap_or_else(|e| panic!("{name}: {e}"))
+                .map(|r| r.unwrap_or_else(|e| panic!("{name}: {e}")))
+                .collect();
+            assert_eq!(back, expected, "{name}");
+        }
+    }
+
+    #[test]
+    fn float_seconds_round_to_the_nearest_microsecond_ties_to_even() {
+        assert_eq!(float_seconds_to_micros(0.01), Some(10_000));
+        assert_eq!(float_seconds_to_micros(1.234_567_4), Some(1_234_567));
+        assert_eq!(float_seconds_to_micros(-1.234_567_6), Some(-1_234_568));
+        // Exact ties: 1/128 s = 7812.5 µs and 3/128 s = 23437.5 µs, both
+        // exact in binary, go to the even neighbour.
+        assert_eq!(float_seconds_to_micros(1.0 / 128.0), Some(7_812));
+        assert_eq!(float_seconds_to_micros(-1.0 / 128.0), Some(-7_812));
+        assert_eq!(float_seconds_to_micros(3.0 / 128.0), Some(23_438));
+        // A pandas time of 2026-12-19 in float seconds keeps its µs.
+        assert_eq!(
+            float_seconds_to_micros(1_766_102_400.000_125),
+            Some(1_766_102_400_000_125)
+        );
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 9.3e12, -9.3e12] {
+            assert_eq!(float_seconds_to_micros(bad), None, "{bad}");
+        }
+        assert_eq!(float_seconds_to_micros(9.2e12), Some(9_200_000_000_000_000_000));
+    }
+
+    #[test]
+    fn bad_times_are_row_errors_naming_the_row_group_and_row() {
+        use arrow_array::{TimestampNanosecondArray, TimestampSecondArray};
+        let t: ArrayRef = Arc::new(Float64Array::from(vec![
+            0.0,
+            0.01,
+            0.02,
+            f64::NAN,
+            0.04,
+            f64::INFINITY,
+        ]));
+        let times = times_of(file_with_times(t, 2));
+        assert_eq!(times[..3], [Ok(0), Ok(10_000), Ok(20_000)]);
+        assert_eq!(times[4], Ok(40_000));
+        for (k, group, row, value) in [(3, 1, 2, "NaN"), (5, 2, 2, "inf")] {
+            let e = times[k].clone().unwrap_err();
+            assert_eq!((e.line, e.column.as_deref()), (k as u64 + 1, Some("t")));
+            let CsvErrorKind::BadTimeValue(text) = &e.kind else {
+                panic!("{e}")
+            };
+            assert_eq!(
+                text,
+                &format!("t = {value} s (Float64) in row group {group}, row {row} of the group")
+            );
+            assert!(e.to_string().contains("must be finite"), "{e}");
+        }
+        // Seconds beyond the i64 of microseconds; nanoseconds rounded.
+        let t: ArrayRef = Arc::new(TimestampSecondArray::from(vec![i64::MAX / 1000, 5]));
+        let times = times_of(file_with_times(t, 1024));
+        assert!(matches!(&times[0], Err(e) if matches!(e.kind, CsvErrorKind::BadTimeValue(_))));
+        assert_eq!(times[1], Ok(5_000_000));
+        let t: ArrayRef = Arc::new(TimestampNanosecondArray::from(vec![1_499, 1_500, -1_500, 2_500]));
+        assert_eq!(times_of(file_with_times(t, 1024)), [Ok(1), Ok(2), Ok(-2), Ok(3)]);
+    }
+
+    #[test]
+    fn a_time_column_of_another_type_is_refused_naming_the_accepted_ones() {
+        let t: ArrayRef = Arc::new(arrow_array::Int32Array::from(vec![1]));
+        let err = SampleParquetReader::new(file_with_times(t, 1024)).err().unwrap();
+        let text = err.to_string();
+        assert!(text.starts_with("column `t` is Int32; it must be"), "{text}");
+        for accepted in ["Decimal128", "Timestamp", "Int64 microseconds", "Float64 seconds"] {
+            assert!(text.contains(accepted), "{text}");
+        }
     }
 
     #[test]

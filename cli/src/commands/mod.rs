@@ -6,6 +6,7 @@ pub mod compare;
 pub mod demo;
 pub mod evaluate;
 pub mod experiments;
+pub mod repartition;
 pub mod serve;
 pub mod simulate;
 
