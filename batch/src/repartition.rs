@@ -198,8 +198,7 @@ fn write_layout(
     let mut bucket_rows = vec![0u64; buckets as usize];
     let mut rejections = Rejections::default();
     for (index, file) in files.iter().enumerate() {
-        let mut rows = Rows::open(file)?;
-        while let Some(row) = rows.next() {
+        for row in Rows::open(file)? {
             rows_read += 1;
             match row {
                 Ok(record) => {
