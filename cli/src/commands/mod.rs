@@ -8,6 +8,7 @@ pub mod demo;
 pub mod evaluate;
 pub mod experiments;
 pub mod router;
+pub mod repartition;
 pub mod serve;
 pub mod simulate;
 
