@@ -305,6 +305,9 @@ pub struct FilterConfig {
     pub measurement_noise: [f64; 3],
     /// Diagonal of P₀ for [r, β, u], unit².
     pub initial_covariance: [f64; 3],
+    /// The stiffness-scale state's noise (SPEC §1.6), used only by vehicles
+    /// with `augment = "stiffness-scale"`.
+    pub augmented: AugmentedNoise,
     /// The IMCC update's options (used by `mcc-ckf`, `imcc-*`).
     pub correntropy: CorrentropyConfig,
     /// The noise adaptation's options (used by `aickf`, `imcc-aickf*`).
@@ -320,9 +323,33 @@ impl Default for FilterConfig {
             process_noise: [1e-2, 1e-4, 1e-4],
             measurement_noise: [0.005 * 0.005, 1.0, 0.05 * 0.05],
             initial_covariance: [1e-4, 2.5e-3, 1e-2],
+            augmented: AugmentedNoise::default(),
             correntropy: CorrentropyConfig::default(),
             adaptation: AdaptationConfig::default(),
             unscented: UnscentedConfig::default(),
+        }
+    }
+}
+
+/// The random walk of the log stiffness scale ζ (SPEC §1.6).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugmentedNoise {
+    /// Q rate of ζ, 1/s (default 1e-5).
+    pub process_noise: f64,
+    /// Prior variance of ζ, which every reset restores (default 0.09).
+    pub initial_variance: f64,
+}
+
+/// Default: Q rate 1e-5/s (the scale drifts about 0.3 % per √s: it follows
+/// tyres and roads over minutes, not manoeuvres), prior variance 0.09 (σ of
+/// ζ 0.3, the scale within 0.74–1.35 at 1σ); chosen on both real data sets
+/// and the simulator (results/defaults.md, addendum on the stiffness scale).
+impl Default for AugmentedNoise {
+    fn default() -> Self {
+        Self {
+            process_noise: 1e-5,
+            initial_variance: 0.09,
         }
     }
 }
@@ -380,6 +407,8 @@ impl FilterConfig {
         positive_all("process_noise", &self.process_noise)?;
         positive_all("measurement_noise", &self.measurement_noise)?;
         positive_all("initial_covariance", &self.initial_covariance)?;
+        positive("augmented.process_noise", self.augmented.process_noise)?;
+        positive("augmented.initial_variance", self.augmented.initial_variance)?;
         let c = &self.correntropy;
         if !(1..=50).contains(&c.max_iterations) {
             return Err(ConfigError::new(

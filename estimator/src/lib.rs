@@ -2,6 +2,8 @@
 //! computation, no I/O.
 //!
 //! - [`vehicle`]: the 3-DOF single-track model of SPEC §1–2 ([`SingleTrack`]).
+//! - [`augmented`]: the single track with an online cornering-stiffness
+//!   scale as a fourth state (SPEC §1.6).
 //! - [`tyre`]: the axles' lateral force laws, linear or Fiala (SPEC §1.4).
 //! - [`model`]: the [`Model`] trait every filter is written against.
 //! - [`cubature`]: CKF, SRCKF, MCC-CKF, IMCC-CKF, AICKF and IMCC-AICKF in
@@ -36,6 +38,7 @@
 //! ```
 
 pub mod adaptation;
+pub mod augmented;
 pub mod baseline;
 pub mod batch;
 pub mod config;
@@ -54,15 +57,16 @@ pub mod tune;
 pub mod tyre;
 pub mod vehicle;
 
+pub use augmented::{Augmentation, AugmentedSingleTrack};
 pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
 pub use config::{
-    AdaptationConfig, ConfigError, CorrentropyConfig, FilterConfig, FilterKind, KernelShape, KernelWidth,
+    AdaptationConfig, AugmentedNoise, ConfigError, CorrentropyConfig, FilterConfig, FilterKind, KernelShape, KernelWidth,
     Memory, UnscentedConfig,
 };
 pub use cubature::{CubatureFilter, Form, UpdateRule};
 pub use filter::{Filter, FilterError, Measurement, UpdateReport};
 pub use metrics::{rmse, Rmse};
 pub use model::{LinearModel, Model};
-pub use tracker::{flags, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig};
+pub use tracker::{flags, AnyFilter, AugmentedFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter};
 pub use tyre::TyreModel;
 pub use vehicle::{Controls, Integrator, ParamError, SingleTrack, VehicleParams};

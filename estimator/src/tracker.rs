@@ -26,10 +26,14 @@
 
 use std::fmt;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::adaptation::{DiagonalBounds, NoiseAdaptation};
+use crate::augmented::{
+    vehicle_block, vehicle_state, Augmentation, AugmentedMatrix, AugmentedSingleTrack, AugmentedVector,
+    AUGMENTED_STATES, LOG_STIFFNESS_SCALE,
+};
 use crate::baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
 use crate::config::{positive, ConfigError, FilterConfig, FilterKind};
 use crate::cubature::{CubatureFilter, Form, UpdateRule};
@@ -283,26 +287,47 @@ impl TrackerConfig {
 }
 
 /// Any filter of the family on the vehicle model, chosen at run time by
-/// [`FilterKind`]. The variants differ in size, but a tracker holds exactly
-/// one, inline, so that a step never chases a pointer.
+/// [`FilterKind`], on `N` states: the three of the single track, or four
+/// with the stiffness scale (SPEC §1.6). The variants differ in size, but a
+/// tracker holds exactly one, inline, so that a step never chases a pointer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[allow(clippy::large_enum_variant)]
-pub enum AnyFilter {
+pub enum AnyFilter<const N: usize = STATES> {
     /// A cubature filter (`ckf` … `imcc-aickf-sqrt`).
-    Cubature(CubatureFilter<STATES, CHANNELS>),
+    Cubature(CubatureFilter<N, CHANNELS>),
     /// The EKF.
-    Ekf(ExtendedKalmanFilter<STATES, CHANNELS>),
+    Ekf(ExtendedKalmanFilter<N, CHANNELS>),
     /// The UKF.
-    Ukf(UnscentedKalmanFilter<STATES, CHANNELS>),
+    Ukf(UnscentedKalmanFilter<N, CHANNELS>),
 }
 
-impl AnyFilter {
+/// A diagonal over `N` states: `head` for `[r, β, u]`, `tail` for the
+/// augmented states.
+fn state_diagonal<const N: usize>(head: [f64; STATES], tail: f64) -> SVector<f64, N> {
+    SVector::from_fn(|i, _| if i < STATES { head[i] } else { tail })
+}
+
+impl AnyFilter<STATES> {
     /// The filter `config.filter.kind` at the initial state.
     pub fn new(config: &TrackerConfig) -> Result<Self, ConfigError> {
+        Self::build(config, Vector3::new(0.0, 0.0, config.initial_speed), 0.0, 0.0)
+    }
+}
+
+impl<const N: usize> AnyFilter<N> {
+    /// The filter `config.filter.kind` at `state`, P₀, Q_rate and the
+    /// adaptation's Q bounds of `config` on `[r, β, u]`, and
+    /// `extra_variance` / `extra_process_noise` on any further state (whose
+    /// Q rate the adaptation holds fixed).
+    pub(crate) fn build(
+        config: &TrackerConfig,
+        state: SVector<f64, N>,
+        extra_variance: f64,
+        extra_process_noise: f64,
+    ) -> Result<Self, ConfigError> {
         let f = &config.filter;
-        let state = Vector3::new(0.0, 0.0, config.initial_speed);
-        let covariance = config.initial_covariance();
-        let process = Matrix3::from_diagonal(&Vector3::from(f.process_noise));
+        let covariance = SMatrix::from_diagonal(&state_diagonal(f.initial_covariance, extra_variance));
+        let process = SMatrix::from_diagonal(&state_diagonal(f.process_noise, extra_process_noise));
         let measurement = Matrix3::from_diagonal(&Vector3::from(f.measurement_noise));
         let adaptation = || {
             Some(NoiseAdaptation::new(
@@ -312,8 +337,8 @@ impl AnyFilter {
                     ceiling: Vector3::from(f.adaptation.r_ceiling),
                 },
                 DiagonalBounds {
-                    floor: Vector3::from(f.adaptation.q_floor),
-                    ceiling: Vector3::from(f.adaptation.q_ceiling),
+                    floor: state_diagonal(f.adaptation.q_floor, extra_process_noise),
+                    ceiling: state_diagonal(f.adaptation.q_ceiling, extra_process_noise),
                 },
             ))
         };
@@ -364,8 +389,8 @@ macro_rules! each_filter {
     };
 }
 
-impl Filter<STATES, CHANNELS> for AnyFilter {
-    fn predict<Mo: Model<STATES, CHANNELS>>(
+impl<const N: usize> Filter<N, CHANNELS> for AnyFilter<N> {
+    fn predict<Mo: Model<N, CHANNELS>>(
         &mut self,
         model: &Mo,
         input: &Mo::Input,
@@ -374,7 +399,7 @@ impl Filter<STATES, CHANNELS> for AnyFilter {
         each_filter!(self, f => f.predict(model, input, dt))
     }
 
-    fn update<Mo: Model<STATES, CHANNELS>>(
+    fn update<Mo: Model<N, CHANNELS>>(
         &mut self,
         model: &Mo,
         input: &Mo::Input,
@@ -384,28 +409,190 @@ impl Filter<STATES, CHANNELS> for AnyFilter {
         each_filter!(self, f => f.update(model, input, measurement, dt))
     }
 
-    fn state(&self) -> Vector3<f64> {
+    fn state(&self) -> SVector<f64, N> {
         each_filter!(self, f => f.state())
     }
 
-    fn covariance(&self) -> Matrix3<f64> {
+    fn covariance(&self) -> SMatrix<f64, N, N> {
         each_filter!(self, f => f.covariance())
     }
 
-    fn reset(&mut self, state: Vector3<f64>, covariance: Matrix3<f64>) {
+    fn reset(&mut self, state: SVector<f64, N>, covariance: SMatrix<f64, N, N>) {
         each_filter!(self, f => f.reset(state, covariance))
     }
 
-    fn reset_covariance(&mut self, covariance: Matrix3<f64>) {
+    fn reset_covariance(&mut self, covariance: SMatrix<f64, N, N>) {
         each_filter!(self, f => f.reset_covariance(covariance))
     }
 
-    fn set_state(&mut self, state: Vector3<f64>) {
+    fn set_state(&mut self, state: SVector<f64, N>) {
         each_filter!(self, f => f.set_state(state))
     }
 
     fn set_adaptation_paused(&mut self, paused: bool) {
         each_filter!(self, f => f.set_adaptation_paused(paused))
+    }
+}
+
+/// A filter on the single track with the stiffness-scale state (SPEC §1.6)
+/// and its model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AugmentedFilter {
+    model: AugmentedSingleTrack,
+    filter: AnyFilter<AUGMENTED_STATES>,
+    /// The prior variance of ζ, which a reset restores.
+    initial_variance: f64,
+}
+
+impl AugmentedFilter {
+    /// The augmented state `[r, β, u, ζ]`.
+    pub fn augmented_state(&self) -> AugmentedVector {
+        self.filter.state()
+    }
+
+    /// The augmented covariance.
+    pub fn augmented_covariance(&self) -> AugmentedMatrix {
+        self.filter.covariance()
+    }
+
+    /// The filter on the augmented state.
+    pub fn filter(&self) -> &AnyFilter<AUGMENTED_STATES> {
+        &self.filter
+    }
+
+    /// `[x, ζ]` and `blockdiag(P, σ²_ζ)`.
+    fn augment(state: &Vector3<f64>, log_scale: f64) -> AugmentedVector {
+        AugmentedVector::new(state[0], state[1], state[2], log_scale)
+    }
+
+    fn augment_covariance(&self, covariance: &Matrix3<f64>) -> AugmentedMatrix {
+        let mut p = AugmentedMatrix::zeros();
+        p.fixed_view_mut::<3, 3>(0, 0).copy_from(covariance);
+        p[(LOG_STIFFNESS_SCALE, LOG_STIFFNESS_SCALE)] = self.initial_variance;
+        p
+    }
+}
+
+/// The filter a tracker runs: on the three states of the single track, or
+/// on the four of the augmented model (SPEC §1.6). Either way the tracker
+/// sees `[r, β, u]` and its covariance block.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
+pub enum TrackerFilter {
+    /// The single track's `[r, β, u]`.
+    Plain(AnyFilter),
+    /// `[r, β, u, ζ]` with the stiffness scale.
+    Augmented(AugmentedFilter),
+}
+
+impl TrackerFilter {
+    /// The filter `config` asks for, on the model `model` of its vehicle.
+    pub fn new(config: &TrackerConfig, model: &SingleTrack) -> Result<Self, ConfigError> {
+        match config.vehicle.augment {
+            Augmentation::None => AnyFilter::new(config).map(TrackerFilter::Plain),
+            Augmentation::StiffnessScale => {
+                let a = &config.filter.augmented;
+                let state = AugmentedVector::new(0.0, 0.0, config.initial_speed, 0.0);
+                Ok(TrackerFilter::Augmented(AugmentedFilter {
+                    model: AugmentedSingleTrack::new(*model),
+                    filter: AnyFilter::build(config, state, a.initial_variance, a.process_noise)?,
+                    initial_variance: a.initial_variance,
+                }))
+            }
+        }
+    }
+
+    fn predict(&mut self, model: &SingleTrack, input: &Controls, dt: f64) -> Result<bool, FilterError> {
+        match self {
+            TrackerFilter::Plain(f) => f.predict(model, input, dt),
+            TrackerFilter::Augmented(a) => a.filter.predict(&a.model, input, dt),
+        }
+    }
+
+    fn update(
+        &mut self,
+        model: &SingleTrack,
+        input: &Controls,
+        measurement: &Measurement<CHANNELS>,
+        dt: f64,
+    ) -> Result<UpdateReport, FilterError> {
+        match self {
+            TrackerFilter::Plain(f) => f.update(model, input, measurement, dt),
+            TrackerFilter::Augmented(a) => a.filter.update(&a.model, input, measurement, dt),
+        }
+    }
+
+    /// The state `[r, β, u]`.
+    pub fn state(&self) -> Vector3<f64> {
+        match self {
+            TrackerFilter::Plain(f) => f.state(),
+            TrackerFilter::Augmented(a) => vehicle_state(&a.filter.state()),
+        }
+    }
+
+    /// The covariance of `[r, β, u]`.
+    pub fn covariance(&self) -> Matrix3<f64> {
+        match self {
+            TrackerFilter::Plain(f) => f.covariance(),
+            TrackerFilter::Augmented(a) => vehicle_block(&a.filter.covariance()),
+        }
+    }
+
+    /// Whether the whole state and covariance are finite and the whole
+    /// covariance factorises (augmented states included).
+    fn healthy(&self) -> (bool, bool) {
+        match self {
+            TrackerFilter::Plain(f) => {
+                let (x, p) = (f.state(), f.covariance());
+                (all_finite(&x) && all_finite(&p), cholesky(&p).is_some())
+            }
+            TrackerFilter::Augmented(a) => {
+                let (x, p) = (a.filter.state(), a.filter.covariance());
+                (all_finite(&x) && all_finite(&p), cholesky(&p).is_some())
+            }
+        }
+    }
+
+    /// Restarts at `state`, `covariance` (the augmented states at their
+    /// prior), forgetting any adaptation.
+    fn reset(&mut self, state: Vector3<f64>, covariance: Matrix3<f64>) {
+        match self {
+            TrackerFilter::Plain(f) => f.reset(state, covariance),
+            TrackerFilter::Augmented(a) => {
+                let p = a.augment_covariance(&covariance);
+                a.filter.reset(AugmentedFilter::augment(&state, 0.0), p);
+            }
+        }
+    }
+
+    /// Replaces the covariance (the augmented states' by their prior
+    /// variance), keeping the state and adapted noise.
+    fn reset_covariance(&mut self, covariance: Matrix3<f64>) {
+        match self {
+            TrackerFilter::Plain(f) => f.reset_covariance(covariance),
+            TrackerFilter::Augmented(a) => {
+                let p = a.augment_covariance(&covariance);
+                a.filter.reset_covariance(p);
+            }
+        }
+    }
+
+    /// Replaces `[r, β, u]`, keeping the augmented states.
+    fn set_state(&mut self, state: Vector3<f64>) {
+        match self {
+            TrackerFilter::Plain(f) => f.set_state(state),
+            TrackerFilter::Augmented(a) => {
+                let log_scale = a.filter.state()[LOG_STIFFNESS_SCALE];
+                a.filter.set_state(AugmentedFilter::augment(&state, log_scale));
+            }
+        }
+    }
+
+    fn set_adaptation_paused(&mut self, paused: bool) {
+        match self {
+            TrackerFilter::Plain(f) => f.set_adaptation_paused(paused),
+            TrackerFilter::Augmented(a) => a.filter.set_adaptation_paused(paused),
+        }
     }
 }
 
@@ -422,7 +609,7 @@ pub(crate) struct LastSample {
 pub struct Tracker {
     config: TrackerConfig,
     pub(crate) model: SingleTrack,
-    pub(crate) filter: AnyFilter,
+    pub(crate) filter: TrackerFilter,
     pub(crate) last: Option<LastSample>,
     pub(crate) low_speed: bool,
     last_estimate: Option<Estimate>,
@@ -433,9 +620,10 @@ impl Tracker {
     /// field of `config`.
     pub fn new(config: TrackerConfig) -> Result<Self, ConfigError> {
         config.validate()?;
+        let model = config.model();
         Ok(Self {
-            model: config.model(),
-            filter: AnyFilter::new(&config)?,
+            filter: TrackerFilter::new(&config, &model)?,
+            model,
             config,
             last: None,
             low_speed: false,
@@ -449,7 +637,7 @@ impl Tracker {
     }
 
     /// The filter, for inspection.
-    pub fn filter(&self) -> &AnyFilter {
+    pub fn filter(&self) -> &TrackerFilter {
         &self.filter
     }
 
@@ -601,11 +789,12 @@ impl Tracker {
                 }
             }
         }
-        if !(all_finite(&self.filter.state()) && all_finite(&self.filter.covariance())) {
+        let (finite, factorises) = self.filter.healthy();
+        if !finite {
             self.initialise(measurement);
             report = UpdateReport::default();
             flags |= flags::NONFINITE_RESET | flags::INITIALISED;
-        } else if cholesky(&self.filter.covariance()).is_none() {
+        } else if !factorises {
             self.filter.reset_covariance(initial_covariance);
             flags |= flags::COV_RESET;
         }

@@ -16,6 +16,7 @@ use std::fmt;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::augmented::Augmentation;
 use crate::model::Model;
 use crate::tyre::{static_axle_loads, AxleTyre, TyreModel, GRAVITY};
 
@@ -78,6 +79,10 @@ pub struct VehicleParams {
     /// `φ = k_φ·a_y` (SPEC §1.5). Default 0 (a levelled or roll-free
     /// sensor); passenger cars roll about 0.005–0.01 rad per m/s².
     pub roll_gradient: f64,
+    /// States the model adds to `[r, β, u]`: `none` (default) or
+    /// `stiffness-scale`, a factor on both axles' cornering stiffness
+    /// estimated online (SPEC §1.6).
+    pub augment: Augmentation,
 }
 
 impl Default for VehicleParams {
@@ -93,6 +98,7 @@ impl Default for VehicleParams {
             tyre: TyreModel::Linear,
             friction: 1.5,
             roll_gradient: 0.0,
+            augment: Augmentation::None,
         }
     }
 }
@@ -329,6 +335,16 @@ impl SingleTrack {
         self.max_substep
     }
 
+    /// The speed guard u_min, m/s.
+    pub(crate) fn min_speed(&self) -> f64 {
+        self.min_speed
+    }
+
+    /// The integrator.
+    pub(crate) fn integrator(&self) -> Integrator {
+        self.integrator
+    }
+
     fn rk4_step(&self, x: &Vector3<f64>, w: &Controls, h: f64) -> Vector3<f64> {
         let k1 = self.derivative(x, w);
         let k2 = self.derivative(&(x + k1 * (h / 2.0)), w);
@@ -375,7 +391,7 @@ impl SingleTrack {
     /// `∂(reading)/∂a_y` of [`Self::accelerometer_reading`]:
     /// `cos φ + k_φ·(g·cos φ − a_y·sin φ)`.
     #[inline]
-    fn accelerometer_slope(&self, lateral: f64) -> f64 {
+    pub(crate) fn accelerometer_slope(&self, lateral: f64) -> f64 {
         let gradient = self.params.roll_gradient;
         if gradient == 0.0 {
             return 1.0;

@@ -10,7 +10,7 @@ use std::cell::Cell;
 
 use common::steering_manoeuvre;
 use sideslip_estimator::batch::Lanes;
-use sideslip_estimator::{FilterKind, Memory, Sample, Tracker, TrackerConfig, TyreModel};
+use sideslip_estimator::{Augmentation, FilterKind, Memory, Sample, Tracker, TrackerConfig, TyreModel};
 
 struct Counting;
 
@@ -95,6 +95,8 @@ fn a_step_allocates_nothing() {
         config.vehicle.friction = 0.5;
         config.vehicle.roll_gradient = 0.01;
         assert_no_allocation(config, &format!("{kind}, Fiala tyre, roll term"));
+        config.vehicle.augment = Augmentation::StiffnessScale;
+        assert_no_allocation(config, &format!("{kind}, stiffness scale (SPEC §1.6)"));
     }
 }
 

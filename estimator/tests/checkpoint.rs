@@ -5,7 +5,7 @@
 mod common;
 
 use common::steering_manoeuvre;
-use sideslip_estimator::{Estimate, FilterKind, Memory, Tracker, TrackerConfig, TyreModel};
+use sideslip_estimator::{Augmentation, Estimate, FilterKind, Memory, Tracker, TrackerConfig, TyreModel};
 
 fn bits(e: &Estimate) -> Vec<u64> {
     let mut v = vec![
@@ -64,6 +64,16 @@ fn checkpoint_round_trip_with_the_saturating_tyre_and_roll() {
         config.vehicle.friction = 0.5;
         config.vehicle.roll_gradient = 0.01;
         round_trip(config, &format!("{kind}, Fiala tyre, roll term"));
+    }
+}
+
+#[test]
+fn checkpoint_round_trip_with_the_stiffness_scale() {
+    for kind in FilterKind::ALL {
+        let mut config = TrackerConfig::with_kind(kind);
+        config.vehicle.tyre = TyreModel::Fiala;
+        config.vehicle.augment = Augmentation::StiffnessScale;
+        round_trip(config, &format!("{kind}, stiffness scale (SPEC §1.6)"));
     }
 }
 

@@ -8,7 +8,8 @@ use common::{steering_manoeuvre, Rng, SENSOR_STD};
 use nalgebra::Matrix3;
 use sideslip_estimator::linalg::cholesky;
 use sideslip_estimator::{
-    flags, Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig, TyreModel,
+    flags, Augmentation, Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter,
+    TyreModel,
 };
 
 /// The estimates at the outlier step of a clean run, of the same run with
@@ -227,8 +228,16 @@ fn hostile_run(config: TrackerConfig, steps: usize, seed: u64) {
     assert!(resets < steps / 20, "{kind}: {resets} resets in {steps} steps");
 }
 
+/// The covariance of `[r, β, u]`, after checking the whole covariance of
+/// an augmented filter (SPEC §1.6) too.
 fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
-    use sideslip_estimator::Filter;
+    if let TrackerFilter::Augmented(augmented) = tracker.filter() {
+        let p = augmented.augmented_covariance();
+        assert!(p.iter().all(|v| v.is_finite()), "augmented covariance {p}");
+        assert!((p - p.transpose()).abs().max() <= 1e-12 * p.abs().max(), "asymmetric {p}");
+        assert!(cholesky(&p).is_some(), "augmented covariance not positive definite {p}");
+        assert!(augmented.augmented_state().iter().all(|v| v.is_finite()));
+    }
     tracker.filter().covariance()
 }
 
@@ -244,8 +253,15 @@ fn saturating(kind: FilterKind) -> TrackerConfig {
     config
 }
 
+/// The saturating model with the online stiffness scale (SPEC §1.6).
+fn augmented(kind: FilterKind) -> TrackerConfig {
+    let mut config = saturating(kind);
+    config.vehicle.augment = Augmentation::StiffnessScale;
+    config
+}
+
 macro_rules! hostile_tests {
-    ($($name:ident, $saturating:ident => $kind:expr),* $(,)?) => {
+    ($($name:ident, $saturating:ident, $augmented:ident => $kind:expr),* $(,)?) => {
         $(
             /// 10⁶ hostile samples keep every covariance finite, symmetric and
             /// positive definite and every estimate finite.
@@ -259,18 +275,25 @@ macro_rules! hostile_tests {
             fn $saturating() {
                 hostile_run(saturating($kind), HOSTILE_STEPS, 0xf1a1a ^ $kind as u64);
             }
+
+            /// The same with the stiffness-scale state: the whole 4×4
+            /// covariance stays SPD.
+            #[test]
+            fn $augmented() {
+                hostile_run(augmented($kind), HOSTILE_STEPS, 0x5ca1e ^ $kind as u64);
+            }
         )*
     };
 }
 
 hostile_tests! {
-    hostile_ckf, hostile_fiala_ckf => FilterKind::Ckf,
-    hostile_srckf, hostile_fiala_srckf => FilterKind::Srckf,
-    hostile_mcc_ckf, hostile_fiala_mcc_ckf => FilterKind::MccCkf,
-    hostile_imcc_ckf, hostile_fiala_imcc_ckf => FilterKind::ImccCkf,
-    hostile_aickf, hostile_fiala_aickf => FilterKind::Aickf,
-    hostile_imcc_aickf, hostile_fiala_imcc_aickf => FilterKind::ImccAickf,
-    hostile_imcc_aickf_sqrt, hostile_fiala_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
-    hostile_ekf, hostile_fiala_ekf => FilterKind::Ekf,
-    hostile_ukf, hostile_fiala_ukf => FilterKind::Ukf,
+    hostile_ckf, hostile_fiala_ckf, hostile_scaled_ckf => FilterKind::Ckf,
+    hostile_srckf, hostile_fiala_srckf, hostile_scaled_srckf => FilterKind::Srckf,
+    hostile_mcc_ckf, hostile_fiala_mcc_ckf, hostile_scaled_mcc_ckf => FilterKind::MccCkf,
+    hostile_imcc_ckf, hostile_fiala_imcc_ckf, hostile_scaled_imcc_ckf => FilterKind::ImccCkf,
+    hostile_aickf, hostile_fiala_aickf, hostile_scaled_aickf => FilterKind::Aickf,
+    hostile_imcc_aickf, hostile_fiala_imcc_aickf, hostile_scaled_imcc_aickf => FilterKind::ImccAickf,
+    hostile_imcc_aickf_sqrt, hostile_fiala_imcc_aickf_sqrt, hostile_scaled_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
+    hostile_ekf, hostile_fiala_ekf, hostile_scaled_ekf => FilterKind::Ekf,
+    hostile_ukf, hostile_fiala_ukf, hostile_scaled_ukf => FilterKind::Ukf,
 }

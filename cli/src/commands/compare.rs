@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args as ClapArgs;
-use sideslip_estimator::{FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig, TyreModel};
+use sideslip_estimator::{Augmentation, FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig, TyreModel};
 use sideslip_sim::{fleet_vehicle, simulate_truth};
 
 use super::ScenarioArgs;
@@ -49,6 +49,10 @@ pub struct Args {
     /// The filters' roll gradient k_φ, rad per m/s² (SPEC §1.5).
     #[arg(long)]
     pub roll_gradient: Option<f64>,
+    /// States the filters' model adds: none or stiffness-scale (SPEC §1.6;
+    /// default: the config's).
+    #[arg(long)]
+    pub augment: Option<String>,
 }
 
 impl Args {
@@ -70,6 +74,11 @@ impl Args {
         }
         if let Some(roll_gradient) = self.roll_gradient {
             vehicle.roll_gradient = roll_gradient;
+        }
+        if let Some(augment) = &self.augment {
+            vehicle.augment = augment
+                .parse::<Augmentation>()
+                .map_err(|e| format!("--augment: {}", e.message))?;
         }
         config.validate().map_err(|e| e.to_string())?;
         Ok(config)
@@ -127,14 +136,15 @@ pub fn run(args: &Args) -> Result<(), String> {
     );
     let v = &base.vehicle;
     println!(
-        "filters: {} tyre{}, roll gradient {}",
+        "filters: {} tyre{}, roll gradient {}, augment {}",
         v.tyre,
         if v.tyre == TyreModel::Fiala {
             format!(" (μ = {})", v.friction)
         } else {
             String::new()
         },
-        v.roll_gradient
+        v.roll_gradient,
+        v.augment
     );
     println!("RMSE mean ± std over the seeds; time per tracker step on this machine\n");
     println!("| filter | r (rad/s) | β (rad) | u (m/s) | ns/step |\n|---|---|---|---|---|");

@@ -14,7 +14,7 @@ use clap::Args as ClapArgs;
 use rayon::prelude::*;
 use serde_json::{json, Value};
 use sideslip_estimator::evaluate::{Reference, Score, DEFAULT_MIN_SPEED, DIVERGENCE};
-use sideslip_estimator::{Estimate, FilterKind, Sample, Tracker, TrackerConfig};
+use sideslip_estimator::{Augmentation, Estimate, FilterKind, Sample, Tracker, TrackerConfig};
 
 use sideslip_batch::input::{discover, Rows};
 use sideslip_convert::config_file as config;
@@ -46,6 +46,10 @@ pub struct Args {
     /// ukf. The CKF is added if not named.
     #[arg(long, num_args = 1..)]
     pub filter: Vec<String>,
+    /// States the filters' model adds: none or stiffness-scale (SPEC §1.6;
+    /// default: the config's).
+    #[arg(long)]
+    pub augment: Option<String>,
     /// Rows whose true speed is below this are not scored, m/s.
     #[arg(long, default_value_t = DEFAULT_MIN_SPEED)]
     pub min_speed: f64,
@@ -95,10 +99,15 @@ pub fn run(args: &Args) -> Result<(), String> {
         "json" => true,
         other => return Err(format!("--format {other}: use markdown or json")),
     };
-    let base = match &args.config {
+    let mut base = match &args.config {
         Some(path) => config::load(path)?,
         None => TrackerConfig::default(),
     };
+    if let Some(augment) = &args.augment {
+        base.vehicle.augment = augment
+            .parse::<Augmentation>()
+            .map_err(|e| format!("--augment: {}", e.message))?;
+    }
     let kinds = kinds(&args.filter, base.filter.kind)?;
     let log = read(&args.input)?;
     let plotted = match &args.vehicle {

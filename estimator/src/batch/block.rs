@@ -20,7 +20,7 @@ use super::pack::{Mask, Pack, WIDTH};
 use super::step::{FilterLanes, Outcome, ParamLanes, Plan, StepLanes};
 use super::vehicle::VehicleLanes;
 use crate::config::{ConfigError, FilterKind, KernelShape, KernelWidth, Memory};
-use crate::tracker::{flags, AnyFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig};
+use crate::tracker::{flags, AnyFilter, TrackerFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig};
 use crate::vehicle::{substep_count, Controls, Integrator};
 
 /// How a lane is stepped.
@@ -52,12 +52,14 @@ impl std::ops::AddAssign for StepCounts {
 }
 
 /// The kernel plan of a configuration, or `None` when the lanes kernel
-/// does not cover it: the square-root forms, the EKF and the UKF, RK4 and
-/// Sage–Husa memory. Either tyre law and the roll term (SPEC §1.4–1.5) are
+/// does not cover it: the square-root forms, the EKF and the UKF, RK4,
+/// Sage–Husa memory and the stiffness-scale state (SPEC §1.6). Either tyre law and the roll term (SPEC §1.4–1.5) are
 /// per-lane numbers, not part of the plan: linear and Fiala vehicles, with
 /// and without roll, share a block's kernel.
 pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
-    if config.integrator != Integrator::Euler {
+    if config.integrator != Integrator::Euler
+        || config.vehicle.augment != crate::augmented::Augmentation::None
+    {
         return None;
     }
     let f = &config.filter;
@@ -314,7 +316,7 @@ impl Block {
             },
         });
         tracker.low_speed = self.low_speed[lane];
-        let AnyFilter::Cubature(filter) = &mut tracker.filter else {
+        let TrackerFilter::Plain(AnyFilter::Cubature(filter)) = &mut tracker.filter else {
             unreachable!("lanes mode holds cubature filters only");
         };
         let lanes = &self.filter;
@@ -360,7 +362,7 @@ impl Block {
             None => self.initialised[lane] = false,
         }
         self.low_speed[lane] = tracker.low_speed;
-        let AnyFilter::Cubature(filter) = &tracker.filter else {
+        let TrackerFilter::Plain(AnyFilter::Cubature(filter)) = &tracker.filter else {
             unreachable!("lanes mode holds cubature filters only");
         };
         let lanes = &mut self.filter;
@@ -631,7 +633,6 @@ fn broadcast_params(tracker: &Tracker) -> ParamLanes {
 /// Every lane's filter state set to a fresh `tracker`'s: the initial state,
 /// P₀ and the nominal noise (harmless arithmetic in unused lanes).
 fn broadcast_filter(tracker: &Tracker) -> FilterLanes {
-    use crate::filter::Filter;
     let x = tracker.filter().state();
     let p = tracker.config().initial_covariance();
     let f = &tracker.config().filter;

@@ -56,7 +56,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::ConfigError;
 use crate::filter::Measurement;
 use crate::tracker::{
-    flags, measurement_of, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig,
+    flags, measurement_of, AnyFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter,
     OUTLIER_INFLATION,
 };
 use crate::vehicle::{Controls, SingleTrack, CHANNELS, STATES};
@@ -212,6 +212,16 @@ impl Smoother {
     /// A smoother for `config` (validated) and `method`.
     pub fn new(config: TrackerConfig, method: SmootherMethod) -> Result<Self, SmootherError> {
         config.validate()?;
+        if config.vehicle.augment != crate::augmented::Augmentation::None {
+            return Err(ConfigError::new(
+                "vehicle.augment",
+                format!(
+                    "the smoothers run on the three-state single track; `augment = \"{}\"` (SPEC §1.6) is for the causal filters: set it to \"none\" to smooth",
+                    config.vehicle.augment
+                ),
+            )
+            .into());
+        }
         if let SmootherMethod::GaussNewton(gn) = method {
             if !(1..=1000).contains(&gn.max_iterations) {
                 return Err(ConfigError::new(
@@ -289,7 +299,7 @@ impl Smoother {
         let mut nodes = Vec::with_capacity(samples.len());
         for (index, sample) in samples.iter().enumerate() {
             let process_noise_rate = match tracker.filter() {
-                AnyFilter::Cubature(f) => f.process_noise_rate(),
+                TrackerFilter::Plain(AnyFilter::Cubature(f)) => f.process_noise_rate(),
                 _ => nominal_rate,
             };
             let outcome = tracker.step(sample);

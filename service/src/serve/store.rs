@@ -24,8 +24,11 @@ const VEHICLES: TableDefinition<&str, &[u8]> = TableDefinition::new("vehicles");
 
 /// The record format written by this build (the first byte of a record).
 /// Format 2: the vehicle parameters carry the tyre law, friction and roll
-/// gradient (SPEC §1.4–1.5); a format-1 record is reported, not misread.
-pub const RECORD_FORMAT: u8 = 2;
+/// gradient (SPEC §1.4–1.5). Format 3: they carry the augmentation, the
+/// filter config the stiffness scale's noise, and the tracker's filter may
+/// be the augmented one (SPEC §1.6). An older record is reported, not
+/// misread.
+pub const RECORD_FORMAT: u8 = 3;
 
 /// A checkpoint-database failure: which file, what the service was doing,
 /// and the underlying redb or codec error as [`std::error::Error::source`].

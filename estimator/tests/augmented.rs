@@ -1,0 +1,123 @@
+//! The tracker with the online stiffness scale (SPEC §1.6): it learns a
+//! car's true stiffness from the logs' own channels, estimates β better
+//! than the three-state model on a car stiffer than its parameters, and
+//! runs in `Lanes` as a scalar lane with the tracker's results.
+
+mod common;
+
+use common::{Rng, SENSOR_STD};
+use nalgebra::Vector3;
+use sideslip_estimator::augmented::LOG_STIFFNESS_SCALE;
+use sideslip_estimator::batch::{Lanes, Mode};
+use sideslip_estimator::{
+    Augmentation, Controls, Model, Sample, SingleTrack, Tracker, TrackerConfig, TrackerFilter, VehicleParams,
+};
+
+/// A weaving drive at 20 m/s of a car whose tyres are `stiffer` times
+/// stiffer than [`VehicleParams::default`]: the samples and true β.
+fn weaving_drive(stiffer: f64, steps: usize, seed: u64) -> (Vec<Sample>, Vec<f64>) {
+    let nominal = VehicleParams::default();
+    let params = VehicleParams {
+        cornering_front: nominal.cornering_front * stiffer,
+        cornering_rear: nominal.cornering_rear * stiffer,
+        ..nominal
+    };
+    let model = SingleTrack::new(params);
+    let mut rng = Rng::new(seed);
+    let mut truth = Vector3::new(0.0, 0.0, 20.0);
+    let (mut samples, mut betas) = (Vec::with_capacity(steps), Vec::with_capacity(steps));
+    for k in 0..steps {
+        let t = k as f64 * 0.01;
+        let road_wheel = 0.03 * (2.0 * std::f64::consts::PI * 0.3 * t).sin() + 0.01 * (0.7 * t).cos();
+        let controls = Controls {
+            steer: road_wheel,
+            ax: 0.0,
+        };
+        if k > 0 {
+            for _ in 0..10 {
+                truth = model.transition(&truth, &controls, 0.001);
+            }
+        }
+        let z = model.measure(&truth, &controls);
+        samples.push(Sample {
+            t_us: k as i64 * 10_000,
+            steer: road_wheel * params.steering_ratio,
+            ax: 0.0,
+            yaw_rate: Some(z[0] + SENSOR_STD[0] * rng.normal()),
+            ay: Some(z[1] + SENSOR_STD[1] * rng.normal()),
+            speed: Some(z[2] + SENSOR_STD[2] * rng.normal()),
+        });
+        betas.push(truth[1]);
+    }
+    (samples, betas)
+}
+
+fn augmented_config() -> TrackerConfig {
+    let mut config = TrackerConfig::default();
+    config.vehicle.augment = Augmentation::StiffnessScale;
+    config
+}
+
+/// RMS of β's error over the second half of the drive.
+fn late_beta_rmse(tracker: &mut Tracker, samples: &[Sample], betas: &[f64]) -> f64 {
+    let half = samples.len() / 2;
+    let mut sum = 0.0;
+    for (k, (sample, beta)) in samples.iter().zip(betas).enumerate() {
+        let estimate = tracker.step(sample).unwrap();
+        if k >= half {
+            sum += (estimate.beta - beta).powi(2);
+        }
+    }
+    (sum / (samples.len() - half) as f64).sqrt()
+}
+
+#[test]
+fn the_scale_converges_to_the_cars_and_beta_improves() {
+    let (samples, betas) = weaving_drive(1.5, 6_000, 7);
+    let mut plain = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut augmented = Tracker::new(augmented_config()).unwrap();
+    let plain_rmse = late_beta_rmse(&mut plain, &samples, &betas);
+    let augmented_rmse = late_beta_rmse(&mut augmented, &samples, &betas);
+    let TrackerFilter::Augmented(filter) = augmented.filter() else {
+        panic!("an augmented config builds an augmented filter");
+    };
+    let scale = filter.augmented_state()[LOG_STIFFNESS_SCALE].exp();
+    assert!((scale - 1.5).abs() < 0.1, "learned scale {scale}, true 1.5");
+    assert!(
+        augmented_rmse < 0.5 * plain_rmse,
+        "β RMSE {augmented_rmse} with the scale vs {plain_rmse} without"
+    );
+}
+
+#[test]
+fn a_car_at_its_parameters_keeps_a_unit_scale() {
+    let (samples, betas) = weaving_drive(1.0, 6_000, 11);
+    let mut augmented = Tracker::new(augmented_config()).unwrap();
+    let mut plain = Tracker::new(TrackerConfig::default()).unwrap();
+    let augmented_rmse = late_beta_rmse(&mut augmented, &samples, &betas);
+    let plain_rmse = late_beta_rmse(&mut plain, &samples, &betas);
+    let TrackerFilter::Augmented(filter) = augmented.filter() else {
+        panic!("an augmented config builds an augmented filter");
+    };
+    let scale = filter.augmented_state()[LOG_STIFFNESS_SCALE].exp();
+    assert!((scale - 1.0).abs() < 0.05, "learned scale {scale}, true 1");
+    assert!(
+        augmented_rmse < 1.2 * plain_rmse,
+        "β RMSE {augmented_rmse} with the scale vs {plain_rmse} without"
+    );
+}
+
+#[test]
+fn lanes_run_an_augmented_vehicle_as_its_tracker() {
+    let (samples, _) = weaving_drive(1.3, 500, 3);
+    let configs = [augmented_config(), TrackerConfig::default()];
+    let mut lanes = Lanes::new(&configs).unwrap();
+    assert_eq!(lanes.mode(0), Mode::Scalar);
+    assert_eq!(lanes.mode(1), Mode::Lanes);
+    let mut reference = Tracker::new(configs[0]).unwrap();
+    let mut out = vec![None; 2];
+    for sample in &samples {
+        lanes.step(&[Some(*sample), Some(*sample)], &mut out);
+        assert_eq!(out[0], Some(reference.step(sample)));
+    }
+}
