@@ -75,13 +75,16 @@ impl FromStr for Augmentation {
     type Err = ConfigError;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Augmentation::ALL.into_iter().find(|a| a.name() == s).ok_or_else(|| {
-            let names: Vec<&str> = Augmentation::ALL.iter().map(|a| a.name()).collect();
-            ConfigError::new(
-                "vehicle.augment",
-                format!("unknown augmentation `{s}`; use one of: {}", names.join(", ")),
-            )
-        })
+        Augmentation::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Augmentation::ALL.iter().map(|a| a.name()).collect();
+                ConfigError::new(
+                    "vehicle.augment",
+                    format!("unknown augmentation `{s}`; use one of: {}", names.join(", ")),
+                )
+            })
     }
 }
 
@@ -272,7 +275,11 @@ impl Model<AUGMENTED_STATES, 3> for AugmentedSingleTrack {
 
     /// `∂h/∂x`; the a_y row is `∂(F_yf + F_yr)/∂x / m` times the roll
     /// term's slope (SPEC §1.5), with the ζ column of SPEC §1.6.
-    fn measurement_jacobian(&self, state: &AugmentedVector, input: &Controls) -> SMatrix<f64, 3, AUGMENTED_STATES> {
+    fn measurement_jacobian(
+        &self,
+        state: &AugmentedVector,
+        input: &Controls,
+    ) -> SMatrix<f64, 3, AUGMENTED_STATES> {
         let mass = self.base.params().mass;
         let ((front, d_front), (rear, d_rear)) = self.axle_forces(state, input.steer);
         let d_lateral = (d_front + d_rear) / mass * self.base.accelerometer_slope((front + rear) / mass);
@@ -356,7 +363,10 @@ mod tests {
         let w = Controls { steer: 0.02, ax: 0.0 };
         let unscaled = linear.lateral_acceleration(&vehicle_state(&x), w.steer);
         let scaled = model.measure(&x, &w)[1];
-        assert!((scaled - 1.5 * unscaled).abs() < 1e-9 * unscaled.abs(), "{scaled} vs {unscaled}");
+        assert!(
+            (scaled - 1.5 * unscaled).abs() < 1e-9 * unscaled.abs(),
+            "{scaled} vs {unscaled}"
+        );
     }
 
     #[test]
@@ -397,6 +407,10 @@ mod tests {
         assert_eq!(at(-40.0), at(-MAX_LOG_SCALE));
         assert!(at(f64::MAX).is_finite());
         let jacobian = model.measurement_jacobian(&AugmentedVector::new(0.2, 0.01, 20.0, 3.0), &w);
-        assert_eq!(jacobian[(1, LOG_STIFFNESS_SCALE)], 0.0, "no gradient beyond the hold");
+        assert_eq!(
+            jacobian[(1, LOG_STIFFNESS_SCALE)],
+            0.0,
+            "no gradient beyond the hold"
+        );
     }
 }

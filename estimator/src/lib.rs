@@ -60,13 +60,15 @@ pub mod vehicle;
 pub use augmented::{Augmentation, AugmentedSingleTrack};
 pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
 pub use config::{
-    AdaptationConfig, AugmentedNoise, ConfigError, CorrentropyConfig, FilterConfig, FilterKind, KernelShape, KernelWidth,
-    Memory, UnscentedConfig,
+    AdaptationConfig, AugmentedNoise, ConfigError, CorrentropyConfig, FilterConfig, FilterKind, KernelShape,
+    KernelWidth, Memory, UnscentedConfig,
 };
 pub use cubature::{CubatureFilter, Form, UpdateRule};
 pub use filter::{Filter, FilterError, Measurement, UpdateReport};
 pub use metrics::{rmse, Rmse};
 pub use model::{LinearModel, Model};
-pub use tracker::{flags, AnyFilter, AugmentedFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter};
+pub use tracker::{
+    flags, AnyFilter, AugmentedFilter, Estimate, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter,
+};
 pub use tyre::TyreModel;
 pub use vehicle::{Controls, Integrator, ParamError, SingleTrack, VehicleParams};

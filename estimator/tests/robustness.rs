@@ -234,8 +234,14 @@ fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
     if let TrackerFilter::Augmented(augmented) = tracker.filter() {
         let p = augmented.augmented_covariance();
         assert!(p.iter().all(|v| v.is_finite()), "augmented covariance {p}");
-        assert!((p - p.transpose()).abs().max() <= 1e-12 * p.abs().max(), "asymmetric {p}");
-        assert!(cholesky(&p).is_some(), "augmented covariance not positive definite {p}");
+        assert!(
+            (p - p.transpose()).abs().max() <= 1e-12 * p.abs().max(),
+            "asymmetric {p}"
+        );
+        assert!(
+            cholesky(&p).is_some(),
+            "augmented covariance not positive definite {p}"
+        );
         assert!(augmented.augmented_state().iter().all(|v| v.is_finite()));
     }
     tracker.filter().covariance()

@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::Args as ClapArgs;
-use sideslip_estimator::{Augmentation, FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig, TyreModel};
+use sideslip_estimator::{
+    Augmentation, FilterKind, KernelShape, KernelWidth, Rmse, Tracker, TrackerConfig, TyreModel,
+};
 use sideslip_sim::{fleet_vehicle, simulate_truth};
 
 use super::ScenarioArgs;

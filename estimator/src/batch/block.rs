@@ -20,7 +20,9 @@ use super::pack::{Mask, Pack, WIDTH};
 use super::step::{FilterLanes, Outcome, ParamLanes, Plan, StepLanes};
 use super::vehicle::VehicleLanes;
 use crate::config::{ConfigError, FilterKind, KernelShape, KernelWidth, Memory};
-use crate::tracker::{flags, AnyFilter, TrackerFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig};
+use crate::tracker::{
+    flags, AnyFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter,
+};
 use crate::vehicle::{substep_count, Controls, Integrator};
 
 /// How a lane is stepped.
