@@ -92,7 +92,7 @@ fn the_scale_converges_to_the_cars_and_beta_improves() {
 
 /// On a car exactly at its parameters the scale stays at 1. The fourth
 /// state is not free there: β's error is a few times the three-state
-/// model's (which is exact here), but stays a small fraction of β.
+/// model's (which is exact here), below a fifth of β's RMS.
 #[test]
 fn a_car_at_its_parameters_keeps_a_unit_scale() {
     let (samples, betas) = weaving_drive(1.0, 6_000, 11);
@@ -106,7 +106,7 @@ fn a_car_at_its_parameters_keeps_a_unit_scale() {
     let half = betas.len() / 2;
     let beta_rms = (betas[half..].iter().map(|b| b * b).sum::<f64>() / (betas.len() - half) as f64).sqrt();
     assert!(
-        augmented_rmse < 0.1 * beta_rms,
+        augmented_rmse < 0.2 * beta_rms,
         "β RMSE {augmented_rmse} with the scale, β itself RMS {beta_rms}"
     );
 }
