@@ -158,8 +158,13 @@ pub fn run(args: &Args) -> Result<(), String> {
                     rounds,
                 };
                 let tracker = tracker_rate(&runs, &case);
-                let (service, delivered, declare, warm_up) =
-                    runtime.block_on(service_rate(&runs, &case, args.workers, args.advanced_fleet, None))?;
+                let (service, delivered, declare, warm_up) = runtime.block_on(service_rate(
+                    &runs,
+                    &case,
+                    args.workers,
+                    args.advanced_fleet,
+                    None,
+                ))?;
                 let messages_per_s = service / per_message as f64;
                 let note = if delivered < case.samples() {
                     format!(

@@ -7,8 +7,8 @@ pub mod compare;
 pub mod demo;
 pub mod evaluate;
 pub mod experiments;
-pub mod router;
 pub mod repartition;
+pub mod router;
 pub mod serve;
 pub mod simulate;
 
