@@ -2,8 +2,10 @@
 //! the Rust client over TLS (a sample in, an estimate out), mutual TLS (a
 //! client without a certificate is refused, one signed by the CA gets in)
 //! and user/password authentication (a wrong password is refused, the right
-//! one gets in). The certificates are made at test time
-//! (`sideslip_proto::security::throwaway`).
+//! one gets in), and access control by role with the identities taken from
+//! the client certificates' common names (a gateway puts only its own
+//! vehicles' samples, a backend cannot set a config). The certificates are
+//! made at test time (`sideslip_proto::security::throwaway`).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -215,4 +217,112 @@ async fn a_wrong_password_is_refused_and_the_right_one_admitted() {
     an_estimate_comes_back(&client).await;
     client.close().await.expect("closed");
     server.shutdown().await.expect("the service stops");
+}
+
+/// Access control by role on mutual-TLS identities (the certificates'
+/// common names, `sideslip acl --identity cert-common-name`): the gateway
+/// `gw-a` owns `car-1` and not `car-2`; its samples for `car-2` never reach
+/// the service while those for `car-1` are estimated, and the backend
+/// `backend-1` receives the estimates but its config set is denied.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mtls_identities_get_only_their_roles() {
+    use sideslip_service::acl::{access_control, to_json5, Fleet, Roles, SubjectKind};
+
+    let dir = Dir::new("acl");
+    let authority = Authority::new("fleet CA").expect("a CA");
+    let ca = authority.write(&dir.0.join("fleet-ca.pem")).expect("the CA file");
+    let server = authority
+        .issue(&dir.0, "service", Usage::Server)
+        .expect("a certificate");
+    let gateway = authority
+        .issue(&dir.0, "gw-a", Usage::Client)
+        .expect("a certificate");
+    let backend = authority
+        .issue(&dir.0, "backend-1", Usage::Client)
+        .expect("a certificate");
+    let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,gw-a\ncar-2,gw-b\n").expect("the fleet");
+    let roles = Roles {
+        subject: SubjectKind::CertCommonName,
+        backends: vec!["backend-1".to_owned()],
+        ..Roles::default()
+    };
+    let rules = access_control(&sideslip_proto::Keys::default(), &fleet, &roles).expect("the rules");
+    let acl = dir.0.join("acl.json5");
+    std::fs::write(&acl, to_json5("test rules", &rules)).expect("write the rules");
+
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let config = ServeConfig {
+        listen: vec![endpoint.clone()],
+        db: dir.0.join("state.redb"),
+        workers: 1,
+        instance: Some("acl-test".into()),
+        tls: TlsConfig {
+            root_ca_certificate: Some(ca.clone()),
+            certificate: Some(server.certificate),
+            private_key: Some(server.private_key),
+            mtls: true,
+            ..TlsConfig::default()
+        },
+        access_control: Some(acl),
+        ..ServeConfig::default()
+    };
+    let service = Server::start(config).await.expect("the service starts");
+    let identity = |issued: &sideslip_proto::security::throwaway::Issued| TlsConfig {
+        root_ca_certificate: Some(ca.clone()),
+        certificate: Some(issued.certificate.clone()),
+        private_key: Some(issued.private_key.clone()),
+        ..TlsConfig::default()
+    };
+    let gateway = Client::connect(client_config(&endpoint, identity(&gateway), None))
+        .await
+        .expect("the gateway connects");
+    let backend = Client::connect(client_config(&endpoint, identity(&backend), None))
+        .await
+        .expect("the backend connects");
+    let estimates = backend.subscribe_estimates(None).await.expect("subscribed");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    let samples: Vec<Sample> = (0..20)
+        .map(|k| Sample {
+            t_us: k * 10_000,
+            steer: 0.02,
+            ax: 0.1,
+            yaw_rate: Some(0.01),
+            ay: Some(0.3),
+            speed: Some(20.0),
+        })
+        .collect();
+    let foreign = VehicleId::new("car-2").expect("a valid id");
+    let own = VehicleId::new("car-1").expect("a valid id");
+    gateway
+        .publish(&foreign, &samples)
+        .await
+        .expect("a denied put is dropped, not an error");
+    gateway.publish(&own, &samples).await.expect("published");
+    let mut estimated = 0;
+    while estimated < samples.len() {
+        let (id, batch) = tokio::time::timeout(Duration::from_secs(20), estimates.recv())
+            .await
+            .expect("the own vehicle's estimates within 20 s")
+            .expect("the subscription is open")
+            .expect("a decodable estimate batch");
+        assert_eq!(id, own, "only the gateway's own vehicle is estimated");
+        estimated += batch.estimates.len();
+    }
+    assert_eq!(estimated, samples.len());
+    assert_eq!(
+        service.status().samples_in,
+        samples.len() as u64,
+        "the foreign vehicle's samples never reached the service"
+    );
+
+    let change = sideslip_proto::VehicleConfig::default();
+    match backend.set_config(&own, &change).await {
+        Ok(config) => panic!("a backend's config set was answered: {config:?}"),
+        Err(Error::InvalidInput(e)) => panic!("the change itself was refused, not the backend: {e}"),
+        Err(_) => {} // no reply: the router dropped the query
+    }
+    gateway.close().await.expect("closed");
+    backend.close().await.expect("closed");
+    service.shutdown().await.expect("the service stops");
 }
