@@ -15,11 +15,16 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+#[cfg(feature = "parquet")]
 use sideslip_proto::csvlog::CsvErrorKind;
+#[cfg(feature = "parquet")]
 use sideslip_proto::partition::fnv1a64;
 
 use crate::input::{discover, InputFile, Rows};
-use crate::report::{reason_of_parse_error, render_rejections, Rejections};
+#[cfg(feature = "parquet")]
+use crate::report::reason_of_parse_error;
+use crate::report::{render_rejections, Rejections};
+#[cfg(feature = "parquet")]
 use crate::spill::Origin;
 
 /// The most buckets a layout may have.
