@@ -73,13 +73,9 @@ fn client_config(endpoint: &str, tls: TlsConfig, credentials: Option<Credentials
     }
 }
 
-/// Publishes a few samples of one car and waits for an estimate of it.
-async fn an_estimate_comes_back(client: &Client) {
-    let car = VehicleId::new("tls-car").expect("a valid id");
-    let estimates = client.subscribe_estimates(Some(&car)).await.expect("subscribed");
-    // Let the subscription reach the router before publishing.
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let samples: Vec<Sample> = (0..5)
+/// `n` samples 10 ms apart of a car driving straight at 20 m/s.
+fn straight_ahead(n: i64) -> Vec<Sample> {
+    (0..n)
         .map(|k| Sample {
             t_us: k * 10_000,
             steer: 0.02,
@@ -88,7 +84,16 @@ async fn an_estimate_comes_back(client: &Client) {
             ay: Some(0.3),
             speed: Some(20.0),
         })
-        .collect();
+        .collect()
+}
+
+/// Publishes a few samples of one car and waits for an estimate of it.
+async fn an_estimate_comes_back(client: &Client) {
+    let car = VehicleId::new("tls-car").expect("a valid id");
+    let estimates = client.subscribe_estimates(Some(&car)).await.expect("subscribed");
+    // Let the subscription reach the router before publishing.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let samples = straight_ahead(5);
     client.publish(&car, &samples).await.expect("published");
     let (id, batch) = tokio::time::timeout(Duration::from_secs(20), estimates.recv())
         .await
@@ -282,16 +287,7 @@ async fn mtls_identities_get_only_their_roles() {
     let estimates = backend.subscribe_estimates(None).await.expect("subscribed");
     tokio::time::sleep(Duration::from_millis(300)).await;
 
-    let samples: Vec<Sample> = (0..20)
-        .map(|k| Sample {
-            t_us: k * 10_000,
-            steer: 0.02,
-            ax: 0.1,
-            yaw_rate: Some(0.01),
-            ay: Some(0.3),
-            speed: Some(20.0),
-        })
-        .collect();
+    let samples = straight_ahead(20);
     let foreign = VehicleId::new("car-2").expect("a valid id");
     let own = VehicleId::new("car-1").expect("a valid id");
     gateway
