@@ -9,7 +9,7 @@
 //! `router` and multicast scouting always off. When ready it prints exactly
 //! one line on stdout, starting with `sideslip: router`.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 use clap::Args as ClapArgs;
@@ -70,18 +70,7 @@ impl Args {
 pub fn run(args: &Args) -> Result<(), String> {
     let config = args.zenoh_config()?;
     let endpoints = Args::endpoints(&config);
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    let runtime = super::serve::logged_runtime()?;
     runtime.block_on(async {
         let session = zenoh::open(config)
             .await

@@ -258,9 +258,10 @@ pub async fn terminated() -> Result<&'static str, String> {
     }
 }
 
-/// Runs the command.
-pub fn run(args: &Args) -> Result<(), String> {
-    let config = args.config()?;
+/// Logs to stderr at `RUST_LOG` (default `info`) and starts the
+/// multi-thread runtime: the set-up of the long-running Zenoh commands
+/// (`serve`, `router`).
+pub fn logged_runtime() -> Result<tokio::runtime::Runtime, String> {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
@@ -269,10 +270,16 @@ pub fn run(args: &Args) -> Result<(), String> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+    tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
-        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+        .map_err(|e| format!("cannot start the async runtime: {e}"))
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<(), String> {
+    let config = args.config()?;
+    let runtime = logged_runtime()?;
     runtime.block_on(async {
         let server = Server::start(config).await.map_err(|e| e.to_string())?;
         {
