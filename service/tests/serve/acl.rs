@@ -385,6 +385,7 @@ async fn behind_a_separate_router_the_service_is_an_authenticated_client() {
     let server = Server::start(config).await.expect("the service connects");
 
     let dash = client_as(router_port, "dash", "pw-dash").await;
+    dash.wait_for_service().await;
     let mut estimates = dash.subscribe("sideslip/v1/vehicles/*/estimates").await;
     let gw_a = client_as(router_port, "gw-a", "pw-a").await;
     let samples = samples(40);

@@ -212,6 +212,24 @@ impl Client {
         replies.remove(0).expect("status reply").1
     }
 
+    /// Waits until the service's status queryable is known where this
+    /// client is connected (polling): a service that is itself a client of
+    /// a router declares its queryables to that router asynchronously.
+    pub async fn wait_for_service(&self) -> ServiceStatus {
+        let deadline = tokio::time::Instant::now() + TIMEOUT;
+        loop {
+            let mut replies = self.query::<ServiceStatus>(&self.status_key, None).await;
+            if let Some(reply) = replies.pop() {
+                return reply.expect("status reply").1;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "the service's status queryable never reached the router"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
     /// Waits until the status satisfies `pred` (polling status queries).
     pub async fn status_until(&self, what: &str, pred: impl Fn(&ServiceStatus) -> bool) -> ServiceStatus {
         let deadline = tokio::time::Instant::now() + TIMEOUT;
