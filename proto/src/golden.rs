@@ -14,10 +14,12 @@ use std::collections::BTreeMap;
 use crate::config::{
     FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, VehicleConfig, VehicleParamsConfig,
 };
+use crate::fleet::{FleetEstimateBatch, FleetSampleBatch, ShardMap, VehicleEstimates, VehicleSamples};
 use crate::messages::{
     flags, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, RejectReason,
     Sample, SampleBatch, ServiceStatus, VehicleState, PROTOCOL_VERSION,
 };
+use crate::shards::ShardRange;
 
 /// Three samples: all channels, `yaw_rate` absent, and no channel at all;
 /// the first has a negative time.
@@ -191,5 +193,59 @@ pub fn error_reply() -> ErrorReply {
         version: PROTOCOL_VERSION,
         code: ErrorCode::InvalidConfig,
         message: "filter.window must be at least 1; nothing was changed".to_owned(),
+    }
+}
+
+/// Two vehicles of one shard: `car-42` with the first two samples of
+/// [`sample_batch`], `van-7` with its third.
+pub fn fleet_sample_batch() -> FleetSampleBatch {
+    let mut samples = sample_batch().samples;
+    let third = samples.split_off(2);
+    FleetSampleBatch {
+        version: PROTOCOL_VERSION,
+        vehicles: vec![
+            VehicleSamples {
+                vehicle_id: "car-42".to_owned(),
+                samples,
+            },
+            VehicleSamples {
+                vehicle_id: "van-7".to_owned(),
+                samples: third,
+            },
+        ],
+    }
+}
+
+/// The estimates of [`estimate_batch`] for `car-42`, and none (every
+/// sample rejected) for `van-7`.
+pub fn fleet_estimate_batch() -> FleetEstimateBatch {
+    FleetEstimateBatch {
+        version: PROTOCOL_VERSION,
+        vehicles: vec![
+            VehicleEstimates {
+                vehicle_id: "car-42".to_owned(),
+                estimates: estimate_batch().estimates,
+            },
+            VehicleEstimates {
+                vehicle_id: "van-7".to_owned(),
+                estimates: vec![],
+            },
+        ],
+    }
+}
+
+/// Instance `eu-1` of a 256-shard deployment serving shards 0–127 and 200.
+pub fn shard_map() -> ShardMap {
+    ShardMap {
+        version: PROTOCOL_VERSION,
+        instance: "eu-1".to_owned(),
+        count: 256,
+        served: vec![
+            ShardRange { first: 0, last: 127 },
+            ShardRange {
+                first: 200,
+                last: 200,
+            },
+        ],
     }
 }

@@ -6,6 +6,9 @@
 //! {prefix}/v1/vehicles/{id}/samples|estimates|events|state|config
 //! {prefix}/v1/service/{instance}/status
 //! {prefix}/v1/service/{instance}            (liveliness token)
+//! {prefix}/v1/shards/{s}/samples|estimates|events
+//! {prefix}/v1/service/{instance}/shards      (ShardMap queryable)
+//! {prefix}/v1/service/{instance}/shards/{count}/{set}   (liveliness token)
 //! ```
 //!
 //! ```
@@ -23,6 +26,8 @@ use std::fmt;
 use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
+
+use crate::shards::ShardSet;
 
 /// The default key prefix.
 pub const DEFAULT_PREFIX: &str = "sideslip";
@@ -343,6 +348,54 @@ impl fmt::Display for Channel {
     }
 }
 
+/// The channels of a shard key `{prefix}/v1/shards/{s}/{channel}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ShardChannel {
+    /// `samples`: gateways put [`crate::FleetSampleBatch`].
+    Samples,
+    /// `estimates`: the service puts [`crate::FleetEstimateBatch`].
+    Estimates,
+    /// `events`: the service puts [`crate::Event`] (it names its vehicle).
+    Events,
+}
+
+impl ShardChannel {
+    /// Every shard channel.
+    pub const ALL: [ShardChannel; 3] = [
+        ShardChannel::Samples,
+        ShardChannel::Estimates,
+        ShardChannel::Events,
+    ];
+
+    /// The key chunk, e.g. `"samples"`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            ShardChannel::Samples => "samples",
+            ShardChannel::Estimates => "estimates",
+            ShardChannel::Events => "events",
+        }
+    }
+
+    /// The message type carried on the channel.
+    pub const fn message_type(self) -> &'static str {
+        match self {
+            ShardChannel::Samples => "FleetSampleBatch",
+            ShardChannel::Estimates => "FleetEstimateBatch",
+            ShardChannel::Events => "Event",
+        }
+    }
+
+    fn from_chunk(s: &str) -> Option<ShardChannel> {
+        ShardChannel::ALL.into_iter().find(|c| c.as_str() == s)
+    }
+}
+
+impl fmt::Display for ShardChannel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Builds the key expressions under one prefix.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Keys {
@@ -416,6 +469,43 @@ impl Keys {
         format!("{}/{VERSION_CHUNK}/service/*", self.prefix)
     }
 
+    /// `{prefix}/v1/shards/{shard}/{channel}`.
+    ///
+    /// ```
+    /// use sideslip_proto::keys::{Keys, ShardChannel};
+    /// assert_eq!(Keys::default().shard(7, ShardChannel::Samples), "sideslip/v1/shards/7/samples");
+    /// ```
+    pub fn shard(&self, shard: u32, channel: ShardChannel) -> String {
+        format!("{}/{VERSION_CHUNK}/shards/{shard}/{channel}", self.prefix)
+    }
+
+    /// `{prefix}/v1/shards/*/{channel}`: every shard's channel.
+    pub fn all_shards(&self, channel: ShardChannel) -> String {
+        format!("{}/{VERSION_CHUNK}/shards/*/{channel}", self.prefix)
+    }
+
+    /// `{prefix}/v1/service/{instance}/shards`: the instance's
+    /// [`crate::ShardMap`] queryable.
+    pub fn shard_map(&self, instance: &InstanceId) -> String {
+        format!("{}/{VERSION_CHUNK}/service/{instance}/shards", self.prefix)
+    }
+
+    /// `{prefix}/v1/service/{instance}/shards/{count}/{set}`: the liveliness
+    /// token naming the shards the instance serves, e.g.
+    /// `sideslip/v1/service/eu-1/shards/256/0-127`.
+    pub fn shard_token(&self, instance: &InstanceId, set: &ShardSet) -> String {
+        format!(
+            "{}/{VERSION_CHUNK}/service/{instance}/shards/{}/{set}",
+            self.prefix,
+            set.count()
+        )
+    }
+
+    /// `{prefix}/v1/service/*/shards/**`: every instance's shard token.
+    pub fn all_shard_tokens(&self) -> String {
+        format!("{}/{VERSION_CHUNK}/service/*/shards/**", self.prefix)
+    }
+
     /// Parses `key` like [`parse_key`] and also requires it to be under this
     /// prefix.
     ///
@@ -457,6 +547,26 @@ pub enum KeyTarget {
     Liveliness {
         /// The instance.
         instance: InstanceId,
+    },
+    /// `…/v1/shards/{shard}/{channel}`.
+    Shard {
+        /// The shard number (below the deployment's shard count, which the
+        /// key does not carry).
+        shard: u32,
+        /// The channel.
+        channel: ShardChannel,
+    },
+    /// `…/v1/service/{instance}/shards` (the shard map queryable).
+    ShardMap {
+        /// The instance.
+        instance: InstanceId,
+    },
+    /// `…/v1/service/{instance}/shards/{count}/{set}` (liveliness).
+    ShardToken {
+        /// The instance.
+        instance: InstanceId,
+        /// The shards it serves.
+        set: ShardSet,
     },
 }
 
@@ -505,6 +615,14 @@ pub enum KeyError {
         /// Why.
         error: PrefixError,
     },
+    /// The shard chunk of a shard key is not a decimal number without
+    /// leading zeros, or a shard token's count or set is invalid.
+    InvalidShard {
+        /// The key.
+        key: String,
+        /// Why.
+        detail: String,
+    },
     /// The key is under another prefix than the one configured.
     ForeignPrefix {
         /// The key.
@@ -519,7 +637,7 @@ impl fmt::Display for KeyError {
         match self {
             KeyError::Foreign { key } => write!(
                 f,
-                "`{key}` is not a sideslip key: expected {{prefix}}/v1/vehicles/{{id}}/{{samples|estimates|events|state|config}}, {{prefix}}/v1/service/{{instance}}/status or {{prefix}}/v1/service/{{instance}}"
+                "`{key}` is not a sideslip key: expected {{prefix}}/v1/vehicles/{{id}}/{{samples|estimates|events|state|config}}, {{prefix}}/v1/service/{{instance}}/status, {{prefix}}/v1/service/{{instance}}, {{prefix}}/v1/shards/{{s}}/{{samples|estimates|events}} or {{prefix}}/v1/service/{{instance}}/shards[/{{count}}/{{set}}]"
             ),
             KeyError::UnsupportedVersion { key, found } => write!(
                 f,
@@ -531,6 +649,7 @@ impl fmt::Display for KeyError {
             ),
             KeyError::InvalidId { key, error } => write!(f, "in key `{key}`: {error}"),
             KeyError::InvalidPrefix { key, error } => write!(f, "in key `{key}`: {error}"),
+            KeyError::InvalidShard { key, detail } => write!(f, "in key `{key}`: {detail}"),
             KeyError::ForeignPrefix { key, expected } => {
                 write!(f, "`{key}` is not under the configured prefix `{expected}`")
             }
@@ -608,6 +727,9 @@ pub fn parse_key(key: &str) -> Result<ParsedKey, KeyError> {
             target: KeyTarget::Status { instance },
         });
     }
+    if let Some(parsed) = parse_shard_key(key, &chunks)? {
+        return Ok(parsed);
+    }
     // {prefix}/vN/service/{instance}
     if n >= 4 && chunks[n - 2] == "service" && is_version_chunk(chunks[n - 3]) {
         check_version(chunks[n - 3])?;
@@ -618,4 +740,94 @@ pub fn parse_key(key: &str) -> Result<ParsedKey, KeyError> {
         });
     }
     Err(foreign())
+}
+
+/// The shard number of a key chunk: decimal, no leading zeros.
+fn shard_number(chunk: &str) -> Option<u32> {
+    let canonical = !chunk.is_empty()
+        && chunk.bytes().all(|b| b.is_ascii_digit())
+        && (chunk == "0" || !chunk.starts_with('0'));
+    canonical.then(|| chunk.parse().ok()).flatten()
+}
+
+/// The shard keys of [`parse_key`]: `…/vN/shards/{s}/{channel}`,
+/// `…/vN/service/{instance}/shards` and
+/// `…/vN/service/{instance}/shards/{count}/{set}`; `None` for other shapes.
+fn parse_shard_key(key: &str, chunks: &[&str]) -> Result<Option<ParsedKey>, KeyError> {
+    let n = chunks.len();
+    let prefix_of = |end: usize| -> Result<Prefix, KeyError> {
+        if end == 0 {
+            return Err(KeyError::Foreign { key: key.to_owned() });
+        }
+        Prefix::new(chunks[..end].join("/")).map_err(|error| KeyError::InvalidPrefix {
+            key: key.to_owned(),
+            error,
+        })
+    };
+    let version = |chunk: &str| -> Result<(), KeyError> {
+        if chunk == VERSION_CHUNK {
+            Ok(())
+        } else {
+            Err(KeyError::UnsupportedVersion {
+                key: key.to_owned(),
+                found: chunk.to_owned(),
+            })
+        }
+    };
+    let invalid_shard = |detail: String| KeyError::InvalidShard {
+        key: key.to_owned(),
+        detail,
+    };
+    let instance = |chunk: &str| {
+        InstanceId::new(chunk).map_err(|error| KeyError::InvalidId {
+            key: key.to_owned(),
+            error,
+        })
+    };
+    // {prefix}/vN/service/{instance}/shards/{count}/{set}
+    if n >= 7 && chunks[n - 3] == "shards" && chunks[n - 5] == "service" && is_version_chunk(chunks[n - 6]) {
+        version(chunks[n - 6])?;
+        let count = shard_number(chunks[n - 2])
+            .ok_or_else(|| invalid_shard(format!("shard count `{}` is not a number", chunks[n - 2])))?;
+        let set = ShardSet::parse(chunks[n - 1], count).map_err(|e| invalid_shard(e.to_string()))?;
+        let target = KeyTarget::ShardToken {
+            instance: instance(chunks[n - 4])?,
+            set,
+        };
+        return Ok(Some(ParsedKey {
+            prefix: prefix_of(n - 6)?,
+            target,
+        }));
+    }
+    // {prefix}/vN/shards/{s}/{channel}
+    if n >= 5 && chunks[n - 3] == "shards" && is_version_chunk(chunks[n - 4]) {
+        version(chunks[n - 4])?;
+        let channel = ShardChannel::from_chunk(chunks[n - 1]).ok_or_else(|| KeyError::UnknownChannel {
+            key: key.to_owned(),
+            found: chunks[n - 1].to_owned(),
+        })?;
+        let shard = shard_number(chunks[n - 2]).ok_or_else(|| {
+            invalid_shard(format!(
+                "shard `{}` is not a shard number (decimal, no leading zeros)",
+                chunks[n - 2]
+            ))
+        })?;
+        let target = KeyTarget::Shard { shard, channel };
+        return Ok(Some(ParsedKey {
+            prefix: prefix_of(n - 4)?,
+            target,
+        }));
+    }
+    // {prefix}/vN/service/{instance}/shards
+    if n >= 5 && chunks[n - 1] == "shards" && chunks[n - 3] == "service" && is_version_chunk(chunks[n - 4]) {
+        version(chunks[n - 4])?;
+        let target = KeyTarget::ShardMap {
+            instance: instance(chunks[n - 2])?,
+        };
+        return Ok(Some(ParsedKey {
+            prefix: prefix_of(n - 4)?,
+            target,
+        }));
+    }
+    Ok(None)
 }

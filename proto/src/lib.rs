@@ -36,6 +36,7 @@
 pub mod codec;
 pub mod config;
 pub mod csvlog;
+pub mod fleet;
 pub mod golden;
 pub mod keys;
 pub mod messages;
@@ -44,13 +45,16 @@ pub mod parquetlog;
 pub mod partition;
 #[cfg(feature = "security")]
 pub mod security;
+pub mod shards;
 
 pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
 pub use config::{
     FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, TyreModel, VehicleConfig, VehicleParamsConfig,
 };
-pub use keys::{Channel, InstanceId, Keys, Prefix, VehicleId};
+pub use fleet::{FleetEstimateBatch, FleetSampleBatch, ShardMap, VehicleEstimates, VehicleSamples};
+pub use keys::{Channel, InstanceId, Keys, Prefix, ShardChannel, VehicleId};
 pub use messages::{
     flags, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, Message,
     RejectReason, Sample, SampleBatch, ServiceStatus, VehicleState, MESSAGE_TYPES, PROTOCOL_VERSION,
 };
+pub use shards::{shard_of, ShardRange, ShardSet, DEFAULT_SHARD_COUNT};

@@ -310,11 +310,15 @@ pub enum RejectReason {
     /// per batch, not per sample (`docs/PROTOCOL.md` §1.1). Not a rejection
     /// by the service but a loss upstream of it.
     BatchesLost,
+    /// An entry of a fleet batch on `…/shards/{s}/samples` is for a vehicle
+    /// whose shard is not `s` (counted per sample; the batch's other
+    /// entries are estimated).
+    WrongShard,
 }
 
 impl RejectReason {
     /// Every reason, in wire (discriminant) order.
-    pub const ALL: [RejectReason; 15] = [
+    pub const ALL: [RejectReason; 16] = [
         RejectReason::MalformedPayload,
         RejectReason::Truncated,
         RejectReason::Oversized,
@@ -330,6 +334,7 @@ impl RejectReason {
         RejectReason::VehicleLimit,
         RejectReason::FutureTime,
         RejectReason::BatchesLost,
+        RejectReason::WrongShard,
     ];
 
     /// The snake_case wire name, e.g. `"out_of_order"`.
@@ -350,6 +355,7 @@ impl RejectReason {
             RejectReason::VehicleLimit => "vehicle_limit",
             RejectReason::FutureTime => "future_time",
             RejectReason::BatchesLost => "batches_lost",
+            RejectReason::WrongShard => "wrong_shard",
         }
     }
 }
@@ -698,7 +704,7 @@ impl Message for ErrorReply {
 }
 
 /// The names of all top-level message types, as used in encoding strings.
-pub const MESSAGE_TYPES: [&str; 7] = [
+pub const MESSAGE_TYPES: [&str; 10] = [
     SampleBatch::TYPE_NAME,
     EstimateBatch::TYPE_NAME,
     Event::TYPE_NAME,
@@ -706,4 +712,7 @@ pub const MESSAGE_TYPES: [&str; 7] = [
     VehicleConfig::TYPE_NAME,
     ServiceStatus::TYPE_NAME,
     ErrorReply::TYPE_NAME,
+    crate::fleet::FleetSampleBatch::TYPE_NAME,
+    crate::fleet::FleetEstimateBatch::TYPE_NAME,
+    crate::fleet::ShardMap::TYPE_NAME,
 ];

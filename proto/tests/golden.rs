@@ -100,6 +100,21 @@ fn error_reply() {
 }
 
 #[test]
+fn fleet_sample_batch() {
+    check(golden::fleet_sample_batch());
+}
+
+#[test]
+fn fleet_estimate_batch() {
+    check(golden::fleet_estimate_batch());
+}
+
+#[test]
+fn shard_map() {
+    check(golden::shard_map());
+}
+
+#[test]
 fn every_message_type_has_vectors() {
     for name in sideslip_proto::MESSAGE_TYPES {
         for ext in ["bin", "json"] {
@@ -122,20 +137,30 @@ fn hex(bytes: &[u8]) -> String {
         .join("\n")
 }
 
-/// The worked hex example in docs/PROTOCOL.md is the real golden vector.
+/// Every message type has a hex dump in docs/PROTOCOL.md (after the
+/// marker `<!-- golden-hex: <Type> -->`), and it is its golden vector.
 #[test]
-fn protocol_doc_hex_example_matches_vector() {
+fn protocol_doc_hex_dumps_match_the_vectors() {
     let doc_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/PROTOCOL.md");
     let doc = fs::read_to_string(&doc_path).expect("docs/PROTOCOL.md exists");
-    let marker = "<!-- golden-hex: SampleBatch -->";
-    let start = doc.find(marker).expect("PROTOCOL.md has the golden-hex marker") + marker.len();
-    let block = &doc[start..];
-    let open = block
-        .find("```text\n")
-        .expect("a ```text block follows the marker")
-        + "```text\n".len();
-    let close = block[open..].find("```").expect("block closes") + open;
-    let in_doc = block[open..close].trim();
-    let (bin, _) = codec::encode(&golden::sample_batch()).expect("encodes");
-    assert_eq!(in_doc, hex(&bin), "update the hex dump in docs/PROTOCOL.md");
+    for name in sideslip_proto::MESSAGE_TYPES {
+        let marker = format!("<!-- golden-hex: {name} -->");
+        let start = doc
+            .find(&marker)
+            .unwrap_or_else(|| panic!("docs/PROTOCOL.md has no hex dump of {name} (marker `{marker}`)"))
+            + marker.len();
+        let block = &doc[start..];
+        let open = block
+            .find("```text\n")
+            .unwrap_or_else(|| panic!("a ```text block follows the {name} marker"))
+            + "```text\n".len();
+        let close = block[open..].find("```").expect("block closes") + open;
+        let in_doc = block[open..close].trim();
+        let bin = fs::read(vectors_dir().join(format!("{name}.bin"))).expect("the golden vector exists");
+        assert_eq!(
+            in_doc,
+            hex(&bin),
+            "update the hex dump of {name} in docs/PROTOCOL.md"
+        );
+    }
 }

@@ -1,8 +1,10 @@
 //! Key expressions: id and prefix validation edge cases, builders, parsing.
 
 use sideslip_proto::keys::{
-    parse_key, Channel, IdError, InstanceId, KeyError, KeyTarget, Keys, Prefix, PrefixError, VehicleId,
+    parse_key, Channel, IdError, InstanceId, KeyError, KeyTarget, Keys, Prefix, PrefixError, ShardChannel,
+    VehicleId,
 };
+use sideslip_proto::shards::ShardSet;
 
 #[test]
 fn vehicle_id_lengths() {
@@ -143,6 +145,96 @@ fn parse_round_trips_every_key() {
             );
         }
     }
+}
+
+#[test]
+fn shard_keys_round_trip_and_do_not_shadow_the_others() {
+    for prefix in ["sideslip", "fleet/eu/sideslip", "v1", "shards", "service"] {
+        let keys = Keys::new(Prefix::new(prefix).unwrap());
+        for shard in [0, 7, 255, 65_535] {
+            for channel in ShardChannel::ALL {
+                let key = keys.shard(shard, channel);
+                assert_eq!(
+                    keys.parse(&key).unwrap(),
+                    KeyTarget::Shard { shard, channel },
+                    "{key}"
+                );
+            }
+        }
+        // Instance names that look like protocol chunks.
+        for name in ["eu-1", "v1", "shards", "service", "status"] {
+            let instance = InstanceId::new(name).unwrap();
+            let map = keys.shard_map(&instance);
+            assert_eq!(
+                keys.parse(&map).unwrap(),
+                KeyTarget::ShardMap {
+                    instance: instance.clone()
+                },
+                "{map}"
+            );
+            let set = ShardSet::parse("0-127,200", 256).unwrap();
+            let token = keys.shard_token(&instance, &set);
+            assert!(token.ends_with("/shards/256/0-127,200"), "{token}");
+            assert_eq!(
+                keys.parse(&token).unwrap(),
+                KeyTarget::ShardToken {
+                    instance: instance.clone(),
+                    set
+                },
+                "{token}"
+            );
+            // The older keys of the same instance still parse as before.
+            assert_eq!(
+                keys.parse(&keys.liveliness(&instance)).unwrap(),
+                KeyTarget::Liveliness {
+                    instance: instance.clone()
+                }
+            );
+            assert_eq!(
+                keys.parse(&keys.status(&instance)).unwrap(),
+                KeyTarget::Status { instance }
+            );
+        }
+        // A vehicle called `shards` is still a vehicle.
+        let id = VehicleId::new("shards").unwrap();
+        assert_eq!(
+            keys.parse(&keys.samples(&id)).unwrap(),
+            KeyTarget::Vehicle {
+                id,
+                channel: Channel::Samples
+            }
+        );
+    }
+    assert_eq!(
+        Keys::default().all_shards(ShardChannel::Estimates),
+        "sideslip/v1/shards/*/estimates"
+    );
+}
+
+#[test]
+fn bad_shard_keys_say_why() {
+    for (key, needle) in [
+        ("sideslip/v1/shards/07/samples", "leading zeros"),
+        ("sideslip/v1/shards/x/samples", "not a shard number"),
+        ("sideslip/v1/shards/99999999999/samples", "not a shard number"),
+        (
+            "sideslip/v1/service/eu-1/shards/256/300",
+            "not below the shard count",
+        ),
+        ("sideslip/v1/service/eu-1/shards/0/all", "out of range"),
+    ] {
+        let err = parse_key(key).unwrap_err();
+        assert!(matches!(err, KeyError::InvalidShard { .. }), "{key}: {err:?}");
+        assert!(err.to_string().contains(needle), "{key}: {err}");
+    }
+    assert!(matches!(
+        parse_key("sideslip/v1/shards/3/state"),
+        Err(KeyError::UnknownChannel { .. })
+    ));
+    assert!(matches!(
+        parse_key("sideslip/v2/shards/3/samples"),
+        Err(KeyError::UnsupportedVersion { .. })
+    ));
 }
 
 #[test]
