@@ -461,13 +461,30 @@ fn json_error<T: Message>(e: serde_json::Error, len: usize) -> DecodeError {
     }
 }
 
+/// JSON is UTF-8 (RFC 8259 §8.1), checked over the whole payload first:
+/// serde_json alone does not look inside the strings it skips, so a
+/// Latin-1 byte in an ignored field would otherwise pass. A sequence cut
+/// off at the end is [`DecodeError::Truncated`].
 fn decode_json<T: Message>(bytes: &[u8]) -> Result<T, DecodeError> {
-    let probe: JsonVersionProbe =
-        serde_json::from_slice(bytes).map_err(|e| json_error::<T>(e, bytes.len()))?;
+    let text = std::str::from_utf8(bytes).map_err(|e| match e.error_len() {
+        None => DecodeError::Truncated {
+            type_name: T::TYPE_NAME,
+            len: bytes.len(),
+        },
+        Some(_) => DecodeError::Malformed {
+            type_name: T::TYPE_NAME,
+            detail: format!(
+                "the JSON is not UTF-8 (invalid byte 0x{:02x} at offset {}): send JSON as UTF-8",
+                bytes[e.valid_up_to()],
+                e.valid_up_to()
+            ),
+        },
+    })?;
+    let probe: JsonVersionProbe = serde_json::from_str(text).map_err(|e| json_error::<T>(e, bytes.len()))?;
     if let Some(v) = probe.version {
         check_version::<T>(v)?;
     }
-    serde_json::from_slice(bytes).map_err(|e| json_error::<T>(e, bytes.len()))
+    serde_json::from_str(text).map_err(|e| json_error::<T>(e, bytes.len()))
 }
 
 /// Encodes `msg` as postcard; returns the bytes and the encoding string

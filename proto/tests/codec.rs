@@ -314,6 +314,37 @@ fn malformed() {
     }
 }
 
+/// JSON must be UTF-8 everywhere, also inside a string the decoder would
+/// otherwise skip; a multi-byte character cut off at the end is truncated.
+#[test]
+fn json_that_is_not_utf8_is_refused() {
+    let latin1_in_an_ignored_field = b"{\"version\":1,\"samples\":[],\"note\":\"caf\xe9\"}";
+    let e = codec::decode::<SampleBatch>(latin1_in_an_ignored_field, "application/json").unwrap_err();
+    assert!(
+        matches!(&e, DecodeError::Malformed { detail, .. } if detail.contains("not UTF-8") && detail.contains("0xe9")),
+        "{e:?}"
+    );
+    assert_eq!(e.reject_reason(), RejectReason::MalformedPayload);
+    let cut_character = b"{\"version\":1,\"samples\":[]} \xc3";
+    let e = codec::decode::<SampleBatch>(cut_character, "application/json").unwrap_err();
+    assert!(matches!(e, DecodeError::Truncated { .. }), "{e:?}");
+    // The same field in UTF-8 is fine (unknown fields of a SampleBatch are ignored).
+    let utf8 = "{\"version\":1,\"samples\":[],\"note\":\"café\"}";
+    assert!(codec::decode::<SampleBatch>(utf8.as_bytes(), "application/json").is_ok());
+}
+
+/// What docs/PROTOCOL.md §5 says of non-minimal varints: decoders accept
+/// them (as postcard does), so a value has one canonical encoding only on
+/// the writing side.
+#[test]
+fn non_minimal_varints_are_read_as_their_value() {
+    // version 1 as `81 00`, an empty Vec's length 0 as `80 00`.
+    let batch: SampleBatch = codec::decode(&[0x81, 0x00, 0x80, 0x00], PC).unwrap();
+    assert_eq!(batch, SampleBatch::new(vec![]));
+    // Our encoder writes them minimally.
+    assert_eq!(codec::encode(&batch).unwrap().0, [0x01, 0x00]);
+}
+
 #[test]
 fn truncated() {
     let (bytes, _) = codec::encode(&golden::sample_batch()).unwrap();

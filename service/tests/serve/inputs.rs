@@ -160,3 +160,44 @@ async fn every_bad_input_is_counted_by_reason_while_another_vehicle_is_served() 
     }
     server.shutdown().await.expect("shutdown");
 }
+
+/// docs/PROTOCOL.md §2, where a bad vehicle id is rejected: ids that Zenoh
+/// reads as several chunks or a verbatim chunk reach nobody and are never
+/// counted; ids that break Zenoh's key rules are refused by the sender's
+/// own library; any other bad id, the wildcard `*` included, reaches the
+/// service and is counted once per put as `invalid_vehicle_id`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn where_a_bad_vehicle_id_is_rejected() {
+    let dir = TempDir::new("bad-ids");
+    let port = free_port();
+    let server = Server::start(server_config(port, &dir.path("state.redb")))
+        .await
+        .expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let (valid, postcard) = codec::encode(&SampleBatch::new(vec![sample(0)])).expect("encode");
+
+    for refused in ["a?b", "a#b", "a$b", "$*", ""] {
+        let put = client.session.put(key(refused), valid.clone()).await;
+        assert!(put.is_err(), "Zenoh accepted a put on {:?}", key(refused));
+    }
+    for never_delivered in ["a/b", "@verbatim"] {
+        client
+            .put_raw(&key(never_delivered), valid.clone(), Some(&postcard))
+            .await;
+    }
+    // Puts from one session arrive in order: once the last is counted, the
+    // ones before it have been seen (or not) too.
+    client.put_raw(&key("*"), valid.clone(), Some(&postcard)).await;
+    client
+        .put_raw(&key("with space"), valid.clone(), Some(&postcard))
+        .await;
+    let status = client
+        .status_until("the wildcard and the id with a space counted", |s| {
+            s.counters.get(&RejectReason::InvalidVehicleId) == Some(&2)
+        })
+        .await;
+    assert_eq!(status.counters.len(), 1, "{:?}", status.counters);
+    assert_eq!(status.samples_in, 0);
+    assert_eq!(status.vehicles, 0);
+    server.shutdown().await.expect("shutdown");
+}
