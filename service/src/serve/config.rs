@@ -142,7 +142,7 @@ pub struct ServeConfig {
     /// Instance name for the status key and the liveliness token; default
     /// `{hostname}-{pid}`.
     pub instance: Option<String>,
-    /// Worker threads, each owning a shard of the vehicles (default: the
+    /// Worker threads, each owning a share of the vehicles (default: the
     /// available cores).
     pub workers: usize,
     /// The redb database of filter checkpoints (default
@@ -155,7 +155,7 @@ pub struct ServeConfig {
     /// Seconds without a sample after which a vehicle is checkpointed and
     /// dropped from memory (default 600; 0 = never).
     pub idle_timeout: f64,
-    /// At `max_vehicles`, a new vehicle displaces its shard's least recently
+    /// At `max_vehicles`, a new vehicle displaces its worker's least recently
     /// active vehicle if that one has been idle at least this many seconds
     /// (default 10); otherwise the new vehicle is rejected as
     /// `vehicle_limit`.

@@ -28,14 +28,14 @@ use zenoh_ext::Miss;
 
 use super::config::Overload;
 use super::publish::Outbox;
-use super::shards::{Shards, TrySend};
+use super::routing::{TrySend, WorkerQueues};
 use super::stats::Stats;
 use super::worker::Command;
 
 /// The intake side of the service.
 pub struct Intake {
     /// Routing to the workers.
-    pub shards: Shards,
+    pub queues: WorkerQueues,
     /// Decoding limits.
     pub limits: Limits,
     /// Full-queue policy.
@@ -104,7 +104,7 @@ impl Intake {
             return self.stats.reject(RejectReason::BatchesLost, batches, &message);
         };
         if self
-            .shards
+            .queues
             .send(
                 &id,
                 Command::Lost {
@@ -174,14 +174,14 @@ impl Intake {
         };
         match self.overload {
             Overload::Block => {
-                if self.shards.send(&id, command).is_err() {
+                if self.queues.send(&id, command).is_err() {
                     tracing::warn!(
                         "vehicle `{id}`: batch of {n} samples arrived during shutdown and was not processed"
                     );
                 }
             }
             Overload::Drop => {
-                match self.shards.try_send(&id, command) {
+                match self.queues.try_send(&id, command) {
                     Ok(()) => {}
                     Err(TrySend::Full(_)) => {
                         let message = format!(

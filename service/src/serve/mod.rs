@@ -11,8 +11,8 @@
 //! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
 //! | [`error`] | [`ServeError`]: why the server could not start or stop |
 //! | [`intake`] | the samples subscriber: key check, decode, route |
-//! | [`shards`] | stable routing of vehicles (by their partition hash) to bounded worker queues |
-//! | [`worker`] | a shard of vehicles: trackers, checkpoints, eviction, queries |
+//! | [`routing`] | stable routing of vehicles (by their partition hash) to bounded worker queues |
+//! | [`worker`] | a worker's share of the vehicles: trackers, checkpoints, eviction, queries |
 //! | [`vehicle`] | one vehicle: tracker, counters, batch → estimates and events |
 //! | [`queries`] | the state, config and status queryables |
 //! | [`publish`] | estimates, events and replies in the caller's codec |
@@ -30,8 +30,8 @@ pub mod metrics;
 pub mod publish;
 pub mod queries;
 pub mod recovery;
+pub mod routing;
 pub mod server;
-pub mod shards;
 pub mod stats;
 pub mod store;
 pub mod vehicle;

@@ -15,14 +15,14 @@ use sideslip_proto::{Channel, Codec, ErrorCode, Limits, RejectReason, VehicleCon
 use zenoh::query::Query;
 
 use super::publish::Outbox;
-use super::shards::Shards;
+use super::routing::WorkerQueues;
 use super::stats::Stats;
 use super::worker::Command;
 
 /// The query side of the service.
 pub struct Queries {
     /// Routing to the workers.
-    pub shards: Shards,
+    pub queues: WorkerQueues,
     /// Decoding limits for config payloads.
     pub limits: Limits,
     /// Counters.
@@ -118,7 +118,7 @@ impl Queries {
     pub fn on_state(&self, query: Query) {
         let Some(codec) = self.codec(&query) else { return };
         if query.key_expr().is_wild() {
-            let sent = self.shards.broadcast(|| Command::State {
+            let sent = self.queues.broadcast(|| Command::State {
                 id: None,
                 query: query.clone(),
                 codec,
@@ -136,7 +136,7 @@ impl Queries {
             query: query.clone(),
             codec,
         };
-        if self.shards.send(&id, command).is_err() {
+        if self.queues.send(&id, command).is_err() {
             self.unavailable(&query, codec);
         }
     }
@@ -181,7 +181,7 @@ impl Queries {
             query: query.clone(),
             codec,
         };
-        if self.shards.send(&id, command).is_err() {
+        if self.queues.send(&id, command).is_err() {
             self.unavailable(&query, codec);
         }
     }

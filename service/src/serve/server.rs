@@ -33,7 +33,7 @@ use super::metrics::Metrics;
 use super::publish::Outbox;
 use super::queries::Queries;
 use super::recovery::{owner, Request};
-use super::shards::{shard_of, Shards};
+use super::routing::{worker_of, WorkerQueues};
 use super::stats::Stats;
 use super::store::Store;
 use super::worker::{Command, Context, Worker};
@@ -44,7 +44,7 @@ use sideslip_convert::vehicle_config::resolve;
 pub struct Server {
     session: Session,
     stats: Arc<Stats>,
-    shards: Shards,
+    queues: WorkerQueues,
     workers: Vec<JoinHandle<()>>,
     subscriber: AdvancedSubscriber<()>,
     queryables: Vec<Queryable<()>>,
@@ -165,7 +165,7 @@ impl Server {
         for id in ids {
             match VehicleId::new(id.clone()) {
                 Ok(id) => {
-                    stored[shard_of(id.as_str(), workers)].insert(id);
+                    stored[worker_of(id.as_str(), workers)].insert(id);
                 }
                 Err(e) => tracing::warn!("ignoring stored record `{id}`: {e}"),
             }
@@ -208,16 +208,16 @@ impl Server {
             handles.push(handle);
         }
         drop(context);
-        let shards = Shards::new(senders, stats.clone());
+        let queues = WorkerQueues::new(senders, stats.clone());
         let limits = Limits {
             max_payload: config.max_payload,
             max_batch: config.max_batch,
         };
-        let declared = Self::declare(&session, &plan, &shards, limits, &config, &stats, &outbox).await;
+        let declared = Self::declare(&session, &plan, &queues, limits, &config, &stats, &outbox).await;
         let (subscriber, queryables, token) = match declared {
             Ok(d) => d,
             Err(e) => {
-                let _ = shards.broadcast(|| Command::Shutdown);
+                let _ = queues.broadcast(|| Command::Shutdown);
                 for h in handles {
                     let _ = h.join();
                 }
@@ -243,7 +243,7 @@ impl Server {
         Ok(Server {
             session,
             stats,
-            shards,
+            queues,
             workers: handles,
             subscriber,
             queryables,
@@ -259,7 +259,7 @@ impl Server {
     async fn declare(
         session: &Session,
         plan: &Plan,
-        shards: &Shards,
+        queues: &WorkerQueues,
         limits: Limits,
         config: &ServeConfig,
         stats: &Arc<Stats>,
@@ -270,7 +270,7 @@ impl Server {
             move |source: zenoh::Error| ServeError::Declare { what, key, source }
         };
         let intake = Intake {
-            shards: shards.clone(),
+            queues: queues.clone(),
             limits,
             overload: config.overload,
             stats: stats.clone(),
@@ -294,7 +294,7 @@ impl Server {
             .await
             .map_err(zerr("intake miss listener", &plan.intake))?;
         let queries = Arc::new(Queries {
-            shards: shards.clone(),
+            queues: queues.clone(),
             limits,
             stats: stats.clone(),
             outbox: outbox.clone(),
@@ -320,8 +320,8 @@ impl Server {
                 .map_err(zerr("config queryable", &plan.config))?,
         );
         let recovery_key = format!("{}/@adv/pub/{}/*/_", plan.estimates, session.zid().into_keyexpr());
-        let recovery_shards = shards.clone();
-        let workers = shards.len();
+        let recovery_queues = queues.clone();
+        let workers = queues.len();
         queryables.push(
             session
                 .declare_queryable(recovery_key.clone())
@@ -335,8 +335,8 @@ impl Server {
                     // A query that names no source of ours (a history
                     // query) ends unanswered.
                     if let Some(request) = request {
-                        if let Some(shard) = owner(request.eid, workers) {
-                            let _ = recovery_shards.send_to(shard, Command::Recover { request, query });
+                        if let Some(worker) = owner(request.eid, workers) {
+                            let _ = recovery_queues.send_to(worker, Command::Recover { request, query });
                         }
                     }
                 })
@@ -402,7 +402,7 @@ impl Server {
     pub async fn shutdown(self) -> Result<(), ServeError> {
         let Server {
             session,
-            shards,
+            queues,
             workers,
             subscriber,
             queryables,
@@ -424,7 +424,7 @@ impl Server {
             }
         }
         let joined = tokio::task::spawn_blocking(move || {
-            let _ = shards.broadcast(|| Command::Shutdown);
+            let _ = queues.broadcast(|| Command::Shutdown);
             // Join every worker, even after one failed.
             let joined: Vec<bool> = workers.into_iter().map(|h| h.join().is_ok()).collect();
             joined.into_iter().all(|ok| ok)

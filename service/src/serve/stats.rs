@@ -69,18 +69,18 @@ impl Stats {
         self.rejected[reason as usize].load(Ordering::Relaxed)
     }
 
-    /// Counts one command entering worker `shard`'s queue (called before
+    /// Counts one command entering worker `worker`'s queue (called before
     /// the send, so the worker can never take it first).
-    pub fn queued(&self, shard: usize) {
-        if let Some(depth) = self.queue_depths.get(shard) {
+    pub fn queued(&self, worker: usize) {
+        if let Some(depth) = self.queue_depths.get(worker) {
             depth.fetch_add(1, Ordering::Relaxed);
         }
     }
 
-    /// Counts one command leaving worker `shard`'s queue: taken by the
+    /// Counts one command leaving worker `worker`'s queue: taken by the
     /// worker, or not sent after all.
-    pub fn dequeued(&self, shard: usize) {
-        if let Some(depth) = self.queue_depths.get(shard) {
+    pub fn dequeued(&self, worker: usize) {
+        if let Some(depth) = self.queue_depths.get(worker) {
             // Never below zero, whatever the order of the calls.
             let _ = depth.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
         }

@@ -1,4 +1,4 @@
-//! A worker: one thread that owns a shard of the vehicles (SPEC §8). It
+//! A worker: one thread that owns a share of the vehicles (SPEC §8). It
 //! takes commands from its bounded queue in order — sample batches, state
 //! and config queries, recovery queries for its cached estimates, reports
 //! of lost sample batches — runs the trackers, publishes estimates and
@@ -42,7 +42,7 @@ pub enum ConfigOrigin {
 /// Why a vehicle could not be taken into memory.
 #[derive(Debug)]
 pub enum AdmitError {
-    /// `max_vehicles` vehicles are in memory and none of this shard has
+    /// `max_vehicles` vehicles are in memory and none of this worker's has
     /// been idle for `displace_after`.
     Limit {
         /// The vehicle limit.
@@ -143,7 +143,7 @@ pub enum Command {
         codec: Codec,
     },
     /// Answer a state query for one vehicle, or (`id: None`) for every
-    /// vehicle of this shard whose state key matches the query.
+    /// vehicle of this worker whose state key matches the query.
     State {
         /// The vehicle, or `None` for a wildcard query.
         id: Option<VehicleId>,
@@ -228,12 +228,12 @@ struct Slot {
     outlet: Outlet,
 }
 
-/// A worker and its shard.
+/// A worker and its vehicles.
 pub struct Worker {
     index: usize,
     context: Arc<Context>,
     vehicles: HashMap<VehicleId, Slot>,
-    /// Vehicles of this shard known only from the store.
+    /// Vehicles of this worker known only from the store.
     checkpointed: BTreeSet<VehicleId>,
     next_tick: Instant,
     /// The estimates source ids of this worker's vehicles.
@@ -243,7 +243,7 @@ pub struct Worker {
 }
 
 impl Worker {
-    /// Worker `index` with the stored vehicles `checkpointed` of its shard.
+    /// Worker `index` with the stored vehicles `checkpointed` of its share.
     pub fn new(index: usize, context: Arc<Context>, checkpointed: BTreeSet<VehicleId>) -> Self {
         let next_tick = Instant::now() + context.checkpoint_period;
         let sources = SourceIds::new(index, context.workers);
@@ -403,7 +403,7 @@ impl Worker {
         );
     }
 
-    /// Takes room for one more vehicle in memory, displacing this shard's
+    /// Takes room for one more vehicle in memory, displacing this worker's
     /// least recently active vehicle if the limit is reached and that one
     /// has been idle at least `displace_after`.
     fn reserve(&mut self) -> bool {

@@ -4,7 +4,7 @@
 //! message about a vehicle goes to the same worker, so its samples are
 //! processed in order, by one thread, without locks (SPEC §8).
 //!
-//! The queues are bounded: [`Shards::send`] waits for room, which is how
+//! The queues are bounded: [`WorkerQueues::send`] waits for room, which is how
 //! a slow worker pushes back on intake and, through Zenoh's congestion
 //! control, on the publishers. Every command sent is counted in its
 //! worker's queue depth ([`Stats::queued`]) until the worker takes it.
@@ -19,13 +19,13 @@ use super::stats::Stats;
 use super::worker::Command;
 
 /// The worker (0..workers) that owns vehicle `id`.
-pub fn shard_of(id: &str, workers: usize) -> usize {
+pub fn worker_of(id: &str, workers: usize) -> usize {
     (fnv1a64(id.as_bytes()) % workers.max(1) as u64) as usize
 }
 
 /// The senders of the worker queues.
 #[derive(Clone)]
-pub struct Shards {
+pub struct WorkerQueues {
     senders: Vec<SyncSender<Command>>,
     stats: Arc<Stats>,
 }
@@ -34,7 +34,7 @@ pub struct Shards {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Closed;
 
-/// Why [`Shards::try_send`] did not queue a command.
+/// Why [`WorkerQueues::try_send`] did not queue a command.
 pub enum TrySend {
     /// The worker's queue is full; the command is handed back.
     Full(Box<Command>),
@@ -42,8 +42,8 @@ pub enum TrySend {
     Closed,
 }
 
-impl Shards {
-    /// Shards over these queues, one per worker, counting their depths in
+impl WorkerQueues {
+    /// The queues, one per worker, counting their depths in
     /// `stats`.
     pub fn new(senders: Vec<SyncSender<Command>>, stats: Arc<Stats>) -> Self {
         Self { senders, stats }
@@ -59,17 +59,17 @@ impl Shards {
         self.senders.is_empty()
     }
 
-    /// Sends to worker `shard` with `send`, counting the command in the
+    /// Sends to worker `worker` with `send`, counting the command in the
     /// queue depth unless it was not sent.
     fn counted<E>(
         &self,
-        shard: usize,
+        worker: usize,
         send: impl FnOnce(&SyncSender<Command>) -> Result<(), E>,
     ) -> Result<(), E> {
-        self.stats.queued(shard);
-        let sent = send(&self.senders[shard]);
+        self.stats.queued(worker);
+        let sent = send(&self.senders[worker]);
         if sent.is_err() {
-            self.stats.dequeued(shard);
+            self.stats.dequeued(worker);
         }
         sent
     }
@@ -77,22 +77,22 @@ impl Shards {
     /// Queues `command` for the worker of `id`, waiting while its queue is
     /// full.
     pub fn send(&self, id: &VehicleId, command: Command) -> Result<(), Closed> {
-        let shard = shard_of(id.as_str(), self.senders.len());
-        self.counted(shard, |s| s.send(command).map_err(|_| Closed))
+        let worker = worker_of(id.as_str(), self.senders.len());
+        self.counted(worker, |s| s.send(command).map_err(|_| Closed))
     }
 
-    /// Queues `command` for worker `shard`, waiting while its queue is full.
-    pub fn send_to(&self, shard: usize, command: Command) -> Result<(), Closed> {
-        if shard >= self.senders.len() {
+    /// Queues `command` for worker `worker`, waiting while its queue is full.
+    pub fn send_to(&self, worker: usize, command: Command) -> Result<(), Closed> {
+        if worker >= self.senders.len() {
             return Err(Closed);
         }
-        self.counted(shard, |s| s.send(command).map_err(|_| Closed))
+        self.counted(worker, |s| s.send(command).map_err(|_| Closed))
     }
 
     /// Queues `command` for the worker of `id` if its queue has room.
     pub fn try_send(&self, id: &VehicleId, command: Command) -> Result<(), TrySend> {
-        let shard = shard_of(id.as_str(), self.senders.len());
-        self.counted(shard, |s| {
+        let worker = worker_of(id.as_str(), self.senders.len());
+        self.counted(worker, |s| {
             s.try_send(command).map_err(|e| match e {
                 TrySendError::Full(c) => TrySend::Full(Box::new(c)),
                 TrySendError::Disconnected(_) => TrySend::Closed,
@@ -103,8 +103,8 @@ impl Shards {
     /// Queues `make()` for every worker (waiting for room); fails if any
     /// worker is gone.
     pub fn broadcast(&self, make: impl Fn() -> Command) -> Result<(), Closed> {
-        for shard in 0..self.senders.len() {
-            self.counted(shard, |s| s.send(make()).map_err(|_| Closed))?;
+        for worker in 0..self.senders.len() {
+            self.counted(worker, |s| s.send(make()).map_err(|_| Closed))?;
         }
         Ok(())
     }
@@ -118,14 +118,14 @@ mod tests {
     fn routing_is_stable_and_spreads_vehicles() {
         // Fixed values: the routing must not change between builds or runs.
         assert_eq!(
-            shard_of("foobar", 1000),
+            worker_of("foobar", 1000),
             (0x8594_4171_f739_67e8_u64 % 1000) as usize
         );
         let mut counts = [0usize; 4];
         for k in 0..4000 {
-            counts[shard_of(&format!("sim-{k:04}"), 4)] += 1;
+            counts[worker_of(&format!("sim-{k:04}"), 4)] += 1;
         }
         assert!(counts.iter().all(|&n| (800..1200).contains(&n)), "{counts:?}");
-        assert_eq!(shard_of("anything", 1), 0);
+        assert_eq!(worker_of("anything", 1), 0);
     }
 }
