@@ -13,8 +13,15 @@
 //! before) and the same number to a single vehicle, each case ending when
 //! the backend has every estimate.
 //!
+//! With `--burst N` it instead puts one batch for each of N new vehicles
+//! as fast as the client can, while an existing vehicle keeps putting one
+//! sample every 10 ms and a status query is sent every 100 ms (1 s
+//! timeout): admission time, status queries answered within 1 s, the
+//! existing vehicle's estimates received against samples sent.
+//!
 //! ```sh
 //! cargo run --release -p sideslip-service --example put_cost -- --vehicles 200,2000 --batches 20000
+//! cargo run --release -p sideslip-service --example put_cost -- --burst 20000
 //! ```
 
 use std::io::{BufRead, Write};
@@ -37,6 +44,7 @@ fn main() -> Result<(), String> {
     }
     let mut vehicles = vec![200_usize, 2000];
     let mut batches = 20_000_usize;
+    let mut burst = None;
     let mut it = args.iter();
     while let Some(flag) = it.next() {
         let value = it.next().ok_or_else(|| format!("{flag} needs a value"))?;
@@ -48,7 +56,8 @@ fn main() -> Result<(), String> {
                     .collect::<Result<_, _>>()?
             }
             "--batches" => batches = value.parse().map_err(|e| format!("--batches {value}: {e}"))?,
-            _ => return Err(format!("unknown flag {flag}; use --vehicles N,M --batches B")),
+            "--burst" => burst = Some(value.parse().map_err(|e| format!("--burst {value}: {e}"))?),
+            _ => return Err(format!("unknown flag {flag}; use --vehicles N,M --batches B or --burst N")),
         }
     }
     let samples = simulated_samples();
@@ -56,6 +65,9 @@ fn main() -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| e.to_string())?;
+    if let Some(n) = burst {
+        return runtime.block_on(burst_case(n, &samples));
+    }
     println!("| vehicles | batches | to | service CPU µs/batch | wall s |");
     println!("|---|---|---|---|---|");
     for n in vehicles {
@@ -123,6 +135,108 @@ async fn case(vehicles: usize, batches: usize, samples: &[Sample]) -> Result<(),
         return Err(format!("{} vehicles in memory, {vehicles} expected", status.vehicles));
     }
     drop(_subscriber);
+    let _ = client.close().await;
+    let _ = backend.close().await;
+    child.stop()
+}
+
+/// A burst of `vehicles` new vehicles beside an existing one and status
+/// queries.
+async fn burst_case(vehicles: usize, samples: &[Sample]) -> Result<(), String> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_err(|e| e.to_string())?
+        .port();
+    let child = Service::spawn(port)?;
+    let client = session(port).await?;
+    let backend = session(port).await?;
+    let existing = session(port).await?;
+    let received = Arc::new(AtomicU64::new(0));
+    let counter = received.clone();
+    let _subscriber = backend
+        .declare_subscriber("sideslip/v1/vehicles/existing/estimates")
+        .callback(move |_| {
+            counter.fetch_add(1, Ordering::Relaxed);
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    status(&backend).await?;
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    // The existing vehicle: one sample every 10 ms.
+    let sender = {
+        let (stop, samples) = (stop.clone(), samples.to_vec());
+        tokio::spawn(async move {
+            let mut sent = 0_u64;
+            let mut tick = tokio::time::interval(Duration::from_millis(10));
+            let period = samples.last().map_or(0, |s| s.t_us) + 10_000;
+            while !stop.load(Ordering::Relaxed) {
+                tick.tick().await;
+                let k = sent as usize;
+                let mut sample = samples[k % samples.len()].clone();
+                sample.t_us += period * (k / samples.len()) as i64;
+                let batch = SampleBatch::new(vec![sample]);
+                let Ok((bytes, encoding)) = codec::encode_with(&batch, Codec::Postcard) else { break };
+                if existing
+                    .put("sideslip/v1/vehicles/existing/samples", bytes)
+                    .encoding(Encoding::from(encoding))
+                    .await
+                    .is_err()
+                {
+                    break;
+                }
+                sent += 1;
+            }
+            sent
+        })
+    };
+    // Status every 100 ms, 1 s timeout.
+    let prober = {
+        let (stop, backend) = (stop.clone(), backend.clone());
+        tokio::spawn(async move {
+            let (mut asked, mut answered, mut worst) = (0_u64, 0_u64, 0.0_f64);
+            while !stop.load(Ordering::Relaxed) {
+                let started = Instant::now();
+                asked += 1;
+                let within = tokio::time::timeout(Duration::from_secs(1), status(&backend)).await;
+                let took = started.elapsed().as_secs_f64();
+                if matches!(within, Ok(Ok(_))) {
+                    answered += 1;
+                    worst = worst.max(took);
+                }
+                tokio::time::sleep(Duration::from_millis(100).saturating_sub(started.elapsed())).await;
+            }
+            (asked, answered, worst)
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let before = received.load(Ordering::Relaxed);
+    let cpu = child.cpu()?;
+    let started = Instant::now();
+    let round: Vec<_> = (0..vehicles)
+        .map(|v| (v, SampleBatch::new(vec![samples[0].clone()])))
+        .collect();
+    send(&client, &round).await?;
+    let put_s = started.elapsed().as_secs_f64();
+    let deadline = started + Duration::from_secs(120);
+    let admitted = loop {
+        let now = status(&client).await?;
+        if now.vehicles > vehicles as u64 || Instant::now() > deadline {
+            break now.vehicles.saturating_sub(1);
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    let admit_s = started.elapsed().as_secs_f64();
+    let got = received.load(Ordering::Relaxed) - before;
+    stop.store(true, Ordering::Relaxed);
+    let sent = sender.await.map_err(|e| e.to_string())?;
+    let (asked, answered, worst) = prober.await.map_err(|e| e.to_string())?;
+    let used = child.cpu()? - cpu;
+    let expected = (admit_s / 0.01).floor();
+    println!(
+        "burst of {vehicles} new vehicles: puts {put_s:.2} s, {admitted} admitted after {admit_s:.2} s \
+         (service CPU {used:.2} s); status: {answered} of {asked} queries answered within 1 s, slowest {worst:.3} s; \
+         existing vehicle: {got} estimates in the burst against ≈ {expected:.0} samples due at 100 Hz ({sent} sent in all)"
+    );
     let _ = client.close().await;
     let _ = backend.close().await;
     child.stop()
