@@ -82,7 +82,7 @@ async fn case(vehicles: usize, batches: usize, samples: &[Sample]) -> Result<(),
         .and_then(|l| l.local_addr())
         .map_err(|e| e.to_string())?
         .port();
-    let mut child = Service::spawn(port)?;
+    let child = Service::spawn(port)?;
     let client = session(port).await?;
     let backend = session(port).await?;
     let received = Arc::new(AtomicU64::new(0));

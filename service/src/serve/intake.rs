@@ -153,7 +153,6 @@ impl Intake {
                 self.stats
                     .reject(reason, 1, &format!("vehicle `{id}`: {message}"));
                 return self.outbox.event(
-                    None,
                     &id,
                     None,
                     EventKind::SampleRejected { reason },
@@ -190,7 +189,6 @@ impl Intake {
                         self.stats
                             .reject(RejectReason::QueueFull, n, &format!("vehicle `{id}`: {message}"));
                         self.outbox.event(
-                            None,
                             &id,
                             None,
                             EventKind::SampleRejected {

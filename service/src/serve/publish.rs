@@ -3,12 +3,15 @@
 //! (`docs/PROTOCOL.md` §3). Puts use congestion control `Block`: a slow
 //! subscriber slows the service down rather than losing estimates.
 //!
-//! A vehicle in memory has its own declared publishers ([`Outlet`]): Zenoh
-//! caches the route of a declared key expression, whereas each put on an
-//! undeclared key is matched against the routing tables, whose size grows
-//! with the number of vehicles (`docs/PERFORMANCE.md`, service load
-//! benchmark). Its estimates carry a sequence number, and its worker keeps
-//! them for the recovery queries of advanced subscribers
+//! Every message goes out with a plain `session.put`; the service declares
+//! no publisher per vehicle. A declared publisher puts one more node under
+//! `{prefix}/v1/vehicles/` in Zenoh's routing tables, and Zenoh 1.10 matches
+//! every put on an undeclared key (the vehicles' own, the natural way for a
+//! client) against all of them: with declared publishers a batch to a
+//! different vehicle cost the service CPU in proportion to the fleet
+//! (`docs/PERFORMANCE.md`, "Per-vehicle keys: service CPU per batch").
+//! A vehicle's estimates carry a sequence number of its own source, and its
+//! worker keeps them for the recovery queries of advanced subscribers
 //! ([`super::recovery`]).
 //!
 //! These calls are synchronous (`zenoh::Wait`): they run on the worker
@@ -21,21 +24,12 @@ use sideslip_proto::{
 };
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::config::ZenohId;
-use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
 
 use super::recovery::{source_info, Cache, Sequence};
 use super::stats::Stats;
-
-/// The declared publishers of one vehicle in memory and the sequence of its
-/// estimate batches; dropping it undeclares the publishers.
-pub struct Outlet {
-    estimates: Option<Publisher<'static>>,
-    events: Option<Publisher<'static>>,
-    sequence: Sequence,
-}
 
 /// The service's sending side.
 #[derive(Clone)]
@@ -68,39 +62,9 @@ impl Outbox {
         &self.keys
     }
 
-    /// Declares `id`'s estimates and events publishers (congestion control
-    /// `Block`); its estimates source is the made-up entity id `eid`. A
-    /// publisher that cannot be declared is logged and left out: its
-    /// messages then go out by plain puts, which work, only slower.
-    pub fn outlet(&self, id: &VehicleId, eid: u32) -> Outlet {
-        let declare = |key: String| match self
-            .session
-            .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
-            .wait()
-        {
-            Ok(publisher) => Some(publisher),
-            Err(e) => {
-                tracing::warn!("cannot declare a publisher on {key}, falling back to plain puts: {e}");
-                None
-            }
-        };
-        Outlet {
-            estimates: declare(self.keys.estimates(id)),
-            events: declare(self.keys.events(id)),
-            sequence: Sequence::new(eid),
-        }
-    }
-
-    /// Encodes `message` and puts it through `publisher`, or on `key()` if
-    /// there is none; false (and logged) if it could not be sent.
-    fn put<T: Message>(
-        &self,
-        publisher: Option<&Publisher<'static>>,
-        key: impl FnOnce() -> String,
-        message: &T,
-        codec: Codec,
-    ) -> bool {
+    /// Encodes `message` and puts it on `key`; false (and logged) if it
+    /// could not be sent.
+    fn put<T: Message>(&self, key: String, message: &T, codec: Codec) -> bool {
         let bytes = match codec.encode(message) {
             Ok(b) => b,
             Err(e) => {
@@ -108,16 +72,12 @@ impl Outbox {
                 return false;
             }
         };
-        let encoding = Encoding::from(codec.encoding_for::<T>());
-        let result = match publisher {
-            Some(publisher) => publisher.put(bytes).encoding(encoding).wait(),
-            None => self
-                .session
-                .put(key(), bytes)
-                .encoding(encoding)
-                .congestion_control(CongestionControl::Block)
-                .wait(),
-        };
+        let result = self
+            .session
+            .put(key, bytes)
+            .encoding(Encoding::from(codec.encoding_for::<T>()))
+            .congestion_control(CongestionControl::Block)
+            .wait();
         match result {
             Ok(()) => true,
             Err(e) => {
@@ -127,13 +87,13 @@ impl Outbox {
         }
     }
 
-    /// Publishes one `EstimateBatch` on `…/{id}/estimates` through the
-    /// vehicle's [`Outlet`], with the next sequence number of its source,
-    /// and keeps it in the worker's `cache` (also when the put failed: a
-    /// subscriber then recovers it); nothing for an empty batch.
+    /// Publishes one `EstimateBatch` on `…/{id}/estimates` with the next
+    /// sequence number of the vehicle's source `sequence`, and keeps it in
+    /// the worker's `cache` (also when the put failed: a subscriber then
+    /// recovers it); nothing for an empty batch.
     pub fn estimates(
         &self,
-        outlet: &Outlet,
+        sequence: &Sequence,
         cache: &mut Cache,
         id: &VehicleId,
         estimates: Vec<sideslip_proto::Estimate>,
@@ -149,31 +109,25 @@ impl Outbox {
             Err(e) => return tracing::error!("{e}"),
         };
         let encoding = Encoding::from(codec.encoding_for::<EstimateBatch>());
-        let sequence = &outlet.sequence;
         let sn = sequence.take();
         cache.keep(sequence.eid(), sn, id, payload.clone(), encoding.clone());
         let info = source_info(self.zid, sequence.eid(), sn);
-        let result = match &outlet.estimates {
-            Some(publisher) => publisher.put(payload).encoding(encoding).source_info(info).wait(),
-            None => self
-                .session
-                .put(self.keys.estimates(id), payload)
-                .encoding(encoding)
-                .source_info(info)
-                .congestion_control(CongestionControl::Block)
-                .wait(),
-        };
+        let result = self
+            .session
+            .put(self.keys.estimates(id), payload)
+            .encoding(encoding)
+            .source_info(info)
+            .congestion_control(CongestionControl::Block)
+            .wait();
         match result {
             Ok(()) => Stats::add(&self.stats.estimates_out, n),
             Err(e) => tracing::error!("cannot publish the estimates of `{id}`: {e}"),
         }
     }
 
-    /// Publishes one `Event` on `…/{id}/events`, through the vehicle's
-    /// [`Outlet`] when it has one.
+    /// Publishes one `Event` on `…/{id}/events`.
     pub fn event(
         &self,
-        outlet: Option<&Outlet>,
         id: &VehicleId,
         t_us: Option<i64>,
         kind: EventKind,
@@ -187,8 +141,7 @@ impl Outbox {
             kind,
             message,
         };
-        let publisher = outlet.and_then(|o| o.events.as_ref());
-        if self.put(publisher, || self.keys.events(id), &event, codec) {
+        if self.put(self.keys.events(id), &event, codec) {
             Stats::add(&self.stats.events_out, 1);
         }
     }

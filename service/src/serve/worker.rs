@@ -23,8 +23,8 @@ use sideslip_proto::{
 use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
-use super::publish::{Outbox, Outlet};
-use super::recovery::{Cache, Request, SourceIds, CACHE_BATCHES};
+use super::publish::Outbox;
+use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::Store;
 use super::vehicle::{ClockPolicy, Vehicle};
@@ -224,8 +224,8 @@ struct Slot {
     dirty: bool,
     /// The codec of the vehicle's last batch (for events not caused by one).
     codec: Codec,
-    /// Its declared publishers (undeclared on eviction).
-    outlet: Outlet,
+    /// The source of its estimates: their sequence numbers.
+    sequence: Sequence,
 }
 
 /// A worker and its vehicles.
@@ -381,31 +381,42 @@ impl Worker {
 
     /// Drops a checkpointed (not dirty) vehicle from memory and says so.
     fn evict(&mut self, id: &VehicleId, why: &str) {
+        if self.drop_to_store(id, why) {
+            self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
+
+    /// [`Worker::evict`] without giving its room back: the caller takes it
+    /// over. False if the vehicle is not in memory or could not be
+    /// checkpointed (then it stays).
+    fn drop_to_store(&mut self, id: &VehicleId, why: &str) -> bool {
         if self.vehicles.get(id).is_some_and(|s| s.dirty) && !self.checkpoint(std::slice::from_ref(id)) {
-            return;
+            return false;
         }
         let Some(slot) = self.vehicles.remove(id) else {
-            return;
+            return false;
         };
         self.checkpointed.insert(id.clone());
-        self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
         self.context
             .stats
             .vehicles_checkpointed
             .fetch_add(1, Ordering::Relaxed);
         self.context.outbox.event(
-            Some(&slot.outlet),
             id,
             None,
             EventKind::VehicleEvicted,
             format!("{why}: filter checkpointed and dropped from memory; it is restored on the next sample"),
             slot.codec,
         );
+        true
     }
 
     /// Takes room for one more vehicle in memory, displacing this worker's
     /// least recently active vehicle if the limit is reached and that one
-    /// has been idle at least `displace_after`.
+    /// has been idle at least `displace_after`. The displaced vehicle's
+    /// room goes straight to the new one (the count of vehicles in memory
+    /// does not change), so another worker admitting at the same moment
+    /// cannot take it in between.
     fn reserve(&mut self) -> bool {
         let stats = &self.context.stats;
         if stats.vehicles.fetch_add(1, Ordering::Relaxed) < self.context.max_vehicles {
@@ -419,17 +430,7 @@ impl Worker {
             .min_by_key(|(_, s)| s.last_active)
             .filter(|(_, s)| now.duration_since(s.last_active) >= self.context.displace_after)
             .map(|(id, _)| id.clone());
-        let Some(oldest) = oldest else {
-            return false;
-        };
-        self.evict(&oldest, "displaced by a new vehicle at max_vehicles");
-        let stats = &self.context.stats;
-        if stats.vehicles.fetch_add(1, Ordering::Relaxed) < self.context.max_vehicles {
-            true
-        } else {
-            stats.vehicles.fetch_sub(1, Ordering::Relaxed);
-            false
-        }
+        oldest.is_some_and(|oldest| self.drop_to_store(&oldest, "displaced by a new vehicle at max_vehicles"))
     }
 
     /// Makes sure `id` is in memory: restored from the store, or created
@@ -497,10 +498,8 @@ impl Worker {
 
     /// Puts an admitted vehicle in memory and says if it was restored.
     fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec) {
-        let outlet = self.context.outbox.outlet(id, self.sources.next_id());
         if restored {
             self.context.outbox.event(
-                Some(&outlet),
                 id,
                 None,
                 EventKind::VehicleRestored,
@@ -515,7 +514,7 @@ impl Worker {
                 last_active: Instant::now(),
                 dirty: !restored,
                 codec,
-                outlet,
+                sequence: Sequence::new(self.sources.next_id()),
             },
         );
     }
@@ -528,7 +527,6 @@ impl Worker {
             self.context.stats.reject(reason, n, &message);
             let t_us = batch.samples.first().map(|s| s.t_us);
             self.context.outbox.event(
-                None,
                 &id,
                 t_us,
                 EventKind::SampleRejected { reason },
@@ -543,7 +541,6 @@ impl Worker {
         let context = &self.context;
         if slot.vehicle.is_fresh() {
             context.outbox.event(
-                Some(&slot.outlet),
                 &id,
                 batch.samples.first().map(|s| s.t_us),
                 EventKind::FilterCreated,
@@ -561,7 +558,7 @@ impl Worker {
         slot.codec = codec;
         context
             .outbox
-            .estimates(&slot.outlet, &mut self.cache, &id, outcome.estimates, codec);
+            .estimates(&slot.sequence, &mut self.cache, &id, outcome.estimates, codec);
         for (reason, message) in &outcome.rejected {
             context
                 .stats
@@ -570,7 +567,7 @@ impl Worker {
         for (t_us, kind, message) in outcome.events {
             context
                 .outbox
-                .event(Some(&slot.outlet), &id, t_us, kind, message, codec);
+                .event(&id, t_us, kind, message, codec);
         }
     }
 
@@ -585,10 +582,9 @@ impl Worker {
             batches,
             &format!("vehicle `{id}`: {message}"),
         );
-        let outlet = self.vehicles.get(id).map(|s| &s.outlet);
         self.context
             .outbox
-            .event(outlet, id, None, EventKind::BatchesLost, message, codec);
+            .event(id, None, EventKind::BatchesLost, message, codec);
     }
 
     /// The state of `id` from memory or from the store.
@@ -710,7 +706,6 @@ impl Worker {
         self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
         if changed {
             self.context.outbox.event(
-                self.vehicles.get(id).map(|s| &s.outlet),
                 id,
                 None,
                 EventKind::ConfigChanged,

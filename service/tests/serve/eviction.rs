@@ -66,3 +66,66 @@ async fn idle_vehicles_are_evicted_and_restored_warm_and_the_limit_rejects_new_o
     assert_bit_identical(&got, &reference(&samples, TrackerConfig::default()), &id);
     server.shutdown().await.expect("shutdown");
 }
+
+/// PROTOCOL §8: at `max_vehicles`, a burst of new vehicles displaces
+/// resident vehicles idle longer than `displace_after`; none is rejected as
+/// `vehicle_limit`, also with two workers admitting at the same moment
+/// (a displaced vehicle's room goes straight to the new one). Each worker
+/// gets at most as many new vehicles as it holds idle ones.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn at_the_limit_a_burst_displaces_idle_vehicles_and_none_is_rejected() {
+    use sideslip_service::serve::routing::worker_of;
+    let dir = TempDir::new("displacement");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    let resident = 40;
+    config.workers = 2;
+    config.max_vehicles = resident;
+    config.idle_timeout = 0.0;
+    config.displace_after = 0.3;
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let (_, samples) = simulated_fleet(1).remove(0);
+    let batch = SampleBatch::new(samples[..5].to_vec());
+    let old: Vec<String> = (0..resident).map(|k| format!("old-{k}")).collect();
+    for id in &old {
+        client.put_batch(id, &batch, Codec::Postcard).await;
+    }
+    client
+        .status_until("every resident vehicle estimated", |s| {
+            s.vehicles == resident as u64 && s.estimates_out == 5 * resident as u64
+        })
+        .await;
+    // New vehicles, no more per worker than it holds.
+    let mut room = [0usize; 2];
+    for id in &old {
+        room[worker_of(id, 2)] += 1;
+    }
+    let new: Vec<String> = (0..)
+        .map(|k| format!("new-{k}"))
+        .filter(|id| {
+            let w = worker_of(id, 2);
+            let fits = room[w] > 0;
+            room[w] = room[w].saturating_sub(1);
+            fits
+        })
+        .take(resident)
+        .collect();
+    // Idle longer than displace_after.
+    tokio::time::sleep(std::time::Duration::from_millis(400)).await;
+    for id in &new {
+        client.put_batch(id, &batch, Codec::Postcard).await;
+    }
+    let status = client
+        .status_until("every new vehicle's batch handled", |s| {
+            s.estimates_out + s.rejected_total() >= 10 * resident as u64
+        })
+        .await;
+    assert_eq!(status.counters.get(&RejectReason::VehicleLimit), None, "{status:#?}");
+    assert_eq!(status.estimates_out, 10 * resident as u64);
+    assert_eq!(
+        (status.vehicles, status.vehicles_checkpointed),
+        (resident as u64, resident as u64)
+    );
+    server.shutdown().await.expect("shutdown");
+}
