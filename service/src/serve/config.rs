@@ -31,7 +31,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 use sideslip_proto::security::{AuthConfig, TlsConfig};
-use sideslip_proto::{FilterConfig, VehicleParamsConfig};
+use sideslip_proto::{FilterConfig, ShardSet, VehicleParamsConfig};
 
 /// How the service's Zenoh session joins the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -172,6 +172,15 @@ pub struct ServeConfig {
     /// Set it to serve a partition, e.g. `sideslip/v1/vehicles/eu-$*/samples`;
     /// the state and config queryables cover the same partition.
     pub intake: Option<String>,
+    /// The deployment's shard count S (`docs/PROTOCOL.md` §15): vehicle
+    /// `id` belongs to shard `fnv1a64(id) mod S`. Every instance and every
+    /// gateway of a deployment uses the same (default 256).
+    pub shard_count: u32,
+    /// The shards this instance serves on the shard keys, out of
+    /// `shard_count`: `all` (default), `A-B`, `A` or `i/N` (the i-th of N
+    /// near-equal blocks), several joined by `,`. The per-vehicle keys are
+    /// served as before, whatever this says.
+    pub shards: String,
     /// Sample batches queued per worker before intake waits (default 1024).
     pub queue_capacity: usize,
     /// What intake does when a worker's queue is full (default `block`).
@@ -237,6 +246,8 @@ impl Default for ServeConfig {
             max_clock_skew: 300.0,
             clock_reset_after: 10.0,
             intake: None,
+            shard_count: sideslip_proto::DEFAULT_SHARD_COUNT,
+            shards: "all".to_owned(),
             queue_capacity: 1024,
             overload: Overload::Block,
             max_payload: sideslip_proto::codec::DEFAULT_MAX_PAYLOAD,
@@ -466,6 +477,7 @@ impl ServeConfig {
         seconds("displace_after", self.displace_after, 0.0, 31_536_000.0)?;
         seconds("max_clock_skew", self.max_clock_skew, 0.0, 31_536_000.0)?;
         seconds("clock_reset_after", self.clock_reset_after, 0.001, 31_536_000.0)?;
+        self.shard_set()?;
         count("queue_capacity", self.queue_capacity, 1, 1_000_000)?;
         count("max_payload", self.max_payload, 64, 1 << 30)?;
         count("max_batch", self.max_batch, 1, 10_000_000)?;
@@ -499,6 +511,22 @@ impl ServeConfig {
     /// service presents when it connects, if `auth.user` is set.
     pub fn credentials(&self) -> Result<Option<sideslip_proto::security::Credentials>, ServeConfigError> {
         self.auth.resolve().map_err(security)
+    }
+
+    /// The served shards, `shards` out of `shard_count`.
+    pub fn shard_set(&self) -> Result<ShardSet, ServeConfigError> {
+        let max = sideslip_proto::shards::MAX_SHARD_COUNT;
+        if !(1..=max).contains(&self.shard_count) {
+            return Err(ServeConfigError::new(
+                "shard_count",
+                format!(
+                    "{} is out of range; give a number between 1 and {max}, the same in every instance and gateway",
+                    self.shard_count
+                ),
+            ));
+        }
+        ShardSet::parse(&self.shards, self.shard_count)
+            .map_err(|e| ServeConfigError::caused_by("shards", format!("`{}` is not a shard set", self.shards), e))
     }
 
     /// `checkpoint_period` as a duration.
@@ -562,6 +590,8 @@ mod tests {
         let mut c = ServeConfig {
             instance: Some("node-1".into()),
             intake: Some("sideslip/v1/vehicles/eu-$*/samples".into()),
+            shard_count: 64,
+            shards: "0-15,1/2".into(),
             overload: Overload::Drop,
             metrics_listen: Some("0.0.0.0:9464".parse().unwrap()),
             access_control: Some("/etc/sideslip/acl.json5".into()),

@@ -15,19 +15,20 @@
 //! §1.1): batches of a sequenced publisher arrive once each and in order,
 //! a gap is filled from the publisher's cache before later batches are
 //! delivered, and what could not be recovered is reported by
-//! [`Intake::on_miss`] for the vehicle whose publisher it was.
+//! [`Intake::on_miss`] for the vehicle (or shard, [`super::fleet`]) whose
+//! publisher it was.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, PoisonError};
 
 use sideslip_proto::keys::KeyTarget;
-use sideslip_proto::{Channel, Codec, EventKind, Limits, RejectReason, SampleBatch, VehicleId};
+use sideslip_proto::{Channel, Codec, EventKind, Limits, RejectReason, SampleBatch, ShardSet, VehicleId};
 use zenoh::sample::Sample;
 use zenoh::session::EntityGlobalId;
 use zenoh_ext::Miss;
 
 use super::config::Overload;
-use super::publish::Outbox;
+use super::publish::{Outbox, Route};
 use super::routing::{TrySend, WorkerQueues};
 use super::stats::Stats;
 use super::worker::Command;
@@ -44,14 +45,26 @@ pub struct Intake {
     pub stats: Arc<Stats>,
     /// For `sample_rejected` events.
     pub outbox: Outbox,
-    /// The vehicle of each sequenced publisher seen.
+    /// The vehicle or shard of each sequenced publisher seen.
     pub sources: Arc<Sources>,
+    /// The shards this instance serves, out of the deployment's count.
+    pub served: ShardSet,
 }
 
-/// Which vehicle each sequenced publisher (source id) publishes for, and
-/// in which codec, learnt from its batches: a miss names only the source.
-/// At most one source per vehicle is remembered (the latest), so the map
-/// is bounded by the vehicles seen.
+/// What a sequenced publisher publishes for: one vehicle on its own key,
+/// or one shard's fleet batches.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum Origin {
+    /// `{prefix}/v1/vehicles/{id}/samples`.
+    Vehicle(VehicleId),
+    /// `{prefix}/v1/shards/{s}/samples`.
+    Shard(u32),
+}
+
+/// Which vehicle or shard each sequenced publisher (source id) publishes
+/// for, and in which codec, learnt from its batches: a miss names only the
+/// source. At most one source per vehicle or shard is remembered (the
+/// latest), so the map is bounded by the vehicles and shards seen.
 #[derive(Default)]
 pub struct Sources {
     maps: Mutex<SourceMaps>,
@@ -59,33 +72,33 @@ pub struct Sources {
 
 #[derive(Default)]
 struct SourceMaps {
-    vehicle_of: HashMap<EntityGlobalId, (VehicleId, Codec)>,
-    source_of: HashMap<VehicleId, EntityGlobalId>,
+    origin_of: HashMap<EntityGlobalId, (Origin, Codec)>,
+    source_of: HashMap<Origin, EntityGlobalId>,
 }
 
 impl Sources {
-    /// Remembers that `source` publishes `id`'s batches in `codec`.
-    pub fn record(&self, source: EntityGlobalId, id: &VehicleId, codec: Codec) {
+    /// Remembers that `source` publishes `origin`'s batches in `codec`.
+    pub fn record(&self, source: EntityGlobalId, origin: &Origin, codec: Codec) {
         let mut maps = self.maps.lock().unwrap_or_else(PoisonError::into_inner);
         if maps
-            .vehicle_of
+            .origin_of
             .get(&source)
-            .is_some_and(|(v, c)| v == id && *c == codec)
+            .is_some_and(|(o, c)| o == origin && *c == codec)
         {
             return;
         }
-        maps.vehicle_of.insert(source, (id.clone(), codec));
-        if let Some(old) = maps.source_of.insert(id.clone(), source) {
+        maps.origin_of.insert(source, (origin.clone(), codec));
+        if let Some(old) = maps.source_of.insert(origin.clone(), source) {
             if old != source {
-                maps.vehicle_of.remove(&old);
+                maps.origin_of.remove(&old);
             }
         }
     }
 
-    /// The vehicle and codec of `source`, if it was seen.
-    pub fn vehicle(&self, source: &EntityGlobalId) -> Option<(VehicleId, Codec)> {
+    /// The origin and codec of `source`, if it was seen.
+    pub fn origin(&self, source: &EntityGlobalId) -> Option<(Origin, Codec)> {
         let maps = self.maps.lock().unwrap_or_else(PoisonError::into_inner);
-        maps.vehicle_of.get(source).cloned()
+        maps.origin_of.get(source).cloned()
     }
 }
 
@@ -93,15 +106,25 @@ impl Intake {
     /// Handles a miss reported by the advanced subscriber: `miss.nb()`
     /// batches of one publisher that could not be recovered. The vehicle's
     /// worker counts them and puts a `batches_lost` event (in order with
-    /// the vehicle's batches: the next one is delivered right after).
+    /// the vehicle's batches: the next one is delivered right after). A
+    /// shard's lost fleet batches name no vehicle: counted (per batch) and
+    /// logged.
     pub fn on_miss(&self, miss: &Miss) {
         let batches = u64::from(miss.nb());
-        let Some((id, codec)) = self.sources.vehicle(&miss.source()) else {
-            let message = format!(
-                "{batches} sample batch(es) of an unknown publisher {:?} lost and not recoverable",
-                miss.source()
-            );
-            return self.stats.reject(RejectReason::BatchesLost, batches, &message);
+        let (id, codec) = match self.sources.origin(&miss.source()) {
+            Some((Origin::Vehicle(id), codec)) => (id, codec),
+            Some((Origin::Shard(s), _)) => {
+                let message =
+                    format!("{batches} fleet sample batch(es) of shard {s} lost and not recoverable");
+                return self.stats.reject(RejectReason::BatchesLost, batches, &message);
+            }
+            None => {
+                let message = format!(
+                    "{batches} sample batch(es) of an unknown publisher {:?} lost and not recoverable",
+                    miss.source()
+                );
+                return self.stats.reject(RejectReason::BatchesLost, batches, &message);
+            }
         };
         if self
             .queues
@@ -142,7 +165,8 @@ impl Intake {
         let encoding = sample.encoding().to_string();
         let codec = sideslip_proto::codec::Encoding::parse(&encoding).map_or(Codec::Postcard, |e| e.codec);
         if let Some(info) = sample.source_info() {
-            self.sources.record(*info.source_id(), &id, codec);
+            self.sources
+                .record(*info.source_id(), &Origin::Vehicle(id.clone()), codec);
         }
         let payload = sample.payload().to_bytes();
         let batch: SampleBatch = match self.limits.decode(&payload, &encoding) {
@@ -153,6 +177,7 @@ impl Intake {
                 self.stats
                     .reject(reason, 1, &format!("vehicle `{id}`: {message}"));
                 return self.outbox.event(
+                    Route::Vehicle,
                     &id,
                     None,
                     EventKind::SampleRejected { reason },
@@ -189,6 +214,7 @@ impl Intake {
                         self.stats
                             .reject(RejectReason::QueueFull, n, &format!("vehicle `{id}`: {message}"));
                         self.outbox.event(
+                            Route::Vehicle,
                             &id,
                             None,
                             EventKind::SampleRejected {

@@ -11,6 +11,7 @@
 //! | [`server`] | [`Server`]: session, store, workers, declarations, shutdown |
 //! | [`error`] | [`ServeError`]: why the server could not start or stop |
 //! | [`intake`] | the samples subscriber: key check, decode, route |
+//! | [`fleet`] | the shard-key intake: shard check, decode, per-entry validation, route |
 //! | [`routing`] | stable routing of vehicles (by their partition hash) to bounded worker queues |
 //! | [`worker`] | a worker's share of the vehicles: trackers, checkpoints, eviction, queries |
 //! | [`vehicle`] | one vehicle: tracker, counters, batch → estimates and events |
@@ -24,6 +25,7 @@
 
 pub mod config;
 pub mod error;
+pub mod fleet;
 pub mod http;
 pub mod intake;
 pub mod metrics;

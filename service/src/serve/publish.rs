@@ -1,6 +1,7 @@
 //! Everything the service sends: estimate batches and events on the
-//! vehicle keys, and query replies, each in the codec it was addressed in
-//! (`docs/PROTOCOL.md` §3). Puts use congestion control `Block`: a slow
+//! vehicle keys or on the shard keys (a vehicle's messages go out on the
+//! path its samples came in on, [`Route`]), and query replies, each in the
+//! codec it was addressed in (`docs/PROTOCOL.md` §3, §15). Puts use congestion control `Block`: a slow
 //! subscriber slows the service down rather than losing estimates.
 //!
 //! Every message goes out with a plain `session.put`; the service declares
@@ -20,7 +21,8 @@
 use std::sync::Arc;
 
 use sideslip_proto::{
-    Codec, ErrorCode, ErrorReply, EstimateBatch, Event, EventKind, Keys, Message, VehicleId, PROTOCOL_VERSION,
+    Codec, ErrorCode, ErrorReply, EstimateBatch, Event, EventKind, FleetEstimateBatch, Keys, Message,
+    ShardChannel, VehicleEstimates, VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::config::ZenohId;
@@ -30,6 +32,16 @@ use zenoh::{Session, Wait};
 
 use super::recovery::{source_info, Cache, Sequence};
 use super::stats::Stats;
+
+/// The path a vehicle's samples came in on, which its estimates and events
+/// take out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// The vehicle's own keys, `{prefix}/v1/vehicles/{id}/…`.
+    Vehicle,
+    /// Shard `s`'s keys, `{prefix}/v1/shards/{s}/…`.
+    Shard(u32),
+}
 
 /// The service's sending side.
 #[derive(Clone)]
@@ -125,9 +137,25 @@ impl Outbox {
         }
     }
 
-    /// Publishes one `Event` on `…/{id}/events`.
+    /// Publishes one `FleetEstimateBatch` on `…/shards/{shard}/estimates`
+    /// (unsequenced: shard estimates are not recoverable); nothing if no
+    /// vehicle has an estimate.
+    pub fn fleet_estimates(&self, shard: u32, vehicles: Vec<VehicleEstimates>, codec: Codec) {
+        let n: u64 = vehicles.iter().map(|v| v.estimates.len() as u64).sum();
+        if n == 0 {
+            return;
+        }
+        let batch = FleetEstimateBatch::new(vehicles);
+        if self.put(self.keys.shard(shard, ShardChannel::Estimates), &batch, codec) {
+            Stats::add(&self.stats.estimates_out, n);
+        }
+    }
+
+    /// Publishes one `Event` about `id` on `…/vehicles/{id}/events` or, for
+    /// a vehicle on a shard route, `…/shards/{s}/events`.
     pub fn event(
         &self,
+        route: Route,
         id: &VehicleId,
         t_us: Option<i64>,
         kind: EventKind,
@@ -141,7 +169,11 @@ impl Outbox {
             kind,
             message,
         };
-        if self.put(self.keys.events(id), &event, codec) {
+        let key = match route {
+            Route::Vehicle => self.keys.events(id),
+            Route::Shard(s) => self.keys.shard(s, ShardChannel::Events),
+        };
+        if self.put(key, &event, codec) {
             Stats::add(&self.stats.events_out, 1);
         }
     }

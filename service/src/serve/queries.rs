@@ -11,7 +11,7 @@
 use std::sync::Arc;
 
 use sideslip_proto::keys::KeyTarget;
-use sideslip_proto::{Channel, Codec, ErrorCode, Limits, RejectReason, VehicleConfig, VehicleId};
+use sideslip_proto::{Channel, Codec, ErrorCode, Limits, RejectReason, ShardMap, VehicleConfig, VehicleId};
 use zenoh::query::Query;
 
 use super::publish::Outbox;
@@ -184,6 +184,13 @@ impl Queries {
         if self.queues.send(&id, command).is_err() {
             self.unavailable(&query, codec);
         }
+    }
+
+    /// A query on the shard-map queryable: the shards this instance serves.
+    pub fn on_shard_map(&self, query: Query, map: &ShardMap) {
+        let Some(codec) = self.codec(&query) else { return };
+        self.outbox
+            .reply(&query, query.key_expr().as_str(), map, codec);
     }
 
     /// A query on the status queryable.

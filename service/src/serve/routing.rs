@@ -100,6 +100,19 @@ impl WorkerQueues {
         })
     }
 
+    /// Queues `command` for worker `worker` if its queue has room.
+    pub fn try_send_to(&self, worker: usize, command: Command) -> Result<(), TrySend> {
+        if worker >= self.senders.len() {
+            return Err(TrySend::Closed);
+        }
+        self.counted(worker, |s| {
+            s.try_send(command).map_err(|e| match e {
+                TrySendError::Full(c) => TrySend::Full(Box::new(c)),
+                TrySendError::Disconnected(_) => TrySend::Closed,
+            })
+        })
+    }
+
     /// Queues `make()` for every worker (waiting for room); fails if any
     /// worker is gone.
     pub fn broadcast(&self, make: impl Fn() -> Command) -> Result<(), Closed> {

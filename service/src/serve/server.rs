@@ -3,7 +3,9 @@
 //! opens the checkpoint store, starts the workers, declares the intake
 //! subscriber (a zenoh-ext advanced subscriber that recovers lost batches
 //! from the publishers' caches), the queryables (with the one that answers
-//! recovery queries for estimates) and the liveliness token, and on shutdown
+//! recovery queries for estimates), the fleet intake on the served shards'
+//! keys with the shard-map queryable, the two liveliness tokens (the
+//! instance's and the one naming its shards), and on shutdown
 //! takes it all down in the order that loses nothing. With
 //! `metrics_listen` set, the metrics and probes endpoint is bound first, so
 //! `/livez` answers and `/readyz` says 503 while the rest starts.
@@ -17,7 +19,8 @@ use std::time::Duration;
 
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    InstanceId, Keys, Limits, Prefix, ServiceStatus, VehicleConfig, VehicleId, PROTOCOL_VERSION,
+    InstanceId, Keys, Limits, Prefix, ServiceStatus, ShardChannel, ShardMap, ShardSet, VehicleConfig, VehicleId,
+    PROTOCOL_VERSION,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
@@ -46,9 +49,9 @@ pub struct Server {
     stats: Arc<Stats>,
     queues: WorkerQueues,
     workers: Vec<JoinHandle<()>>,
-    subscriber: AdvancedSubscriber<()>,
+    subscribers: Vec<AdvancedSubscriber<()>>,
     queryables: Vec<Queryable<()>>,
-    token: LivelinessToken,
+    tokens: Vec<LivelinessToken>,
     instance: InstanceId,
     keys: Keys,
     endpoints: String,
@@ -66,10 +69,13 @@ struct Plan {
     config: String,
     /// The vehicles' estimates keys (`{base}/estimates`).
     estimates: String,
+    /// The shards served on the shard keys.
+    served: ShardSet,
 }
 
 fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
     config.validate()?;
+    let served = config.shard_set()?;
     let prefix = Prefix::new(config.prefix.clone()).map_err(|e| {
         ServeConfigError::caused_by("prefix", format!("`{}` cannot be a key prefix", config.prefix), e)
     })?;
@@ -114,6 +120,7 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
         config: format!("{base}/config"),
         estimates: format!("{base}/estimates"),
         intake,
+        served,
     })
 }
 
@@ -132,6 +139,19 @@ fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
         crate::acl::load(&mut zenoh, path)?;
     }
     Ok(zenoh)
+}
+
+/// The fleet intake's key expressions: one wildcard for every shard when
+/// all are served, else one key per served shard. A key per shard keeps
+/// other instances' traffic off this instance's link (the router forwards
+/// only what is subscribed), at one advanced subscriber per shard: with
+/// S = 256 at most 256, a fixed cost at start, not one per vehicle.
+fn fleet_intake_keys(keys: &Keys, served: &ShardSet) -> Vec<String> {
+    if served.is_all() {
+        vec![keys.all_shards(ShardChannel::Samples)]
+    } else {
+        served.iter().map(|s| keys.shard(s, ShardChannel::Samples)).collect()
+    }
 }
 
 impl Server {
@@ -214,7 +234,7 @@ impl Server {
             max_batch: config.max_batch,
         };
         let declared = Self::declare(&session, &plan, &queues, limits, &config, &stats, &outbox).await;
-        let (subscriber, queryables, token) = match declared {
+        let (subscribers, queryables, tokens) = match declared {
             Ok(d) => d,
             Err(e) => {
                 let _ = queues.broadcast(|| Command::Shutdown);
@@ -236,6 +256,8 @@ impl Server {
             workers,
             stored = n_stored,
             intake = %plan.intake,
+            shards = %plan.served,
+            shard_count = plan.served.count(),
             db = %config.db.display(),
             metrics = %http.as_ref().map_or_else(|| "off".to_owned(), |h| h.addr().to_string()),
             "serving"
@@ -245,9 +267,9 @@ impl Server {
             stats,
             queues,
             workers: handles,
-            subscriber,
+            subscribers,
             queryables,
-            token,
+            tokens,
             instance: plan.instance,
             keys: plan.keys,
             endpoints,
@@ -264,7 +286,7 @@ impl Server {
         config: &ServeConfig,
         stats: &Arc<Stats>,
         outbox: &Outbox,
-    ) -> Result<(AdvancedSubscriber<()>, Vec<Queryable<()>>, LivelinessToken), ServeError> {
+    ) -> Result<(Vec<AdvancedSubscriber<()>>, Vec<Queryable<()>>, Vec<LivelinessToken>), ServeError> {
         let zerr = |what: &'static str, key: &str| {
             let key = key.to_owned();
             move |source: zenoh::Error| ServeError::Declare { what, key, source }
@@ -276,6 +298,7 @@ impl Server {
             stats: stats.clone(),
             outbox: outbox.clone(),
             sources: Arc::new(Sources::default()),
+            served: plan.served.clone(),
         };
         let intake = Arc::new(intake);
         let on_sample = intake.clone();
@@ -287,12 +310,31 @@ impl Server {
             .recovery(RecoveryConfig::default().heartbeat())
             .await
             .map_err(zerr("intake subscriber", &plan.intake))?;
+        let on_miss = intake.clone();
         subscriber
             .sample_miss_listener()
-            .callback(move |miss| intake.on_miss(&miss))
+            .callback(move |miss| on_miss.on_miss(&miss))
             .background()
             .await
             .map_err(zerr("intake miss listener", &plan.intake))?;
+        let mut subscribers = vec![subscriber];
+        for key in fleet_intake_keys(&plan.keys, &plan.served) {
+            let on_sample = intake.clone();
+            let subscriber = session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| on_sample.on_fleet_sample(&sample))
+                .recovery(RecoveryConfig::default().heartbeat())
+                .await
+                .map_err(zerr("fleet intake subscriber", &key))?;
+            let on_miss = intake.clone();
+            subscriber
+                .sample_miss_listener()
+                .callback(move |miss| on_miss.on_miss(&miss))
+                .background()
+                .await
+                .map_err(zerr("fleet intake miss listener", &key))?;
+            subscribers.push(subscriber);
+        }
         let queries = Arc::new(Queries {
             queues: queues.clone(),
             limits,
@@ -353,13 +395,31 @@ impl Server {
                 .await
                 .map_err(zerr("status queryable", &status_key))?,
         );
-        let token_key = plan.keys.liveliness(&plan.instance);
-        let token = session
-            .liveliness()
-            .declare_token(token_key.clone())
-            .await
-            .map_err(zerr("liveliness token", &token_key))?;
-        Ok((subscriber, queryables, token))
+        let map_key = plan.keys.shard_map(&plan.instance);
+        let map = ShardMap::new(plan.instance.to_string(), &plan.served);
+        let q = queries.clone();
+        queryables.push(
+            session
+                .declare_queryable(map_key.clone())
+                .complete(true)
+                .callback(move |query| q.on_shard_map(query, &map))
+                .await
+                .map_err(zerr("shard map queryable", &map_key))?,
+        );
+        let mut tokens = Vec::new();
+        for token_key in [
+            plan.keys.liveliness(&plan.instance),
+            plan.keys.shard_token(&plan.instance, &plan.served),
+        ] {
+            tokens.push(
+                session
+                    .liveliness()
+                    .declare_token(token_key.clone())
+                    .await
+                    .map_err(zerr("liveliness token", &token_key))?,
+            );
+        }
+        Ok((subscribers, queryables, tokens))
     }
 
     /// The current status, as the status queryable would answer.
@@ -404,19 +464,23 @@ impl Server {
             session,
             queues,
             workers,
-            subscriber,
+            subscribers,
             queryables,
-            token,
+            tokens,
             readiness,
             http,
             ..
         } = self;
         readiness.set(false);
-        if let Err(e) = token.undeclare().await {
-            tracing::warn!("cannot withdraw the liveliness token: {e}");
+        for token in tokens {
+            if let Err(e) = token.undeclare().await {
+                tracing::warn!("cannot withdraw a liveliness token: {e}");
+            }
         }
-        if let Err(e) = subscriber.undeclare().await {
-            tracing::warn!("cannot undeclare the intake subscriber: {e}");
+        for subscriber in subscribers {
+            if let Err(e) = subscriber.undeclare().await {
+                tracing::warn!("cannot undeclare an intake subscriber: {e}");
+            }
         }
         for q in queryables {
             if let Err(e) = q.undeclare().await {

@@ -18,12 +18,13 @@ use std::time::{Duration, Instant};
 use prometheus_client::metrics::histogram::Histogram;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    Codec, ErrorCode, EventKind, Keys, RejectReason, SampleBatch, VehicleConfig, VehicleId, VehicleState,
+    Codec, ErrorCode, Estimate, EventKind, Keys, RejectReason, Sample, SampleBatch, VehicleConfig,
+    VehicleEstimates, VehicleId, VehicleState,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
-use super::publish::Outbox;
+use super::publish::{Outbox, Route};
 use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::Store;
@@ -142,6 +143,17 @@ pub enum Command {
         /// The codec it came in (estimates and events answer in it).
         codec: Codec,
     },
+    /// Run the entries of a fleet batch that came in on shard `shard`
+    /// (those of this worker's vehicles, validated, in order) and answer
+    /// with one `FleetEstimateBatch` on the shard's estimates key.
+    Fleet {
+        /// The shard of the key the batch came in on.
+        shard: u32,
+        /// Each vehicle and its samples.
+        vehicles: Vec<(VehicleId, Vec<Sample>)>,
+        /// The codec it came in.
+        codec: Codec,
+    },
     /// Answer a state query for one vehicle, or (`id: None`) for every
     /// vehicle of this worker whose state key matches the query.
     State {
@@ -216,6 +228,9 @@ pub struct Context {
     pub batch_seconds: Option<Histogram>,
 }
 
+/// A batch's estimates and events (time, kind, message).
+type Outcome = (Vec<Estimate>, Vec<(Option<i64>, EventKind, String)>);
+
 /// One vehicle in memory.
 struct Slot {
     vehicle: Vehicle,
@@ -224,8 +239,10 @@ struct Slot {
     dirty: bool,
     /// The codec of the vehicle's last batch (for events not caused by one).
     codec: Codec,
-    /// The source of its estimates: their sequence numbers.
+    /// The source of its estimates on its own key: their sequence numbers.
     sequence: Sequence,
+    /// The path of its last batch (for events not caused by one).
+    route: Route,
 }
 
 /// A worker and its vehicles.
@@ -287,9 +304,16 @@ impl Worker {
             Command::Samples { id, batch, codec } => {
                 let started = Instant::now();
                 self.samples(id, batch, codec);
-                if let Some(histogram) = &self.context.batch_seconds {
-                    histogram.observe(started.elapsed().as_secs_f64());
-                }
+                self.observe(started);
+            }
+            Command::Fleet {
+                shard,
+                vehicles,
+                codec,
+            } => {
+                let started = Instant::now();
+                self.fleet(shard, vehicles, codec);
+                self.observe(started);
             }
             Command::State {
                 id: Some(id),
@@ -319,6 +343,13 @@ impl Worker {
             }
             Command::Lost { id, batches, codec } => self.lost(&id, batches, codec),
             Command::Shutdown => {}
+        }
+    }
+
+    /// Records a batch's time in the histogram, when metrics are on.
+    fn observe(&self, started: Instant) {
+        if let Some(histogram) = &self.context.batch_seconds {
+            histogram.observe(started.elapsed().as_secs_f64());
         }
     }
 
@@ -402,6 +433,7 @@ impl Worker {
             .vehicles_checkpointed
             .fetch_add(1, Ordering::Relaxed);
         self.context.outbox.event(
+            slot.route,
             id,
             None,
             EventKind::VehicleEvicted,
@@ -436,7 +468,13 @@ impl Worker {
     /// Makes sure `id` is in memory: restored from the store, or created
     /// with the default config. A restored vehicle's config must be valid
     /// unless the caller is about to replace it (`replacing_config`).
-    fn ensure(&mut self, id: &VehicleId, codec: Codec, replacing_config: bool) -> Result<(), AdmitError> {
+    fn ensure(
+        &mut self,
+        id: &VehicleId,
+        codec: Codec,
+        route: Route,
+        replacing_config: bool,
+    ) -> Result<(), AdmitError> {
         if self.vehicles.contains_key(id) {
             return Ok(());
         }
@@ -448,7 +486,7 @@ impl Worker {
         }
         match self.admit(id, replacing_config) {
             Ok((vehicle, restored)) => {
-                self.install(id, vehicle, restored, codec);
+                self.install(id, vehicle, restored, codec, route);
                 Ok(())
             }
             Err(e) => {
@@ -497,9 +535,10 @@ impl Worker {
     }
 
     /// Puts an admitted vehicle in memory and says if it was restored.
-    fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec) {
+    fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec, route: Route) {
         if restored {
             self.context.outbox.event(
+                route,
                 id,
                 None,
                 EventKind::VehicleRestored,
@@ -515,34 +554,76 @@ impl Worker {
                 dirty: !restored,
                 codec,
                 sequence: Sequence::new(self.sources.next_id()),
+                route,
             },
         );
     }
 
+    /// A batch on the vehicle's own key: estimates on its estimates key,
+    /// sequenced for recovery.
     fn samples(&mut self, id: VehicleId, batch: SampleBatch, codec: Codec) {
-        let n = batch.samples.len() as u64;
-        if let Err(error) = self.ensure(&id, codec, false) {
+        let Some((estimates, events)) = self.step(&id, &batch.samples, codec, Route::Vehicle) else {
+            return;
+        };
+        let outbox = &self.context.outbox;
+        if let Some(slot) = self.vehicles.get(&id) {
+            outbox.estimates(&slot.sequence, &mut self.cache, &id, estimates, codec);
+        }
+        for (t_us, kind, message) in events {
+            outbox.event(Route::Vehicle, &id, t_us, kind, message, codec);
+        }
+    }
+
+    /// This worker's entries of a fleet batch on shard `shard`: every
+    /// vehicle's estimates, in entry order, in one `FleetEstimateBatch`.
+    fn fleet(&mut self, shard: u32, vehicles: Vec<(VehicleId, Vec<Sample>)>, codec: Codec) {
+        let mut out = Vec::with_capacity(vehicles.len());
+        for (id, samples) in vehicles {
+            if let Some((estimates, events)) = self.step(&id, &samples, codec, Route::Shard(shard)) {
+                for (t_us, kind, message) in events {
+                    let outbox = &self.context.outbox;
+                    outbox.event(Route::Shard(shard), &id, t_us, kind, message, codec);
+                }
+                if !estimates.is_empty() {
+                    out.push(VehicleEstimates {
+                        vehicle_id: id.to_string(),
+                        estimates,
+                    });
+                }
+            }
+        }
+        self.context.outbox.fleet_estimates(shard, out, codec);
+    }
+
+    /// Runs `samples` through `id`'s filter (admitting it first) and
+    /// returns the estimates and the events of the batch, for the caller to
+    /// send after the estimates; admission events go out on `route` at
+    /// once. `None` if the vehicle could not be admitted (counted and
+    /// reported).
+    fn step(&mut self, id: &VehicleId, samples: &[Sample], codec: Codec, route: Route) -> Option<Outcome> {
+        let n = samples.len() as u64;
+        if let Err(error) = self.ensure(id, codec, route, false) {
             let reason = error.reason();
             let message = format!("vehicle `{id}`: batch of {n} samples rejected: {error}");
             self.context.stats.reject(reason, n, &message);
-            let t_us = batch.samples.first().map(|s| s.t_us);
+            let t_us = samples.first().map(|s| s.t_us);
             self.context.outbox.event(
-                &id,
+                route,
+                id,
                 t_us,
                 EventKind::SampleRejected { reason },
                 message,
                 codec,
             );
-            return;
+            return None;
         }
-        let Some(slot) = self.vehicles.get_mut(&id) else {
-            return;
-        };
+        let slot = self.vehicles.get_mut(id)?;
         let context = &self.context;
         if slot.vehicle.is_fresh() {
             context.outbox.event(
-                &id,
-                batch.samples.first().map(|s| s.t_us),
+                route,
+                id,
+                samples.first().map(|s| s.t_us),
                 EventKind::FilterCreated,
                 format!(
                     "new vehicle: {} filter created",
@@ -552,23 +633,17 @@ impl Worker {
             );
         }
         let clock = ClockPolicy::now(context.max_clock_skew, context.clock_reset_after);
-        let outcome = slot.vehicle.process(&batch.samples, &clock);
+        let outcome = slot.vehicle.process(samples, &clock);
         slot.last_active = Instant::now();
         slot.dirty = true;
         slot.codec = codec;
-        context
-            .outbox
-            .estimates(&slot.sequence, &mut self.cache, &id, outcome.estimates, codec);
+        slot.route = route;
         for (reason, message) in &outcome.rejected {
             context
                 .stats
                 .reject(*reason, 1, &format!("vehicle `{id}`: {message}"));
         }
-        for (t_us, kind, message) in outcome.events {
-            context
-                .outbox
-                .event(&id, t_us, kind, message, codec);
-        }
+        Some((outcome.estimates, outcome.events))
     }
 
     /// Counts `batches` lost batches of `id` and says so on its events key.
@@ -584,7 +659,7 @@ impl Worker {
         );
         self.context
             .outbox
-            .event(id, None, EventKind::BatchesLost, message, codec);
+            .event(Route::Vehicle, id, None, EventKind::BatchesLost, message, codec);
     }
 
     /// The state of `id` from memory or from the store.
@@ -667,7 +742,8 @@ impl Worker {
                     .reply_err(query, ErrorCode::InvalidConfig, message, codec);
             }
         };
-        if let Err(error) = self.ensure(id, codec, true) {
+        let route = self.vehicles.get(id).map_or(Route::Vehicle, |s| s.route);
+        if let Err(error) = self.ensure(id, codec, route, true) {
             let message = format!("vehicle `{id}` cannot be configured: {error}");
             self.context.stats.reject(error.reason(), 1, &message);
             return self.context.outbox.reply_err(query, error.code(), message, codec);
@@ -706,6 +782,7 @@ impl Worker {
         self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
         if changed {
             self.context.outbox.event(
+                route,
                 id,
                 None,
                 EventKind::ConfigChanged,
