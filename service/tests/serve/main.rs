@@ -16,6 +16,7 @@ mod common;
 mod config;
 mod estimates;
 mod eviction;
+mod fleet;
 mod inputs;
 mod metrics;
 mod recovery;

@@ -1,0 +1,226 @@
+//! The shard keys (`docs/PROTOCOL.md` §15): fleet batches of several
+//! vehicles in, `FleetEstimateBatch`es out that equal the per-vehicle
+//! path's estimates bit for bit; per-entry validation (a wrong-shard entry
+//! and an invalid id counted per sample while the batch's other entries are
+//! estimated); shards the instance does not serve ignored; the shard map
+//! and the shard liveliness token.
+
+use std::collections::BTreeMap;
+
+use sideslip_estimator::TrackerConfig;
+use sideslip_proto::{
+    codec, shard_of, Codec, Estimate, EventKind, FleetEstimateBatch, FleetSampleBatch, RejectReason, Sample,
+    ShardMap, ShardRange, VehicleSamples, VehicleState,
+};
+use sideslip_service::serve::Server;
+
+use crate::common::*;
+
+/// The deployment's shard count in these tests: small, so that a handful
+/// of simulated vehicles share a shard.
+const SHARDS: u32 = 4;
+
+/// Puts a fleet batch on shard `shard`'s samples key.
+async fn put_fleet(client: &Client, shard: u32, entries: Vec<(String, Vec<Sample>)>, codec: Codec) {
+    let batch = FleetSampleBatch::new(
+        entries
+            .into_iter()
+            .map(|(vehicle_id, samples)| VehicleSamples { vehicle_id, samples })
+            .collect(),
+    );
+    let (bytes, encoding) = codec::encode_with(&batch, codec).expect("encode");
+    client
+        .put_raw(&format!("sideslip/v1/shards/{shard}/samples"), bytes, Some(&encoding))
+        .await;
+}
+
+/// Fleet estimates until `n` have arrived, by vehicle in arrival order.
+async fn fleet_estimates(sub: &mut Subscription, n: usize) -> BTreeMap<String, Vec<Estimate>> {
+    let mut got: BTreeMap<String, Vec<Estimate>> = BTreeMap::new();
+    let mut count = 0;
+    while count < n {
+        let msg = sub.next(&format!("fleet estimates ({count} of {n} so far)")).await;
+        let batch: FleetEstimateBatch = msg.decode();
+        for v in batch.vehicles {
+            count += v.estimates.len();
+            got.entry(v.vehicle_id).or_default().extend(v.estimates);
+        }
+    }
+    got
+}
+
+/// `n` simulated vehicles of the same shard, and that shard.
+fn one_shard_fleet(n: usize) -> (u32, Vec<(String, Vec<Sample>)>) {
+    let fleet = simulated_fleet(8 * n as u64);
+    let shard = shard_of(&fleet[0].0, SHARDS);
+    let same: Vec<_> = fleet
+        .into_iter()
+        .filter(|(id, _)| shard_of(id, SHARDS) == shard)
+        .take(n)
+        .collect();
+    assert_eq!(same.len(), n, "enough simulated vehicles of shard {shard}");
+    (shard, same)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_batches_are_estimated_like_the_per_vehicle_path_bit_for_bit() {
+    let dir = TempDir::new("fleet-bits");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.shard_count = SHARDS;
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let mut fleet_sub = client.subscribe("sideslip/v1/shards/*/estimates").await;
+    let mut vehicle_sub = client.subscribe("sideslip/v1/vehicles/*/estimates").await;
+    let (shard, fleet) = one_shard_fleet(3);
+    let total: usize = fleet.iter().map(|(_, s)| s.len()).sum();
+
+    // The same samples, once in fleet batches (each vehicle's next 50 in
+    // every batch), once on each vehicle's own key under another id.
+    let chunks = fleet[0].1.len().div_ceil(50);
+    for k in 0..chunks {
+        let entries = fleet
+            .iter()
+            .map(|(id, samples)| {
+                let end = (50 * (k + 1)).min(samples.len());
+                (id.clone(), samples[50 * k..end].to_vec())
+            })
+            .collect();
+        put_fleet(&client, shard, entries, Codec::Postcard).await;
+    }
+    for (id, samples) in &fleet {
+        client.put_all(&format!("{id}-pv"), samples, 50, Codec::Postcard).await;
+    }
+    let by_fleet = fleet_estimates(&mut fleet_sub, total).await;
+    let by_vehicle = vehicle_sub.estimates(total).await;
+    for (id, samples) in &fleet {
+        let pv_key = format!("sideslip/v1/vehicles/{id}-pv/estimates");
+        let per_vehicle = &by_vehicle
+            .iter()
+            .find(|(k, _)| *k == pv_key)
+            .unwrap_or_else(|| panic!("no per-vehicle estimates of {id}"))
+            .1;
+        assert_bit_identical(&by_fleet[id], per_vehicle, id);
+        assert_bit_identical(&by_fleet[id], &reference(samples, TrackerConfig::default()), id);
+    }
+    // State queries work per vehicle id for a vehicle of the shard keys.
+    let (key, state) = client
+        .query_one::<VehicleState>(&format!("sideslip/v1/vehicles/{}/state", fleet[0].0), None)
+        .await
+        .expect("state of a fleet vehicle");
+    assert!(key.ends_with("/state") && state.last.is_some(), "{state:?}");
+    let status = client.status().await;
+    assert_eq!(status.samples_in, 2 * total as u64);
+    assert_eq!(status.estimates_out, 2 * total as u64);
+    server.shutdown().await.expect("shutdown");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_entries_are_counted_per_sample_and_unserved_shards_ignored() {
+    let dir = TempDir::new("fleet-entries");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.shard_count = SHARDS;
+    let (shard, good) = one_shard_fleet(2);
+    let served = if shard < 2 { "0-1" } else { "2-3" };
+    config.shards = served.to_owned();
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let mut estimates = client.subscribe("sideslip/v1/shards/*/estimates").await;
+    let mut events = client.subscribe(&format!("sideslip/v1/shards/{shard}/events")).await;
+
+    // A vehicle of another shard (wrong here), and one of a shard this
+    // instance does not serve (ignored there).
+    let other = (0..)
+        .map(|k| format!("other-{k}"))
+        .find(|id| shard_of(id, SHARDS) != shard)
+        .expect("an id of another shard");
+    let unserved_shard = (0..SHARDS).find(|s| !served_contains(served, *s)).expect("an unserved shard");
+    let unserved = (0..)
+        .map(|k| format!("away-{k}"))
+        .find(|id| shard_of(id, SHARDS) == unserved_shard)
+        .expect("an id of the unserved shard");
+    let samples = &good[0].1[..20];
+    put_fleet(
+        &client,
+        shard,
+        vec![
+            (good[0].0.clone(), samples.to_vec()),
+            (other.clone(), samples[..7].to_vec()),
+            ("bad*id".to_owned(), samples[..3].to_vec()),
+            (good[1].0.clone(), samples.to_vec()),
+        ],
+        Codec::Postcard,
+    )
+    .await;
+    put_fleet(
+        &client,
+        unserved_shard,
+        vec![(unserved.clone(), samples.to_vec())],
+        Codec::Postcard,
+    )
+    .await;
+
+    let got = fleet_estimates(&mut estimates, 40).await;
+    assert_eq!(got.len(), 2, "only the two good vehicles: {:?}", got.keys());
+    assert_eq!(got[&good[0].0].len() + got[&good[1].0].len(), 40);
+    let rejected = events
+        .event_where("wrong_shard event", |e| {
+            e.kind
+                == EventKind::SampleRejected {
+                    reason: RejectReason::WrongShard,
+                }
+        })
+        .await;
+    assert_eq!(rejected.vehicle_id, other);
+    let status = client
+        .status_until("the rejections counted", |s| s.rejected_total() >= 10)
+        .await;
+    assert_eq!(status.counters.get(&RejectReason::WrongShard), Some(&7));
+    assert_eq!(status.counters.get(&RejectReason::InvalidVehicleId), Some(&3));
+    assert_eq!(status.samples_in, 50, "the unserved shard's batch is not taken in");
+    assert_eq!(status.vehicles, 2);
+    let unknown = client
+        .query_one::<VehicleState>(&format!("sideslip/v1/vehicles/{unserved}/state"), None)
+        .await;
+    assert!(unknown.is_err(), "{unknown:?}");
+    server.shutdown().await.expect("shutdown");
+}
+
+fn served_contains(served: &str, s: u32) -> bool {
+    let (a, b) = served.split_once('-').expect("a range");
+    (a.parse::<u32>().expect("first")..=b.parse::<u32>().expect("last")).contains(&s)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_shard_map_and_the_shard_token_name_the_served_shards() {
+    let dir = TempDir::new("fleet-map");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.shard_count = 16;
+    config.shards = "1/2".to_owned();
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let (key, map) = client
+        .query_one::<ShardMap>("sideslip/v1/service/test-1/shards", None)
+        .await
+        .expect("shard map");
+    assert_eq!(key, "sideslip/v1/service/test-1/shards");
+    assert_eq!((map.instance.as_str(), map.count), ("test-1", 16));
+    assert_eq!(map.served, [ShardRange { first: 8, last: 15 }]);
+    let replies = client
+        .session
+        .liveliness()
+        .get("sideslip/v1/service/*/shards/**")
+        .timeout(TIMEOUT)
+        .await
+        .expect("liveliness get");
+    let mut tokens = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            tokens.push(sample.key_expr().as_str().to_owned());
+        }
+    }
+    assert_eq!(tokens, ["sideslip/v1/service/test-1/shards/16/8-15"]);
+    server.shutdown().await.expect("shutdown");
+}
