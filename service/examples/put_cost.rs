@@ -57,7 +57,11 @@ fn main() -> Result<(), String> {
             }
             "--batches" => batches = value.parse().map_err(|e| format!("--batches {value}: {e}"))?,
             "--burst" => burst = Some(value.parse().map_err(|e| format!("--burst {value}: {e}"))?),
-            _ => return Err(format!("unknown flag {flag}; use --vehicles N,M --batches B or --burst N")),
+            _ => {
+                return Err(format!(
+                    "unknown flag {flag}; use --vehicles N,M --batches B or --burst N"
+                ))
+            }
         }
     }
     let samples = simulated_samples();
@@ -105,7 +109,7 @@ async fn case(vehicles: usize, batches: usize, samples: &[Sample]) -> Result<(),
     // one period later, so its clock only moves forward.
     let period = samples.last().map_or(0, |s| s.t_us) + 10_000;
     let mut put = |v: usize| {
-        let mut sample = samples[next[v] % samples.len()].clone();
+        let mut sample = samples[next[v] % samples.len()];
         sample.t_us += period * (next[v] / samples.len()) as i64;
         next[v] += 1;
         (v, SampleBatch::new(vec![sample]))
@@ -132,7 +136,10 @@ async fn case(vehicles: usize, batches: usize, samples: &[Sample]) -> Result<(),
     }
     let status = status(&client).await?;
     if status.vehicles != vehicles as u64 {
-        return Err(format!("{} vehicles in memory, {vehicles} expected", status.vehicles));
+        return Err(format!(
+            "{} vehicles in memory, {vehicles} expected",
+            status.vehicles
+        ));
     }
     drop(_subscriber);
     let _ = client.close().await;
@@ -172,10 +179,12 @@ async fn burst_case(vehicles: usize, samples: &[Sample]) -> Result<(), String> {
             while !stop.load(Ordering::Relaxed) {
                 tick.tick().await;
                 let k = sent as usize;
-                let mut sample = samples[k % samples.len()].clone();
+                let mut sample = samples[k % samples.len()];
                 sample.t_us += period * (k / samples.len()) as i64;
                 let batch = SampleBatch::new(vec![sample]);
-                let Ok((bytes, encoding)) = codec::encode_with(&batch, Codec::Postcard) else { break };
+                let Ok((bytes, encoding)) = codec::encode_with(&batch, Codec::Postcard) else {
+                    break;
+                };
                 if existing
                     .put("sideslip/v1/vehicles/existing/samples", bytes)
                     .encoding(Encoding::from(encoding))
@@ -213,7 +222,7 @@ async fn burst_case(vehicles: usize, samples: &[Sample]) -> Result<(), String> {
     let cpu = child.cpu()?;
     let started = Instant::now();
     let round: Vec<_> = (0..vehicles)
-        .map(|v| (v, SampleBatch::new(vec![samples[0].clone()])))
+        .map(|v| (v, SampleBatch::new(vec![samples[0]])))
         .collect();
     send(&client, &round).await?;
     let put_s = started.elapsed().as_secs_f64();
@@ -342,10 +351,16 @@ impl Service {
 
     /// User + system CPU seconds of the child so far.
     fn cpu(&self) -> Result<f64, String> {
-        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).map_err(|e| e.to_string())?;
+        let stat =
+            std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).map_err(|e| e.to_string())?;
         let after = stat.rsplit_once(") ").ok_or("bad /proc stat")?.1;
         let fields: Vec<&str> = after.split(' ').collect();
-        let tick = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).ok_or("bad /proc stat");
+        let tick = |i: usize| {
+            fields
+                .get(i)
+                .and_then(|f| f.parse::<f64>().ok())
+                .ok_or("bad /proc stat")
+        };
         // Fields 14 and 15 of stat(5), counted from the state (field 3).
         Ok((tick(11)? + tick(12)?) / self.ticks_per_s)
     }

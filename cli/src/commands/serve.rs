@@ -48,7 +48,7 @@ pub struct Args {
     /// Instance name for the status key and liveliness token (default HOSTNAME-PID).
     #[arg(long, value_name = "NAME")]
     pub instance: Option<String>,
-    /// Worker threads, each owning a shard of the vehicles (default: available cores).
+    /// Worker threads, each owning a share of the vehicles (default: available cores).
     #[arg(long, value_name = "N")]
     pub workers: Option<usize>,
     /// Checkpoint database file (default sideslip-state.redb in the working directory).
@@ -79,6 +79,14 @@ pub struct Args {
     /// PREFIX/v1/vehicles/*/samples).
     #[arg(long, value_name = "KEYEXPR")]
     pub intake: Option<String>,
+    /// The deployment's shard count S for the shard keys: a vehicle's shard is
+    /// fnv1a64(id) mod S; the same in every instance and gateway (default 256).
+    #[arg(long, value_name = "S")]
+    pub shard_count: Option<u32>,
+    /// The shards this instance serves on the shard keys: all (default), A-B,
+    /// A or i/N (the i-th of N near-equal blocks), several joined by `,`.
+    #[arg(long, value_name = "SET")]
+    pub shards: Option<String>,
     /// Sample batches queued per worker before intake waits (default 1024).
     #[arg(long, value_name = "N")]
     pub queue_capacity: Option<usize>,
@@ -169,6 +177,9 @@ impl Args {
         if self.intake.is_some() {
             config.intake.clone_from(&self.intake);
         }
+        if let Some(v) = &self.shards {
+            config.shards.clone_from(v);
+        }
         if self.metrics_listen.is_some() {
             config.metrics_listen = self.metrics_listen;
         }
@@ -198,6 +209,7 @@ impl Args {
             displace_after,
             max_clock_skew,
             clock_reset_after,
+            shard_count,
             queue_capacity,
             max_payload,
             max_batch,

@@ -525,8 +525,9 @@ impl ServeConfig {
                 ),
             ));
         }
-        ShardSet::parse(&self.shards, self.shard_count)
-            .map_err(|e| ServeConfigError::caused_by("shards", format!("`{}` is not a shard set", self.shards), e))
+        ShardSet::parse(&self.shards, self.shard_count).map_err(|e| {
+            ServeConfigError::caused_by("shards", format!("`{}` is not a shard set", self.shards), e)
+        })
     }
 
     /// `checkpoint_period` as a duration.

@@ -67,9 +67,11 @@ impl Intake {
         let batch: FleetSampleBatch = match self.limits.decode(&sample.payload().to_bytes(), &encoding) {
             Ok(batch) => batch,
             Err(e) => {
-                return self
-                    .stats
-                    .reject(e.reject_reason(), 1, &format!("fleet batch on shard {shard}: {e}"))
+                return self.stats.reject(
+                    e.reject_reason(),
+                    1,
+                    &format!("fleet batch on shard {shard}: {e}"),
+                )
             }
         };
         Stats::add(&self.stats.samples_in, batch.sample_count() as u64);
@@ -115,11 +117,25 @@ impl Intake {
 
     /// Counts an entry's `n` samples under `reason` and says so on the
     /// shard's events key.
-    fn reject_entry(&self, shard: u32, id: &VehicleId, reason: RejectReason, n: u64, message: String, codec: Codec) {
+    fn reject_entry(
+        &self,
+        shard: u32,
+        id: &VehicleId,
+        reason: RejectReason,
+        n: u64,
+        message: String,
+        codec: Codec,
+    ) {
         self.stats.reject(reason, n, &message);
         let route = Route::Shard(shard);
-        self.outbox
-            .event(route, id, None, EventKind::SampleRejected { reason }, message, codec);
+        self.outbox.event(
+            route,
+            id,
+            None,
+            EventKind::SampleRejected { reason },
+            message,
+            codec,
+        );
     }
 
     /// Queues one worker's entries under the overload policy.
@@ -141,13 +157,16 @@ impl Intake {
             },
         };
         let Some(command) = refused else {
-            return tracing::warn!("fleet batch on shard {shard} arrived during shutdown and was not processed");
+            return tracing::warn!(
+                "fleet batch on shard {shard} arrived during shutdown and was not processed"
+            );
         };
         if let Command::Fleet { vehicles, .. } = *command {
             for (id, samples) in vehicles {
                 let n = samples.len() as u64;
-                let message =
-                    format!("worker queue full: {n} samples of a fleet batch dropped by the overload policy `drop`");
+                let message = format!(
+                    "worker queue full: {n} samples of a fleet batch dropped by the overload policy `drop`"
+                );
                 self.reject_entry(shard, &id, RejectReason::QueueFull, n, message, codec);
             }
         }

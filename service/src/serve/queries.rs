@@ -189,8 +189,7 @@ impl Queries {
     /// A query on the shard-map queryable: the shards this instance serves.
     pub fn on_shard_map(&self, query: Query, map: &ShardMap) {
         let Some(codec) = self.codec(&query) else { return };
-        self.outbox
-            .reply(&query, query.key_expr().as_str(), map, codec);
+        self.outbox.reply(&query, query.key_expr().as_str(), map, codec);
     }
 
     /// A query on the status queryable.

@@ -19,8 +19,8 @@ use std::time::Duration;
 
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    InstanceId, Keys, Limits, Prefix, ServiceStatus, ShardChannel, ShardMap, ShardSet, VehicleConfig, VehicleId,
-    PROTOCOL_VERSION,
+    InstanceId, Keys, Limits, Prefix, ServiceStatus, ShardChannel, ShardMap, ShardSet, VehicleConfig,
+    VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
@@ -150,7 +150,10 @@ fn fleet_intake_keys(keys: &Keys, served: &ShardSet) -> Vec<String> {
     if served.is_all() {
         vec![keys.all_shards(ShardChannel::Samples)]
     } else {
-        served.iter().map(|s| keys.shard(s, ShardChannel::Samples)).collect()
+        served
+            .iter()
+            .map(|s| keys.shard(s, ShardChannel::Samples))
+            .collect()
     }
 }
 
@@ -286,7 +289,14 @@ impl Server {
         config: &ServeConfig,
         stats: &Arc<Stats>,
         outbox: &Outbox,
-    ) -> Result<(Vec<AdvancedSubscriber<()>>, Vec<Queryable<()>>, Vec<LivelinessToken>), ServeError> {
+    ) -> Result<
+        (
+            Vec<AdvancedSubscriber<()>>,
+            Vec<Queryable<()>>,
+            Vec<LivelinessToken>,
+        ),
+        ServeError,
+    > {
         let zerr = |what: &'static str, key: &str| {
             let key = key.to_owned();
             move |source: zenoh::Error| ServeError::Declare { what, key, source }

@@ -121,7 +121,11 @@ async fn at_the_limit_a_burst_displaces_idle_vehicles_and_none_is_rejected() {
             s.estimates_out + s.rejected_total() >= 10 * resident as u64
         })
         .await;
-    assert_eq!(status.counters.get(&RejectReason::VehicleLimit), None, "{status:#?}");
+    assert_eq!(
+        status.counters.get(&RejectReason::VehicleLimit),
+        None,
+        "{status:#?}"
+    );
     assert_eq!(status.estimates_out, 10 * resident as u64);
     assert_eq!(
         (status.vehicles, status.vehicles_checkpointed),

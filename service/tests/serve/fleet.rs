@@ -30,7 +30,11 @@ async fn put_fleet(client: &Client, shard: u32, entries: Vec<(String, Vec<Sample
     );
     let (bytes, encoding) = codec::encode_with(&batch, codec).expect("encode");
     client
-        .put_raw(&format!("sideslip/v1/shards/{shard}/samples"), bytes, Some(&encoding))
+        .put_raw(
+            &format!("sideslip/v1/shards/{shard}/samples"),
+            bytes,
+            Some(&encoding),
+        )
         .await;
 }
 
@@ -39,7 +43,9 @@ async fn fleet_estimates(sub: &mut Subscription, n: usize) -> BTreeMap<String, V
     let mut got: BTreeMap<String, Vec<Estimate>> = BTreeMap::new();
     let mut count = 0;
     while count < n {
-        let msg = sub.next(&format!("fleet estimates ({count} of {n} so far)")).await;
+        let msg = sub
+            .next(&format!("fleet estimates ({count} of {n} so far)"))
+            .await;
         let batch: FleetEstimateBatch = msg.decode();
         for v in batch.vehicles {
             count += v.estimates.len();
@@ -89,7 +95,9 @@ async fn fleet_batches_are_estimated_like_the_per_vehicle_path_bit_for_bit() {
         put_fleet(&client, shard, entries, Codec::Postcard).await;
     }
     for (id, samples) in &fleet {
-        client.put_all(&format!("{id}-pv"), samples, 50, Codec::Postcard).await;
+        client
+            .put_all(&format!("{id}-pv"), samples, 50, Codec::Postcard)
+            .await;
     }
     let by_fleet = fleet_estimates(&mut fleet_sub, total).await;
     let by_vehicle = vehicle_sub.estimates(total).await;
@@ -127,7 +135,9 @@ async fn bad_entries_are_counted_per_sample_and_unserved_shards_ignored() {
     let server = Server::start(config).await.expect("start");
     let client = Client::connect(port, "test-1").await;
     let mut estimates = client.subscribe("sideslip/v1/shards/*/estimates").await;
-    let mut events = client.subscribe(&format!("sideslip/v1/shards/{shard}/events")).await;
+    let mut events = client
+        .subscribe(&format!("sideslip/v1/shards/{shard}/events"))
+        .await;
 
     // A vehicle of another shard (wrong here), and one of a shard this
     // instance does not serve (ignored there).
@@ -135,7 +145,9 @@ async fn bad_entries_are_counted_per_sample_and_unserved_shards_ignored() {
         .map(|k| format!("other-{k}"))
         .find(|id| shard_of(id, SHARDS) != shard)
         .expect("an id of another shard");
-    let unserved_shard = (0..SHARDS).find(|s| !served_contains(served, *s)).expect("an unserved shard");
+    let unserved_shard = (0..SHARDS)
+        .find(|s| !served_contains(served, *s))
+        .expect("an unserved shard");
     let unserved = (0..)
         .map(|k| format!("away-{k}"))
         .find(|id| shard_of(id, SHARDS) == unserved_shard)
@@ -178,7 +190,10 @@ async fn bad_entries_are_counted_per_sample_and_unserved_shards_ignored() {
         .await;
     assert_eq!(status.counters.get(&RejectReason::WrongShard), Some(&7));
     assert_eq!(status.counters.get(&RejectReason::InvalidVehicleId), Some(&3));
-    assert_eq!(status.samples_in, 50, "the unserved shard's batch is not taken in");
+    assert_eq!(
+        status.samples_in, 50,
+        "the unserved shard's batch is not taken in"
+    );
     assert_eq!(status.vehicles, 2);
     let unknown = client
         .query_one::<VehicleState>(&format!("sideslip/v1/vehicles/{unserved}/state"), None)
