@@ -1,14 +1,18 @@
 //! Everything the service sends: estimate batches and events on the
-//! vehicle keys, and query replies, each in the codec it was addressed in
-//! (`docs/PROTOCOL.md` §3). Puts use congestion control `Block`: a slow
+//! vehicle keys or on the shard keys (a vehicle's messages go out on the
+//! path its samples came in on, [`Route`]), and query replies, each in the
+//! codec it was addressed in (`docs/PROTOCOL.md` §3, §15). Puts use congestion control `Block`: a slow
 //! subscriber slows the service down rather than losing estimates.
 //!
-//! A vehicle in memory has its own declared publishers ([`Outlet`]): Zenoh
-//! caches the route of a declared key expression, whereas each put on an
-//! undeclared key is matched against the routing tables, whose size grows
-//! with the number of vehicles (`docs/PERFORMANCE.md`, service load
-//! benchmark). Its estimates carry a sequence number, and its worker keeps
-//! them for the recovery queries of advanced subscribers
+//! Every message goes out with a plain `session.put`; the service declares
+//! no publisher per vehicle. A declared publisher puts one more node under
+//! `{prefix}/v1/vehicles/` in Zenoh's routing tables, and Zenoh 1.10 matches
+//! every put on an undeclared key (the vehicles' own, the natural way for a
+//! client) against all of them: with declared publishers a batch to a
+//! different vehicle cost the service CPU in proportion to the fleet
+//! (`docs/PERFORMANCE.md`, "Per-vehicle keys: service CPU per batch").
+//! A vehicle's estimates carry a sequence number of its own source, and its
+//! worker keeps them for the recovery queries of advanced subscribers
 //! ([`super::recovery`]).
 //!
 //! These calls are synchronous (`zenoh::Wait`): they run on the worker
@@ -17,11 +21,11 @@
 use std::sync::Arc;
 
 use sideslip_proto::{
-    Codec, ErrorCode, ErrorReply, EstimateBatch, Event, EventKind, Keys, Message, VehicleId, PROTOCOL_VERSION,
+    Codec, ErrorCode, ErrorReply, EstimateBatch, Event, EventKind, FleetEstimateBatch, Keys, Message,
+    ShardChannel, VehicleEstimates, VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::config::ZenohId;
-use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
@@ -29,12 +33,14 @@ use zenoh::{Session, Wait};
 use super::recovery::{source_info, Cache, Sequence};
 use super::stats::Stats;
 
-/// The declared publishers of one vehicle in memory and the sequence of its
-/// estimate batches; dropping it undeclares the publishers.
-pub struct Outlet {
-    estimates: Option<Publisher<'static>>,
-    events: Option<Publisher<'static>>,
-    sequence: Sequence,
+/// The path a vehicle's samples came in on, which its estimates and events
+/// take out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// The vehicle's own keys, `{prefix}/v1/vehicles/{id}/…`.
+    Vehicle,
+    /// Shard `s`'s keys, `{prefix}/v1/shards/{s}/…`.
+    Shard(u32),
 }
 
 /// The service's sending side.
@@ -68,39 +74,9 @@ impl Outbox {
         &self.keys
     }
 
-    /// Declares `id`'s estimates and events publishers (congestion control
-    /// `Block`); its estimates source is the made-up entity id `eid`. A
-    /// publisher that cannot be declared is logged and left out: its
-    /// messages then go out by plain puts, which work, only slower.
-    pub fn outlet(&self, id: &VehicleId, eid: u32) -> Outlet {
-        let declare = |key: String| match self
-            .session
-            .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
-            .wait()
-        {
-            Ok(publisher) => Some(publisher),
-            Err(e) => {
-                tracing::warn!("cannot declare a publisher on {key}, falling back to plain puts: {e}");
-                None
-            }
-        };
-        Outlet {
-            estimates: declare(self.keys.estimates(id)),
-            events: declare(self.keys.events(id)),
-            sequence: Sequence::new(eid),
-        }
-    }
-
-    /// Encodes `message` and puts it through `publisher`, or on `key()` if
-    /// there is none; false (and logged) if it could not be sent.
-    fn put<T: Message>(
-        &self,
-        publisher: Option<&Publisher<'static>>,
-        key: impl FnOnce() -> String,
-        message: &T,
-        codec: Codec,
-    ) -> bool {
+    /// Encodes `message` and puts it on `key`; false (and logged) if it
+    /// could not be sent.
+    fn put<T: Message>(&self, key: String, message: &T, codec: Codec) -> bool {
         let bytes = match codec.encode(message) {
             Ok(b) => b,
             Err(e) => {
@@ -108,16 +84,12 @@ impl Outbox {
                 return false;
             }
         };
-        let encoding = Encoding::from(codec.encoding_for::<T>());
-        let result = match publisher {
-            Some(publisher) => publisher.put(bytes).encoding(encoding).wait(),
-            None => self
-                .session
-                .put(key(), bytes)
-                .encoding(encoding)
-                .congestion_control(CongestionControl::Block)
-                .wait(),
-        };
+        let result = self
+            .session
+            .put(key, bytes)
+            .encoding(Encoding::from(codec.encoding_for::<T>()))
+            .congestion_control(CongestionControl::Block)
+            .wait();
         match result {
             Ok(()) => true,
             Err(e) => {
@@ -127,13 +99,13 @@ impl Outbox {
         }
     }
 
-    /// Publishes one `EstimateBatch` on `…/{id}/estimates` through the
-    /// vehicle's [`Outlet`], with the next sequence number of its source,
-    /// and keeps it in the worker's `cache` (also when the put failed: a
-    /// subscriber then recovers it); nothing for an empty batch.
+    /// Publishes one `EstimateBatch` on `…/{id}/estimates` with the next
+    /// sequence number of the vehicle's source `sequence`, and keeps it in
+    /// the worker's `cache` (also when the put failed: a subscriber then
+    /// recovers it); nothing for an empty batch.
     pub fn estimates(
         &self,
-        outlet: &Outlet,
+        sequence: &Sequence,
         cache: &mut Cache,
         id: &VehicleId,
         estimates: Vec<sideslip_proto::Estimate>,
@@ -149,31 +121,41 @@ impl Outbox {
             Err(e) => return tracing::error!("{e}"),
         };
         let encoding = Encoding::from(codec.encoding_for::<EstimateBatch>());
-        let sequence = &outlet.sequence;
         let sn = sequence.take();
         cache.keep(sequence.eid(), sn, id, payload.clone(), encoding.clone());
         let info = source_info(self.zid, sequence.eid(), sn);
-        let result = match &outlet.estimates {
-            Some(publisher) => publisher.put(payload).encoding(encoding).source_info(info).wait(),
-            None => self
-                .session
-                .put(self.keys.estimates(id), payload)
-                .encoding(encoding)
-                .source_info(info)
-                .congestion_control(CongestionControl::Block)
-                .wait(),
-        };
+        let result = self
+            .session
+            .put(self.keys.estimates(id), payload)
+            .encoding(encoding)
+            .source_info(info)
+            .congestion_control(CongestionControl::Block)
+            .wait();
         match result {
             Ok(()) => Stats::add(&self.stats.estimates_out, n),
             Err(e) => tracing::error!("cannot publish the estimates of `{id}`: {e}"),
         }
     }
 
-    /// Publishes one `Event` on `…/{id}/events`, through the vehicle's
-    /// [`Outlet`] when it has one.
+    /// Publishes one `FleetEstimateBatch` on `…/shards/{shard}/estimates`
+    /// (unsequenced: shard estimates are not recoverable); nothing if no
+    /// vehicle has an estimate.
+    pub fn fleet_estimates(&self, shard: u32, vehicles: Vec<VehicleEstimates>, codec: Codec) {
+        let n: u64 = vehicles.iter().map(|v| v.estimates.len() as u64).sum();
+        if n == 0 {
+            return;
+        }
+        let batch = FleetEstimateBatch::new(vehicles);
+        if self.put(self.keys.shard(shard, ShardChannel::Estimates), &batch, codec) {
+            Stats::add(&self.stats.estimates_out, n);
+        }
+    }
+
+    /// Publishes one `Event` about `id` on `…/vehicles/{id}/events` or, for
+    /// a vehicle on a shard route, `…/shards/{s}/events`.
     pub fn event(
         &self,
-        outlet: Option<&Outlet>,
+        route: Route,
         id: &VehicleId,
         t_us: Option<i64>,
         kind: EventKind,
@@ -187,8 +169,11 @@ impl Outbox {
             kind,
             message,
         };
-        let publisher = outlet.and_then(|o| o.events.as_ref());
-        if self.put(publisher, || self.keys.events(id), &event, codec) {
+        let key = match route {
+            Route::Vehicle => self.keys.events(id),
+            Route::Shard(s) => self.keys.shard(s, ShardChannel::Events),
+        };
+        if self.put(key, &event, codec) {
             Stats::add(&self.stats.events_out, 1);
         }
     }

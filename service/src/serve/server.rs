@@ -3,7 +3,9 @@
 //! opens the checkpoint store, starts the workers, declares the intake
 //! subscriber (a zenoh-ext advanced subscriber that recovers lost batches
 //! from the publishers' caches), the queryables (with the one that answers
-//! recovery queries for estimates) and the liveliness token, and on shutdown
+//! recovery queries for estimates), the fleet intake on the served shards'
+//! keys with the shard-map queryable, the two liveliness tokens (the
+//! instance's and the one naming its shards), and on shutdown
 //! takes it all down in the order that loses nothing. With
 //! `metrics_listen` set, the metrics and probes endpoint is bound first, so
 //! `/livez` answers and `/readyz` says 503 while the rest starts.
@@ -17,7 +19,8 @@ use std::time::Duration;
 
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    InstanceId, Keys, Limits, Prefix, ServiceStatus, VehicleConfig, VehicleId, PROTOCOL_VERSION,
+    InstanceId, Keys, Limits, Prefix, ServiceStatus, ShardChannel, ShardMap, ShardSet, VehicleConfig,
+    VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
@@ -33,7 +36,7 @@ use super::metrics::Metrics;
 use super::publish::Outbox;
 use super::queries::Queries;
 use super::recovery::{owner, Request};
-use super::shards::{shard_of, Shards};
+use super::routing::{worker_of, WorkerQueues};
 use super::stats::Stats;
 use super::store::Store;
 use super::worker::{Command, Context, Worker};
@@ -44,11 +47,11 @@ use sideslip_convert::vehicle_config::resolve;
 pub struct Server {
     session: Session,
     stats: Arc<Stats>,
-    shards: Shards,
+    queues: WorkerQueues,
     workers: Vec<JoinHandle<()>>,
-    subscriber: AdvancedSubscriber<()>,
+    subscribers: Vec<AdvancedSubscriber<()>>,
     queryables: Vec<Queryable<()>>,
-    token: LivelinessToken,
+    tokens: Vec<LivelinessToken>,
     instance: InstanceId,
     keys: Keys,
     endpoints: String,
@@ -66,10 +69,13 @@ struct Plan {
     config: String,
     /// The vehicles' estimates keys (`{base}/estimates`).
     estimates: String,
+    /// The shards served on the shard keys.
+    served: ShardSet,
 }
 
 fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
     config.validate()?;
+    let served = config.shard_set()?;
     let prefix = Prefix::new(config.prefix.clone()).map_err(|e| {
         ServeConfigError::caused_by("prefix", format!("`{}` cannot be a key prefix", config.prefix), e)
     })?;
@@ -114,6 +120,7 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
         config: format!("{base}/config"),
         estimates: format!("{base}/estimates"),
         intake,
+        served,
     })
 }
 
@@ -132,6 +139,22 @@ fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
         crate::acl::load(&mut zenoh, path)?;
     }
     Ok(zenoh)
+}
+
+/// The fleet intake's key expressions: one wildcard for every shard when
+/// all are served, else one key per served shard. A key per shard keeps
+/// other instances' traffic off this instance's link (the router forwards
+/// only what is subscribed), at one advanced subscriber per shard: with
+/// S = 256 at most 256, a fixed cost at start, not one per vehicle.
+fn fleet_intake_keys(keys: &Keys, served: &ShardSet) -> Vec<String> {
+    if served.is_all() {
+        vec![keys.all_shards(ShardChannel::Samples)]
+    } else {
+        served
+            .iter()
+            .map(|s| keys.shard(s, ShardChannel::Samples))
+            .collect()
+    }
 }
 
 impl Server {
@@ -165,7 +188,7 @@ impl Server {
         for id in ids {
             match VehicleId::new(id.clone()) {
                 Ok(id) => {
-                    stored[shard_of(id.as_str(), workers)].insert(id);
+                    stored[worker_of(id.as_str(), workers)].insert(id);
                 }
                 Err(e) => tracing::warn!("ignoring stored record `{id}`: {e}"),
             }
@@ -208,16 +231,16 @@ impl Server {
             handles.push(handle);
         }
         drop(context);
-        let shards = Shards::new(senders, stats.clone());
+        let queues = WorkerQueues::new(senders, stats.clone());
         let limits = Limits {
             max_payload: config.max_payload,
             max_batch: config.max_batch,
         };
-        let declared = Self::declare(&session, &plan, &shards, limits, &config, &stats, &outbox).await;
-        let (subscriber, queryables, token) = match declared {
+        let declared = Self::declare(&session, &plan, &queues, limits, &config, &stats, &outbox).await;
+        let (subscribers, queryables, tokens) = match declared {
             Ok(d) => d,
             Err(e) => {
-                let _ = shards.broadcast(|| Command::Shutdown);
+                let _ = queues.broadcast(|| Command::Shutdown);
                 for h in handles {
                     let _ = h.join();
                 }
@@ -236,6 +259,8 @@ impl Server {
             workers,
             stored = n_stored,
             intake = %plan.intake,
+            shards = %plan.served,
+            shard_count = plan.served.count(),
             db = %config.db.display(),
             metrics = %http.as_ref().map_or_else(|| "off".to_owned(), |h| h.addr().to_string()),
             "serving"
@@ -243,11 +268,11 @@ impl Server {
         Ok(Server {
             session,
             stats,
-            shards,
+            queues,
             workers: handles,
-            subscriber,
+            subscribers,
             queryables,
-            token,
+            tokens,
             instance: plan.instance,
             keys: plan.keys,
             endpoints,
@@ -259,23 +284,31 @@ impl Server {
     async fn declare(
         session: &Session,
         plan: &Plan,
-        shards: &Shards,
+        queues: &WorkerQueues,
         limits: Limits,
         config: &ServeConfig,
         stats: &Arc<Stats>,
         outbox: &Outbox,
-    ) -> Result<(AdvancedSubscriber<()>, Vec<Queryable<()>>, LivelinessToken), ServeError> {
+    ) -> Result<
+        (
+            Vec<AdvancedSubscriber<()>>,
+            Vec<Queryable<()>>,
+            Vec<LivelinessToken>,
+        ),
+        ServeError,
+    > {
         let zerr = |what: &'static str, key: &str| {
             let key = key.to_owned();
             move |source: zenoh::Error| ServeError::Declare { what, key, source }
         };
         let intake = Intake {
-            shards: shards.clone(),
+            queues: queues.clone(),
             limits,
             overload: config.overload,
             stats: stats.clone(),
             outbox: outbox.clone(),
             sources: Arc::new(Sources::default()),
+            served: plan.served.clone(),
         };
         let intake = Arc::new(intake);
         let on_sample = intake.clone();
@@ -287,14 +320,33 @@ impl Server {
             .recovery(RecoveryConfig::default().heartbeat())
             .await
             .map_err(zerr("intake subscriber", &plan.intake))?;
+        let on_miss = intake.clone();
         subscriber
             .sample_miss_listener()
-            .callback(move |miss| intake.on_miss(&miss))
+            .callback(move |miss| on_miss.on_miss(&miss))
             .background()
             .await
             .map_err(zerr("intake miss listener", &plan.intake))?;
+        let mut subscribers = vec![subscriber];
+        for key in fleet_intake_keys(&plan.keys, &plan.served) {
+            let on_sample = intake.clone();
+            let subscriber = session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| on_sample.on_fleet_sample(&sample))
+                .recovery(RecoveryConfig::default().heartbeat())
+                .await
+                .map_err(zerr("fleet intake subscriber", &key))?;
+            let on_miss = intake.clone();
+            subscriber
+                .sample_miss_listener()
+                .callback(move |miss| on_miss.on_miss(&miss))
+                .background()
+                .await
+                .map_err(zerr("fleet intake miss listener", &key))?;
+            subscribers.push(subscriber);
+        }
         let queries = Arc::new(Queries {
-            shards: shards.clone(),
+            queues: queues.clone(),
             limits,
             stats: stats.clone(),
             outbox: outbox.clone(),
@@ -320,8 +372,8 @@ impl Server {
                 .map_err(zerr("config queryable", &plan.config))?,
         );
         let recovery_key = format!("{}/@adv/pub/{}/*/_", plan.estimates, session.zid().into_keyexpr());
-        let recovery_shards = shards.clone();
-        let workers = shards.len();
+        let recovery_queues = queues.clone();
+        let workers = queues.len();
         queryables.push(
             session
                 .declare_queryable(recovery_key.clone())
@@ -335,8 +387,8 @@ impl Server {
                     // A query that names no source of ours (a history
                     // query) ends unanswered.
                     if let Some(request) = request {
-                        if let Some(shard) = owner(request.eid, workers) {
-                            let _ = recovery_shards.send_to(shard, Command::Recover { request, query });
+                        if let Some(worker) = owner(request.eid, workers) {
+                            let _ = recovery_queues.send_to(worker, Command::Recover { request, query });
                         }
                     }
                 })
@@ -353,13 +405,31 @@ impl Server {
                 .await
                 .map_err(zerr("status queryable", &status_key))?,
         );
-        let token_key = plan.keys.liveliness(&plan.instance);
-        let token = session
-            .liveliness()
-            .declare_token(token_key.clone())
-            .await
-            .map_err(zerr("liveliness token", &token_key))?;
-        Ok((subscriber, queryables, token))
+        let map_key = plan.keys.shard_map(&plan.instance);
+        let map = ShardMap::new(plan.instance.to_string(), &plan.served);
+        let q = queries.clone();
+        queryables.push(
+            session
+                .declare_queryable(map_key.clone())
+                .complete(true)
+                .callback(move |query| q.on_shard_map(query, &map))
+                .await
+                .map_err(zerr("shard map queryable", &map_key))?,
+        );
+        let mut tokens = Vec::new();
+        for token_key in [
+            plan.keys.liveliness(&plan.instance),
+            plan.keys.shard_token(&plan.instance, &plan.served),
+        ] {
+            tokens.push(
+                session
+                    .liveliness()
+                    .declare_token(token_key.clone())
+                    .await
+                    .map_err(zerr("liveliness token", &token_key))?,
+            );
+        }
+        Ok((subscribers, queryables, tokens))
     }
 
     /// The current status, as the status queryable would answer.
@@ -402,21 +472,25 @@ impl Server {
     pub async fn shutdown(self) -> Result<(), ServeError> {
         let Server {
             session,
-            shards,
+            queues,
             workers,
-            subscriber,
+            subscribers,
             queryables,
-            token,
+            tokens,
             readiness,
             http,
             ..
         } = self;
         readiness.set(false);
-        if let Err(e) = token.undeclare().await {
-            tracing::warn!("cannot withdraw the liveliness token: {e}");
+        for token in tokens {
+            if let Err(e) = token.undeclare().await {
+                tracing::warn!("cannot withdraw a liveliness token: {e}");
+            }
         }
-        if let Err(e) = subscriber.undeclare().await {
-            tracing::warn!("cannot undeclare the intake subscriber: {e}");
+        for subscriber in subscribers {
+            if let Err(e) = subscriber.undeclare().await {
+                tracing::warn!("cannot undeclare an intake subscriber: {e}");
+            }
         }
         for q in queryables {
             if let Err(e) = q.undeclare().await {
@@ -424,7 +498,7 @@ impl Server {
             }
         }
         let joined = tokio::task::spawn_blocking(move || {
-            let _ = shards.broadcast(|| Command::Shutdown);
+            let _ = queues.broadcast(|| Command::Shutdown);
             // Join every worker, even after one failed.
             let joined: Vec<bool> = workers.into_iter().map(|h| h.join().is_ok()).collect();
             joined.into_iter().all(|ok| ok)

@@ -1,4 +1,4 @@
-//! A worker: one thread that owns a shard of the vehicles (SPEC §8). It
+//! A worker: one thread that owns a share of the vehicles (SPEC §8). It
 //! takes commands from its bounded queue in order — sample batches, state
 //! and config queries, recovery queries for its cached estimates, reports
 //! of lost sample batches — runs the trackers, publishes estimates and
@@ -18,13 +18,14 @@ use std::time::{Duration, Instant};
 use prometheus_client::metrics::histogram::Histogram;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    Codec, ErrorCode, EventKind, Keys, RejectReason, SampleBatch, VehicleConfig, VehicleId, VehicleState,
+    Codec, ErrorCode, Estimate, EventKind, Keys, RejectReason, Sample, SampleBatch, VehicleConfig,
+    VehicleEstimates, VehicleId, VehicleState,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
-use super::publish::{Outbox, Outlet};
-use super::recovery::{Cache, Request, SourceIds, CACHE_BATCHES};
+use super::publish::{Outbox, Route};
+use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::Store;
 use super::vehicle::{ClockPolicy, Vehicle};
@@ -42,7 +43,7 @@ pub enum ConfigOrigin {
 /// Why a vehicle could not be taken into memory.
 #[derive(Debug)]
 pub enum AdmitError {
-    /// `max_vehicles` vehicles are in memory and none of this shard has
+    /// `max_vehicles` vehicles are in memory and none of this worker's has
     /// been idle for `displace_after`.
     Limit {
         /// The vehicle limit.
@@ -142,8 +143,19 @@ pub enum Command {
         /// The codec it came in (estimates and events answer in it).
         codec: Codec,
     },
+    /// Run the entries of a fleet batch that came in on shard `shard`
+    /// (those of this worker's vehicles, validated, in order) and answer
+    /// with one `FleetEstimateBatch` on the shard's estimates key.
+    Fleet {
+        /// The shard of the key the batch came in on.
+        shard: u32,
+        /// Each vehicle and its samples.
+        vehicles: Vec<(VehicleId, Vec<Sample>)>,
+        /// The codec it came in.
+        codec: Codec,
+    },
     /// Answer a state query for one vehicle, or (`id: None`) for every
-    /// vehicle of this shard whose state key matches the query.
+    /// vehicle of this worker whose state key matches the query.
     State {
         /// The vehicle, or `None` for a wildcard query.
         id: Option<VehicleId>,
@@ -216,6 +228,9 @@ pub struct Context {
     pub batch_seconds: Option<Histogram>,
 }
 
+/// A batch's estimates and events (time, kind, message).
+type Outcome = (Vec<Estimate>, Vec<(Option<i64>, EventKind, String)>);
+
 /// One vehicle in memory.
 struct Slot {
     vehicle: Vehicle,
@@ -224,16 +239,18 @@ struct Slot {
     dirty: bool,
     /// The codec of the vehicle's last batch (for events not caused by one).
     codec: Codec,
-    /// Its declared publishers (undeclared on eviction).
-    outlet: Outlet,
+    /// The source of its estimates on its own key: their sequence numbers.
+    sequence: Sequence,
+    /// The path of its last batch (for events not caused by one).
+    route: Route,
 }
 
-/// A worker and its shard.
+/// A worker and its vehicles.
 pub struct Worker {
     index: usize,
     context: Arc<Context>,
     vehicles: HashMap<VehicleId, Slot>,
-    /// Vehicles of this shard known only from the store.
+    /// Vehicles of this worker known only from the store.
     checkpointed: BTreeSet<VehicleId>,
     next_tick: Instant,
     /// The estimates source ids of this worker's vehicles.
@@ -243,7 +260,7 @@ pub struct Worker {
 }
 
 impl Worker {
-    /// Worker `index` with the stored vehicles `checkpointed` of its shard.
+    /// Worker `index` with the stored vehicles `checkpointed` of its share.
     pub fn new(index: usize, context: Arc<Context>, checkpointed: BTreeSet<VehicleId>) -> Self {
         let next_tick = Instant::now() + context.checkpoint_period;
         let sources = SourceIds::new(index, context.workers);
@@ -287,9 +304,16 @@ impl Worker {
             Command::Samples { id, batch, codec } => {
                 let started = Instant::now();
                 self.samples(id, batch, codec);
-                if let Some(histogram) = &self.context.batch_seconds {
-                    histogram.observe(started.elapsed().as_secs_f64());
-                }
+                self.observe(started);
+            }
+            Command::Fleet {
+                shard,
+                vehicles,
+                codec,
+            } => {
+                let started = Instant::now();
+                self.fleet(shard, vehicles, codec);
+                self.observe(started);
             }
             Command::State {
                 id: Some(id),
@@ -319,6 +343,13 @@ impl Worker {
             }
             Command::Lost { id, batches, codec } => self.lost(&id, batches, codec),
             Command::Shutdown => {}
+        }
+    }
+
+    /// Records a batch's time in the histogram, when metrics are on.
+    fn observe(&self, started: Instant) {
+        if let Some(histogram) = &self.context.batch_seconds {
+            histogram.observe(started.elapsed().as_secs_f64());
         }
     }
 
@@ -381,31 +412,43 @@ impl Worker {
 
     /// Drops a checkpointed (not dirty) vehicle from memory and says so.
     fn evict(&mut self, id: &VehicleId, why: &str) {
+        if self.drop_to_store(id, why) {
+            self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
+
+    /// [`Worker::evict`] without giving its room back: the caller takes it
+    /// over. False if the vehicle is not in memory or could not be
+    /// checkpointed (then it stays).
+    fn drop_to_store(&mut self, id: &VehicleId, why: &str) -> bool {
         if self.vehicles.get(id).is_some_and(|s| s.dirty) && !self.checkpoint(std::slice::from_ref(id)) {
-            return;
+            return false;
         }
         let Some(slot) = self.vehicles.remove(id) else {
-            return;
+            return false;
         };
         self.checkpointed.insert(id.clone());
-        self.context.stats.vehicles.fetch_sub(1, Ordering::Relaxed);
         self.context
             .stats
             .vehicles_checkpointed
             .fetch_add(1, Ordering::Relaxed);
         self.context.outbox.event(
-            Some(&slot.outlet),
+            slot.route,
             id,
             None,
             EventKind::VehicleEvicted,
             format!("{why}: filter checkpointed and dropped from memory; it is restored on the next sample"),
             slot.codec,
         );
+        true
     }
 
-    /// Takes room for one more vehicle in memory, displacing this shard's
+    /// Takes room for one more vehicle in memory, displacing this worker's
     /// least recently active vehicle if the limit is reached and that one
-    /// has been idle at least `displace_after`.
+    /// has been idle at least `displace_after`. The displaced vehicle's
+    /// room goes straight to the new one (the count of vehicles in memory
+    /// does not change), so another worker admitting at the same moment
+    /// cannot take it in between.
     fn reserve(&mut self) -> bool {
         let stats = &self.context.stats;
         if stats.vehicles.fetch_add(1, Ordering::Relaxed) < self.context.max_vehicles {
@@ -419,23 +462,19 @@ impl Worker {
             .min_by_key(|(_, s)| s.last_active)
             .filter(|(_, s)| now.duration_since(s.last_active) >= self.context.displace_after)
             .map(|(id, _)| id.clone());
-        let Some(oldest) = oldest else {
-            return false;
-        };
-        self.evict(&oldest, "displaced by a new vehicle at max_vehicles");
-        let stats = &self.context.stats;
-        if stats.vehicles.fetch_add(1, Ordering::Relaxed) < self.context.max_vehicles {
-            true
-        } else {
-            stats.vehicles.fetch_sub(1, Ordering::Relaxed);
-            false
-        }
+        oldest.is_some_and(|oldest| self.drop_to_store(&oldest, "displaced by a new vehicle at max_vehicles"))
     }
 
     /// Makes sure `id` is in memory: restored from the store, or created
     /// with the default config. A restored vehicle's config must be valid
     /// unless the caller is about to replace it (`replacing_config`).
-    fn ensure(&mut self, id: &VehicleId, codec: Codec, replacing_config: bool) -> Result<(), AdmitError> {
+    fn ensure(
+        &mut self,
+        id: &VehicleId,
+        codec: Codec,
+        route: Route,
+        replacing_config: bool,
+    ) -> Result<(), AdmitError> {
         if self.vehicles.contains_key(id) {
             return Ok(());
         }
@@ -447,7 +486,7 @@ impl Worker {
         }
         match self.admit(id, replacing_config) {
             Ok((vehicle, restored)) => {
-                self.install(id, vehicle, restored, codec);
+                self.install(id, vehicle, restored, codec, route);
                 Ok(())
             }
             Err(e) => {
@@ -496,11 +535,10 @@ impl Worker {
     }
 
     /// Puts an admitted vehicle in memory and says if it was restored.
-    fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec) {
-        let outlet = self.context.outbox.outlet(id, self.sources.next_id());
+    fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec, route: Route) {
         if restored {
             self.context.outbox.event(
-                Some(&outlet),
+                route,
                 id,
                 None,
                 EventKind::VehicleRestored,
@@ -515,37 +553,77 @@ impl Worker {
                 last_active: Instant::now(),
                 dirty: !restored,
                 codec,
-                outlet,
+                sequence: Sequence::new(self.sources.next_id()),
+                route,
             },
         );
     }
 
+    /// A batch on the vehicle's own key: estimates on its estimates key,
+    /// sequenced for recovery.
     fn samples(&mut self, id: VehicleId, batch: SampleBatch, codec: Codec) {
-        let n = batch.samples.len() as u64;
-        if let Err(error) = self.ensure(&id, codec, false) {
+        let Some((estimates, events)) = self.step(&id, &batch.samples, codec, Route::Vehicle) else {
+            return;
+        };
+        let outbox = &self.context.outbox;
+        if let Some(slot) = self.vehicles.get(&id) {
+            outbox.estimates(&slot.sequence, &mut self.cache, &id, estimates, codec);
+        }
+        for (t_us, kind, message) in events {
+            outbox.event(Route::Vehicle, &id, t_us, kind, message, codec);
+        }
+    }
+
+    /// This worker's entries of a fleet batch on shard `shard`: every
+    /// vehicle's estimates, in entry order, in one `FleetEstimateBatch`.
+    fn fleet(&mut self, shard: u32, vehicles: Vec<(VehicleId, Vec<Sample>)>, codec: Codec) {
+        let mut out = Vec::with_capacity(vehicles.len());
+        for (id, samples) in vehicles {
+            if let Some((estimates, events)) = self.step(&id, &samples, codec, Route::Shard(shard)) {
+                for (t_us, kind, message) in events {
+                    let outbox = &self.context.outbox;
+                    outbox.event(Route::Shard(shard), &id, t_us, kind, message, codec);
+                }
+                if !estimates.is_empty() {
+                    out.push(VehicleEstimates {
+                        vehicle_id: id.to_string(),
+                        estimates,
+                    });
+                }
+            }
+        }
+        self.context.outbox.fleet_estimates(shard, out, codec);
+    }
+
+    /// Runs `samples` through `id`'s filter (admitting it first) and
+    /// returns the estimates and the events of the batch, for the caller to
+    /// send after the estimates; admission events go out on `route` at
+    /// once. `None` if the vehicle could not be admitted (counted and
+    /// reported).
+    fn step(&mut self, id: &VehicleId, samples: &[Sample], codec: Codec, route: Route) -> Option<Outcome> {
+        let n = samples.len() as u64;
+        if let Err(error) = self.ensure(id, codec, route, false) {
             let reason = error.reason();
             let message = format!("vehicle `{id}`: batch of {n} samples rejected: {error}");
             self.context.stats.reject(reason, n, &message);
-            let t_us = batch.samples.first().map(|s| s.t_us);
+            let t_us = samples.first().map(|s| s.t_us);
             self.context.outbox.event(
-                None,
-                &id,
+                route,
+                id,
                 t_us,
                 EventKind::SampleRejected { reason },
                 message,
                 codec,
             );
-            return;
+            return None;
         }
-        let Some(slot) = self.vehicles.get_mut(&id) else {
-            return;
-        };
+        let slot = self.vehicles.get_mut(id)?;
         let context = &self.context;
         if slot.vehicle.is_fresh() {
             context.outbox.event(
-                Some(&slot.outlet),
-                &id,
-                batch.samples.first().map(|s| s.t_us),
+                route,
+                id,
+                samples.first().map(|s| s.t_us),
                 EventKind::FilterCreated,
                 format!(
                     "new vehicle: {} filter created",
@@ -555,23 +633,17 @@ impl Worker {
             );
         }
         let clock = ClockPolicy::now(context.max_clock_skew, context.clock_reset_after);
-        let outcome = slot.vehicle.process(&batch.samples, &clock);
+        let outcome = slot.vehicle.process(samples, &clock);
         slot.last_active = Instant::now();
         slot.dirty = true;
         slot.codec = codec;
-        context
-            .outbox
-            .estimates(&slot.outlet, &mut self.cache, &id, outcome.estimates, codec);
+        slot.route = route;
         for (reason, message) in &outcome.rejected {
             context
                 .stats
                 .reject(*reason, 1, &format!("vehicle `{id}`: {message}"));
         }
-        for (t_us, kind, message) in outcome.events {
-            context
-                .outbox
-                .event(Some(&slot.outlet), &id, t_us, kind, message, codec);
-        }
+        Some((outcome.estimates, outcome.events))
     }
 
     /// Counts `batches` lost batches of `id` and says so on its events key.
@@ -585,10 +657,9 @@ impl Worker {
             batches,
             &format!("vehicle `{id}`: {message}"),
         );
-        let outlet = self.vehicles.get(id).map(|s| &s.outlet);
         self.context
             .outbox
-            .event(outlet, id, None, EventKind::BatchesLost, message, codec);
+            .event(Route::Vehicle, id, None, EventKind::BatchesLost, message, codec);
     }
 
     /// The state of `id` from memory or from the store.
@@ -671,7 +742,8 @@ impl Worker {
                     .reply_err(query, ErrorCode::InvalidConfig, message, codec);
             }
         };
-        if let Err(error) = self.ensure(id, codec, true) {
+        let route = self.vehicles.get(id).map_or(Route::Vehicle, |s| s.route);
+        if let Err(error) = self.ensure(id, codec, route, true) {
             let message = format!("vehicle `{id}` cannot be configured: {error}");
             self.context.stats.reject(error.reason(), 1, &message);
             return self.context.outbox.reply_err(query, error.code(), message, codec);
@@ -710,7 +782,7 @@ impl Worker {
         self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
         if changed {
             self.context.outbox.event(
-                self.vehicles.get(id).map(|s| &s.outlet),
+                route,
                 id,
                 None,
                 EventKind::ConfigChanged,
