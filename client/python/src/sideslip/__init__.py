@@ -31,6 +31,7 @@ from .errors import (
     UnsupportedVersion,
     WrongEncoding,
 )
+from .fleet import FleetPublisher, FleetSubscriber
 from .keys import ALL, check_vehicle_id
 from .security import TlsFileError, check_tls_files
 from .messages import (
@@ -39,17 +40,25 @@ from .messages import (
     EstimateBatch,
     Event,
     FilterHealth,
+    FleetEstimateBatch,
+    FleetSampleBatch,
     Sample,
     SampleBatch,
     ServiceStatus,
+    ShardMap,
+    ShardRange,
+    VehicleEstimates,
+    VehicleSamples,
     VehicleState,
 )
+from .shards import DEFAULT_SHARD_COUNT, ShardSet, shard_of
 from .wire import PROTOCOL_VERSION
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALL", "PROTOCOL_VERSION", "AdaptiveWidth", "Client", "ConnectError", "DecodeError", "EncodeError",
+    "ALL", "DEFAULT_SHARD_COUNT", "FleetEstimateBatch", "FleetPublisher", "FleetSampleBatch", "FleetSubscriber",
+    "ShardMap", "ShardRange", "ShardSet", "VehicleEstimates", "VehicleSamples", "shard_of", "PROTOCOL_VERSION", "AdaptiveWidth", "Client", "ConnectError", "DecodeError", "EncodeError",
     "ErrorCode", "ErrorReply", "Estimate", "EstimateBatch", "Event", "EventKind", "FilterConfig",
     "FilterHealth", "FilterKind", "FixedWidth", "Flags", "KernelKind", "Malformed", "NoReply",
     "RejectReason", "SageHusaMemory", "Sample", "SampleBatch", "ServiceError", "ServiceStatus",

@@ -41,6 +41,8 @@ log = logging.getLogger("sideslip")
 
 T = TypeVar("T")
 R = TypeVar("R")
+I = TypeVar("I", bound=tuple)  # type: ignore[type-arg]
+Rcv = TypeVar("Rcv", bound="Receiver[Any]")
 
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 """Where the service listens by default."""
@@ -80,78 +82,77 @@ def _as_t_us(value: Any, index: int) -> int:
     raise ValueError(f"t_us[{index}] = {value!r} is not a whole number of microseconds")
 
 
-class Subscription(Generic[T]):
-    """A live subscription to estimates or events.
+class Receiver(Generic[I]):
+    """What every subscription shares: advanced subscribers with recovery
+    on one or more keys, a lossless queue for iteration (or a callback), and
+    ``timeout``/``limit``/:meth:`close`.
 
-    Iterate over it to receive ``(vehicle_id, message)`` pairs; iteration
-    ends when no message arrived for ``timeout`` seconds (None: wait
-    forever), after ``limit`` messages, or when :meth:`close` is called (from
-    any thread). With a callback, messages go to the callback instead (on a
-    Zenoh thread) and iterating is an error.
+    Iterate over it to receive items; iteration ends when nothing arrived
+    for ``timeout`` seconds (None: wait forever), after ``limit`` items, or
+    when :meth:`close` is called (from any thread). With a callback, items go
+    to the callback instead (on a Zenoh thread) and iterating is an error.
 
     Payloads that cannot be decoded are skipped, logged on the ``sideslip``
-    logger and counted in :attr:`undecodable`. It is an advanced subscriber:
-    estimate batches lost on the way are recovered from the service's cache,
-    in order; those that could not be are counted in :attr:`missed`.
+    logger and counted in :attr:`undecodable`. Messages lost on the way are
+    recovered from the publisher's cache, in order; those that could not be
+    are counted in :attr:`missed`.
     """
 
     def __init__(
         self,
-        session: zenoh.Session,
-        key: str,
-        message_type: type[T],
-        keys: Keys,
-        callback: Optional[Callable[[str, T], Any]],
+        callback: Optional[Callable[..., Any]],
         timeout: Optional[float],
         limit: Optional[int],
         queue_size: int,
     ) -> None:
-        self.key = key
         self.undecodable = 0
         self.missed = 0
-        self._type = message_type
-        self._keys = keys
         self._callback = callback
         self._timeout = timeout
         self._remaining = limit
         self._closed = threading.Event()
-        self._queue: queue.Queue[tuple[str, T]] = queue.Queue(maxsize=queue_size)
-        self._subscriber = zenoh.ext.declare_advanced_subscriber(
-            session, key, self._on_sample, recovery=zenoh.ext.RecoveryConfig(heartbeat=True)
+        self._queue: queue.Queue[I] = queue.Queue(maxsize=queue_size)
+        self._subscribers: list[Any] = []
+
+    def _declare(self, session: zenoh.Session, key: str, on_sample: Callable[[zenoh.Sample], None]) -> None:
+        subscriber = zenoh.ext.declare_advanced_subscriber(
+            session, key, on_sample, recovery=zenoh.ext.RecoveryConfig(heartbeat=True)
         )
-        self._miss_listener = self._subscriber.sample_miss_listener(self._on_miss)
+        listener = subscriber.sample_miss_listener(lambda miss: self._on_miss(key, miss))
+        self._subscribers.append((subscriber, listener))
 
-    def _on_miss(self, miss: zenoh.ext.Miss) -> None:
+    def _on_miss(self, key: str, miss: zenoh.ext.Miss) -> None:
         self.missed += miss.nb
-        log.warning("%d message(s) on %s lost and not recoverable", miss.nb, self.key)
+        log.warning("%d message(s) on %s lost and not recoverable", miss.nb, key)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _decode(self, sample: zenoh.Sample, message_type: type[T]) -> Optional[T]:
+        """The sample's message, or None (counted, logged) if it cannot be decoded; None once closed."""
         if self._closed.is_set():
-            return
-        key = str(sample.key_expr)
+            return None
         try:
-            msg = wire.decode(self._type, sample.payload.to_bytes(), str(sample.encoding))
+            return wire.decode(message_type, sample.payload.to_bytes(), str(sample.encoding))
         except DecodeError as exc:
             self.undecodable += 1
-            log.warning("skipping an undecodable message on %s: %s", key, exc)
-            return
-        vehicle_id = self._keys.vehicle_of(key) or key
+            log.warning("skipping an undecodable message on %s: %s", sample.key_expr, exc)
+            return None
+
+    def _deliver(self, item: I, key: str) -> None:
+        """Hands ``item`` to the callback or, losslessly, to the queue (waiting for the reader)."""
         if self._callback is not None:
             try:
-                self._callback(vehicle_id, msg)
+                self._callback(*item)  # type: ignore[misc]
             except Exception:  # a failing callback must not kill Zenoh's thread
-                log.exception("the %s callback raised on %s", self._type.__name__, key)
+                log.exception("the subscription callback raised on %s", key)
             return
-        # Lossless hand-off: wait for the consumer rather than drop, unless closed.
         while not self._closed.is_set():
             try:
-                self._queue.put((vehicle_id, msg), timeout=0.1)
+                self._queue.put(item, timeout=0.1)
                 return
             except queue.Full:
                 continue
 
-    def recv(self, timeout: Optional[float] = None) -> Optional[tuple[str, T]]:
-        """The next ``(vehicle_id, message)``, or None after ``timeout`` seconds or when closed."""
+    def recv(self, timeout: Optional[float] = None) -> Optional[I]:
+        """The next item, or None after ``timeout`` seconds or when closed."""
         if self._callback is not None:
             raise TypeError("this subscription delivers to its callback; it cannot be read")
         deadline_step = 0.1
@@ -169,10 +170,10 @@ class Subscription(Generic[T]):
         except queue.Empty:
             return None
 
-    def __iter__(self) -> Iterator[tuple[str, T]]:
+    def __iter__(self) -> Iterator[I]:
         return self
 
-    def __next__(self) -> tuple[str, T]:
+    def __next__(self) -> I:
         if self._remaining is not None and self._remaining <= 0:
             raise StopIteration
         item = self.recv(self._timeout)
@@ -183,19 +184,53 @@ class Subscription(Generic[T]):
         return item
 
     def close(self) -> None:
-        """Undeclares the subscriber; a blocked iteration ends."""
+        """Undeclares the subscribers; a blocked iteration ends."""
         if not self._closed.is_set():
             self._closed.set()
-            try:
-                self._subscriber.undeclare()  # type: ignore[no-untyped-call]
-            except zenoh.ZError as exc:  # the session may already be closed
-                log.debug("undeclaring %s: %s", self.key, exc)
+            for subscriber, _listener in self._subscribers:
+                try:
+                    subscriber.undeclare()
+                except zenoh.ZError as exc:  # the session may already be closed
+                    log.debug("undeclaring a subscriber: %s", exc)
 
-    def __enter__(self) -> Subscription[T]:
+    def __enter__(self: Rcv) -> Rcv:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class Subscription(Receiver[tuple[str, T]]):
+    """A live subscription to one vehicle's (or every vehicle's) estimates or
+    events: iterate for ``(vehicle_id, message)`` pairs or pass a
+    ``callback(vehicle_id, message)``; see :class:`Receiver`. It is an
+    advanced subscriber: estimate batches lost on the way are recovered from
+    the service's cache, in order.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_type: type[T],
+        keys: Keys,
+        callback: Optional[Callable[[str, T], Any]],
+        timeout: Optional[float],
+        limit: Optional[int],
+        queue_size: int,
+    ) -> None:
+        super().__init__(callback, timeout, limit, queue_size)
+        self.key = key
+        self._type = message_type
+        self._keys = keys
+        self._declare(session, key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        msg = self._decode(sample, self._type)
+        if msg is None:
+            return
+        key = str(sample.key_expr)
+        self._deliver((self._keys.vehicle_of(key) or key, msg), key)
 
 
 ConfigLike = Union[VehicleConfig, Mapping[str, Any]]
@@ -288,6 +323,7 @@ class Client:
             ) from None
         self._publishers: dict[str, Union[zenoh.Publisher, zenoh.ext.AdvancedPublisher]] = {}
         self._subscriptions: list[Subscription[Any]] = []
+        self._fleet: list[Any] = []  # FleetPublisher / FleetSubscriber, closed first
         self._lock = threading.Lock()
         self._closed = False
 
@@ -298,6 +334,11 @@ class Client:
         if self._closed:
             return
         self._closed = True
+        for member in self._fleet:
+            try:
+                member.close()
+            except Exception:  # closing the session must still happen
+                log.exception("closing %s", type(member).__name__)
         for sub in self._subscriptions:
             sub.close()
         for pub in self._publishers.values():
@@ -310,6 +351,12 @@ class Client:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _adopt(self, member: Any) -> None:
+        """Registers a fleet publisher or subscriber made on this client, so that
+        :meth:`close` closes it (a publisher flushes) before the session."""
+        with self._lock:
+            self._fleet.append(member)
 
     # -- publishing ------------------------------------------------------
 

@@ -32,6 +32,7 @@ class RejectReason(str, Enum):
     VEHICLE_LIMIT = "vehicle_limit"
     FUTURE_TIME = "future_time"
     BATCHES_LOST = "batches_lost"
+    WRONG_SHARD = "wrong_shard"
 
     def __str__(self) -> str:
         return self.value

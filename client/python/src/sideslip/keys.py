@@ -11,7 +11,7 @@ ValueError: vehicle id 'car 1' has ' ' at byte 3: it must be 1 to 128 bytes of A
 
 from __future__ import annotations
 
-from typing import Literal, Optional
+from typing import Literal, Optional, Union
 
 MAX_ID_LEN = 128
 """Longest vehicle id or instance name, bytes."""
@@ -20,6 +20,8 @@ ID_RULE = "it must be 1 to 128 bytes of A-Z, a-z, 0-9, '.', '_' or '-'"
 _ID_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789._-")
 
 Channel = Literal["samples", "estimates", "events", "state", "config"]
+ShardChannel = Literal["samples", "estimates", "events"]
+SHARD_CHANNELS: tuple[ShardChannel, ...] = ("samples", "estimates", "events")
 CHANNELS: tuple[Channel, ...] = ("samples", "estimates", "events", "state", "config")
 
 ALL = "*"
@@ -73,6 +75,29 @@ class Keys:
     def vehicle(self, vehicle_id: str, channel: Channel) -> str:
         """``{prefix}/v1/vehicles/{id}/{channel}``; ``id`` may be :data:`ALL`."""
         return f"{self.prefix}/v1/vehicles/{vehicle_id}/{channel}"
+
+    def shard(self, shard: Union[int, str], channel: ShardChannel) -> str:
+        """``{prefix}/v1/shards/{s}/{channel}``; ``shard`` may be :data:`ALL`.
+
+        >>> Keys().shard(7, "samples")
+        'sideslip/v1/shards/7/samples'
+        """
+        if shard != ALL and (type(shard) is not int or not 0 <= shard <= 0xFFFF_FFFF):
+            raise ValueError(f"shard must be an integer from 0 to 4294967295 or '*', not {shard!r}")
+        return f"{self.prefix}/v1/shards/{shard}/{channel}"
+
+    def shard_map(self, instance: str = ALL) -> str:
+        """``{prefix}/v1/service/{instance}/shards``, the queryable answering a ``ShardMap``."""
+        return f"{self.prefix}/v1/service/{instance}/shards"
+
+    def shard_of_key(self, key: str) -> Optional[int]:
+        """The shard number in a ``…/v1/shards/{s}/{channel}`` key, or None."""
+        parts = key.rsplit("/", 4)
+        if len(parts) == 5 and parts[1] == "v1" and parts[2] == "shards" and parts[4] in SHARD_CHANNELS:
+            digits = parts[3]
+            if digits.isascii() and digits.isdigit() and (digits == "0" or digits[0] != "0"):
+                return int(digits)
+        return None
 
     def status(self, instance: str = ALL) -> str:
         """``{prefix}/v1/service/{instance}/status``."""

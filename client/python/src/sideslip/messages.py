@@ -105,47 +105,63 @@ class SampleBatch(Message):
 
     def _write(self, w: Writer) -> None:
         w.u16(self.version)
-        w.varint(len(self.samples))
-        buf = w.buf
-        pack_fixed = _SAMPLE_FIXED.pack
-        pack = _F64.pack
-        for s in self.samples:
-            t = s.t_us
-            if type(t) is int and 0 <= t < 1 << 62:  # the common case, inlined
-                z = t << 1
-                while z >= 0x80:
-                    buf.append((z & 0x7F) | 0x80)
-                    z >>= 7
-                buf.append(z)
-            else:
-                w.i64(t)  # negative, huge or not an int: the checked path
-            buf += pack_fixed(s.steer, s.ax)
-            for channel in (s.yaw_rate, s.ay, s.speed):
-                if channel is None:
-                    buf.append(0)
-                else:
-                    buf.append(1)
-                    buf += pack(channel)
+        _write_samples(w, self.samples)
 
     @classmethod
     def _read(cls, r: Reader) -> SampleBatch:
-        samples = []
-        for _ in range(r.length()):
-            t_us = r.i64()
-            steer = r.f64()
-            ax = r.f64()
-            samples.append(Sample(t_us, steer, ax, r.opt_f64(), r.opt_f64(), r.opt_f64()))
-        return cls(samples)
+        return cls(_read_samples(r))
 
     def _to_obj(self) -> dict[str, Any]:
         return {"version": self.version, "samples": [s._to_obj() for s in self.samples]}
 
     @classmethod
     def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> SampleBatch:
-        items = jr.field(obj, "samples", "")
-        if not isinstance(items, list):
-            raise jr.error("samples", "expected an array of samples")
-        return cls([Sample._from_obj(v, jr, f"samples[{i}]") for i, v in enumerate(items)])
+        return cls(_samples_from_obj(obj, jr, ""))
+
+
+def _write_samples(w: Writer, samples: list[Sample]) -> None:
+    """A ``Vec<Sample>``: the length, then each sample (the hot path of a publisher)."""
+    w.varint(len(samples))
+    buf = w.buf
+    pack_fixed = _SAMPLE_FIXED.pack
+    pack = _F64.pack
+    for s in samples:
+        t = s.t_us
+        if type(t) is int and 0 <= t < 1 << 62:  # the common case, inlined
+            z = t << 1
+            while z >= 0x80:
+                buf.append((z & 0x7F) | 0x80)
+                z >>= 7
+            buf.append(z)
+        else:
+            w.i64(t)  # negative, huge or not an int: the checked path
+        buf += pack_fixed(s.steer, s.ax)
+        for channel in (s.yaw_rate, s.ay, s.speed):
+            if channel is None:
+                buf.append(0)
+            else:
+                buf.append(1)
+                buf += pack(channel)
+
+
+def _read_samples(r: Reader) -> list[Sample]:
+    """A ``Vec<Sample>``."""
+    samples = []
+    for _ in range(r.length()):
+        t_us = r.i64()
+        steer = r.f64()
+        ax = r.f64()
+        samples.append(Sample(t_us, steer, ax, r.opt_f64(), r.opt_f64(), r.opt_f64()))
+    return samples
+
+
+def _samples_from_obj(obj: Mapping[str, Any], jr: JsonReader, path: str) -> list[Sample]:
+    """The ``samples`` array of ``obj`` (at ``path``) in JSON form."""
+    where = f"{path}.samples" if path else "samples"
+    items = jr.field(obj, "samples", path)
+    if not isinstance(items, list):
+        raise jr.error(where, "expected an array of samples")
+    return [Sample._from_obj(v, jr, f"{where}[{i}]") for i, v in enumerate(items)]
 
 
 # ---------------------------------------------------------------------------
@@ -298,30 +314,46 @@ class EstimateBatch(Message):
 
     def _write(self, w: Writer) -> None:
         w.u16(self.version)
-        w.varint(len(self.estimates))
-        for e in self.estimates:
-            e._write(w)
+        _write_estimates(w, self.estimates)
 
     @classmethod
     def _read(cls, r: Reader) -> EstimateBatch:
-        n = r.length()
-        start = r.pos
-        try:
-            return cls(_read_estimates_fast(r, n))
-        except _SlowPath:
-            r.pos = start
-            read = Estimate._read
-            return cls([read(r) for _ in range(n)])
+        return cls(_read_estimates(r))
 
     def _to_obj(self) -> dict[str, Any]:
         return {"version": self.version, "estimates": [e._to_obj() for e in self.estimates]}
 
     @classmethod
     def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> EstimateBatch:
-        items = jr.field(obj, "estimates", "")
-        if not isinstance(items, list):
-            raise jr.error("estimates", "expected an array of estimates")
-        return cls([Estimate._from_obj(v, jr, f"estimates[{i}]") for i, v in enumerate(items)])
+        return cls(_estimates_from_obj(obj, jr, ""))
+
+
+def _read_estimates(r: Reader) -> list[Estimate]:
+    """A ``Vec<Estimate>``: the fast decoder, or the checked one if anything is unusual."""
+    n = r.length()
+    start = r.pos
+    try:
+        return _read_estimates_fast(r, n)
+    except _SlowPath:
+        r.pos = start
+        read = Estimate._read
+        return [read(r) for _ in range(n)]
+
+
+def _write_estimates(w: Writer, estimates: list[Estimate]) -> None:
+    """A ``Vec<Estimate>``."""
+    w.varint(len(estimates))
+    for e in estimates:
+        e._write(w)
+
+
+def _estimates_from_obj(obj: Mapping[str, Any], jr: JsonReader, path: str) -> list[Estimate]:
+    """The ``estimates`` array of ``obj`` (at ``path``) in JSON form."""
+    where = f"{path}.estimates" if path else "estimates"
+    items = jr.field(obj, "estimates", path)
+    if not isinstance(items, list):
+        raise jr.error(where, "expected an array of estimates")
+    return [Estimate._from_obj(v, jr, f"{where}[{i}]") for i, v in enumerate(items)]
 
 
 # ---------------------------------------------------------------------------
@@ -653,8 +685,217 @@ class ErrorReply(Message):
         )
 
 
+# ---------------------------------------------------------------------------
+# Fleet batches on shard keys (docs/PROTOCOL.md, shard keys)
+
+
+@dataclass(slots=True)
+class VehicleSamples:
+    """One vehicle's samples inside a :class:`FleetSampleBatch`, oldest first."""
+
+    vehicle_id: str
+    samples: list[Sample] = field(default_factory=list)
+
+    def _write(self, w: Writer) -> None:
+        w.string(self.vehicle_id)
+        _write_samples(w, self.samples)
+
+    @classmethod
+    def _read(cls, r: Reader) -> VehicleSamples:
+        return cls(r.string(), _read_samples(r))
+
+    def _to_obj(self) -> dict[str, Any]:
+        return {"vehicle_id": self.vehicle_id, "samples": [s._to_obj() for s in self.samples]}
+
+    @classmethod
+    def _from_obj(cls, value: Any, jr: JsonReader, path: str) -> VehicleSamples:
+        obj = jr.obj(value, path)
+        return cls(
+            vehicle_id=jr.string(jr.field(obj, "vehicle_id", path), f"{path}.vehicle_id"),
+            samples=_samples_from_obj(obj, jr, path),
+        )
+
+
+@dataclass(slots=True)
+class FleetSampleBatch(Message):
+    """Samples of several vehicles of one shard (on ``…/v1/shards/{s}/samples``).
+
+    Its size for the service's batch limit is the total number of samples
+    over all vehicles (:attr:`batch_len`).
+    """
+
+    TYPE_NAME: ClassVar[str] = "FleetSampleBatch"
+    version: int = field(default=PROTOCOL_VERSION, kw_only=True)
+    vehicles: list[VehicleSamples] = field(default_factory=list)
+
+    @property
+    def batch_len(self) -> int:
+        """Samples over all vehicles."""
+        return sum(len(v.samples) for v in self.vehicles)
+
+    def _write(self, w: Writer) -> None:
+        w.u16(self.version)
+        w.varint(len(self.vehicles))
+        for v in self.vehicles:
+            v._write(w)
+
+    @classmethod
+    def _read(cls, r: Reader) -> FleetSampleBatch:
+        return cls([VehicleSamples._read(r) for _ in range(r.length())])
+
+    def _to_obj(self) -> dict[str, Any]:
+        return {"version": self.version, "vehicles": [v._to_obj() for v in self.vehicles]}
+
+    @classmethod
+    def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> FleetSampleBatch:
+        items = jr.field(obj, "vehicles", "")
+        if not isinstance(items, list):
+            raise jr.error("vehicles", "expected an array of {vehicle_id, samples} objects")
+        return cls([VehicleSamples._from_obj(v, jr, f"vehicles[{i}]") for i, v in enumerate(items)])
+
+
+@dataclass(slots=True)
+class VehicleEstimates:
+    """One vehicle's estimates inside a :class:`FleetEstimateBatch`, in sample order."""
+
+    vehicle_id: str
+    estimates: list[Estimate] = field(default_factory=list)
+
+    def _write(self, w: Writer) -> None:
+        w.string(self.vehicle_id)
+        _write_estimates(w, self.estimates)
+
+    @classmethod
+    def _read(cls, r: Reader) -> VehicleEstimates:
+        return cls(r.string(), _read_estimates(r))
+
+    def _to_obj(self) -> dict[str, Any]:
+        return {"vehicle_id": self.vehicle_id, "estimates": [e._to_obj() for e in self.estimates]}
+
+    @classmethod
+    def _from_obj(cls, value: Any, jr: JsonReader, path: str) -> VehicleEstimates:
+        obj = jr.obj(value, path)
+        return cls(
+            vehicle_id=jr.string(jr.field(obj, "vehicle_id", path), f"{path}.vehicle_id"),
+            estimates=_estimates_from_obj(obj, jr, path),
+        )
+
+
+@dataclass(slots=True)
+class FleetEstimateBatch(Message):
+    """Estimates of several vehicles of one shard (on ``…/v1/shards/{s}/estimates``).
+
+    One ``FleetSampleBatch`` may be answered by several of these (one per
+    service worker); each vehicle's estimates arrive in order.
+    """
+
+    TYPE_NAME: ClassVar[str] = "FleetEstimateBatch"
+    version: int = field(default=PROTOCOL_VERSION, kw_only=True)
+    vehicles: list[VehicleEstimates] = field(default_factory=list)
+
+    @property
+    def batch_len(self) -> int:
+        """Estimates over all vehicles."""
+        return sum(len(v.estimates) for v in self.vehicles)
+
+    def _write(self, w: Writer) -> None:
+        w.u16(self.version)
+        w.varint(len(self.vehicles))
+        for v in self.vehicles:
+            v._write(w)
+
+    @classmethod
+    def _read(cls, r: Reader) -> FleetEstimateBatch:
+        return cls([VehicleEstimates._read(r) for _ in range(r.length())])
+
+    def _to_obj(self) -> dict[str, Any]:
+        return {"version": self.version, "vehicles": [v._to_obj() for v in self.vehicles]}
+
+    @classmethod
+    def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> FleetEstimateBatch:
+        items = jr.field(obj, "vehicles", "")
+        if not isinstance(items, list):
+            raise jr.error("vehicles", "expected an array of {vehicle_id, estimates} objects")
+        return cls([VehicleEstimates._from_obj(v, jr, f"vehicles[{i}]") for i, v in enumerate(items)])
+
+
+@dataclass(slots=True)
+class ShardRange:
+    """Shards ``first`` to ``last``, both inclusive."""
+
+    first: int
+    last: int
+
+    def _write(self, w: Writer) -> None:
+        w.u32(self.first)
+        w.u32(self.last)
+
+    @classmethod
+    def _read(cls, r: Reader) -> ShardRange:
+        return cls(r.u32(), r.u32())
+
+    def _to_obj(self) -> dict[str, Any]:
+        return {"first": self.first, "last": self.last}
+
+    @classmethod
+    def _from_obj(cls, value: Any, jr: JsonReader, path: str) -> ShardRange:
+        obj = jr.obj(value, path)
+        return cls(
+            first=jr.integer(jr.field(obj, "first", path), f"{path}.first", 0, U32_MAX),
+            last=jr.integer(jr.field(obj, "last", path), f"{path}.last", 0, U32_MAX),
+        )
+
+
+@dataclass(slots=True)
+class ShardMap(Message):
+    """Which of ``count`` shards an instance serves (reply on ``…/v1/service/{instance}/shards``)."""
+
+    TYPE_NAME: ClassVar[str] = "ShardMap"
+    version: int = field(default=PROTOCOL_VERSION, kw_only=True)
+    instance: str = ""
+    count: int = 0
+    served: list[ShardRange] = field(default_factory=list)
+
+    def _write(self, w: Writer) -> None:
+        w.u16(self.version)
+        w.string(self.instance)
+        w.u32(self.count)
+        w.varint(len(self.served))
+        for r in self.served:
+            r._write(w)
+
+    @classmethod
+    def _read(cls, r: Reader) -> ShardMap:
+        instance = r.string()
+        count = r.u32()
+        return cls(instance, count, [ShardRange._read(r) for _ in range(r.length())])
+
+    def _to_obj(self) -> dict[str, Any]:
+        return {
+            "version": self.version,
+            "instance": self.instance,
+            "count": self.count,
+            "served": [r._to_obj() for r in self.served],
+        }
+
+    @classmethod
+    def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> ShardMap:
+        f = jr.field
+        items = f(obj, "served", "")
+        if not isinstance(items, list):
+            raise jr.error("served", "expected an array of {first, last} objects")
+        return cls(
+            instance=jr.string(f(obj, "instance", ""), "instance"),
+            count=jr.integer(f(obj, "count", ""), "count", 0, U32_MAX),
+            served=[ShardRange._from_obj(v, jr, f"served[{i}]") for i, v in enumerate(items)],
+        )
+
+
 MESSAGE_TYPES: dict[str, type[Any]] = {
     cls.TYPE_NAME: cls
-    for cls in (SampleBatch, EstimateBatch, Event, VehicleState, VehicleConfig, ServiceStatus, ErrorReply)
+    for cls in (
+        SampleBatch, EstimateBatch, Event, VehicleState, VehicleConfig, ServiceStatus, ErrorReply,
+        FleetSampleBatch, FleetEstimateBatch, ShardMap,
+    )
 }
 """Every top-level message class by its wire type name."""

@@ -36,7 +36,7 @@ def read_enum(r: Reader, table: EnumTable) -> Any:
 
 
 class Message:
-    """Base of the seven top-level message types."""
+    """Base of the top-level message types."""
 
     TYPE_NAME: ClassVar[str]
     version: int
