@@ -134,6 +134,7 @@ class FleetPublisher:
         self._client = client
         self._buffers: dict[int, _ShardBuffer] = {}
         self._publishers: dict[int, Union[zenoh.Publisher, zenoh.ext.AdvancedPublisher]] = {}
+        self._shards_used: set[int] = set()
         self._encoding = wire.encoding_string(FleetSampleBatch.TYPE_NAME, client.codec)
         self._buffer_lock = threading.Lock()
         self._send_lock = threading.Lock()  # held from taking a batch to its put: batches go out in order
@@ -209,8 +210,8 @@ class FleetPublisher:
 
     @property
     def shards_used(self) -> list[int]:
-        """The shards this publisher has declared a publisher for."""
-        return sorted(self._publishers)
+        """The shards this publisher has declared a publisher for (so far, also after :meth:`close`)."""
+        return sorted(self._shards_used)
 
     def __enter__(self) -> FleetPublisher:
         return self
@@ -268,6 +269,7 @@ class FleetPublisher:
             else:
                 pub = session.declare_publisher(key, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK)
             self._publishers[shard] = pub
+            self._shards_used.add(shard)
         return pub
 
     def _raise_failure(self) -> None:

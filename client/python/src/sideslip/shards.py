@@ -20,6 +20,9 @@ from typing import Iterable, Iterator
 DEFAULT_SHARD_COUNT = 256
 """Shards of a deployment unless the service is told otherwise."""
 
+MAX_SHARD_COUNT = 65_536
+"""The largest shard count the protocol accepts."""
+
 _FNV_OFFSET = 0xCBF29CE484222325
 _FNV_PRIME = 0x100000001B3
 _U64 = (1 << 64) - 1
@@ -34,9 +37,12 @@ def fnv1a64(data: bytes) -> int:
 
 
 def check_count(count: int) -> int:
-    """``count`` if it is a usable shard count (1 to 2³²−1); otherwise ValueError."""
-    if type(count) is not int or not 1 <= count <= 0xFFFF_FFFF:
-        raise ValueError(f"shard count must be an integer from 1 to 4294967295, not {count!r}")
+    """``count`` if it is a usable shard count (1 to 65 536); otherwise ValueError."""
+    if type(count) is not int or not 1 <= count <= MAX_SHARD_COUNT:
+        raise ValueError(
+            f"shard count must be an integer from 1 to {MAX_SHARD_COUNT} (default {DEFAULT_SHARD_COUNT}, "
+            f"the same in every instance and gateway of a deployment), not {count!r}"
+        )
     return count
 
 
