@@ -43,7 +43,7 @@ pub struct Client {
 
 /// How often a vehicle's publisher tells the service its last sequence
 /// number, when it changed (so that lost last batches are noticed too).
-const HEARTBEAT: Duration = Duration::from_secs(1);
+pub(crate) const HEARTBEAT: Duration = Duration::from_secs(1);
 
 /// The decoded replies to one query.
 struct Replies<T> {

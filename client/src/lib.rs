@@ -11,6 +11,10 @@
 //!   always off.
 //! - [`Error`]: the service's refusals ([`Error::Service`]) and everything
 //!   else that can go wrong, each with a message that says what to do.
+//! - [`FleetPublisher`] and [`FleetSubscriber`] ([`fleet`]): for gateways
+//!   and backends with many vehicles, samples grouped by shard per tick on
+//!   the shard keys and estimates handed out by vehicle id; Zenoh entities
+//!   grow with the shards, not with the fleet.
 //! - [`replay`]: turning a SPEC §7 sample log into paced per-vehicle
 //!   batches; [`config_edit`]: `key=value` edits of a [`VehicleConfig`].
 //!
@@ -56,16 +60,21 @@ mod client;
 pub mod config;
 pub mod config_edit;
 mod error;
+pub mod fleet;
 pub mod replay;
 mod subscription;
 
 pub use client::Client;
 pub use config::{ClientConfig, Mode, DEFAULT_ENDPOINT, DEFAULT_PUBLISHER_CACHE, DEFAULT_QUERY_TIMEOUT};
 pub use error::{Error, Result};
+pub use fleet::{
+    FleetEvents, FleetOptions, FleetPublisher, FleetStats, FleetSubscriber, FleetSubscriberOptions,
+};
 pub use subscription::Subscription;
 
+pub use sideslip_proto::shards::{shard_of, ShardSet, DEFAULT_SHARD_COUNT};
 pub use sideslip_proto::{
     self as proto, Codec, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterKind,
-    InstanceId, Prefix, RejectReason, Sample, SampleBatch, ServiceStatus, VehicleConfig, VehicleId,
-    VehicleState,
+    FleetEstimateBatch, FleetSampleBatch, InstanceId, Prefix, RejectReason, Sample, SampleBatch,
+    ServiceStatus, VehicleConfig, VehicleEstimates, VehicleId, VehicleSamples, VehicleState,
 };

@@ -138,3 +138,86 @@ async fn replay_fast_waits_for_the_estimates_and_writes_them() {
     let _ = std::fs::remove_dir_all(&dir);
     fake.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_fleet_groups_by_shard_and_collects_the_estimates_from_the_shard_keys() {
+    let fake = FakeService::start().await;
+    let dir = std::env::temp_dir().join(format!("sideslip-client-cli-fleet-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let log = dir.join("log.csv");
+    let vehicles: Vec<String> = (0..50).map(|k| format!("gw-{k}")).collect();
+    let mut text = String::from("vehicle_id,t,steer,ax,yaw_rate,ay,speed\n");
+    for i in 0..20 {
+        for vehicle in &vehicles {
+            text.push_str(&format!(
+                "{vehicle},{}.{:02},0.01,0.1,0.02,,20\n",
+                i / 100,
+                i % 100
+            ));
+        }
+    }
+    std::fs::write(&log, text).expect("write log");
+    let est = dir.join("est.csv");
+    let out = run(args(
+        &fake.endpoint,
+        &[
+            "--json",
+            "replay",
+            log.to_str().expect("utf-8 path"),
+            "--fast",
+            "--batch",
+            "5",
+            "--fleet",
+            "--period-ms",
+            "5",
+            "--max-samples",
+            "300",
+            "--shard-count",
+            "8",
+            "--output",
+            est.to_str().expect("utf-8 path"),
+        ],
+    ))
+    .await;
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(summary["samples_sent"], 1000);
+    assert_eq!(summary["vehicles"], 50);
+    assert_eq!(summary["returned"]["estimates"], 1000);
+    // 1000 samples in batches of at most 300 over at most 8 shards: far
+    // fewer puts than the 200 per-vehicle batches of 5.
+    let puts = summary["batches_sent"].as_u64().expect("a count");
+    assert!((4..=200).contains(&puts), "{puts} fleet batches");
+    let records: Vec<_> = EstimateLogReader::new(std::fs::read(&est).expect("estimate log").as_slice())
+        .expect("header")
+        .collect::<Result<_, _>>()
+        .expect("valid rows");
+    assert_eq!(records.len(), 1000);
+    for vehicle in ["gw-0", "gw-49"] {
+        let times: Vec<i64> = records
+            .iter()
+            .filter(|r| r.vehicle_id.as_str() == vehicle)
+            .map(|r| r.estimate.t_us)
+            .collect();
+        assert_eq!(
+            times,
+            (0..20).map(|i| i * 10_000).collect::<Vec<i64>>(),
+            "{vehicle}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    fake.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_flags_need_fleet() {
+    let out = run(vec![
+        "replay".into(),
+        "log.csv".into(),
+        "--period-ms".into(),
+        "5".into(),
+    ])
+    .await;
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--fleet"), "{}", stderr(&out));
+}

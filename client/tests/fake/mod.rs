@@ -2,6 +2,10 @@
 //! testing the client: a router session on a free loopback port (multicast
 //! off) that
 //!
+//! - answers every `FleetSampleBatch` on `…/shards/{s}/samples` with one
+//!   `FleetEstimateBatch` on `…/shards/{s}/estimates` (the same fixed
+//!   estimates, per vehicle) and a `filter_created` event on
+//!   `…/shards/{s}/events` for each new vehicle;
 //! - answers every `SampleBatch` with an `EstimateBatch` holding one fixed
 //!   estimate per sample (its `t_us`, the measured yaw rate and speed), in
 //!   the batch's codec, and puts a `filter_created` event on a vehicle's
@@ -22,10 +26,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use sideslip_proto::codec::{encode_with, Encoding as WireEncoding};
-use sideslip_proto::keys::{Channel, KeyTarget, Keys};
+use sideslip_proto::keys::{Channel, KeyTarget, Keys, ShardChannel};
 use sideslip_proto::{
     Codec, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, FilterKind,
-    InstanceId, Message, RejectReason, SampleBatch, ServiceStatus, VehicleConfig, VehicleId, VehicleState,
+    FleetEstimateBatch, FleetSampleBatch, InstanceId, Message, RejectReason, SampleBatch, ServiceStatus,
+    VehicleConfig, VehicleEstimates, VehicleId, VehicleState,
 };
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
@@ -157,6 +162,18 @@ impl FakeService {
             }
         });
 
+        let fleet = session
+            .declare_subscriber(keys.all_shards(ShardChannel::Samples))
+            .await
+            .expect("declare the fleet samples subscriber");
+        let (s, k, sn) = (session.clone(), keys.clone(), Arc::clone(&seen));
+        tokio::spawn(async move {
+            let mut created = HashSet::new();
+            while let Ok(sample) = fleet.recv_async().await {
+                answer_fleet_batch(&s, &k, &sn, &mut created, &sample).await;
+            }
+        });
+
         let state = session
             .declare_queryable(keys.all_vehicles(Channel::State))
             .complete(true)
@@ -284,6 +301,53 @@ async fn answer_batch(
         codec,
     )
     .await;
+}
+
+async fn answer_fleet_batch(
+    session: &Session,
+    keys: &Keys,
+    seen: &Seen,
+    created: &mut HashSet<String>,
+    sample: &zenoh::sample::Sample,
+) {
+    let Ok(KeyTarget::Shard { shard, .. }) = keys.parse(sample.key_expr().as_str()) else {
+        return;
+    };
+    let encoding = sample.encoding().to_string();
+    let Ok(batch) = sideslip_proto::decode::<FleetSampleBatch>(&sample.payload().to_bytes(), &encoding)
+    else {
+        return;
+    };
+    let codec = WireEncoding::parse(&encoding)
+        .map(|e| e.codec)
+        .unwrap_or_default();
+    record(seen, codec);
+    seen.samples
+        .fetch_add(batch.sample_count() as u64, Ordering::SeqCst);
+    let mut answer = Vec::with_capacity(batch.vehicles.len());
+    for entry in batch.vehicles {
+        if created.insert(entry.vehicle_id.clone()) {
+            let event = Event {
+                version: 1,
+                vehicle_id: entry.vehicle_id.clone(),
+                t_us: entry.samples.first().map(|s| s.t_us),
+                kind: EventKind::FilterCreated,
+                message: format!("filter created for {}", entry.vehicle_id),
+            };
+            put(session, keys.shard(shard, ShardChannel::Events), &event, codec).await;
+        }
+        let estimates = entry
+            .samples
+            .iter()
+            .map(|s| estimate(s.t_us, s.yaw_rate.unwrap_or(0.0), s.speed.unwrap_or(0.0)))
+            .collect();
+        answer.push(VehicleEstimates {
+            vehicle_id: entry.vehicle_id,
+            estimates,
+        });
+    }
+    let out = FleetEstimateBatch::new(answer);
+    put(session, keys.shard(shard, ShardChannel::Estimates), &out, codec).await;
 }
 
 /// The codec to answer `query` in (PROTOCOL.md §3), recorded in `seen`.

@@ -1,7 +1,9 @@
 //! `sideslip-client replay LOG.csv`: sends a sample log (SPEC §7, many
 //! vehicles) to the service, in real time or as fast as possible, with
 //! progress and a summary; optionally waits for the estimates and writes
-//! them as an estimate log.
+//! them as an estimate log. With `--fleet` the samples go through the
+//! [`FleetPublisher`]: grouped by shard per tick on the shard keys, as a
+//! gateway for many vehicles sends them (`docs/PROTOCOL.md`, shard keys).
 
 use std::collections::{BTreeMap, HashSet};
 use std::fs::File;
@@ -16,7 +18,10 @@ use serde::Serialize;
 use sideslip_client::proto::csvlog::{EstimateLogWriter, SampleLogReader};
 use sideslip_client::proto::RejectReason;
 use sideslip_client::replay::{group_by_vehicle, plan, wait_before, ReplayPlan};
-use sideslip_client::{Client, EstimateBatch, Event, EventKind, Subscription, VehicleId};
+use sideslip_client::{
+    Client, Estimate, EstimateBatch, Event, EventKind, FleetEvents, FleetOptions, FleetPublisher,
+    FleetSubscriber, FleetSubscriberOptions, Subscription, VehicleId,
+};
 use tokio::sync::watch;
 
 use crate::failure::Failure;
@@ -53,6 +58,28 @@ pub struct ReplayArgs {
     /// --wait-estimates).
     #[arg(long, value_name = "EST.csv")]
     pub output: Option<PathBuf>,
+    /// Send as a fleet gateway: every vehicle's batches grouped by shard
+    /// into one fleet batch per shard per tick, on the shard keys (and
+    /// estimates, with --wait-estimates, from the shard keys).
+    #[arg(long)]
+    pub fleet: bool,
+    /// With --fleet: the tick, milliseconds; every shard's buffer goes out at least this often.
+    #[arg(long, value_name = "MS", default_value_t = 10, requires = "fleet", value_parser = parse_period_ms)]
+    pub period_ms: u64,
+    /// With --fleet: a shard's buffer goes out as soon as it holds N samples (1 to 10000).
+    #[arg(long, value_name = "N", default_value_t = 1000, requires = "fleet", value_parser = parse_batch)]
+    pub max_samples: usize,
+    /// With --fleet: the deployment's number of shards (the service's).
+    #[arg(long, value_name = "S", default_value_t = sideslip_client::DEFAULT_SHARD_COUNT, requires = "fleet",
+          value_parser = clap::value_parser!(u32).range(1..))]
+    pub shard_count: u32,
+}
+
+fn parse_period_ms(text: &str) -> Result<u64, String> {
+    match text.parse::<u64>() {
+        Ok(ms) if (1..=60_000).contains(&ms) => Ok(ms),
+        _ => Err(format!("`{text}`: give a tick from 1 to 60000 ms")),
+    }
 }
 
 fn parse_batch(text: &str) -> Result<usize, String> {
@@ -100,17 +127,33 @@ pub async fn run(client: &Client, args: ReplayArgs, json: bool) -> Result<(), Fa
     }
     let realtime = !args.fast;
     let wait = args.wait_estimates || args.output.is_some();
+    let fleet = match args.fleet {
+        true => Some(FleetOptions {
+            shard_count: args.shard_count,
+            period: Duration::from_millis(args.period_ms),
+            max_samples: args.max_samples,
+            ..FleetOptions::default()
+        }),
+        false => None,
+    };
     eprintln!(
-        "sideslip-client: replaying {} samples of {} vehicles from {} ({}, batches of {})",
+        "sideslip-client: replaying {} samples of {} vehicles from {} ({}, batches of {}{})",
         plan.samples,
         plan.vehicles,
         args.log.display(),
         if realtime { "real time" } else { "fast" },
-        args.batch
+        args.batch,
+        match &fleet {
+            Some(f) => format!(
+                " per vehicle, grouped into {} shards every {} ms, at most {} samples a put",
+                f.shard_count, args.period_ms, f.max_samples
+            ),
+            None => String::new(),
+        }
     );
 
     let collector = match wait {
-        true => Some(Collector::start(client, &plan, args.output.as_deref()).await?),
+        true => Some(Collector::start(client, &plan, args.output.as_deref(), fleet.as_ref()).await?),
         false => None,
     };
 
@@ -123,7 +166,7 @@ pub async fn run(client: &Client, args: ReplayArgs, json: bool) -> Result<(), Fa
     let started = Instant::now();
     let interrupted = tokio::signal::ctrl_c();
     tokio::pin!(interrupted);
-    let sending = send(client, &plan, realtime, started, &mut summary);
+    let sending = send(client, &plan, realtime, fleet, started, &mut summary);
     tokio::select! {
         sent = sending => sent?,
         _ = &mut interrupted => summary.interrupted = true,
@@ -183,14 +226,21 @@ fn load(
 }
 
 /// Publishes every batch of the plan, pacing in real time if asked, and
-/// shows progress on stderr.
+/// shows progress on stderr: one put per batch, or with `fleet` through a
+/// [`FleetPublisher`] (closed at the end, so that nothing stays buffered;
+/// `batches_sent` then counts its fleet batches).
 async fn send(
     client: &Client,
     plan: &ReplayPlan,
     realtime: bool,
+    fleet: Option<FleetOptions>,
     started: Instant,
     summary: &mut Summary,
 ) -> Result<(), Failure> {
+    let fleet = match fleet {
+        Some(options) => Some(FleetPublisher::new(client, options).await?),
+        None => None,
+    };
     let mut progress = Progress::new(plan.samples as u64);
     for batch in &plan.batches {
         if realtime {
@@ -199,10 +249,18 @@ async fn send(
                 tokio::time::sleep(delay).await;
             }
         }
-        client.publish(&batch.vehicle, &batch.samples).await?;
+        match &fleet {
+            Some(publisher) => publisher.add(&batch.vehicle, &batch.samples).await?,
+            None => {
+                client.publish(&batch.vehicle, &batch.samples).await?;
+                summary.batches_sent += 1;
+            }
+        }
         summary.samples_sent += batch.samples.len() as u64;
-        summary.batches_sent += 1;
         progress.update(summary.samples_sent, started);
+    }
+    if let Some(publisher) = fleet {
+        summary.batches_sent = publisher.close().await?.batches_put;
     }
     progress.done();
     Ok(())
@@ -264,9 +322,28 @@ struct Collector {
 }
 
 impl Collector {
-    async fn start(client: &Client, plan: &ReplayPlan, output: Option<&Path>) -> Result<Collector, Failure> {
-        let estimates = client.subscribe_estimates(None).await?;
-        let events = client.subscribe_events(None).await?;
+    async fn start(
+        client: &Client,
+        plan: &ReplayPlan,
+        output: Option<&Path>,
+        fleet: Option<&FleetOptions>,
+    ) -> Result<Collector, Failure> {
+        let streams = match fleet {
+            None => Streams::Vehicles {
+                estimates: client.subscribe_estimates(None).await?,
+                events: client.subscribe_events(None).await?,
+            },
+            Some(options) => {
+                let follow = FleetSubscriberOptions {
+                    shard_count: Some(options.shard_count),
+                    ..FleetSubscriberOptions::default()
+                };
+                Streams::Fleet {
+                    estimates: FleetSubscriber::new(client, follow).await?,
+                    events: FleetEvents::new(client).await?,
+                }
+            }
+        };
         let writer = match output {
             Some(path) => {
                 let file = File::create(path)
@@ -280,7 +357,7 @@ impl Collector {
         let vehicles: Arc<HashSet<VehicleId>> =
             Arc::new(plan.batches.iter().map(|b| b.vehicle.clone()).collect());
         let (sent, sent_rx) = watch::channel(None);
-        let task = tokio::spawn(collect(estimates, events, vehicles, writer, sent_rx));
+        let task = tokio::spawn(collect(streams, vehicles, writer, sent_rx));
         Ok(Collector { sent, task })
     }
 
@@ -295,9 +372,39 @@ impl Collector {
     }
 }
 
+/// Where the estimates and events come from: the per-vehicle keys, or the
+/// shard keys with --fleet.
+enum Streams {
+    Vehicles {
+        estimates: Subscription<EstimateBatch>,
+        events: Subscription<Event>,
+    },
+    Fleet {
+        estimates: FleetSubscriber,
+        events: FleetEvents,
+    },
+}
+
+impl Streams {
+    async fn estimates(&self) -> Option<sideslip_client::Result<(VehicleId, Vec<Estimate>)>> {
+        match self {
+            Streams::Vehicles { estimates, .. } => {
+                Some(estimates.recv().await?.map(|(id, batch)| (id, batch.estimates)))
+            }
+            Streams::Fleet { estimates, .. } => estimates.recv().await,
+        }
+    }
+
+    async fn events(&self) -> Option<sideslip_client::Result<(VehicleId, Event)>> {
+        match self {
+            Streams::Vehicles { events, .. } => events.recv().await,
+            Streams::Fleet { events, .. } => events.recv().await,
+        }
+    }
+}
+
 async fn collect(
-    estimates: Subscription<EstimateBatch>,
-    events: Subscription<Event>,
+    streams: Streams,
     vehicles: Arc<HashSet<VehicleId>>,
     mut writer: Option<(PathBuf, EstimateLogWriter<BufWriter<File>>)>,
     mut sent_rx: watch::Receiver<Option<(u64, Duration)>>,
@@ -315,23 +422,23 @@ async fn collect(
         // Idle timeout only once sending is over; restarts with each message.
         let idle = target.map_or(Duration::MAX, |(_, idle)| idle);
         tokio::select! {
-            received = estimates.recv() => match received {
+            received = streams.estimates() => match received {
                 None => break,
                 Some(Err(e)) => {
                     returned.decode_errors += 1;
                     tracing::warn!("skipping an estimate batch: {e}");
                 }
-                Some(Ok((id, batch))) if vehicles.contains(&id) => {
-                    returned.estimates += batch.estimates.len() as u64;
+                Some(Ok((id, estimates))) if vehicles.contains(&id) => {
+                    returned.estimates += estimates.len() as u64;
                     if let Some((path, w)) = writer.as_mut() {
-                        for e in &batch.estimates {
+                        for e in &estimates {
                             w.write(&id, e).map_err(|err| write_failed(path, err))?;
                         }
                     }
                 }
                 Some(Ok(_)) => {}
             },
-            received = events.recv() => match received {
+            received = streams.events() => match received {
                 None => break,
                 Some(Err(e)) => {
                     returned.decode_errors += 1;
