@@ -11,7 +11,7 @@ use sideslip_proto::codec::encode_with;
 use sideslip_proto::keys::{Channel, KeyTarget, Keys};
 use sideslip_proto::{
     Codec, ErrorReply, EstimateBatch, Event, InstanceId, Message, Sample, SampleBatch, ServiceStatus,
-    VehicleConfig, VehicleId, VehicleState,
+    ShardMap, VehicleConfig, VehicleId, VehicleState,
 };
 use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannel;
@@ -260,6 +260,21 @@ impl Client {
         let mut statuses = self.many(replies, "status of the service instances", false)?;
         statuses.sort_by(|a, b| a.instance.cmp(&b.instance));
         Ok(statuses)
+    }
+
+    /// The shard map of every instance that serves the shard keys (a query
+    /// on `{prefix}/v1/service/*/shards`), sorted by instance name: the
+    /// deployment's shard count and which shards each instance serves. A
+    /// gateway checks its shard count against it.
+    ///
+    /// Fails with [`Error::Timeout`] if no instance answered (none runs, or
+    /// the instances predate the shard keys).
+    pub async fn shard_maps(&self) -> Result<Vec<ShardMap>> {
+        let key = format!("{}/v1/service/*/shards", self.keys.prefix());
+        let replies = self.query::<ShardMap>(key, None).await?;
+        let mut maps = self.many(replies, "shard maps of the service instances", false)?;
+        maps.sort_by(|a, b| a.instance.cmp(&b.instance));
+        Ok(maps)
     }
 
     /// The names of the running service instances (their liveliness

@@ -173,7 +173,7 @@ async fn replay_fleet_groups_by_shard_and_collects_the_estimates_from_the_shard_
             "--max-samples",
             "300",
             "--shard-count",
-            "8",
+            &fake::SHARD_COUNT.to_string(),
             "--output",
             est.to_str().expect("utf-8 path"),
         ],
@@ -205,6 +205,45 @@ async fn replay_fleet_groups_by_shard_and_collects_the_estimates_from_the_shard_
             "{vehicle}"
         );
     }
+    let _ = std::fs::remove_dir_all(&dir);
+    fake.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_fleet_refuses_a_shard_count_other_than_the_services() {
+    let fake = FakeService::start().await;
+    let dir = std::env::temp_dir().join(format!("sideslip-client-cli-count-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let log = dir.join("log.csv");
+    std::fs::write(
+        &log,
+        "vehicle_id,t,steer,ax,yaw_rate,ay,speed\ngw-1,0.0,0,0,,,20\n",
+    )
+    .expect("write log");
+    let out = run(args(
+        &fake.endpoint,
+        &[
+            "replay",
+            log.to_str().expect("utf-8 path"),
+            "--fast",
+            "--fleet",
+            "--shard-count",
+            "16",
+        ],
+    ))
+    .await;
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let text = stderr(&out);
+    assert!(
+        text.contains("instance fake-1 divides the fleet into 8 shards"),
+        "{text}"
+    );
+    assert!(text.contains("give --shard-count 8"), "{text}");
+    assert_eq!(
+        fake.seen.samples.load(std::sync::atomic::Ordering::SeqCst),
+        0,
+        "nothing sent"
+    );
     let _ = std::fs::remove_dir_all(&dir);
     fake.stop().await;
 }

@@ -160,6 +160,16 @@ async fn state_config_status_and_instances_decode() {
     let instances = client.instances().await.expect("instances");
     let names: Vec<&str> = instances.iter().map(|i| i.as_str()).collect();
     assert_eq!(names, [fake::INSTANCE]);
+    let maps = client.shard_maps().await.expect("shard maps");
+    assert_eq!(maps.len(), 1);
+    assert_eq!(
+        (maps[0].instance.as_str(), maps[0].count),
+        (fake::INSTANCE, fake::SHARD_COUNT)
+    );
+    assert_eq!(
+        (maps[0].served[0].first, maps[0].served[0].last),
+        (0, fake::SHARD_COUNT - 1)
+    );
     fake.stop().await;
 }
 

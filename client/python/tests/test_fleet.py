@@ -19,11 +19,16 @@ from conftest import free_port
 from sideslip import (
     Client,
     Estimate,
+    Event,
+    EventKind,
+    FleetEvents,
     FleetEstimateBatch,
     FleetPublisher,
     FleetSampleBatch,
     FleetSubscriber,
     Sample,
+    ShardMap,
+    ShardRange,
     ShardSet,
     VehicleEstimates,
     codec,
@@ -64,6 +69,7 @@ class FleetStandIn:
         self.lock = threading.Lock()
         self._decls = [
             self.session.declare_subscriber("sideslip/v1/shards/*/samples", self._on_samples),
+            self.session.declare_queryable("sideslip/v1/service/standin/shards", self._on_shard_map),
             self.session.liveliness().declare_token("sideslip/v1/service/standin"),
         ]
 
@@ -79,6 +85,11 @@ class FleetStandIn:
             for part in (answer[:half], answer[half:]):
                 data, out_enc = codec.encode(FleetEstimateBatch(part), codec.parse_encoding(enc)[0])
                 self.session.put(out_key, data, encoding=out_enc)
+
+    def _on_shard_map(self, query: zenoh.Query) -> None:
+        which = "json" if query.parameters.get("encoding") == "json" else "postcard"
+        data, enc = codec.encode(ShardMap(instance="standin", count=64, served=[ShardRange(0, 63)]), which)  # type: ignore[arg-type]
+        query.reply(str(query.key_expr), data, encoding=enc)
 
     def samples_received(self) -> int:
         with self.lock:
@@ -343,3 +354,19 @@ def test_every_sample_comes_back_as_its_vehicles_estimate_in_order(which: str) -
             assert all(b.batch_len <= 300 for _, _, b in standin.puts)
     finally:
         standin.close()
+
+
+def test_fleet_events_name_their_vehicle_and_filter(standin: FleetStandIn, client: Client) -> None:
+    events = FleetEvents(client, vehicles=["car-1"], timeout=DEADLINE_S)
+    for vehicle_id, shard in (("car-2", 1), ("car-1", 2)):
+        data, enc = codec.encode(Event(vehicle_id=vehicle_id, t_us=0, kind=EventKind.FILTER_CREATED, message="new"))
+        standin.session.put(f"sideslip/v1/shards/{shard}/events", data, encoding=enc)
+    vehicle_id, event = events.recv(DEADLINE_S)  # type: ignore[misc]
+    assert (vehicle_id, event.kind) == ("car-1", EventKind.FILTER_CREATED)
+    events.close()
+
+
+def test_shard_maps(client: Client) -> None:
+    maps = client.shard_maps()
+    assert list(maps) == ["standin"]
+    assert maps["standin"].count == 64 and maps["standin"].served == [ShardRange(0, 63)]

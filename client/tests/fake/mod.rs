@@ -14,6 +14,7 @@
 //! - answers state queries for `car-1` and `car-2` (others: an
 //!   `unknown_vehicle` error reply), config get/set (a `max_gap` ≤ 0 is an
 //!   `invalid_config` error reply), and status of instance `fake-1`;
+//! - answers the shard map query of `fake-1` (all of [`SHARD_COUNT`] shards);
 //! - holds the liveliness token of `fake-1`.
 //!
 //! It records the codec of everything it received.
@@ -30,7 +31,7 @@ use sideslip_proto::keys::{Channel, KeyTarget, Keys, ShardChannel};
 use sideslip_proto::{
     Codec, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, FilterKind,
     FleetEstimateBatch, FleetSampleBatch, InstanceId, Message, RejectReason, SampleBatch, ServiceStatus,
-    VehicleConfig, VehicleEstimates, VehicleId, VehicleState,
+    ShardMap, ShardSet, VehicleConfig, VehicleEstimates, VehicleId, VehicleState,
 };
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
@@ -39,6 +40,8 @@ use zenoh::Session;
 
 /// The instance name of the fake.
 pub const INSTANCE: &str = "fake-1";
+/// The shard count the fake's shard map reports.
+pub const SHARD_COUNT: u32 = 8;
 /// The vehicles the fake has a state for.
 pub const KNOWN: [&str; 2] = ["car-1", "car-2"];
 
@@ -209,6 +212,26 @@ impl FakeService {
             while let Ok(query) = status_q.recv_async().await {
                 let codec = reply_codec(&sn, &query);
                 reply(&query, query.key_expr().as_str(), &status(), codec).await;
+            }
+        });
+
+        let shards_q = session
+            .declare_queryable(keys.shard_map(&instance))
+            .complete(true)
+            .await
+            .expect("declare the shard map queryable");
+        let sn = Arc::clone(&seen);
+        tokio::spawn(async move {
+            let all = ShardSet::all(SHARD_COUNT).expect("a valid count");
+            while let Ok(query) = shards_q.recv_async().await {
+                let codec = reply_codec(&sn, &query);
+                reply(
+                    &query,
+                    query.key_expr().as_str(),
+                    &ShardMap::new(INSTANCE, &all),
+                    codec,
+                )
+                .await;
             }
         });
 

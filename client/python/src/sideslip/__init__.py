@@ -31,7 +31,7 @@ from .errors import (
     UnsupportedVersion,
     WrongEncoding,
 )
-from .fleet import FleetPublisher, FleetSubscriber
+from .fleet import FleetEvents, FleetPublisher, FleetSubscriber
 from .keys import ALL, check_vehicle_id
 from .security import TlsFileError, check_tls_files
 from .messages import (
@@ -57,7 +57,7 @@ from .wire import PROTOCOL_VERSION
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALL", "DEFAULT_SHARD_COUNT", "FleetEstimateBatch", "FleetPublisher", "FleetSampleBatch", "FleetSubscriber",
+    "ALL", "DEFAULT_SHARD_COUNT", "FleetEstimateBatch", "FleetEvents", "FleetPublisher", "FleetSampleBatch", "FleetSubscriber",
     "ShardMap", "ShardRange", "ShardSet", "VehicleEstimates", "VehicleSamples", "shard_of", "PROTOCOL_VERSION", "AdaptiveWidth", "Client", "ConnectError", "DecodeError", "EncodeError",
     "ErrorCode", "ErrorReply", "Estimate", "EstimateBatch", "Event", "EventKind", "FilterConfig",
     "FilterHealth", "FilterKind", "FixedWidth", "Flags", "KernelKind", "Malformed", "NoReply",

@@ -34,7 +34,7 @@ from .codec import Codec, check_codec
 from .config import VehicleConfig
 from .errors import DecodeError, NoReply, ServiceError, SideslipError
 from .keys import ALL, Keys, check_vehicle_id
-from .messages import ErrorReply, EstimateBatch, Event, Sample, SampleBatch, ServiceStatus, VehicleState
+from .messages import ErrorReply, EstimateBatch, Event, Sample, SampleBatch, ServiceStatus, ShardMap, VehicleState
 from .security import check_tls_files, zenoh_settings
 
 log = logging.getLogger("sideslip")
@@ -631,6 +631,17 @@ class Client:
         if len(names) > 1:
             raise SideslipError(f"several instances answered ({', '.join(names)}); pass instance=…")
         return replies[0][1]
+
+    def shard_maps(self) -> dict[str, ShardMap]:
+        """Which shards of how many each instance serves (a query on
+        ``…/v1/service/*/shards``), by instance name; empty if none answers
+        (none runs, or the instances predate the shard keys). A gateway
+        checks its ``shard_count`` against it."""
+        try:
+            replies = self.query(self.keys.shard_map(ALL), ShardMap, many=True)
+        except NoReply:
+            return {}
+        return {m.instance: m for _, m in replies}
 
     def instances(self) -> list[str]:
         """The names of the running service instances (their liveliness tokens)."""

@@ -33,7 +33,7 @@ import zenoh.ext
 from . import codec as wire
 from .client import HEARTBEAT_S, MAX_BATCH, Receiver, _all_channels_ok, _clean_channels
 from .keys import check_vehicle_id
-from .messages import Estimate, FleetEstimateBatch, FleetSampleBatch, Sample, SampleBatch, VehicleSamples
+from .messages import Estimate, Event, FleetEstimateBatch, FleetSampleBatch, Sample, SampleBatch, VehicleSamples
 from .shards import DEFAULT_SHARD_COUNT, ShardSet, check_count, shard_of
 
 if TYPE_CHECKING:
@@ -344,3 +344,38 @@ class FleetSubscriber(Receiver[tuple[str, Estimate]]):
                 continue
             for estimate in entry.estimates:
                 self._deliver((entry.vehicle_id, estimate), key)
+
+
+class FleetEvents(Receiver[tuple[str, Event]]):
+    """The events of vehicles that came in on shard keys
+    (``…/v1/shards/*/events``, ordinary ``Event`` messages naming their vehicle):
+    iterate for ``(vehicle_id, Event)`` or pass ``callback(vehicle_id,
+    event)``; ``vehicles`` keeps only those vehicles' events. See
+    :class:`~sideslip.client.Receiver` for ``timeout``, ``limit`` and
+    :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        client: Client,
+        *,
+        vehicles: Optional[Iterable[str]] = None,
+        callback: Optional[Callable[[str, Event], Any]] = None,
+        timeout: Optional[float] = None,
+        limit: Optional[int] = None,
+        queue_size: int = 4096,
+    ) -> None:
+        super().__init__(callback, timeout, limit, queue_size)
+        self.vehicles: Optional[frozenset[str]] = (
+            None if vehicles is None else frozenset(check_vehicle_id(v) for v in vehicles)
+        )
+        self.key = client.keys.shard("*", "events")
+        self._declare(client.session, self.key, self._on_sample)
+        client._adopt(self)
+        client.sync()
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        event = self._decode(sample, Event)
+        if event is None or (self.vehicles is not None and event.vehicle_id not in self.vehicles):
+            return
+        self._deliver((event.vehicle_id, event), str(sample.key_expr))

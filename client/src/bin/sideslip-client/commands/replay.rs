@@ -127,6 +127,9 @@ pub async fn run(client: &Client, args: ReplayArgs, json: bool) -> Result<(), Fa
     }
     let realtime = !args.fast;
     let wait = args.wait_estimates || args.output.is_some();
+    if args.fleet {
+        check_shard_count(client, args.shard_count).await?;
+    }
     let fleet = match args.fleet {
         true => Some(FleetOptions {
             shard_count: args.shard_count,
@@ -189,6 +192,27 @@ pub async fn run(client: &Client, args: ReplayArgs, json: bool) -> Result<(), Fa
         return Err(Failure::Interrupted);
     }
     Ok(())
+}
+
+/// Refuses a `--shard-count` other than the service's (every vehicle would
+/// be rejected as `wrong_shard`); with no shard map answered (a service
+/// without shard keys, or none running) it warns and goes on.
+async fn check_shard_count(client: &Client, count: u32) -> Result<(), Failure> {
+    match client.shard_maps().await {
+        Ok(maps) => match maps.iter().find(|m| m.count != count) {
+            Some(other) => Err(Failure::Input(format!(
+                "instance {} divides the fleet into {} shards but --shard-count is {count}: \
+                 give --shard-count {} (every vehicle would be rejected as wrong_shard)",
+                other.instance, other.count, other.count
+            ))),
+            None => Ok(()),
+        },
+        Err(e) if e.is_unreachable() => {
+            eprintln!("sideslip-client: no shard map answered ({e}); going on with --shard-count {count}");
+            Ok(())
+        }
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// Reads and plans the log; returns the plan, the rows skipped as invalid
