@@ -11,10 +11,12 @@
 //!   always off.
 //! - [`Error`]: the service's refusals ([`Error::Service`]) and everything
 //!   else that can go wrong, each with a message that says what to do.
-//! - [`FleetPublisher`] and [`FleetSubscriber`] ([`fleet`]): for gateways
-//!   and backends with many vehicles, samples grouped by shard per tick on
-//!   the shard keys and estimates handed out by vehicle id; Zenoh entities
-//!   grow with the shards, not with the fleet.
+//! - [`FleetPublisher`], [`FleetSubscriber`] and [`FleetEvents`]
+//!   ([`fleet`]): for gateways and backends with many vehicles, samples
+//!   grouped by shard per tick on the shard keys (`docs/PROTOCOL.md` §15)
+//!   and estimates and events handed out by vehicle id; Zenoh entities grow
+//!   with the shards, not with the fleet. [`Client::shard_maps`] tells the
+//!   deployment's shard count.
 //! - [`replay`]: turning a SPEC §7 sample log into paced per-vehicle
 //!   batches; [`config_edit`]: `key=value` edits of a [`VehicleConfig`].
 //!
