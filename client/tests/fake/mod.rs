@@ -2,6 +2,10 @@
 //! testing the client: a router session on a free loopback port (multicast
 //! off) that
 //!
+//! - answers every `FleetSampleBatch` on `…/shards/{s}/samples` with one
+//!   `FleetEstimateBatch` on `…/shards/{s}/estimates` (the same fixed
+//!   estimates, per vehicle) and a `filter_created` event on
+//!   `…/shards/{s}/events` for each new vehicle;
 //! - answers every `SampleBatch` with an `EstimateBatch` holding one fixed
 //!   estimate per sample (its `t_us`, the measured yaw rate and speed), in
 //!   the batch's codec, and puts a `filter_created` event on a vehicle's
@@ -10,6 +14,7 @@
 //! - answers state queries for `car-1` and `car-2` (others: an
 //!   `unknown_vehicle` error reply), config get/set (a `max_gap` ≤ 0 is an
 //!   `invalid_config` error reply), and status of instance `fake-1`;
+//! - answers the shard map query of `fake-1` (all of [`SHARD_COUNT`] shards);
 //! - holds the liveliness token of `fake-1`.
 //!
 //! It records the codec of everything it received.
@@ -22,10 +27,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use sideslip_proto::codec::{encode_with, Encoding as WireEncoding};
-use sideslip_proto::keys::{Channel, KeyTarget, Keys};
+use sideslip_proto::keys::{Channel, KeyTarget, Keys, ShardChannel};
 use sideslip_proto::{
     Codec, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, FilterKind,
-    InstanceId, Message, RejectReason, SampleBatch, ServiceStatus, VehicleConfig, VehicleId, VehicleState,
+    FleetEstimateBatch, FleetSampleBatch, InstanceId, Message, RejectReason, SampleBatch, ServiceStatus,
+    ShardMap, ShardSet, VehicleConfig, VehicleEstimates, VehicleId, VehicleState,
 };
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
@@ -34,6 +40,8 @@ use zenoh::Session;
 
 /// The instance name of the fake.
 pub const INSTANCE: &str = "fake-1";
+/// The shard count the fake's shard map reports.
+pub const SHARD_COUNT: u32 = 8;
 /// The vehicles the fake has a state for.
 pub const KNOWN: [&str; 2] = ["car-1", "car-2"];
 
@@ -157,6 +165,18 @@ impl FakeService {
             }
         });
 
+        let fleet = session
+            .declare_subscriber(keys.all_shards(ShardChannel::Samples))
+            .await
+            .expect("declare the fleet samples subscriber");
+        let (s, k, sn) = (session.clone(), keys.clone(), Arc::clone(&seen));
+        tokio::spawn(async move {
+            let mut created = HashSet::new();
+            while let Ok(sample) = fleet.recv_async().await {
+                answer_fleet_batch(&s, &k, &sn, &mut created, &sample).await;
+            }
+        });
+
         let state = session
             .declare_queryable(keys.all_vehicles(Channel::State))
             .complete(true)
@@ -192,6 +212,26 @@ impl FakeService {
             while let Ok(query) = status_q.recv_async().await {
                 let codec = reply_codec(&sn, &query);
                 reply(&query, query.key_expr().as_str(), &status(), codec).await;
+            }
+        });
+
+        let shards_q = session
+            .declare_queryable(keys.shard_map(&instance))
+            .complete(true)
+            .await
+            .expect("declare the shard map queryable");
+        let sn = Arc::clone(&seen);
+        tokio::spawn(async move {
+            let all = ShardSet::all(SHARD_COUNT).expect("a valid count");
+            while let Ok(query) = shards_q.recv_async().await {
+                let codec = reply_codec(&sn, &query);
+                reply(
+                    &query,
+                    query.key_expr().as_str(),
+                    &ShardMap::new(INSTANCE, &all),
+                    codec,
+                )
+                .await;
             }
         });
 
@@ -284,6 +324,53 @@ async fn answer_batch(
         codec,
     )
     .await;
+}
+
+async fn answer_fleet_batch(
+    session: &Session,
+    keys: &Keys,
+    seen: &Seen,
+    created: &mut HashSet<String>,
+    sample: &zenoh::sample::Sample,
+) {
+    let Ok(KeyTarget::Shard { shard, .. }) = keys.parse(sample.key_expr().as_str()) else {
+        return;
+    };
+    let encoding = sample.encoding().to_string();
+    let Ok(batch) = sideslip_proto::decode::<FleetSampleBatch>(&sample.payload().to_bytes(), &encoding)
+    else {
+        return;
+    };
+    let codec = WireEncoding::parse(&encoding)
+        .map(|e| e.codec)
+        .unwrap_or_default();
+    record(seen, codec);
+    seen.samples
+        .fetch_add(batch.sample_count() as u64, Ordering::SeqCst);
+    let mut answer = Vec::with_capacity(batch.vehicles.len());
+    for entry in batch.vehicles {
+        if created.insert(entry.vehicle_id.clone()) {
+            let event = Event {
+                version: 1,
+                vehicle_id: entry.vehicle_id.clone(),
+                t_us: entry.samples.first().map(|s| s.t_us),
+                kind: EventKind::FilterCreated,
+                message: format!("filter created for {}", entry.vehicle_id),
+            };
+            put(session, keys.shard(shard, ShardChannel::Events), &event, codec).await;
+        }
+        let estimates = entry
+            .samples
+            .iter()
+            .map(|s| estimate(s.t_us, s.yaw_rate.unwrap_or(0.0), s.speed.unwrap_or(0.0)))
+            .collect();
+        answer.push(VehicleEstimates {
+            vehicle_id: entry.vehicle_id,
+            estimates,
+        });
+    }
+    let out = FleetEstimateBatch::new(answer);
+    put(session, keys.shard(shard, ShardChannel::Estimates), &out, codec).await;
 }
 
 /// The codec to answer `query` in (PROTOCOL.md §3), recorded in `seen`.
