@@ -27,6 +27,10 @@
 //! - with `--tls`, each throughput case again with every link over TLS
 //!   (a throwaway CA and certificates made in a temporary directory at run
 //!   time), and the TLS / plain ratio.
+//!
+//! `--fleet N` runs the fleet on the shard keys instead ([`fleet`]).
+
+mod fleet;
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -91,7 +95,28 @@ pub struct Args {
     /// certificates made at run time) and report TLS / plain.
     #[arg(long)]
     pub tls: bool,
+    /// Instead of the cases above, a fleet of N vehicles on the shard keys
+    /// through the client's fleet publisher and subscriber: admission time,
+    /// sustained rate and latency at --rate-hz, flat-out rate, memory per
+    /// vehicle, beside the in-process lanes and raw Zenoh (docs/PERFORMANCE.md).
+    #[arg(long, value_name = "N")]
+    pub fleet: Option<u64>,
+    /// With --fleet: samples per second per vehicle of the paced phase.
+    #[arg(long, default_value_t = 10.0, requires = "fleet")]
+    pub rate_hz: f64,
+    /// With --fleet: seconds of the paced phase.
+    #[arg(long, default_value_t = 10.0, requires = "fleet")]
+    pub seconds: f64,
+    /// With --fleet: the gateway's tick, ms.
+    #[arg(long, default_value_t = 10, requires = "fleet")]
+    pub tick_ms: u64,
+    /// With --fleet: the deployment's shard count.
+    #[arg(long, default_value_t = sideslip_proto::DEFAULT_SHARD_COUNT, requires = "fleet")]
+    pub shard_count: u32,
 }
+
+/// The simulated cars' samples that the benchmark fleets reuse.
+type Runs = [Vec<sideslip_estimator::Sample>];
 
 /// Distinct simulated cars whose samples the benchmark fleet reuses (car `v`
 /// sends car `v % DISTINCT_RUNS`'s samples, on its own key).
@@ -111,6 +136,9 @@ pub fn run(args: &Args) -> Result<(), String> {
         );
     }
     let runs = simulated_runs()?;
+    if let Some(vehicles) = args.fleet {
+        return run_fleet(args, vehicles, &runs);
+    }
     let pki = if args.tls {
         Some(ThrowawayPki::new()?)
     } else {
@@ -237,6 +265,45 @@ pub fn run(args: &Args) -> Result<(), String> {
             let _ = writeln!(report, "{line}");
         }
     }
+    println!("{report}");
+    if let Some(path) = &args.out {
+        std::fs::write(path, &report).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// `--fleet`: the fleet bench alone.
+fn run_fleet(args: &Args, vehicles: u64, runs: &Runs) -> Result<(), String> {
+    if vehicles == 0
+        || !(args.rate_hz > 0.0 && args.rate_hz <= 100.0)
+        || args.seconds.is_nan()
+        || args.seconds <= 0.0
+        || args.tick_ms == 0
+    {
+        return Err("--fleet takes a positive number of vehicles, --rate-hz 0 to 100 (samples are 10 ms apart on the vehicles' clocks), --seconds and --tick-ms above 0".into());
+    }
+    let case = fleet::FleetCase {
+        vehicles,
+        rate_hz: args.rate_hz,
+        seconds: if args.quick {
+            args.seconds.min(2.0)
+        } else {
+            args.seconds
+        },
+        tick_ms: args.tick_ms,
+        shard_count: args.shard_count,
+        workers: args.workers,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut report = format!(
+        "sideslip bench --fleet: {cores} cores, filter {}\n",
+        TrackerConfig::default().filter.kind
+    );
+    report.push_str(&runtime.block_on(fleet::run(runs, &case))?);
     println!("{report}");
     if let Some(path) = &args.out {
         std::fs::write(path, &report).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
@@ -544,6 +611,29 @@ async fn declare_publishers(
 /// Reference: messages/s from a client session's blocking publisher to a
 /// counting subscriber in the embedded router's session, 1-sample payloads.
 async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
+    // A 1-sample SampleBatch's size in postcard.
+    let payload = encode_with(
+        &SampleBatch::new(vec![wire_sample(&sideslip_estimator::Sample {
+            t_us: 123_456_789,
+            steer: 0.1,
+            ax: 0.2,
+            yaw_rate: Some(0.3),
+            ay: Some(0.4),
+            speed: Some(20.0),
+        })]),
+        Codec::Postcard,
+    )
+    .map_err(|e| e.to_string())?
+    .0;
+    raw_rate_of_payload(payload, messages).await
+}
+
+/// [`raw_zenoh_rate`] with `bytes`-byte payloads.
+async fn raw_rate_of(bytes: usize, messages: u64) -> Result<f64, String> {
+    raw_rate_of_payload(vec![0x5a; bytes], messages).await
+}
+
+async fn raw_rate_of_payload(payload: Vec<u8>, messages: u64) -> Result<f64, String> {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
     let router =
         zenoh::open(zenoh_config::router(std::slice::from_ref(&endpoint)).map_err(|e| e.to_string())?)
@@ -570,20 +660,6 @@ async fn raw_zenoh_rate(messages: u64) -> Result<f64, String> {
         .congestion_control(CongestionControl::Block)
         .await
         .map_err(|e| format!("cannot declare a publisher: {e}"))?;
-    // A 1-sample SampleBatch's size in postcard.
-    let payload = encode_with(
-        &SampleBatch::new(vec![wire_sample(&sideslip_estimator::Sample {
-            t_us: 123_456_789,
-            steer: 0.1,
-            ax: 0.2,
-            yaw_rate: Some(0.3),
-            ay: Some(0.4),
-            speed: Some(20.0),
-        })]),
-        Codec::Postcard,
-    )
-    .map_err(|e| e.to_string())?
-    .0;
     // Wait until the subscriber is reachable.
     let deadline = Instant::now() + Duration::from_secs(10);
     while received.load(Ordering::Relaxed) == 0 {
