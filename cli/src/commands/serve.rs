@@ -90,6 +90,10 @@ pub struct Args {
     /// Sample batches queued per worker before intake waits (default 1024).
     #[arg(long, value_name = "N")]
     pub queue_capacity: Option<usize>,
+    /// Seconds a shutdown keeps processing queued sample batches; the rest
+    /// is stored with the checkpoints and processed at the next start (default 8).
+    #[arg(long, value_name = "SECS")]
+    pub drain_timeout: Option<f64>,
     /// What intake does when a worker's queue is full: block (default;
     /// publishers are slowed down, nothing is lost) or drop (counted as
     /// queue_full).
@@ -211,6 +215,7 @@ impl Args {
             clock_reset_after,
             shard_count,
             queue_capacity,
+            drain_timeout,
             max_payload,
             max_batch,
             log_interval,

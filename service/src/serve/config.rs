@@ -183,6 +183,11 @@ pub struct ServeConfig {
     pub shards: String,
     /// Sample batches queued per worker before intake waits (default 1024).
     pub queue_capacity: usize,
+    /// Seconds a shutdown keeps processing the sample batches still queued
+    /// (default 8, within systemd's and Kubernetes' usual 10–30 s); the
+    /// batches left after that are stored with the checkpoints and
+    /// processed first at the next start.
+    pub drain_timeout: f64,
     /// What intake does when a worker's queue is full (default `block`).
     pub overload: Overload,
     /// Largest payload decoded, bytes (default 1 MiB).
@@ -249,6 +254,7 @@ impl Default for ServeConfig {
             shard_count: sideslip_proto::DEFAULT_SHARD_COUNT,
             shards: "all".to_owned(),
             queue_capacity: 1024,
+            drain_timeout: 8.0,
             overload: Overload::Block,
             max_payload: sideslip_proto::codec::DEFAULT_MAX_PAYLOAD,
             max_batch: sideslip_proto::codec::DEFAULT_MAX_BATCH,
@@ -479,6 +485,7 @@ impl ServeConfig {
         seconds("clock_reset_after", self.clock_reset_after, 0.001, 31_536_000.0)?;
         self.shard_set()?;
         count("queue_capacity", self.queue_capacity, 1, 1_000_000)?;
+        seconds("drain_timeout", self.drain_timeout, 0.0, 3600.0)?;
         count("max_payload", self.max_payload, 64, 1 << 30)?;
         count("max_batch", self.max_batch, 1, 10_000_000)?;
         seconds("log_interval", self.log_interval, 0.0, 3600.0)?;

@@ -19,8 +19,8 @@ use std::time::Duration;
 
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    InstanceId, Keys, Limits, Prefix, ServiceStatus, ShardChannel, ShardMap, ShardSet, VehicleConfig,
-    VehicleId, PROTOCOL_VERSION,
+    Codec, InstanceId, Keys, Limits, Prefix, SampleBatch, ServiceStatus, ShardChannel, ShardMap, ShardSet,
+    VehicleConfig, VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
@@ -38,8 +38,9 @@ use super::queries::Queries;
 use super::recovery::{owner, Request};
 use super::routing::{worker_of, WorkerQueues};
 use super::stats::Stats;
+use super::store::PendingBatch;
 use super::store::Store;
-use super::worker::{Command, Context, Worker};
+use super::worker::{Command, Context, Drain, Worker};
 use sideslip_convert::vehicle_config::resolve;
 
 /// A running service instance. Dropping it without [`Server::shutdown`]
@@ -57,6 +58,8 @@ pub struct Server {
     endpoints: String,
     readiness: Arc<Readiness>,
     http: Option<HttpServer>,
+    drain: Arc<Drain>,
+    drain_timeout: Duration,
 }
 
 /// The checked, derived form of a [`ServeConfig`].
@@ -141,6 +144,41 @@ fn zenoh_config(config: &ServeConfig) -> Result<zenoh::Config, ServeError> {
     Ok(zenoh)
 }
 
+/// Queues the batches a previous shutdown stored, in their order, ahead of
+/// any new input (the intake is not declared yet).
+fn replay(queues: &WorkerQueues, pending: Vec<PendingBatch>) {
+    if pending.is_empty() {
+        return;
+    }
+    let n = pending.len();
+    for batch in pending {
+        let Ok(id) = VehicleId::new(batch.vehicle_id.clone()) else {
+            tracing::error!(
+                "dropping a stored pending batch of invalid vehicle `{}`",
+                batch.vehicle_id
+            );
+            continue;
+        };
+        let codec = if batch.json { Codec::Json } else { Codec::Postcard };
+        let command = match batch.shard {
+            None => Command::Samples {
+                id: id.clone(),
+                batch: SampleBatch::new(batch.samples),
+                codec,
+            },
+            Some(shard) => Command::Fleet {
+                shard,
+                vehicles: vec![(id.clone(), batch.samples)],
+                codec,
+            },
+        };
+        if queues.send(&id, command).is_err() {
+            return tracing::error!("cannot queue the stored pending batches: a worker is gone");
+        }
+    }
+    tracing::info!("{n} sample batch(es) left queued at the last shutdown queued again");
+}
+
 /// The fleet intake's key expressions: one wildcard for every shard when
 /// all are served, else one key per served shard. A key per shard keeps
 /// other instances' traffic off this instance's link (the router forwards
@@ -181,6 +219,8 @@ impl Server {
             None => (None, None),
         };
         let store = Store::open(&config.db)?;
+        let pending = store.take_pending()?;
+        let drain = Arc::new(Drain::default());
         let workers = config.workers;
         let mut stored: Vec<BTreeSet<VehicleId>> = vec![BTreeSet::new(); workers];
         let ids = store.vehicle_ids()?;
@@ -217,6 +257,7 @@ impl Server {
             max_clock_skew: Duration::from_secs_f64(config.max_clock_skew),
             clock_reset_after: Duration::from_secs_f64(config.clock_reset_after),
             batch_seconds,
+            drain: drain.clone(),
         });
         let mut senders = Vec::with_capacity(workers);
         let mut handles = Vec::with_capacity(workers);
@@ -232,6 +273,7 @@ impl Server {
         }
         drop(context);
         let queues = WorkerQueues::new(senders, stats.clone());
+        replay(&queues, pending);
         let limits = Limits {
             max_payload: config.max_payload,
             max_batch: config.max_batch,
@@ -278,6 +320,8 @@ impl Server {
             endpoints,
             readiness,
             http,
+            drain,
+            drain_timeout: Duration::from_secs_f64(config.drain_timeout),
         })
     }
 
@@ -464,10 +508,12 @@ impl Server {
         )
     }
 
-    /// Graceful shutdown: withdraw the liveliness token, stop intake and
-    /// the queryables, let every worker finish its queue (publishing the
-    /// pending estimates), checkpoint every tracker, close the database and
-    /// the session. `/readyz` says 503 from the start; the endpoint stops
+    /// Graceful shutdown: withdraw the liveliness tokens, stop intake and
+    /// the queryables, let every worker work through its queue for up to
+    /// `drain_timeout` (publishing the estimates), store the sample batches
+    /// still queued then ([`PendingBatch`], processed first at the next
+    /// start), checkpoint every tracker, close the database and the
+    /// session. `/readyz` says 503 from the start; the endpoint stops
     /// last.
     pub async fn shutdown(self) -> Result<(), ServeError> {
         let Server {
@@ -479,9 +525,12 @@ impl Server {
             tokens,
             readiness,
             http,
+            drain,
+            drain_timeout,
             ..
         } = self;
         readiness.set(false);
+        drain.start(drain_timeout);
         for token in tokens {
             if let Err(e) = token.undeclare().await {
                 tracing::warn!("cannot withdraw a liveliness token: {e}");

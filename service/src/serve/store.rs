@@ -9,6 +9,10 @@
 //! redb's copy-on-write commit is atomic, so a `kill -9` or power loss
 //! leaves the last committed checkpoint intact and loses at most one period
 //! of filter evolution.
+//!
+//! A second table, `pending`, holds the sample batches still queued when a
+//! shutdown's `drain_timeout` ran out ([`PendingBatch`]); the next start
+//! takes them out and processes them before any new input.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -21,6 +25,23 @@ use super::vehicle::Vehicle;
 
 /// The table of vehicle records.
 const VEHICLES: TableDefinition<&str, &[u8]> = TableDefinition::new("vehicles");
+
+/// The table of sample batches left queued at shutdown, in queue order.
+const PENDING: TableDefinition<u64, &[u8]> = TableDefinition::new("pending");
+
+/// A sample batch taken off a worker queue after the drain deadline of a
+/// shutdown: stored, not processed, and processed first at the next start.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PendingBatch {
+    /// The vehicle.
+    pub vehicle_id: String,
+    /// The shard key it came in on; `None`: the vehicle's own key.
+    pub shard: Option<u32>,
+    /// Whether it came in JSON (else postcard).
+    pub json: bool,
+    /// Its samples.
+    pub samples: Vec<sideslip_proto::Sample>,
+}
 
 /// The record format written by this build (the first byte of a record).
 /// Format 2: the vehicle parameters carry the tyre law, friction and roll
@@ -308,6 +329,67 @@ impl Store {
                 vehicle: id.to_owned(),
                 source,
             })
+    }
+
+    /// Appends `batches` to the pending table in one durable transaction.
+    pub fn save_pending(&self, batches: &[PendingBatch]) -> Result<usize, StoreError> {
+        if batches.is_empty() {
+            return Ok(0);
+        }
+        let mut records = Vec::with_capacity(batches.len());
+        for batch in batches {
+            let bytes = postcard::to_allocvec(batch).map_err(|source| StoreError::Encode {
+                path: self.path.clone(),
+                vehicle: batch.vehicle_id.clone(),
+                source,
+            })?;
+            records.push(bytes);
+        }
+        self.with_db("storing the batches left at shutdown", |db| {
+            let mut txn = db.begin_write()?;
+            txn.set_durability(Durability::Immediate)?;
+            {
+                let mut table = txn.open_table(PENDING)?;
+                let first = table.last()?.map_or(0, |(k, _)| k.value() + 1);
+                for (key, bytes) in (first..).zip(&records) {
+                    table.insert(key, bytes.as_slice())?;
+                }
+            }
+            txn.commit()?;
+            Ok(())
+        })?;
+        Ok(records.len())
+    }
+
+    /// Takes every pending batch out of the store, in the order stored
+    /// (one transaction: read and clear). A record that cannot be decoded
+    /// is logged and dropped.
+    pub fn take_pending(&self) -> Result<Vec<PendingBatch>, StoreError> {
+        let records = self.with_db("taking the batches left at shutdown", |db| {
+            let mut txn = db.begin_write()?;
+            txn.set_durability(Durability::Immediate)?;
+            let mut records = Vec::new();
+            {
+                let mut table = txn.open_table(PENDING)?;
+                for entry in table.iter()? {
+                    let (_, value) = entry?;
+                    records.push(value.value().to_vec());
+                }
+                table.retain(|_, _| false)?;
+            }
+            txn.commit()?;
+            Ok(records)
+        })?;
+        Ok(records
+            .iter()
+            .filter_map(|bytes| match postcard::from_bytes(bytes) {
+                Ok(batch) => Some(batch),
+                Err(e) => {
+                    tracing::error!("dropping a stored pending batch that cannot be decoded: {e}");
+                    None
+                }
+            })
+            .collect())
     }
 
     /// Writes every `(id, vehicle)` in one durable transaction.

@@ -12,7 +12,7 @@
 use std::collections::{BTreeSet, HashMap};
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use prometheus_client::metrics::histogram::Histogram;
@@ -27,7 +27,7 @@ use zenoh::query::Query;
 use super::publish::{Outbox, Route};
 use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
-use super::store::Store;
+use super::store::{PendingBatch, Store};
 use super::vehicle::{ClockPolicy, Vehicle};
 use sideslip_convert::vehicle_config::{resolve, to_wire, wire_field_name};
 
@@ -197,6 +197,27 @@ pub enum Command {
     Shutdown,
 }
 
+/// The drain deadline of a shutdown: from then on the workers store the
+/// sample batches they take off their queues ([`PendingBatch`]) instead of
+/// processing them, so a shutdown ends within `drain_timeout` whatever the
+/// backlog, and the next start processes them first.
+#[derive(Debug, Default)]
+pub struct Drain {
+    deadline: OnceLock<Instant>,
+}
+
+impl Drain {
+    /// Starts the drain: batches are processed for `within` more.
+    pub fn start(&self, within: Duration) {
+        let _ = self.deadline.set(Instant::now() + within);
+    }
+
+    /// Whether the deadline has passed.
+    pub fn expired(&self) -> bool {
+        self.deadline.get().is_some_and(|d| Instant::now() >= *d)
+    }
+}
+
 /// What every worker shares.
 pub struct Context {
     /// The sending side.
@@ -226,6 +247,8 @@ pub struct Context {
     /// and events handed to Zenoh, when metrics are on
     /// ([`super::metrics::Metrics::batch_seconds`]).
     pub batch_seconds: Option<Histogram>,
+    /// The shutdown's drain deadline.
+    pub drain: Arc<Drain>,
 }
 
 /// A batch's estimates and events (time, kind, message).
@@ -257,6 +280,8 @@ pub struct Worker {
     sources: SourceIds,
     /// Its last estimate batches, for recovery.
     cache: Cache,
+    /// Batches taken after the drain deadline, stored at the end.
+    pending: Vec<PendingBatch>,
 }
 
 impl Worker {
@@ -272,6 +297,7 @@ impl Worker {
             next_tick,
             sources,
             cache: Cache::new(CACHE_BATCHES),
+            pending: Vec::new(),
         }
     }
 
@@ -296,11 +322,55 @@ impl Worker {
         }
         let all: Vec<VehicleId> = self.vehicles.keys().cloned().collect();
         self.checkpoint(&all);
+        self.store_pending();
         tracing::debug!(worker = self.index, vehicles = all.len(), "worker stopped");
+    }
+
+    /// Stores the batches set aside after the drain deadline.
+    fn store_pending(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let samples: usize = self.pending.iter().map(|b| b.samples.len()).sum();
+        match self.context.store.save_pending(&self.pending) {
+            Ok(n) => tracing::warn!(
+                worker = self.index,
+                "{n} sample batch(es), {samples} samples, still queued at the drain deadline: \
+                 stored with the checkpoints, processed first at the next start"
+            ),
+            Err(e) => tracing::error!(
+                worker = self.index,
+                "{} sample batch(es), {samples} samples, still queued at the drain deadline are lost: {e}",
+                self.pending.len()
+            ),
+        }
+        self.pending.clear();
+    }
+
+    /// Sets a batch aside for the next start (after the drain deadline).
+    fn set_aside(&mut self, id: VehicleId, shard: Option<u32>, samples: Vec<Sample>, codec: Codec) {
+        self.pending.push(PendingBatch {
+            vehicle_id: id.to_string(),
+            shard,
+            json: codec == Codec::Json,
+            samples,
+        });
     }
 
     fn handle(&mut self, command: Command) {
         match command {
+            Command::Samples { id, batch, codec } if self.context.drain.expired() => {
+                self.set_aside(id, None, batch.samples, codec);
+            }
+            Command::Fleet {
+                shard,
+                vehicles,
+                codec,
+            } if self.context.drain.expired() => {
+                for (id, samples) in vehicles {
+                    self.set_aside(id, Some(shard), samples, codec);
+                }
+            }
             Command::Samples { id, batch, codec } => {
                 let started = Instant::now();
                 self.samples(id, batch, codec);

@@ -67,3 +67,70 @@ async fn restart_from_checkpoint_resumes_bit_identically() {
         assert_bit_identical(&got[k], &reference(samples, TrackerConfig::default()), id);
     }
 }
+
+/// A shutdown whose drain deadline has passed (`drain_timeout = 0`) stores
+/// the sample batches still queued instead of processing them, and the
+/// next start processes them first: nothing is lost, and the vehicle's
+/// track ends where an uninterrupted run's ends, bit for bit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn batches_left_at_the_drain_deadline_are_processed_at_the_next_start() {
+    let dir = TempDir::new("drain");
+    let db = dir.path("state.redb");
+    let (id, samples) = simulated_fleet(1).remove(0);
+    let port = free_port();
+    let mut config = server_config(port, &db);
+    config.workers = 1;
+    config.drain_timeout = 0.0;
+    let server = Server::start(config.clone()).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    client.put_all(&id, &samples, 1, Codec::Postcard).await;
+    client
+        .status_until("every batch taken in", |s| s.samples_in == samples.len() as u64)
+        .await;
+    server.shutdown().await.expect("shutdown");
+    drop(client);
+    // Every sample is either in the checkpoint or stored pending, once.
+    {
+        let store = sideslip_service::serve::store::Store::open(&db).expect("store");
+        let pending = store.take_pending().expect("pending");
+        let stored: usize = pending.iter().map(|b| b.samples.len()).sum();
+        let done = store
+            .load(&id)
+            .expect("load")
+            .map_or(0, |v| v.state(&id).samples_accepted);
+        assert_eq!(
+            done + stored as u64,
+            samples.len() as u64,
+            "{} batches pending",
+            pending.len()
+        );
+        store.save_pending(&pending).expect("put back");
+    }
+
+    let port = free_port();
+    config.listen = vec![format!("tcp/127.0.0.1:{port}")];
+    let server = Server::start(config).await.expect("restart");
+    let client = Client::connect(port, "test-1").await;
+    let state_key = format!("sideslip/v1/vehicles/{id}/state");
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    let want = reference(&samples, TrackerConfig::default());
+    loop {
+        let (_, state) = client
+            .query_one::<VehicleState>(&state_key, None)
+            .await
+            .expect("state");
+        if state.samples_accepted == samples.len() as u64 {
+            let last = state.last.expect("a last estimate");
+            assert_bit_identical(&[last], &want[want.len() - 1..], &id);
+            break;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "{} of {} samples accepted after the restart",
+            state.samples_accepted,
+            samples.len()
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    server.shutdown().await.expect("shutdown");
+}
