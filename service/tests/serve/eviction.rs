@@ -69,9 +69,11 @@ async fn idle_vehicles_are_evicted_and_restored_warm_and_the_limit_rejects_new_o
 
 /// PROTOCOL §8: at `max_vehicles`, a burst of new vehicles displaces
 /// resident vehicles idle longer than `displace_after`; none is rejected as
-/// `vehicle_limit`, also with two workers admitting at the same moment
-/// (a displaced vehicle's room goes straight to the new one). Each worker
-/// gets at most as many new vehicles as it holds idle ones.
+/// `vehicle_limit`, with two workers admitting. Each worker gets at most
+/// as many new vehicles as it holds idle ones (displacement is within the
+/// new vehicle's worker). This run does not reproduce the race between
+/// workers that `Worker::reserve` now closes (it passed with the old code
+/// too): it guards the behaviour of §8.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn at_the_limit_a_burst_displaces_idle_vehicles_and_none_is_rejected() {
     use sideslip_service::serve::routing::worker_of;
