@@ -10,7 +10,6 @@ use sideslip_proto::shards::{shard_of, ShardSet, DEFAULT_SHARD_COUNT};
 use sideslip_proto::{Estimate, FleetEstimateBatch, Keys, VehicleId};
 use zenoh::handlers::{Callback, FifoChannel, FifoChannelHandler, IntoHandler};
 use zenoh::sample::{Sample as ZenohSample, SampleKind};
-use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, RecoveryConfig};
 
 use super::check_shard_count;
 use crate::client::Client;
@@ -57,7 +56,7 @@ pub struct FleetSubscriberOptions {
 /// # }
 /// ```
 pub struct FleetSubscriber {
-    _subscribers: Vec<AdvancedSubscriber<()>>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     handler: FifoChannelHandler<ZenohSample>,
     keys: Keys,
     key_exprs: Vec<String>,
@@ -103,24 +102,19 @@ impl FleetSubscriber {
         };
         let (callback, handler): (Callback<ZenohSample>, _) = FifoChannel::new(Self::CAPACITY).into_handler();
         let missed = Arc::new(AtomicU64::new(0));
+        // Plain subscribers: the service's fleet estimate batches carry no
+        // sequence numbers, and a zenoh-ext advanced subscriber orders
+        // unsequenced samples by their router timestamps and drops those
+        // older than the last delivered one from the same router — which
+        // batches put by different service workers often are.
         let mut subscribers = Vec::with_capacity(key_exprs.len());
         for key in &key_exprs {
             let subscriber = client
                 .session()
                 .declare_subscriber(key.clone())
                 .with((callback.clone(), ()))
-                .recovery(RecoveryConfig::default())
                 .await
                 .map_err(|e| Error::zenoh(format!("subscribing to {key}"), e))?;
-            let count = Arc::clone(&missed);
-            subscriber
-                .sample_miss_listener()
-                .callback(move |miss| {
-                    count.fetch_add(u64::from(miss.nb()), Ordering::Relaxed);
-                })
-                .background()
-                .await
-                .map_err(|e| Error::zenoh(format!("watching {key} for lost messages"), e))?;
             subscribers.push(subscriber);
         }
         Ok(FleetSubscriber {
