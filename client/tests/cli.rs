@@ -260,3 +260,90 @@ async fn fleet_flags_need_fleet() {
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("--fleet"), "{}", stderr(&out));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_fleet_prints_one_vehicles_estimates_from_the_shard_keys() {
+    use sideslip_client::{Client, ClientConfig, FleetOptions, FleetPublisher, Sample, VehicleId};
+    use std::io::Read;
+    use std::time::{Duration, Instant};
+
+    let fake = FakeService::start().await;
+    let mut watch = std::process::Command::new(env!("CARGO_BIN_EXE_sideslip-client"))
+        .args(args(
+            &fake.endpoint,
+            &[
+                "--json",
+                "watch",
+                "--fleet",
+                "gw-1",
+                "--count",
+                "3",
+                "--shard-count",
+                "8",
+            ],
+        ))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start watch");
+    let client = Client::connect(ClientConfig {
+        endpoints: vec![fake.endpoint.clone()],
+        ..ClientConfig::default()
+    })
+    .await
+    .expect("connect");
+    let options = FleetOptions {
+        shard_count: fake::SHARD_COUNT,
+        ..FleetOptions::default()
+    };
+    let publisher = FleetPublisher::new(&client, options).await.expect("publisher");
+    // Publish until the watcher has printed its three estimates (it may
+    // subscribe after the first samples went out).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut t_us = 0;
+    while watch.try_wait().expect("poll watch").is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "watch did not print 3 estimates within 20 s"
+        );
+        for vehicle in ["gw-1", "gw-2"] {
+            let sample = Sample {
+                t_us,
+                steer: 0.0,
+                ax: 0.0,
+                yaw_rate: Some(0.0),
+                ay: None,
+                speed: Some(20.0),
+            };
+            let id = VehicleId::new(vehicle).expect("valid id");
+            publisher.add(&id, &[sample]).await.expect("add");
+        }
+        publisher.flush().await.expect("flush");
+        t_us += 10_000;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let mut stdout = String::new();
+    watch
+        .stdout
+        .take()
+        .expect("piped")
+        .read_to_string(&mut stdout)
+        .expect("read stdout");
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert_eq!(lines.len(), 3, "{stdout}");
+    assert!(lines.iter().all(|l| l["vehicle_id"] == "gw-1"), "{stdout}");
+    let times: Vec<i64> = lines
+        .iter()
+        .map(|l| l["estimate"]["t_us"].as_i64().expect("t_us"))
+        .collect();
+    assert!(
+        times.windows(2).all(|w| w[0] + 10_000 == w[1]),
+        "in order, none skipped: {times:?}"
+    );
+    publisher.close().await.expect("close");
+    client.close().await.expect("close the client");
+    fake.stop().await;
+}

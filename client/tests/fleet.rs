@@ -3,7 +3,9 @@
 //! port that subscribes to `sideslip/v1/shards/*/samples`, records every
 //! `FleetSampleBatch` (so the tests can check the grouping) and, if asked,
 //! answers each with two `FleetEstimateBatch`es on the shard's `estimates`
-//! key, as two service workers would. The end-to-end test against the real
+//! key, as two service workers would (with congestion control `Block`, as
+//! the service's own publishers: Zenoh's default `Drop` may lose messages
+//! under load). The end-to-end test against the real
 //! service is `tests/fleet_e2e.rs` of the workspace (after the service's
 //! fleet intake is merged).
 
@@ -23,6 +25,7 @@ use sideslip_client::{
 use sideslip_proto::{Keys, Limits};
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
+use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
 /// How long a test waits for something that should arrive.
@@ -127,6 +130,7 @@ impl FleetStandIn {
         self.session
             .put(Keys::default().shard(shard, ShardChannel::Estimates), payload)
             .encoding(Encoding::from(encoding))
+            .congestion_control(CongestionControl::Block)
             .await
             .expect("put estimates");
     }
@@ -150,6 +154,7 @@ async fn answer(session: &Session, keys: &Keys, shard: u32, encoding: &str, batc
         session
             .put(keys.shard(shard, ShardChannel::Estimates), payload)
             .encoding(Encoding::from(enc))
+            .congestion_control(CongestionControl::Block)
             .await
             .expect("put estimates");
     }
@@ -376,7 +381,12 @@ async fn every_sample_comes_back_as_its_vehicles_estimate_in_order() {
         while received < 200 * 20 {
             let next = tokio::time::timeout(PATIENCE, subscriber.recv())
                 .await
-                .unwrap_or_else(|_| panic!("{received} of 4000 estimates within {PATIENCE:?}"))
+                .unwrap_or_else(|_| {
+                    panic!(
+                        "{received} of 4000 estimates within {PATIENCE:?} ({} samples reached the stand-in)",
+                        standin.samples_received()
+                    )
+                })
                 .expect("open")
                 .expect("decodable");
             received += next.1.len();
@@ -440,6 +450,7 @@ async fn the_subscriber_follows_only_its_vehicles_shards_and_skips_bad_batches()
             b"garbage".to_vec(),
         )
         .encoding(Encoding::from("application/json"))
+        .congestion_control(CongestionControl::Block)
         .await
         .expect("put garbage");
     standin

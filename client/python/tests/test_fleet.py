@@ -55,7 +55,8 @@ def estimate_for(sample: Sample) -> Estimate:
 
 class FleetStandIn:
     """A router with the service's fleet intake: records every fleet batch and,
-    if ``echo``, answers each with two FleetEstimateBatches (as two workers would)."""
+    if ``echo``, answers each with two FleetEstimateBatches (as two workers would), with
+    congestion control BLOCK like the service (Zenoh's default DROP may lose messages under load)."""
 
     def __init__(self, echo: bool = False) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -84,7 +85,7 @@ class FleetStandIn:
             out_key = key.rsplit("/", 1)[0] + "/estimates"
             for part in (answer[:half], answer[half:]):
                 data, out_enc = codec.encode(FleetEstimateBatch(part), codec.parse_encoding(enc)[0])
-                self.session.put(out_key, data, encoding=out_enc)
+                self.session.put(out_key, data, encoding=out_enc, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _on_shard_map(self, query: zenoh.Query) -> None:
         which = "json" if query.parameters.get("encoding") == "json" else "postcard"
@@ -282,7 +283,9 @@ def test_client_close_flushes_its_fleet_publisher(standin: FleetStandIn) -> None
 def put_estimates(standin: FleetStandIn, shard: int, entries: list[tuple[str, list[int]]], which: str = "postcard") -> None:
     batch = FleetEstimateBatch([VehicleEstimates(v, [estimate_for(Sample(t, 0.0, 0.0)) for t in ts]) for v, ts in entries])
     data, enc = codec.encode(batch, which)  # type: ignore[arg-type]
-    standin.session.put(f"sideslip/v1/shards/{shard}/estimates", data, encoding=enc)
+    standin.session.put(
+        f"sideslip/v1/shards/{shard}/estimates", data, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK
+    )
 
 
 def test_subscriber_hands_out_estimates_by_vehicle_in_order(standin: FleetStandIn, client: Client) -> None:

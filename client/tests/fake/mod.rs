@@ -265,11 +265,14 @@ fn record(seen: &Seen, codec: Codec) {
     }
 }
 
+/// Puts with congestion control `Block`: Zenoh's default `Drop` may lose
+/// messages when the test machine is busy.
 async fn put<T: Message>(session: &Session, key: String, message: &T, codec: Codec) {
     let (bytes, encoding) = encode_with(message, codec).expect("encodable");
     session
         .put(key, bytes)
         .encoding(Encoding::from(encoding))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .expect("put");
 }
