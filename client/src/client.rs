@@ -184,17 +184,25 @@ impl Client {
             Some(id) => self.keys.vehicle(id, channel),
             None => self.keys.all_vehicles(channel),
         };
-        // An advanced subscriber: the service's estimates carry sequence
-        // numbers, and one lost on the way is asked for again from its
-        // cache (`docs/PROTOCOL.md` §1.1); events arrive as plain puts.
-        let subscriber = self
+        // The service's estimates carry sequence numbers: an advanced
+        // subscriber asks for one lost on the way again from its cache
+        // (`docs/PROTOCOL.md` §1.1). Events are plain puts, for a plain
+        // subscriber (see `subscription`).
+        let builder = self
             .session
             .declare_subscriber(key.clone())
-            .with(FifoChannel::new(Subscription::<T>::CAPACITY))
+            .with(FifoChannel::new(Subscription::<T>::CAPACITY));
+        if channel != Channel::Estimates {
+            let subscriber = builder
+                .await
+                .map_err(|e| Error::zenoh(format!("subscribing to {key}"), e))?;
+            return Ok(Subscription::plain(subscriber, self.keys.clone(), channel));
+        }
+        let subscriber = builder
             .recovery(RecoveryConfig::default())
             .await
             .map_err(|e| Error::zenoh(format!("subscribing to {key}"), e))?;
-        Subscription::new(subscriber, self.keys.clone(), channel)
+        Subscription::sequenced(subscriber, self.keys.clone(), channel)
             .await
             .map_err(|e| Error::zenoh(format!("watching {key} for lost messages"), e))
     }

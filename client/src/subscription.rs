@@ -1,9 +1,13 @@
 //! Live streams of what the service publishes: a [`Subscription`] receives
 //! the messages of one per-vehicle channel (`estimates` or `events`) for one
 //! vehicle or all of them, decoded, with the vehicle id taken from the key.
-//! It is a zenoh-ext advanced subscriber: estimate batches lost on the way
-//! are recovered from the service's cache, in order, and those that could
-//! not be are counted ([`Subscription::missed`]).
+//! For estimates it is a zenoh-ext advanced subscriber: estimate batches
+//! lost on the way are recovered from the service's cache, in order, and
+//! those that could not be are counted ([`Subscription::missed`]). Events
+//! carry no sequence numbers, and for them it is a plain subscriber: an
+//! advanced one orders unsequenced samples by their router timestamps and
+//! drops any older than the last one delivered from the same router, which
+//! events sent by different service workers often are.
 
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -13,6 +17,7 @@ use sideslip_proto::codec::Limits;
 use sideslip_proto::keys::{Channel, KeyTarget, Keys};
 use sideslip_proto::{Message, VehicleId};
 use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh_ext::AdvancedSubscriber;
 
@@ -35,7 +40,7 @@ pub(crate) const RECEIVE_LIMITS: Limits = Limits {
 /// delivery rather than losing messages. Dropping the subscription
 /// undeclares it.
 pub struct Subscription<T> {
-    subscriber: AdvancedSubscriber<FifoChannelHandler<Sample>>,
+    subscriber: Inner,
     missed: Arc<AtomicU64>,
     keys: Keys,
     channel: Channel,
@@ -46,7 +51,9 @@ impl<T: Message> Subscription<T> {
     /// Messages queued before [`Subscription::recv`] takes them.
     pub const CAPACITY: usize = 4096;
 
-    pub(crate) async fn new(
+    /// A subscription of a sequenced channel (estimates), counting what
+    /// could not be recovered.
+    pub(crate) async fn sequenced(
         subscriber: AdvancedSubscriber<FifoChannelHandler<Sample>>,
         keys: Keys,
         channel: Channel,
@@ -61,12 +68,27 @@ impl<T: Message> Subscription<T> {
             .background()
             .await?;
         Ok(Self {
-            subscriber,
+            subscriber: Inner::Advanced(subscriber),
             missed,
             keys,
             channel,
             message: PhantomData,
         })
+    }
+
+    /// A subscription of an unsequenced channel (events).
+    pub(crate) fn plain(
+        subscriber: Subscriber<FifoChannelHandler<Sample>>,
+        keys: Keys,
+        channel: Channel,
+    ) -> Self {
+        Self {
+            subscriber: Inner::Plain(subscriber),
+            missed: Arc::new(AtomicU64::new(0)),
+            keys,
+            channel,
+            message: PhantomData,
+        }
     }
 
     /// Messages of a sequenced publisher (the service's estimates) that
@@ -83,7 +105,7 @@ impl<T: Message> Subscription<T> {
     /// stays usable (skip it and call `recv` again).
     pub async fn recv(&self) -> Option<Result<(VehicleId, T)>> {
         loop {
-            let sample = self.subscriber.recv_async().await.ok()?;
+            let sample = self.subscriber.handler().recv_async().await.ok()?;
             if sample.kind() == SampleKind::Put {
                 return Some(decode_sample(&self.keys, self.channel, &sample));
             }
@@ -93,7 +115,7 @@ impl<T: Message> Subscription<T> {
     /// A message if one is queued now, without waiting.
     pub fn try_recv(&self) -> Option<Result<(VehicleId, T)>> {
         loop {
-            let sample = self.subscriber.try_recv().ok().flatten()?;
+            let sample = self.subscriber.handler().try_recv().ok().flatten()?;
             if sample.kind() == SampleKind::Put {
                 return Some(decode_sample(&self.keys, self.channel, &sample));
             }
@@ -102,7 +124,31 @@ impl<T: Message> Subscription<T> {
 
     /// The key expression subscribed to.
     pub fn key_expr(&self) -> &str {
-        self.subscriber.key_expr().as_str()
+        self.subscriber.key_expr()
+    }
+}
+
+/// The Zenoh subscriber behind a [`Subscription`].
+enum Inner {
+    /// With recovery, for sequenced channels.
+    Advanced(AdvancedSubscriber<FifoChannelHandler<Sample>>),
+    /// Without, for unsequenced ones.
+    Plain(Subscriber<FifoChannelHandler<Sample>>),
+}
+
+impl Inner {
+    fn handler(&self) -> &FifoChannelHandler<Sample> {
+        match self {
+            Inner::Advanced(s) => s,
+            Inner::Plain(s) => s,
+        }
+    }
+
+    fn key_expr(&self) -> &str {
+        match self {
+            Inner::Advanced(s) => s.key_expr().as_str(),
+            Inner::Plain(s) => s.key_expr().as_str(),
+        }
     }
 }
 

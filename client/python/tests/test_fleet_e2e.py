@@ -2,16 +2,11 @@
 (fixtures in ``conftest.py``): samples through :class:`FleetPublisher` on
 the shard keys come back through :class:`FleetSubscriber` as the same
 estimates the Rust batch engine computes, every one, each vehicle's in order.
-
-DISABLED until the service's fleet intake (issue 11 item 1, branch s7-svc)
-is merged: set ``SIDESLIP_FLEET_E2E=1`` to run them (the lead turns this
-into the default once ``sideslip serve`` answers on ``…/shards/*/samples``).
 """
 
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import pytest
@@ -21,13 +16,7 @@ from sideslip.csvlog import read_estimates, read_sample_log
 
 from test_e2e import TOL, samples, wait_until
 
-pytestmark = [
-    pytest.mark.e2e,
-    pytest.mark.skipif(
-        os.environ.get("SIDESLIP_FLEET_E2E") != "1",
-        reason="the service's fleet intake is not merged yet; SIDESLIP_FLEET_E2E=1 runs these",
-    ),
-]
+pytestmark = pytest.mark.e2e
 
 
 def test_fleet_estimates_equal_the_rust_batch_reference(

@@ -4,8 +4,8 @@
 use sideslip_proto::keys::{KeyTarget, ShardChannel};
 use sideslip_proto::{Event, Keys, VehicleId};
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample as ZenohSample, SampleKind};
-use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, RecoveryConfig};
 
 use crate::client::Client;
 use crate::error::{Error, Result};
@@ -13,7 +13,8 @@ use crate::subscription::RECEIVE_LIMITS;
 
 /// A subscription to the events of every shard. Dropping it undeclares it.
 pub struct FleetEvents {
-    subscriber: AdvancedSubscriber<FifoChannelHandler<ZenohSample>>,
+    /// Plain: events carry no sequence numbers (see `crate::subscription`).
+    subscriber: Subscriber<FifoChannelHandler<ZenohSample>>,
     keys: Keys,
 }
 
@@ -28,7 +29,6 @@ impl FleetEvents {
             .session()
             .declare_subscriber(key.clone())
             .with(FifoChannel::new(Self::CAPACITY))
-            .recovery(RecoveryConfig::default())
             .await
             .map_err(|e| Error::zenoh(format!("subscribing to {key}"), e))?;
         Ok(FleetEvents {

@@ -83,8 +83,8 @@ def _as_t_us(value: Any, index: int) -> int:
 
 
 class Receiver(Generic[I]):
-    """What every subscription shares: advanced subscribers with recovery
-    on one or more keys, a lossless queue for iteration (or a callback), and
+    """What every subscription shares: subscribers on one or more keys (with
+    recovery where the stream is sequenced), a lossless queue for iteration (or a callback), and
     ``timeout``/``limit``/:meth:`close`.
 
     Iterate over it to receive items; iteration ends when nothing arrived
@@ -114,7 +114,22 @@ class Receiver(Generic[I]):
         self._queue: queue.Queue[I] = queue.Queue(maxsize=queue_size)
         self._subscribers: list[Any] = []
 
-    def _declare(self, session: zenoh.Session, key: str, on_sample: Callable[[zenoh.Sample], None]) -> None:
+    def _declare(
+        self,
+        session: zenoh.Session,
+        key: str,
+        on_sample: Callable[[zenoh.Sample], None],
+        sequenced: bool = False,
+    ) -> None:
+        """Subscribes to ``key``: with recovery for a ``sequenced`` stream (the
+        service's per-vehicle estimates), else a plain subscriber. An advanced
+        subscriber orders unsequenced samples by their router timestamps and
+        drops any older than the last one delivered from the same router,
+        which events and fleet batches sent by different service workers
+        often are."""
+        if not sequenced:
+            self._subscribers.append((session.declare_subscriber(key, on_sample), None))
+            return
         subscriber = zenoh.ext.declare_advanced_subscriber(
             session, key, on_sample, recovery=zenoh.ext.RecoveryConfig(heartbeat=True)
         )
@@ -203,9 +218,9 @@ class Receiver(Generic[I]):
 class Subscription(Receiver[tuple[str, T]]):
     """A live subscription to one vehicle's (or every vehicle's) estimates or
     events: iterate for ``(vehicle_id, message)`` pairs or pass a
-    ``callback(vehicle_id, message)``; see :class:`Receiver`. It is an
-    advanced subscriber: estimate batches lost on the way are recovered from
-    the service's cache, in order.
+    ``callback(vehicle_id, message)``; see :class:`Receiver`. For estimates
+    it is an advanced subscriber: estimate batches lost on the way are
+    recovered from the service's cache, in order.
     """
 
     def __init__(
@@ -223,7 +238,7 @@ class Subscription(Receiver[tuple[str, T]]):
         self.key = key
         self._type = message_type
         self._keys = keys
-        self._declare(session, key, self._on_sample)
+        self._declare(session, key, self._on_sample, sequenced=message_type is EstimateBatch)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         msg = self._decode(sample, self._type)
