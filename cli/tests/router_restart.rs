@@ -8,13 +8,16 @@
 //!
 //! With a publisher cache that covers the outage, every sample is
 //! estimated exactly once and in order: the estimates are bit for bit the
-//! in-process tracker's. With a cache of a few batches, the batches that
-//! fell out of it are counted (`batches_lost`) and reported as
-//! `batches_lost` events, and the estimates that do arrive are still in
-//! order without duplicates.
+//! in-process tracker's. The same holds with access control on: the router
+//! loads the rules `sideslip acl` writes for the fleet and a users file,
+//! and the service, the fleet's gateway and the backend log in as their
+//! roles (`docs/DEPLOY.md`, "Access control by role"). With a cache of a
+//! few batches, the batches that fell out of it are counted
+//! (`batches_lost`) and reported as `batches_lost` events, and the
+//! estimates that do arrive are still in order without duplicates.
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::channel;
 use std::sync::Mutex;
@@ -22,6 +25,7 @@ use std::time::{Duration, Instant};
 
 use sideslip_client::{Client, ClientConfig, Estimate, Event, EventKind, Sample, Subscription, VehicleId};
 use sideslip_estimator::TrackerConfig;
+use sideslip_proto::security::Credentials;
 
 // The service's loopback test helpers, shared with its own tests.
 #[allow(dead_code)]
@@ -76,26 +80,31 @@ impl Process {
         Process { child, name }
     }
 
-    /// `sideslip router` on `port`.
-    fn router(port: u16) -> Process {
-        let args = [
+    /// `sideslip router` on `port`, with the Zenoh config file `config`.
+    fn router(port: u16, config: Option<&Path>) -> Process {
+        let mut args = vec![
             "router".to_owned(),
             "--listen".into(),
             format!("tcp/127.0.0.1:{port}"),
         ];
+        if let Some(config) = config {
+            args.extend(["--config".to_owned(), config.display().to_string()]);
+        }
         Self::start("router", &args, "sideslip: router ")
     }
 
-    /// `sideslip serve` as a client of the router on `port`.
-    fn service(port: u16, db: &Path) -> Process {
-        let args = [
+    /// `sideslip serve` as a client of the router on `port`, logged in as
+    /// `login` (user, password file).
+    fn service(port: u16, db: &Path, login: Option<(&str, &Path)>) -> Process {
+        let db_arg = db.display().to_string();
+        let mut args = vec![
             "serve",
             "--mode",
             "client",
             "--connect",
             &format!("tcp/127.0.0.1:{port}"),
             "--db",
-            &db.display().to_string(),
+            &db_arg,
             "--workers",
             "2",
             "--instance",
@@ -103,7 +112,17 @@ impl Process {
             "--checkpoint-period",
             "1",
         ]
-        .map(str::to_owned);
+        .into_iter()
+        .map(str::to_owned)
+        .collect::<Vec<_>>();
+        if let Some((user, password_file)) = login {
+            args.extend([
+                "--user".to_owned(),
+                user.to_owned(),
+                "--password-file".to_owned(),
+                password_file.display().to_string(),
+            ]);
+        }
         Self::start("service", &args, "sideslip: serving instance rr-1")
     }
 
@@ -142,23 +161,42 @@ struct Run {
     resumed_after: Duration,
 }
 
-fn client_config(port: u16, publisher_cache: usize) -> ClientConfig {
+/// The router every process goes through, and the logins with access
+/// control on.
+struct Setup {
+    port: u16,
+    /// The router's Zenoh config file (rules and users), if secured.
+    router_config: Option<PathBuf>,
+    /// The fleet's gateway and the backend, if secured.
+    logins: Option<(Credentials, Credentials)>,
+}
+
+impl Setup {
+    fn router(&self) -> Process {
+        Process::router(self.port, self.router_config.as_deref())
+    }
+}
+
+fn client_config(port: u16, publisher_cache: usize, credentials: Option<Credentials>) -> ClientConfig {
     ClientConfig {
         endpoints: vec![format!("tcp/127.0.0.1:{port}")],
         query_timeout: Duration::from_secs(5),
         publisher_cache,
+        credentials,
         ..ClientConfig::default()
     }
 }
 
-/// Streams the fleet through the router on `port`, killing and restarting
-/// the router mid-stream, until every estimate (or, with misses, nothing
-/// more) arrived.
-async fn stream_across_a_restart(port: u16, router: Process, publisher_cache: usize) -> Run {
-    let fleet = Client::connect(client_config(port, publisher_cache))
+/// Streams the fleet through the router of `setup`, killing and
+/// restarting the router mid-stream, until every estimate (or, with
+/// misses, nothing more) arrived.
+async fn stream_across_a_restart(setup: &Setup, router: Process, publisher_cache: usize) -> Run {
+    let port = setup.port;
+    let (fleet_login, backend_login) = setup.logins.clone().unzip();
+    let fleet = Client::connect(client_config(port, publisher_cache, fleet_login))
         .await
         .expect("the fleet connects");
-    let backend = Client::connect(client_config(port, 0))
+    let backend = Client::connect(client_config(port, 0, backend_login))
         .await
         .expect("the backend connects");
     let estimates = backend
@@ -199,7 +237,7 @@ async fn stream_across_a_restart(port: u16, router: Process, publisher_cache: us
             down_since = Some(Instant::now());
         }
         if down_since.is_some_and(|t| t.elapsed() >= DOWN) {
-            router = Some(Process::router(port));
+            router = Some(setup.router());
             down_since = None;
             restarted_at = Some(Instant::now());
         }
@@ -293,17 +331,64 @@ fn drain(
     }
 }
 
-fn with_router_and_service(test: impl FnOnce(u16, Process) -> Run) -> Run {
+/// Runs `test` against a router and a service of `setup`'s kind.
+fn with_router_and_service(secured: bool, test: impl FnOnce(&Setup, Process) -> Run) -> Run {
     let _one = ONE_AT_A_TIME
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     let dir = TempDir::new(&format!("router-restart-{}", free_port()));
-    let port = free_port();
-    let router = Process::router(port);
-    let service = Process::service(port, &dir.path("state.redb"));
-    let run = test(port, router);
+    let mut setup = Setup {
+        port: free_port(),
+        router_config: None,
+        logins: None,
+    };
+    let service_login = secured.then(|| secure(&mut setup, &dir));
+    let router = setup.router();
+    let login = service_login
+        .as_ref()
+        .map(|(user, file)| (user.as_str(), file.as_path()));
+    let service = Process::service(setup.port, &dir.path("state.redb"), login);
+    let run = test(&setup, router);
     service.kill();
     run
+}
+
+/// Access control for `setup`: the rules `sideslip acl` writes for the
+/// simulated fleet (one gateway, `fleet`, owns every vehicle; `svc` is the
+/// service, `backend` a backend) and a users file, in the router's Zenoh
+/// config, as docs/DEPLOY.md says to run zenohd. Returns the service's
+/// user and password file.
+fn secure(setup: &mut Setup, dir: &TempDir) -> (String, PathBuf) {
+    let mut fleet_csv = "vehicle_id,gateway\n".to_owned();
+    for (id, _) in simulated_fleet(VEHICLES) {
+        fleet_csv.push_str(&format!("{id},fleet\n"));
+    }
+    let fleet_file = dir.path("fleet.csv");
+    std::fs::write(&fleet_file, fleet_csv).expect("write the fleet file");
+    let acl = dir.path("acl.json5");
+    let status = Command::new(env!("CARGO_BIN_EXE_sideslip"))
+        .args(["acl", "--fleet"])
+        .arg(&fleet_file)
+        .args(["--service", "svc", "--backend", "backend", "--out"])
+        .arg(&acl)
+        .status()
+        .expect("sideslip acl runs");
+    assert!(status.success(), "sideslip acl: {status}");
+    let users = dir.path("users");
+    std::fs::write(&users, "fleet:pw-fleet\nbackend:pw-backend\nsvc:pw-svc\n").expect("write the users");
+    let rules = std::fs::read_to_string(&acl).expect("the rules");
+    let config = format!(
+        "{{\n  access_control: {rules},\n  transport: {{ auth: {{ usrpwd: {{ dictionary_file: {} }} }} }},\n}}\n",
+        serde_json::Value::from(users.display().to_string())
+    );
+    let router_config = dir.path("router.json5");
+    std::fs::write(&router_config, config).expect("write the router config");
+    let password = dir.path("svc.password");
+    std::fs::write(&password, "pw-svc\n").expect("write the password");
+    setup.router_config = Some(router_config);
+    let login = |user: &str, password: &str| Credentials::new(user, password).expect("valid credentials");
+    setup.logins = Some((login("fleet", "pw-fleet"), login("backend", "pw-backend")));
+    ("svc".to_owned(), password)
 }
 
 fn runtime() -> tokio::runtime::Runtime {
@@ -318,13 +403,36 @@ fn runtime() -> tokio::runtime::Runtime {
 fn a_router_restart_loses_no_sample_the_publisher_still_caches() {
     let runtime = runtime();
     // 4096 batches per vehicle: far more than the outage's (about 40 each).
-    let run =
-        with_router_and_service(|port, router| runtime.block_on(stream_across_a_restart(port, router, 4096)));
+    let run = with_router_and_service(false, |setup, router| {
+        runtime.block_on(stream_across_a_restart(setup, router, 4096))
+    });
     eprintln!(
         "router restart, cache 4096: {} batches put while the router was down, estimates resumed {:?} after the restart, \
          {} batches lost, {} estimate batches missed",
         run.put_while_down, run.resumed_after, run.batches_lost, run.estimates_missed
     );
+    assert_every_sample_estimated_once_in_order(&run);
+}
+
+#[test]
+fn with_access_control_a_router_restart_loses_no_sample_either() {
+    let runtime = runtime();
+    let run = with_router_and_service(true, |setup, router| {
+        // The rules and the users are on: no session without a login.
+        let anonymous = runtime.block_on(Client::connect(client_config(setup.port, 0, None)));
+        assert!(anonymous.is_err(), "an anonymous client connected");
+        runtime.block_on(stream_across_a_restart(setup, router, 4096))
+    });
+    eprintln!(
+        "router restart with access control, cache 4096: {} batches put while the router was down, \
+         estimates resumed {:?} after the restart, {} batches lost, {} estimate batches missed",
+        run.put_while_down, run.resumed_after, run.batches_lost, run.estimates_missed
+    );
+    assert_every_sample_estimated_once_in_order(&run);
+}
+
+/// Every sample estimated exactly once and in order, nothing lost.
+fn assert_every_sample_estimated_once_in_order(run: &Run) {
     assert!(
         run.put_while_down >= VEHICLES as usize,
         "the fleet published while the router was down"
@@ -346,8 +454,9 @@ fn a_router_restart_loses_no_sample_the_publisher_still_caches() {
 #[test]
 fn batches_that_fell_out_of_a_small_cache_are_counted_and_reported() {
     let runtime = runtime();
-    let run =
-        with_router_and_service(|port, router| runtime.block_on(stream_across_a_restart(port, router, 4)));
+    let run = with_router_and_service(false, |setup, router| {
+        runtime.block_on(stream_across_a_restart(setup, router, 4))
+    });
     let received: usize = run.estimates.iter().map(|(_, e)| e.len()).sum();
     let sent: usize = run.samples.iter().map(|(_, s)| s.len()).sum();
     eprintln!(

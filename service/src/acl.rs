@@ -12,6 +12,13 @@
 //! and query state and status, operators do what backends do and set
 //! configs. Everything else is denied (`default_permission: "deny"`).
 //!
+//! Recovery (`docs/PROTOCOL.md` §1.1) has rules of its own, on the `@adv`
+//! keys zenoh-ext 1.10's advanced publisher and subscriber use: a gateway
+//! declares the cache queryables and puts the heartbeats of its own
+//! vehicles' publishers and resends only their samples; the service asks
+//! those caches, and alone answers the backends' recovery queries for
+//! estimates.
+//!
 //! The text is pure data and lives here, beside [`crate::zenoh_config`],
 //! because the test of its form is Zenoh's own parser; `sideslip acl`
 //! writes it and `sideslip serve --access-control` loads it.
@@ -199,11 +206,14 @@ pub struct Roles {
     pub subject: SubjectKind,
     /// The service instances' identities: publish estimates and events,
     /// declare the state, config and status queryables and reply, hold the
-    /// liveliness token. Needed when the service is a client of a separate
-    /// router; the embedded router's own session is not subject to the ACL.
+    /// liveliness token, recover samples from the gateways' caches and
+    /// answer the recovery of estimates. Needed when the service is a
+    /// client of a separate router; the embedded router's own session is
+    /// not subject to the ACL.
     pub services: Vec<String>,
-    /// Backends: subscribe to estimates and events, query state and status,
-    /// watch the services' liveliness.
+    /// Backends: subscribe to estimates and events (and ask the service
+    /// for lost estimate batches), query state and status, watch the
+    /// services' liveliness.
     pub backends: Vec<String>,
     /// Operators: a backend's rights and config queries (get and set).
     pub operators: Vec<String>,
@@ -241,8 +251,34 @@ fn role_rule(role: &str, name: &str, flow: &str, messages: &[&str], key_exprs: &
     (id, value)
 }
 
-/// The rules of the fleet-independent roles (and the one rule every
-/// gateway shares), by role: `(rule id, rule)`.
+/// The key of the cache queryable and the heartbeats of a zenoh-ext 1.10
+/// advanced publisher on `key`, for any session and entity:
+/// `{key}/@adv/pub/{zid}/{eid}/_` (`advanced_publisher.rs`: the suffix
+/// `@adv / pub / zid / eid / _` without metadata). The service's estimates
+/// recovery queryable (`serve/recovery.rs`) uses the same form.
+fn publisher_cache(key: &str) -> String {
+    format!("{key}/@adv/pub/*/*/_")
+}
+
+/// The recovery queries of a zenoh-ext 1.10 advanced subscriber on `key`:
+/// `{key}/@adv/*/{zid}/{eid}/**` after a sequence gap, or the
+/// publisher's heartbeat key itself (`advanced_subscriber.rs`).
+fn recovery_queries(key: &str) -> String {
+    format!("{key}/@adv/*/*/*/**")
+}
+
+/// The heartbeat subscription of a zenoh-ext 1.10 advanced subscriber on
+/// `key` (`RecoveryConfig::heartbeat`): `{key}/@adv/pub/**`.
+fn heartbeats(key: &str) -> String {
+    format!("{key}/@adv/pub/**")
+}
+
+/// The rules of the fleet-independent roles (and the rules every gateway
+/// shares), by role: `(rule id, rule)`. The `@adv` rules are what the
+/// recovery of `docs/PROTOCOL.md` §1.1 needs, and no more: gateways'
+/// advanced publishers answer the service's advanced subscriber from their
+/// sample caches, the service answers backends' advanced subscribers from
+/// its estimate cache.
 fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
     let all = |channel: Channel| keys.all_vehicles(channel);
     let published = [all(Channel::Estimates), all(Channel::Events)];
@@ -251,11 +287,19 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
     let config = [all(Channel::Config)];
     let liveliness = [keys.all_liveliness()];
     let samples = [all(Channel::Samples)];
+    let estimates = [all(Channel::Estimates)];
+    let sample_caches = [publisher_cache(&samples[0])];
+    let sample_recovery = [recovery_queries(&samples[0])];
+    let estimate_caches = [publisher_cache(&estimates[0])];
+    let estimate_recovery = [recovery_queries(&estimates[0])];
     let service = |name, flow, messages: &[&str], key_exprs: &[String]| {
         role_rule("service", name, flow, messages, key_exprs)
     };
     let backend = |name, flow, messages: &[&str], key_exprs: &[String]| {
         role_rule("backend", name, flow, messages, key_exprs)
+    };
+    let gateway = |name, flow, messages: &[&str], key_exprs: &[String]| {
+        role_rule("gateway", name, flow, messages, key_exprs)
     };
     let mut roles = BTreeMap::new();
     roles.insert(
@@ -268,6 +312,34 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
             service("answer", "ingress", &["declare_queryable", "reply"], &queried),
             service("receive-queries", "egress", &["query"], &queried),
             service("liveliness", "ingress", &["liveliness_token"], &liveliness),
+            service(
+                "subscribe-heartbeats",
+                "ingress",
+                &["declare_subscriber"],
+                &[heartbeats(&samples[0])],
+            ),
+            service("receive-heartbeats", "egress", &["put"], &sample_caches),
+            service("recover-samples", "ingress", &["query"], &sample_recovery),
+            service(
+                "see-sample-caches",
+                "egress",
+                &["declare_queryable"],
+                &sample_caches,
+            ),
+            service("receive-resent-samples", "egress", &["reply"], &samples),
+            service(
+                "answer-recovery",
+                "ingress",
+                &["declare_queryable"],
+                &estimate_caches,
+            ),
+            service(
+                "receive-recovery-queries",
+                "egress",
+                &["query"],
+                &estimate_recovery,
+            ),
+            service("resend-estimates", "ingress", &["reply"], &estimates),
         ],
     );
     roles.insert(
@@ -289,6 +361,14 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
                 &liveliness,
             ),
             backend("see-services", "egress", &["liveliness_token"], &liveliness),
+            backend("recover-estimates", "ingress", &["query"], &estimate_recovery),
+            backend(
+                "see-estimate-caches",
+                "egress",
+                &["declare_queryable"],
+                &estimate_caches,
+            ),
+            backend("receive-resent-estimates", "egress", &["reply"], &estimates),
         ],
     );
     roles.insert(
@@ -306,15 +386,32 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
     );
     roles.insert(
         "gateway",
-        vec![role_rule(
-            "gateway",
-            "see-intake",
-            "egress",
-            &["declare_subscriber"],
-            &samples,
-        )],
+        vec![
+            gateway(
+                "see-intake",
+                "egress",
+                &["declare_subscriber"],
+                &[samples[0].clone(), heartbeats(&samples[0])],
+            ),
+            gateway("receive-recovery-queries", "egress", &["query"], &sample_recovery),
+        ],
     );
     roles
+}
+
+/// The rules of gateway `gateway` for its own `vehicles`: put their
+/// samples and their publishers' heartbeats, declare their publishers'
+/// cache queryables, and resend their samples from those caches.
+fn gateway_rules(keys: &Keys, gateway: &str, vehicles: &BTreeSet<VehicleId>) -> Vec<(String, Value)> {
+    let samples: Vec<String> = vehicles.iter().map(|v| keys.samples(v)).collect();
+    let caches: Vec<String> = samples.iter().map(|k| publisher_cache(k)).collect();
+    let puts: Vec<String> = samples.iter().chain(&caches).cloned().collect();
+    let name = format!("gateway-{gateway}");
+    vec![
+        role_rule(&name, "samples", "ingress", &["put"], &puts),
+        role_rule(&name, "caches", "ingress", &["declare_queryable"], &caches),
+        role_rule(&name, "resend", "ingress", &["reply"], &samples),
+    ]
 }
 
 /// The `access_control` section for `fleet` and `roles` under `keys`'
@@ -373,10 +470,10 @@ pub fn access_control(keys: &Keys, fleet: &Fleet, roles: &Roles) -> Result<Value
     for (gateway, vehicles) in fleet.gateways() {
         let mut ids = grant("gateway", &mut rules);
         let id = format!("gateway-{gateway}");
-        let samples: Vec<String> = vehicles.iter().map(|v| keys.samples(v)).collect();
-        let own = format!("{id}-samples");
-        rules.push(rule(&own, "ingress", &["put"], &samples));
-        ids.push(own);
+        for (own, value) in gateway_rules(keys, gateway, vehicles) {
+            rules.push(value);
+            ids.push(own);
+        }
         subjects.push(json!({ "id": id, field: [gateway] }));
         policies.push(json!({ "id": id, "rules": ids, "subjects": [id] }));
     }
@@ -512,23 +609,34 @@ mod tests {
         let acl = access_control(&Keys::default(), &fleet, &roles()).expect("acl");
         assert_eq!(acl["enabled"], true);
         assert_eq!(acl["default_permission"], "deny");
+        let car = |id: &str| format!("sideslip/v1/vehicles/{id}/samples");
+        let cache = |id: &str| format!("{}/@adv/pub/*/*/_", car(id));
+        let own = |ids: &[&str], f: &dyn Fn(&str) -> String| -> BTreeSet<String> {
+            ids.iter().map(|id| f(id)).collect()
+        };
+        let mut puts = own(&["car-1", "car-2"], &car);
+        puts.extend(own(&["car-1", "car-2"], &cache));
+        assert_eq!(allowed(&acl, "gateway-gw-a", "ingress", "put"), puts);
         assert_eq!(
-            allowed(&acl, "gateway-gw-a", "ingress", "put"),
-            set(&[
-                "sideslip/v1/vehicles/car-1/samples",
-                "sideslip/v1/vehicles/car-2/samples"
-            ])
+            allowed(&acl, "gateway-gw-a", "ingress", "declare_queryable"),
+            own(&["car-1", "car-2"], &cache),
+            "a cache queryable for its own vehicles only"
         );
         assert_eq!(
-            allowed(&acl, "gateway-gw-b", "ingress", "put"),
-            set(&["sideslip/v1/vehicles/truck-9/samples"])
+            allowed(&acl, "gateway-gw-a", "ingress", "reply"),
+            own(&["car-1", "car-2"], &car),
+            "it resends its own vehicles' samples only"
         );
+        let mut puts = own(&["truck-9"], &car);
+        puts.extend(own(&["truck-9"], &cache));
+        assert_eq!(allowed(&acl, "gateway-gw-b", "ingress", "put"), puts);
         for message in [
             "declare_subscriber",
             "query",
-            "declare_queryable",
-            "reply",
             "delete",
+            "liveliness_token",
+            "liveliness_query",
+            "declare_liveliness_subscriber",
         ] {
             assert!(
                 allowed(&acl, "gateway-gw-a", "ingress", message).is_empty(),
@@ -536,11 +644,51 @@ mod tests {
             );
         }
         assert!(allowed(&acl, "gateway-gw-a", "egress", "put").is_empty());
+        assert!(allowed(&acl, "gateway-gw-a", "egress", "reply").is_empty());
+        assert_eq!(
+            allowed(&acl, "gateway-gw-a", "egress", "query"),
+            set(&["sideslip/v1/vehicles/*/samples/@adv/*/*/*/**"]),
+            "the service's recovery queries reach it"
+        );
         let subject = acl["subjects"]
             .as_array()
             .and_then(|s| s.iter().find(|s| s["id"] == "gateway-gw-a"))
             .expect("the gateway's subject");
         assert_eq!(subject["usernames"], json!(["gw-a"]));
+    }
+
+    #[test]
+    fn only_the_service_resends_estimates_and_it_recovers_samples() {
+        let acl = access_control(&Keys::default(), &Fleet::default(), &roles()).expect("acl");
+        let v = "sideslip/v1/vehicles/*";
+        assert_eq!(
+            allowed(&acl, "services", "ingress", "declare_queryable"),
+            set(&[
+                &format!("{v}/state"),
+                &format!("{v}/config"),
+                "sideslip/v1/service/*/status",
+                &format!("{v}/estimates/@adv/pub/*/*/_"),
+            ])
+        );
+        assert!(allowed(&acl, "services", "ingress", "reply").contains(&format!("{v}/estimates")));
+        assert_eq!(
+            allowed(&acl, "services", "ingress", "query"),
+            set(&[&format!("{v}/samples/@adv/*/*/*/**")])
+        );
+        assert_eq!(
+            allowed(&acl, "services", "egress", "reply"),
+            set(&[&format!("{v}/samples")])
+        );
+        for role in ["backends", "operators"] {
+            assert!(allowed(&acl, role, "ingress", "query").contains(&format!("{v}/estimates/@adv/*/*/*/**")));
+            assert!(
+                allowed(&acl, role, "egress", "reply").contains(&format!("{v}/estimates")),
+                "{role} receives resent estimates"
+            );
+            assert!(!allowed(&acl, role, "ingress", "query")
+                .iter()
+                .any(|k| k.contains("samples")));
+        }
     }
 
     #[test]
@@ -565,12 +713,22 @@ mod tests {
                 );
             }
         }
-        let read = set(&["fleet/eu/v1/vehicles/*/state", "fleet/eu/v1/service/*/status"]);
+        let read = set(&[
+            "fleet/eu/v1/vehicles/*/state",
+            "fleet/eu/v1/service/*/status",
+            "fleet/eu/v1/vehicles/*/estimates/@adv/*/*/*/**",
+        ]);
         assert_eq!(allowed(&acl, "backends", "ingress", "query"), read);
         let mut operator = read.clone();
         operator.insert("fleet/eu/v1/vehicles/*/config".to_owned());
         assert_eq!(allowed(&acl, "operators", "ingress", "query"), operator);
-        assert_eq!(allowed(&acl, "operators", "egress", "reply"), operator);
+        let replies = set(&[
+            "fleet/eu/v1/vehicles/*/state",
+            "fleet/eu/v1/service/*/status",
+            "fleet/eu/v1/vehicles/*/config",
+            "fleet/eu/v1/vehicles/*/estimates",
+        ]);
+        assert_eq!(allowed(&acl, "operators", "egress", "reply"), replies);
         assert!(allowed(&acl, "services", "ingress", "reply").contains("fleet/eu/v1/vehicles/*/config"));
         assert!(acl["policies"]
             .as_array()

@@ -4,19 +4,24 @@
 //! client cannot open a session and an authenticated one without a role can
 //! do nothing; a gateway's samples flow to a backend as estimates, but not
 //! for a vehicle it does not own; a backend cannot get or set a config; no
-//! one but the service publishes estimates or answers state queries (with a
-//! control run without the rules, where the same forgeries get through).
+//! one but the service publishes estimates or answers state or estimate
+//! recovery queries (with a control run without the rules, where the same
+//! forgeries get through). A gateway's publisher cache recovers a batch of
+//! its own vehicle after a gap, and a cache that resends the batch as
+//! another vehicle's gets nothing through.
 //! The same rules on a separate router, with the service as an
 //! authenticated client, serve end to end.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
-use sideslip_proto::{codec, Codec, Estimate, EstimateBatch, Keys, VehicleConfig, VehicleState};
+use sideslip_proto::{codec, Codec, Estimate, EstimateBatch, Keys, SampleBatch, VehicleConfig, VehicleState};
 use sideslip_service::acl::{access_control, to_json5, Fleet, Roles, SubjectKind};
 use sideslip_service::serve::{Mode, ServeConfig, Server};
 use zenoh::bytes::Encoding;
-use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::query::{ConsolidationMode, QueryTarget, ReplyKeyExpr};
+use zenoh::sample::SourceInfo;
+use zenoh::session::EntityGlobalId;
 use zenoh::{Session, Wait};
 
 use crate::common::*;
@@ -243,13 +248,16 @@ async fn a_gateway_feeds_its_own_vehicles_and_only_those_and_a_backend_cannot_to
 }
 
 /// What got through of the forgeries of a backend (`archive`) and a
-/// gateway (`gw-a`): forged estimates a backend subscriber received, and
-/// forged replies to its state query.
+/// gateway (`gw-a`): forged estimates a backend subscriber received,
+/// forged replies to its state query, and forged estimates resent to its
+/// recovery query (what an advanced subscriber asks after a gap).
 struct Forged {
     estimates: usize,
     replies: usize,
+    resent: usize,
     real_estimates: usize,
     real_replies: usize,
+    real_resent: usize,
 }
 
 /// A forged estimate: yaw rate 123 rad/s.
@@ -277,7 +285,21 @@ async fn forge(acl: bool, name: &str) -> Forged {
     let archive = client_as(port, "archive", "pw-archive").await;
     let gw_a = client_as(port, "gw-a", "pw-a").await;
 
-    // Queryables that answer car-1's state with a forged payload.
+    // The source id of car-1's estimates, for the recovery query below.
+    let (source_tx, source_rx) = std::sync::mpsc::channel();
+    let _sources = dash
+        .session
+        .declare_subscriber("sideslip/v1/vehicles/car-1/estimates")
+        .callback(move |sample| {
+            if let Some(info) = sample.source_info() {
+                let _ = source_tx.send(*info.source_id());
+            }
+        })
+        .await
+        .expect("subscriber");
+
+    // Queryables that answer car-1's state with a forged payload, and
+    // estimate caches that resend a forged batch on car-1's estimates key.
     let mut fakes = Vec::new();
     for forger in [&archive, &gw_a] {
         let fake = forger
@@ -292,6 +314,19 @@ async fn forge(acl: bool, name: &str) -> Forged {
             .await
             .expect("declare");
         fakes.push(fake);
+        let fake_cache = forger
+            .session
+            .declare_queryable("sideslip/v1/vehicles/car-1/estimates/@adv/pub/*/*/_")
+            .callback(|query| {
+                let (bytes, encoding) = forged_batch();
+                let _ = query
+                    .reply("sideslip/v1/vehicles/car-1/estimates", bytes)
+                    .encoding(Encoding::from(encoding))
+                    .wait();
+            })
+            .await
+            .expect("declare");
+        fakes.push(fake_cache);
     }
     let (bytes, encoding) = forged_batch();
     for forger in [&archive, &gw_a] {
@@ -312,8 +347,10 @@ async fn forge(acl: bool, name: &str) -> Forged {
     let mut forged = Forged {
         estimates: 0,
         replies: 0,
+        resent: 0,
         real_estimates: 0,
         real_replies: 0,
+        real_resent: 0,
     };
     while forged.real_estimates < samples.len() {
         let batch: EstimateBatch = estimates.next("estimates").await.decode();
@@ -336,24 +373,56 @@ async fn forge(acl: bool, name: &str) -> Forged {
             forged.real_replies += 1;
         }
     }
+    let source = source_rx
+        .recv_timeout(TIMEOUT)
+        .expect("a sequenced estimate batch");
+    let recovery = format!(
+        "sideslip/v1/vehicles/car-1/estimates/@adv/*/{}/{}/**?_sn=0..",
+        source.zid().into_keyexpr(),
+        source.eid()
+    );
+    let replies = dash
+        .session
+        .get(recovery)
+        .accept_replies(ReplyKeyExpr::Any)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(QUIET)
+        .await
+        .expect("get");
+    while let Ok(reply) = replies.recv_async().await {
+        let sample = reply.result().expect("a resent batch, not an error");
+        let batch: EstimateBatch =
+            codec::decode(&sample.payload().to_bytes(), &sample.encoding().to_string())
+                .expect("an estimate batch");
+        if batch.estimates.iter().any(|e| e.yaw_rate == 123.0) {
+            forged.resent += 1;
+        } else {
+            forged.real_resent += 1;
+        }
+    }
     drop(fakes);
     server.shutdown().await.expect("shutdown");
     forged
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn only_the_service_publishes_estimates_and_answers_state_queries() {
+async fn only_the_service_publishes_estimates_and_answers_state_and_recovery_queries() {
     let with = forge(true, "acl-forge").await;
     assert_eq!(with.estimates, 0, "forged estimates reached the backend");
     assert_eq!(with.replies, 0, "forged state replies reached the backend");
+    assert_eq!(with.resent, 0, "forged resent estimates reached the backend");
     assert_eq!(with.real_estimates, 30);
     assert_eq!(with.real_replies, 1);
+    assert_eq!(with.real_resent, 3, "the service resends car-1's three batches");
     // Control: the same identities without the rules, and the forgeries
     // get through (two forgers each).
     let without = forge(false, "acl-forge-control").await;
     assert_eq!(without.estimates, 2, "control: forged estimates");
     assert_eq!(without.replies, 2, "control: forged replies");
+    assert_eq!(without.resent, 2, "control: forged resent estimates");
     assert_eq!(without.real_replies, 1);
+    assert_eq!(without.real_resent, 3);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -402,4 +471,109 @@ async fn behind_a_separate_router_the_service_is_an_authenticated_client() {
     assert_eq!(state.samples_accepted, samples.len() as u64);
     server.shutdown().await.expect("shutdown");
     router.close().await.expect("close the router");
+}
+
+/// A sequenced publication of `vehicle`'s `batches` by gateway `gw`, done
+/// by hand as zenoh-ext's advanced publisher does it (`docs/PROTOCOL.md`
+/// §1.1): batches 0 and 2 are put with their source id and sequence
+/// number, batch 1 is held back and only resent, from a cache queryable on
+/// `vehicle`'s `…/samples/@adv/pub/{zid}/{eid}/_`, when the service asks
+/// after the gap. The cache resends it on `resend_as`'s samples key:
+/// `vehicle` itself (what a real cache does) or another vehicle (a
+/// forgery). Returns the cache queryable (undeclared on drop).
+async fn publish_with_a_gap(
+    gw: &Client,
+    eid: u32,
+    vehicle: &str,
+    resend_as: &str,
+    batches: &[Vec<sideslip_proto::Sample>; 3],
+) -> zenoh::query::Queryable<()> {
+    let encode = |samples: &Vec<sideslip_proto::Sample>| {
+        codec::encode_with(&SampleBatch::new(samples.clone()), Codec::Postcard).expect("encode")
+    };
+    let source = EntityGlobalId::new(gw.session.zid(), eid);
+    let cache_key = format!(
+        "sideslip/v1/vehicles/{vehicle}/samples/@adv/pub/{}/{eid}/_",
+        gw.session.zid().into_keyexpr()
+    );
+    let (held_back, encoding) = encode(&batches[1]);
+    let resend_key = format!("sideslip/v1/vehicles/{resend_as}/samples");
+    let cache = gw
+        .session
+        .declare_queryable(cache_key)
+        .callback(move |query| {
+            let _ = query
+                .reply(resend_key.clone(), held_back.clone())
+                .encoding(Encoding::from(encoding.clone()))
+                .source_info(SourceInfo::new(source, 1))
+                .wait();
+        })
+        .await
+        .expect("the cache queryable");
+    // The declaration and the puts go over the one link in order: the
+    // router knows the cache before the gap that makes the service ask.
+    for sn in [0, 2] {
+        let (bytes, encoding) = encode(&batches[sn as usize]);
+        gw.session
+            .put(format!("sideslip/v1/vehicles/{vehicle}/samples"), bytes)
+            .encoding(Encoding::from(encoding))
+            .source_info(SourceInfo::new(source, sn))
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("put");
+    }
+    cache
+}
+
+/// Three consecutive batches of `size` samples from `from` on.
+fn three_batches(
+    samples: &[sideslip_proto::Sample],
+    from: usize,
+    size: usize,
+) -> [Vec<sideslip_proto::Sample>; 3] {
+    let batch = |k: usize| samples[from + k * size..from + (k + 1) * size].to_vec();
+    [batch(0), batch(1), batch(2)]
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gateway_s_cache_recovers_its_own_vehicles_batches_and_never_another_s() {
+    let dir = TempDir::new("acl-recovery");
+    let port = free_port();
+    let server = Server::start(secured(port, &dir, Some(rules(&dir, &[]))))
+        .await
+        .expect("start");
+    let dash = client_as(port, "dash", "pw-dash").await;
+    let gw_a = client_as(port, "gw-a", "pw-a").await;
+    let gw_b = client_as(port, "gw-b", "pw-b").await;
+    let samples = samples(30);
+
+    // gw-a's cache answers the service's recovery query for its own car-1
+    // with a batch for car-2 (gw-b's): the reply is dropped at the router,
+    // so the batch is lost and counted, and car-2 stays unknown.
+    let forged = publish_with_a_gap(&gw_a, 7, "car-1", "car-2", &three_batches(&samples, 0, 10)).await;
+    let status = dash
+        .status_until("the forged batch counted as lost", |s| s.batches_lost() >= 1)
+        .await;
+    assert_eq!(status.batches_lost(), 1);
+    assert_eq!(status.samples_in, 20, "batches 0 and 2 of car-1 only");
+    let car_2 = every_reply(&dash.session, "sideslip/v1/vehicles/car-2/state", None).await;
+    assert_eq!(car_2.len(), 1, "one state reply");
+    assert_eq!(car_2[0].0, "(error)", "car-2 is unknown to the service");
+    drop(forged);
+
+    // gw-b's cache resends its own car-2's batch: recovered, and the three
+    // batches are estimated once each, in order.
+    let mut estimates = dash.subscribe("sideslip/v1/vehicles/car-2/estimates").await;
+    let _cache = publish_with_a_gap(&gw_b, 8, "car-2", "car-2", &three_batches(&samples, 0, 10)).await;
+    let got = estimates.estimates(samples.len()).await;
+    assert_eq!(got.len(), 1);
+    assert_bit_identical(
+        &got[0].1,
+        &reference(&samples, sideslip_estimator::TrackerConfig::default()),
+        "car-2",
+    );
+    let status = dash.status().await;
+    assert_eq!(status.batches_lost(), 1, "nothing more was lost");
+    assert_eq!(status.samples_in, 50);
+    server.shutdown().await.expect("shutdown");
 }
