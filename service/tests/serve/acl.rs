@@ -286,17 +286,7 @@ async fn forge(acl: bool, name: &str) -> Forged {
     let gw_a = client_as(port, "gw-a", "pw-a").await;
 
     // The source id of car-1's estimates, for the recovery query below.
-    let (source_tx, source_rx) = std::sync::mpsc::channel();
-    let _sources = dash
-        .session
-        .declare_subscriber("sideslip/v1/vehicles/car-1/estimates")
-        .callback(move |sample| {
-            if let Some(info) = sample.source_info() {
-                let _ = source_tx.send(*info.source_id());
-            }
-        })
-        .await
-        .expect("subscriber");
+    let (_sources, source_rx) = sources_of(&dash.session, "sideslip/v1/vehicles/car-1/estimates").await;
 
     // Queryables that answer car-1's state with a forged payload, and
     // estimate caches that resend a forged batch on car-1's estimates key.
@@ -373,28 +363,8 @@ async fn forge(acl: bool, name: &str) -> Forged {
             forged.real_replies += 1;
         }
     }
-    let source = source_rx
-        .recv_timeout(TIMEOUT)
-        .expect("a sequenced estimate batch");
-    let recovery = format!(
-        "sideslip/v1/vehicles/car-1/estimates/@adv/*/{}/{}/**?_sn=0..",
-        source.zid().into_keyexpr(),
-        source.eid()
-    );
-    let replies = dash
-        .session
-        .get(recovery)
-        .accept_replies(ReplyKeyExpr::Any)
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(QUIET)
-        .await
-        .expect("get");
-    while let Ok(reply) = replies.recv_async().await {
-        let sample = reply.result().expect("a resent batch, not an error");
-        let batch: EstimateBatch =
-            codec::decode(&sample.payload().to_bytes(), &sample.encoding().to_string())
-                .expect("an estimate batch");
+    let source = source_rx.recv_timeout(TIMEOUT).expect("a sequenced estimate batch");
+    for batch in resent_estimates(&dash.session, "car-1", source).await {
         if batch.estimates.iter().any(|e| e.yaw_rate == 123.0) {
             forged.resent += 1;
         } else {
@@ -456,6 +426,7 @@ async fn behind_a_separate_router_the_service_is_an_authenticated_client() {
     let dash = client_as(router_port, "dash", "pw-dash").await;
     dash.wait_for_service().await;
     let mut estimates = dash.subscribe("sideslip/v1/vehicles/*/estimates").await;
+    let (_sources, source_rx) = sources_of(&dash.session, "sideslip/v1/vehicles/car-1/estimates").await;
     let gw_a = client_as(router_port, "gw-a", "pw-a").await;
     let samples = samples(40);
     gw_a.put_all("car-2", &samples, 20, Codec::Postcard).await;
@@ -469,8 +440,60 @@ async fn behind_a_separate_router_the_service_is_an_authenticated_client() {
         .await
         .expect("state");
     assert_eq!(state.samples_accepted, samples.len() as u64);
+    // The service, a client of the router, answers a backend's recovery
+    // query for car-1's estimates: its two batches, as sent.
+    let source = source_rx.recv_timeout(TIMEOUT).expect("a sequenced estimate batch");
+    let resent = resent_estimates(&dash.session, "car-1", source).await;
+    let resent: Vec<Estimate> = resent.into_iter().flat_map(|b| b.estimates).collect();
+    assert_eq!(resent, got[0].1, "the resent estimates are the ones sent");
     server.shutdown().await.expect("shutdown");
     router.close().await.expect("close the router");
+}
+
+/// The estimate batches resent (every reply kept) to a recovery query of
+/// `session` for batches 0 on of `source` on `vehicle`'s estimates key:
+/// what a backend's advanced subscriber asks after a gap.
+async fn resent_estimates(session: &Session, vehicle: &str, source: EntityGlobalId) -> Vec<EstimateBatch> {
+    let recovery = format!(
+        "sideslip/v1/vehicles/{vehicle}/estimates/@adv/*/{}/{}/**?_sn=0..",
+        source.zid().into_keyexpr(),
+        source.eid()
+    );
+    let replies = session
+        .get(recovery)
+        .accept_replies(ReplyKeyExpr::Any)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(QUIET)
+        .await
+        .expect("get");
+    let mut batches = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        let sample = reply.result().expect("a resent batch, not an error");
+        let batch = codec::decode(&sample.payload().to_bytes(), &sample.encoding().to_string())
+            .expect("an estimate batch");
+        batches.push(batch);
+    }
+    batches
+}
+
+/// A subscriber of `session` that sends the source id of each sequenced
+/// message on `key` to the returned channel.
+async fn sources_of(
+    session: &Session,
+    key: &str,
+) -> (zenoh::pubsub::Subscriber<()>, std::sync::mpsc::Receiver<EntityGlobalId>) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let subscriber = session
+        .declare_subscriber(key.to_owned())
+        .callback(move |sample| {
+            if let Some(info) = sample.source_info() {
+                let _ = tx.send(*info.source_id());
+            }
+        })
+        .await
+        .expect("subscriber");
+    (subscriber, rx)
 }
 
 /// A sequenced publication of `vehicle`'s `batches` by gateway `gw`, done
@@ -552,10 +575,12 @@ async fn a_gateway_s_cache_recovers_its_own_vehicles_batches_and_never_another_s
     // so the batch is lost and counted, and car-2 stays unknown.
     let forged = publish_with_a_gap(&gw_a, 7, "car-1", "car-2", &three_batches(&samples, 0, 10)).await;
     let status = dash
-        .status_until("the forged batch counted as lost", |s| s.batches_lost() >= 1)
+        .status_until("the forged batch lost or taken", |s| {
+            s.batches_lost() >= 1 || s.samples_in >= 30
+        })
         .await;
-    assert_eq!(status.batches_lost(), 1);
     assert_eq!(status.samples_in, 20, "batches 0 and 2 of car-1 only");
+    assert_eq!(status.batches_lost(), 1, "the forged batch 1 is lost");
     let car_2 = every_reply(&dash.session, "sideslip/v1/vehicles/car-2/state", None).await;
     assert_eq!(car_2.len(), 1, "one state reply");
     assert_eq!(car_2[0].0, "(error)", "car-2 is unknown to the service");
