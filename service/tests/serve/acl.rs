@@ -363,7 +363,9 @@ async fn forge(acl: bool, name: &str) -> Forged {
             forged.real_replies += 1;
         }
     }
-    let source = source_rx.recv_timeout(TIMEOUT).expect("a sequenced estimate batch");
+    let source = source_rx
+        .recv_timeout(TIMEOUT)
+        .expect("a sequenced estimate batch");
     for batch in resent_estimates(&dash.session, "car-1", source).await {
         if batch.estimates.iter().any(|e| e.yaw_rate == 123.0) {
             forged.resent += 1;
@@ -442,10 +444,13 @@ async fn behind_a_separate_router_the_service_is_an_authenticated_client() {
     assert_eq!(state.samples_accepted, samples.len() as u64);
     // The service, a client of the router, answers a backend's recovery
     // query for car-1's estimates: its two batches, as sent.
-    let source = source_rx.recv_timeout(TIMEOUT).expect("a sequenced estimate batch");
+    let source = source_rx
+        .recv_timeout(TIMEOUT)
+        .expect("a sequenced estimate batch");
     let resent = resent_estimates(&dash.session, "car-1", source).await;
     let resent: Vec<Estimate> = resent.into_iter().flat_map(|b| b.estimates).collect();
-    assert_eq!(resent, got[0].1, "the resent estimates are the ones sent");
+    assert_eq!(resent.len(), got[0].1.len(), "estimates resent");
+    assert!(resent == got[0].1, "the resent estimates are the ones sent");
     server.shutdown().await.expect("shutdown");
     router.close().await.expect("close the router");
 }
@@ -482,7 +487,10 @@ async fn resent_estimates(session: &Session, vehicle: &str, source: EntityGlobal
 async fn sources_of(
     session: &Session,
     key: &str,
-) -> (zenoh::pubsub::Subscriber<()>, std::sync::mpsc::Receiver<EntityGlobalId>) {
+) -> (
+    zenoh::pubsub::Subscriber<()>,
+    std::sync::mpsc::Receiver<EntityGlobalId>,
+) {
     let (tx, rx) = std::sync::mpsc::channel();
     let subscriber = session
         .declare_subscriber(key.to_owned())
