@@ -189,7 +189,7 @@ impl<const N: usize, const M: usize> CubatureFilter<N, M> {
         match config.kernel_width {
             KernelWidth::Fixed { sigma } => sigma,
             KernelWidth::Adaptive { scale, min_sigma } => {
-                let median = self.kernel_history.as_mut().and_then(KernelHistory::median);
+                let median = self.kernel_history.as_ref().and_then(KernelHistory::median);
                 median.map_or(min_sigma, |m| (scale * m.sqrt()).max(min_sigma))
             }
         }

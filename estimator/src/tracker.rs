@@ -477,12 +477,13 @@ impl AugmentedFilter {
 /// on the four of the augmented model (SPEC §1.6). Either way the tracker
 /// sees `[r, β, u]` and its covariance block.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[allow(clippy::large_enum_variant)]
 pub enum TrackerFilter {
     /// The single track's `[r, β, u]`.
     Plain(AnyFilter),
-    /// `[r, β, u, ζ]` with the stiffness scale.
-    Augmented(AugmentedFilter),
+    /// `[r, β, u, ζ]` with the stiffness scale, boxed: a tracker is as
+    /// large as its largest variant, and most vehicles run the plain one
+    /// (the memory per vehicle of the service).
+    Augmented(Box<AugmentedFilter>),
 }
 
 impl TrackerFilter {
@@ -493,11 +494,11 @@ impl TrackerFilter {
             Augmentation::StiffnessScale => {
                 let a = &config.filter.augmented;
                 let state = AugmentedVector::new(0.0, 0.0, config.initial_speed, 0.0);
-                Ok(TrackerFilter::Augmented(AugmentedFilter {
+                Ok(TrackerFilter::Augmented(Box::new(AugmentedFilter {
                     model: AugmentedSingleTrack::new(*model),
                     filter: AnyFilter::build(config, state, a.initial_variance, a.process_noise)?,
                     initial_variance: a.initial_variance,
-                }))
+                })))
             }
         }
     }

@@ -328,15 +328,15 @@ impl Block {
         filter.measurement_noise = matrix(&lanes.measurement_noise, lane);
         filter.set_aside = Vector3::from_fn(|i, _| lanes.set_aside[i].0[lane]);
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_mut(), self.window.as_ref()) {
-            for (s, (v, e)) in adaptation
-                .innovations
-                .iter_mut()
-                .zip(&mut adaptation.residuals)
-                .enumerate()
-            {
+            // The tracker keeps only the parts its adaptation reads.
+            for (s, v) in adaptation.innovations.iter_mut().enumerate() {
                 *v = Vector3::from_fn(|i, _| window.innovations[s][i].0[lane]);
+            }
+            for (s, e) in adaptation.residuals.iter_mut().enumerate() {
                 *e = Vector3::from_fn(|i, _| window.residuals[s][i].0[lane]);
-                adaptation.weights[s] = window.weights[s].0[lane];
+            }
+            for (s, w) in adaptation.weights.iter_mut().enumerate() {
+                *w = window.weights[s].0[lane];
             }
             adaptation.next = window.next[lane];
             adaptation.seen = window.seen[lane];
@@ -378,17 +378,24 @@ impl Block {
             lanes.set_aside[i].0[lane] = filter.set_aside[i];
         }
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_ref(), self.window.as_mut()) {
-            for (s, (v, e)) in adaptation
-                .innovations
-                .iter()
-                .zip(&adaptation.residuals)
-                .enumerate()
-            {
+            // A part the tracker does not keep is zero (never read); an
+            // unweighted window's weights are 1.
+            for s in 0..window.weights.len() {
+                let v = adaptation
+                    .innovations
+                    .get(s)
+                    .copied()
+                    .unwrap_or_else(Vector3::zeros);
+                let e = adaptation
+                    .residuals
+                    .get(s)
+                    .copied()
+                    .unwrap_or_else(Vector3::zeros);
                 for i in 0..3 {
                     window.innovations[s][i].0[lane] = v[i];
                     window.residuals[s][i].0[lane] = e[i];
                 }
-                window.weights[s].0[lane] = adaptation.weights[s];
+                window.weights[s].0[lane] = adaptation.weights.get(s).copied().unwrap_or(1.0);
             }
             window.next[lane] = adaptation.next;
             window.seen[lane] = adaptation.seen;
