@@ -26,9 +26,24 @@ const VEHICLES: TableDefinition<&str, &[u8]> = TableDefinition::new("vehicles");
 /// Format 2: the vehicle parameters carry the tyre law, friction and roll
 /// gradient (SPEC §1.4–1.5). Format 3: they carry the augmentation, the
 /// filter config the stiffness scale's noise, and the tracker's filter may
-/// be the augmented one (SPEC §1.6). An older record is reported, not
-/// misread.
-pub const RECORD_FORMAT: u8 = 3;
+/// be the augmented one (SPEC §1.6). Format 4: the same fields, but an
+/// adaptation window's innovations, residuals and weights are empty unless
+/// its adaptation reads them (a build that reads format 3 would index the
+/// empty ones, so it is told the format instead). An older record is
+/// reported, not misread; format 3 is read as it is (the window is trimmed
+/// when decoded).
+pub const RECORD_FORMAT: u8 = 4;
+
+/// Older record formats this build reads: their postcard layout is this
+/// build's.
+const READABLE_FORMATS: [u8; 1] = [3];
+
+/// The checkpoint database's page cache, bytes. redb's default is 1 GiB,
+/// which would grow the service by one cached page per vehicle written
+/// until it reached that, beyond any memory limit sized by vehicles; with
+/// the vehicles in memory and their records already in hand, the cache
+/// only speeds up restores (docs/PERFORMANCE.md, "Memory per vehicle").
+pub const CACHE_BYTES: usize = 16 * 1024 * 1024;
 
 /// A checkpoint-database failure: which file, what the service was doing,
 /// and the underlying redb or codec error as [`std::error::Error::source`].
@@ -175,15 +190,18 @@ pub struct Store {
 
 /// Opens (or creates) the database file.
 fn open_database(path: &Path) -> Result<Database, StoreError> {
-    Database::create(path).map_err(|source| match source {
-        redb::DatabaseError::DatabaseAlreadyOpen => StoreError::AlreadyOpen {
-            path: path.to_owned(),
-        },
-        source => StoreError::Open {
-            path: path.to_owned(),
-            source,
-        },
-    })
+    Database::builder()
+        .set_cache_size(CACHE_BYTES)
+        .create(path)
+        .map_err(|source| match source {
+            redb::DatabaseError::DatabaseAlreadyOpen => StoreError::AlreadyOpen {
+                path: path.to_owned(),
+            },
+            source => StoreError::Open {
+                path: path.to_owned(),
+                source,
+            },
+        })
 }
 
 /// Whether redb has latched this error: the handle must be reopened.
@@ -347,7 +365,9 @@ pub fn encode_record(vehicle: &Vehicle) -> Result<Vec<u8>, postcard::Error> {
 /// The vehicle of record bytes.
 pub fn decode_record(bytes: &[u8]) -> Result<Vehicle, RecordError> {
     match bytes.split_first() {
-        Some((&RECORD_FORMAT, body)) => postcard::from_bytes(body).map_err(RecordError::Decode),
+        Some((&format, body)) if format == RECORD_FORMAT || READABLE_FORMATS.contains(&format) => {
+            postcard::from_bytes(body).map_err(RecordError::Decode)
+        }
         Some((&found, _)) => Err(RecordError::Format { found }),
         None => Err(RecordError::Empty),
     }
@@ -400,6 +420,17 @@ mod tests {
         assert!(store.load("car-2").unwrap().is_none());
         drop(store);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_format_3_record_is_read() {
+        let vehicle = Vehicle::new(TrackerConfig::default()).unwrap();
+        let mut bytes = encode_record(&vehicle).unwrap();
+        assert_eq!(bytes[0], RECORD_FORMAT);
+        // Format 3 has this build's layout with every window part kept,
+        // which a default window (none kept) decodes from as well.
+        bytes[0] = 3;
+        assert_eq!(decode_record(&bytes).unwrap(), vehicle);
     }
 
     #[test]

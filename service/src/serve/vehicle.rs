@@ -94,8 +94,11 @@ impl ClockPolicy {
 /// One vehicle's filter, counters and latest estimate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Vehicle {
-    /// The filter with its configuration.
-    pub tracker: Tracker,
+    /// The filter with its configuration, boxed: a worker's hash map holds
+    /// its vehicles inline, with up to twice as many buckets as vehicles,
+    /// so the large part lives behind a pointer (docs/PERFORMANCE.md,
+    /// "Memory per vehicle"). Serialised as the tracker itself.
+    pub tracker: Box<Tracker>,
     /// Counters since the filter was created.
     pub counters: VehicleCounters,
     /// The latest estimate (kept across config changes, which restart the
@@ -117,7 +120,7 @@ impl Vehicle {
     /// A vehicle that has seen no sample, with a validated config.
     pub fn new(config: TrackerConfig) -> Result<Self, sideslip_estimator::ConfigError> {
         Ok(Self {
-            tracker: Tracker::new(config)?,
+            tracker: Box::new(Tracker::new(config)?),
             counters: VehicleCounters::default(),
             last: None,
         })
@@ -132,7 +135,7 @@ impl Vehicle {
     /// from the next sample (flag INITIALISED), counters are kept, and
     /// samples not newer than the last accepted one are still rejected.
     pub fn set_config(&mut self, config: TrackerConfig) -> Result<(), sideslip_estimator::ConfigError> {
-        self.tracker = Tracker::new(config)?;
+        *self.tracker = Tracker::new(config)?;
         Ok(())
     }
 
