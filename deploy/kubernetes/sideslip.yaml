@@ -30,7 +30,15 @@ spec:
       containers:
         - name: sideslip
           image: sideslip:0.1.0
-          args: ["--instance", "$(POD_NAME)", "--metrics-listen", "0.0.0.0:9464"]
+          # --max-vehicles sized to the memory limit below (docs/PERFORMANCE.md,
+          # "Memory per vehicle"): 17.3 KB of heap per vehicle in memory over
+          # Zenoh today (3.3 KB the service's own state, the rest Zenoh's
+          # per-vehicle publishers and routing state), plus fixed parts: the
+          # recovery caches, 2 workers × ≤ 36 MB, the redb cache 16 MiB, and
+          # about 30 MB of process. 40,000 × 17.3 KB + 120 MB ≈ 810 MB, with
+          # about 20 % of the 1 Gi limit left for allocator overhead.
+          args: ["--instance", "$(POD_NAME)", "--metrics-listen", "0.0.0.0:9464", "--workers", "2",
+                 "--max-vehicles", "40000"]
           env:
             - name: POD_NAME
               valueFrom: { fieldRef: { fieldPath: metadata.name } }

@@ -477,6 +477,9 @@ impl AugmentedFilter {
 /// on the four of the augmented model (SPEC §1.6). Either way the tracker
 /// sees `[r, β, u]` and its covariance block.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+// The plain filter inline on purpose: the common case, stepped without a
+// pointer chase; the rare augmented one is boxed.
+#[allow(clippy::large_enum_variant)]
 pub enum TrackerFilter {
     /// The single track's `[r, β, u]`.
     Plain(AnyFilter),
