@@ -13,16 +13,12 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::HashMap;
 use std::mem::{size_of, MaybeUninit};
 use std::sync::atomic::{AtomicI64, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use sideslip_estimator::TrackerConfig;
-use sideslip_proto::{
-    codec, Codec, EstimateBatch, Keys, Prefix, Sample, SampleBatch, ServiceStatus, VehicleId,
-};
-use sideslip_service::serve::publish::{Outbox, Outlet};
-use sideslip_service::serve::recovery::{Cache, CACHE_BATCHES};
-use sideslip_service::serve::stats::Stats;
+use sideslip_proto::{codec, Codec, EstimateBatch, Sample, SampleBatch, ServiceStatus, VehicleId};
+use sideslip_service::serve::publish::Route;
+use sideslip_service::serve::recovery::{Cache, Sequence, CACHE_BATCHES};
 use sideslip_service::serve::store::Store;
 use sideslip_service::serve::vehicle::{ClockPolicy, Vehicle};
 use sideslip_service::serve::{ServeConfig, Server};
@@ -97,14 +93,16 @@ fn full_vehicle() -> Vehicle {
 }
 
 /// What a worker holds per vehicle in its map (`worker::Slot`, private):
-/// the vehicle, its last activity, dirty flag, codec and outlet.
+/// the vehicle, its last activity, dirty flag, codec, the sequence of its
+/// estimates and the path of its last batch.
 #[allow(dead_code)]
 struct SlotLike {
     vehicle: Vehicle,
     last_active: Instant,
     dirty: bool,
     codec: Codec,
-    outlet: MaybeUninit<Outlet>,
+    sequence: MaybeUninit<Sequence>,
+    route: MaybeUninit<Route>,
 }
 
 fn id(k: usize) -> VehicleId {
@@ -139,10 +137,9 @@ fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
         (nis_capacity * 8) as f64,
     );
     row(
-        "size_of worker slot (Vehicle, Instant, flags, Outlet)",
+        "size_of worker slot (Vehicle, Instant, flags, sequence, route)",
         size_of::<SlotLike>() as f64,
     );
-    row("  of which size_of Outlet", size_of::<Outlet>() as f64);
     drop(vehicle);
 
     // The worker's map: id, slot, hash table slack.
@@ -154,7 +151,8 @@ fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
                 last_active: Instant::now(),
                 dirty: true,
                 codec: Codec::Postcard,
-                outlet: MaybeUninit::uninit(),
+                sequence: MaybeUninit::uninit(),
+                route: MaybeUninit::uninit(),
             };
             map.insert(id(k), slot);
         }
@@ -230,11 +228,7 @@ fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
         .enable_all()
         .build()
         .expect("runtime");
-    let (outlets_per_vehicle, server_per_vehicle) = runtime.block_on(zenoh_parts(&dir));
-    row(
-        "Zenoh: one vehicle's two declared publishers (Outlet)",
-        outlets_per_vehicle,
-    );
+    let server_per_vehicle = runtime.block_on(whole_service(&dir));
     row(
         &format!("whole in-process service, {VEHICLES} vehicles over Zenoh, minus the recovery cache"),
         server_per_vehicle,
@@ -242,13 +236,10 @@ fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
     let _ = std::fs::remove_dir_all(&dir);
 
     let in_memory = map_per_vehicle;
-    println!(
-        "vehicle in the worker's map: {in_memory:.0} B; with its outlet {:.0} B; whole service {server_per_vehicle:.0} B",
-        in_memory + outlets_per_vehicle
-    );
+    println!("vehicle in the worker's map: {in_memory:.0} B; whole service {server_per_vehicle:.0} B");
     // The service's own per-vehicle state: half the 8 KiB, the
-    // rest is Zenoh's per-vehicle entities and the store's bounded cache
-    // (docs/PERFORMANCE.md, "Memory per vehicle").
+    // rest is Zenoh's routing state for each vehicle's keys and the
+    // store's bounded cache (docs/PERFORMANCE.md, "Memory per vehicle").
     assert!(
         in_memory <= BUDGET / 2.0,
         "a vehicle in the worker's map: {in_memory:.0} B > {} B",
@@ -256,40 +247,9 @@ fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
     );
 }
 
-/// A Zenoh session in peer mode, loopback only, no scouting.
-fn zenoh_config(listen: Option<u16>) -> zenoh::Config {
-    let mut config = zenoh::Config::default();
-    let mut settings = vec![
-        ("scouting/multicast/enabled", "false".to_owned()),
-        ("mode", "\"peer\"".to_owned()),
-    ];
-    settings.push(match listen {
-        Some(port) => ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
-        None => ("listen/endpoints", "[]".to_owned()),
-    });
-    for (key, value) in settings {
-        config.insert_json5(key, &value).expect("zenoh setting");
-    }
-    config
-}
-
-/// The heap of one vehicle's outlet, and of one vehicle in a whole
-/// in-process service (the recovery cache's share taken out).
-async fn zenoh_parts(dir: &std::path::Path) -> (f64, f64) {
-    let session = zenoh::open(zenoh_config(None)).await.expect("session");
-    let keys = Keys::new(Prefix::new("memtest").expect("prefix"));
-    let stats = Arc::new(Stats::new("memory".into(), 1, Duration::from_secs(1)));
-    let outbox = Outbox::new(session.clone(), keys, stats);
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let (outlets, outlet_heap) = heap_of(|| {
-        (0..VEHICLES)
-            .map(|k| outbox.outlet(&id(k), k as u32))
-            .collect::<Vec<_>>()
-    });
-    drop(outlets);
-    session.close().await.expect("close");
-    drop(outbox);
-
+/// The heap of one vehicle in a whole in-process service (the recovery
+/// cache's share taken out).
+async fn whole_service(dir: &std::path::Path) -> f64 {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .expect("free port")
@@ -351,10 +311,7 @@ async fn zenoh_parts(dir: &std::path::Path) -> (f64, f64) {
     drop(cache);
     server.shutdown().await.expect("shutdown");
     client.close().await.expect("close");
-    (
-        outlet_heap as f64 / VEHICLES as f64,
-        (after - before - cached) as f64 / VEHICLES as f64,
-    )
+    (after - before - cached) as f64 / VEHICLES as f64
 }
 
 /// The service's status once it has sent `want` estimates.
