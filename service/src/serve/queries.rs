@@ -11,9 +11,12 @@
 use std::sync::Arc;
 
 use sideslip_proto::keys::KeyTarget;
-use sideslip_proto::{Channel, Codec, ErrorCode, Limits, RejectReason, ShardMap, VehicleConfig, VehicleId};
+use sideslip_proto::{
+    Channel, Codec, ErrorCode, Limits, RejectReason, ShardMap, ShardSet, VehicleConfig, VehicleId,
+};
 use zenoh::query::Query;
 
+use super::intake::serves_vehicle;
 use super::publish::Outbox;
 use super::routing::WorkerQueues;
 use super::stats::Stats;
@@ -31,6 +34,9 @@ pub struct Queries {
     pub outbox: Outbox,
     /// The status key of this instance.
     pub status_key: String,
+    /// The shards this instance serves: a query about another shard's
+    /// vehicle is left to its instance.
+    pub served: ShardSet,
 }
 
 /// A selector's `encoding` parameter that names no codec.
@@ -83,7 +89,10 @@ impl Queries {
     fn vehicle(&self, query: &Query, channel: Channel, codec: Codec) -> Option<VehicleId> {
         let key = query.key_expr().as_str();
         match self.outbox.keys().parse(key) {
-            Ok(KeyTarget::Vehicle { id, channel: c }) if c == channel => Some(id),
+            // Another instance's vehicle: no reply (its instance answers).
+            Ok(KeyTarget::Vehicle { id, channel: c }) if c == channel => {
+                serves_vehicle(&self.served, &id).then_some(id)
+            }
             Ok(_) => {
                 let message = format!("`{key}` is not a {channel} key");
                 self.outbox

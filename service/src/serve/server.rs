@@ -395,13 +395,16 @@ impl Server {
             stats: stats.clone(),
             outbox: outbox.clone(),
             status_key: plan.keys.status(&plan.instance),
+            served: plan.served.clone(),
         });
+        // Complete for its keys only if no other instance shares them.
+        let complete = plan.served.is_all();
         let mut queryables = Vec::new();
         let q = queries.clone();
         queryables.push(
             session
                 .declare_queryable(plan.state.clone())
-                .complete(true)
+                .complete(complete)
                 .callback(move |query| q.on_state(query))
                 .await
                 .map_err(zerr("state queryable", &plan.state))?,
@@ -410,7 +413,7 @@ impl Server {
         queryables.push(
             session
                 .declare_queryable(plan.config.clone())
-                .complete(true)
+                .complete(complete)
                 .callback(move |query| q.on_config(query))
                 .await
                 .map_err(zerr("config queryable", &plan.config))?,

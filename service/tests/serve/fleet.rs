@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
     codec, shard_of, Codec, Estimate, EventKind, FleetEstimateBatch, FleetSampleBatch, RejectReason, Sample,
-    ShardMap, ShardRange, VehicleSamples, VehicleState,
+    SampleBatch, ShardMap, ShardRange, VehicleSamples, VehicleState,
 };
 use sideslip_service::serve::Server;
 
@@ -195,10 +195,66 @@ async fn bad_entries_are_counted_per_sample_and_unserved_shards_ignored() {
         "the unserved shard's batch is not taken in"
     );
     assert_eq!(status.vehicles, 2);
-    let unknown = client
-        .query_one::<VehicleState>(&format!("sideslip/v1/vehicles/{unserved}/state"), None)
+    // Another instance's vehicle: this one leaves the query to it.
+    let replies = client
+        .query::<VehicleState>(&format!("sideslip/v1/vehicles/{unserved}/state"), None)
         .await;
-    assert!(unknown.is_err(), "{unknown:?}");
+    assert!(replies.is_empty(), "{replies:?}");
+    server.shutdown().await.expect("shutdown");
+}
+
+/// With part of the shards, the per-vehicle keys of the other shards'
+/// vehicles are another instance's: not taken in, not counted, their state
+/// and config queries left unanswered, while the own shards' vehicles are
+/// served on the per-vehicle keys as usual.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_part_of_the_shards_the_other_vehicles_per_vehicle_keys_are_left_alone() {
+    let dir = TempDir::new("fleet-partial");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.shard_count = SHARDS;
+    config.shards = "0-1".to_owned();
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let id_in = |range: std::ops::RangeInclusive<u32>| {
+        (0..)
+            .map(|k| format!("car-{k}"))
+            .find(|id| range.contains(&shard_of(id, SHARDS)))
+            .expect("an id")
+    };
+    let (ours, theirs) = (id_in(0..=1), id_in(2..=3));
+    let mut estimates = client.subscribe("sideslip/v1/vehicles/*/estimates").await;
+    let samples = &simulated_fleet(1)[0].1[..20];
+    for id in [&theirs, &ours] {
+        client
+            .put_batch(id, &SampleBatch::new(samples.to_vec()), Codec::Postcard)
+            .await;
+    }
+    let got = estimates.estimates(samples.len()).await;
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].0, format!("sideslip/v1/vehicles/{ours}/estimates"));
+    let status = client.status().await;
+    assert_eq!(
+        status.samples_in,
+        samples.len() as u64,
+        "the other shard's batch is not taken in"
+    );
+    assert!(status.counters.is_empty(), "{:?}", status.counters);
+    assert_eq!(status.vehicles, 1);
+    for channel in ["state", "config"] {
+        let replies = client
+            .query::<VehicleState>(&format!("sideslip/v1/vehicles/{theirs}/{channel}"), None)
+            .await;
+        assert!(
+            replies.is_empty(),
+            "{channel} of another instance's vehicle: {replies:?}"
+        );
+    }
+    let (_, state) = client
+        .query_one::<VehicleState>(&format!("sideslip/v1/vehicles/{ours}/state"), None)
+        .await
+        .expect("our vehicle's state");
+    assert_eq!(state.samples_accepted, samples.len() as u64);
     server.shutdown().await.expect("shutdown");
 }
 
