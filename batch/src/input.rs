@@ -1,7 +1,9 @@
 //! The inputs of a batch run: sample-log files named on the command line or
 //! found in directories, and a row-by-row reader for each (CSV, gzip'd CSV
 //! decompressed as it streams, Parquet by row groups) that counts the bytes
-//! it reads.
+//! it reads. A CSV file is also cut at line ends into pieces ([`CsvPieces`])
+//! that the workers parse in parallel, each piece's lines numbered as in
+//! the whole file.
 //!
 //! A directory with `bucket=K` subdirectories is a bucketed layout (SPEC
 //! §7.6, written by `sideslip repartition`): the files under `bucket=K` hold
@@ -11,16 +13,17 @@
 
 use std::collections::HashSet;
 use std::fs::File;
-use std::io::{self, BufRead, BufReader, Read};
+use std::io::{self, BufRead, BufReader, Cursor, Read};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use flate2::read::MultiGzDecoder;
-use sideslip_proto::csvlog::{CsvError, SampleLogReader, SampleRecord};
+use sideslip_proto::csvlog::{CsvError, SampleHeader, SampleLogReader, SampleRecord};
 #[cfg(feature = "parquet")]
 use sideslip_proto::parquetlog::SampleParquetReader;
 use sideslip_proto::partition::Partition;
+use sideslip_proto::Sample;
 
 /// How an input file is stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -355,6 +358,180 @@ impl parquet::file::reader::ChunkReader for CountedFile {
     }
 }
 
+/// Bytes of a CSV piece: the lines of about this many bytes (more if one
+/// line is longer). The workers hold one piece each while they parse it.
+pub const PIECE_BYTES: usize = 4 << 20;
+
+/// A CSV (or gzip'd CSV) sample log cut at line ends into pieces of about
+/// [`PIECE_BYTES`], read one after the other (by whichever worker asks
+/// next); the header is read first, with the rest of the first piece.
+pub struct CsvPieces {
+    source: PieceSource,
+    header: SampleHeader,
+}
+
+/// The (decompressed) bytes of a CSV input, cut at line ends.
+struct PieceSource {
+    reader: Box<dyn Read + Send>,
+    /// About how many bytes a piece holds.
+    piece_bytes: usize,
+    /// The bytes after the last line end read so far.
+    carry: Vec<u8>,
+    /// Line ends before `carry`.
+    lines: u64,
+    /// The input is exhausted (or failed).
+    done: bool,
+}
+
+/// One piece of a [`CsvPieces`]: whole lines of the file.
+pub struct Piece {
+    /// The lines' bytes, the last one ending the piece.
+    pub bytes: Vec<u8>,
+    /// Lines of the file before this piece (the header is line 1).
+    pub lines_before: u64,
+}
+
+impl CsvPieces {
+    /// Opens a CSV input, reads its first piece and its header, and
+    /// returns the rows of the first piece and the pieces after it. Fails
+    /// if the file cannot be read or has no valid header.
+    pub fn open(input: &InputFile, counter: &ReadCounter) -> Result<(Rows, CsvPieces), String> {
+        CsvPieces::open_with(input, counter, PIECE_BYTES)
+    }
+
+    /// As [`CsvPieces::open`], with pieces of about `piece_bytes`.
+    fn open_with(
+        input: &InputFile,
+        counter: &ReadCounter,
+        piece_bytes: usize,
+    ) -> Result<(Rows, CsvPieces), String> {
+        let path = &input.path;
+        let file = File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+        let counted = Counted::new(file, counter.clone());
+        let reader: Box<dyn Read + Send> = match input.format {
+            InputFormat::CsvGz => Box::new(MultiGzDecoder::new(BufReader::new(counted))),
+            _ => Box::new(counted),
+        };
+        let mut source = PieceSource {
+            reader,
+            piece_bytes: piece_bytes.max(1),
+            carry: Vec::new(),
+            lines: 0,
+            done: false,
+        };
+        let first = match source.next() {
+            Some(piece) => piece.map_err(|e| format!("{}: {e}", path.display()))?,
+            None => Piece {
+                bytes: Vec::new(),
+                lines_before: 0,
+            },
+        };
+        let reader: Box<dyn BufRead + Send> = Box::new(Cursor::new(first.bytes));
+        let rows = SampleLogReader::new(reader).map_err(|e| format!("{}: {e}", path.display()))?;
+        let header = rows.header();
+        Ok((Rows::Csv(rows), CsvPieces { source, header }))
+    }
+
+    /// What parses the pieces (the file's header), for the workers.
+    pub fn parser(&self) -> PieceParser {
+        PieceParser {
+            header: self.header.clone(),
+        }
+    }
+}
+
+/// Parses the pieces of one CSV file: its header.
+pub struct PieceParser {
+    header: SampleHeader,
+}
+
+impl PieceParser {
+    /// The rows of `piece`, numbered as in the file.
+    pub fn rows(&self, piece: Piece) -> Rows {
+        let reader: Box<dyn BufRead + Send> = Box::new(Cursor::new(piece.bytes));
+        Rows::Csv(SampleLogReader::continuing(
+            reader,
+            &self.header,
+            piece.lines_before,
+        ))
+    }
+}
+
+impl Iterator for CsvPieces {
+    type Item = io::Result<Piece>;
+
+    fn next(&mut self) -> Option<io::Result<Piece>> {
+        self.source.next()
+    }
+}
+
+impl PieceSource {
+    /// Reads until `bytes` holds at least `piece_bytes` and a line end,
+    /// or the input ends; `true` at the end.
+    fn fill(&mut self, bytes: &mut Vec<u8>) -> io::Result<bool> {
+        let mut has_line_end = bytes.contains(&b'\n');
+        loop {
+            if bytes.len() >= self.piece_bytes && has_line_end {
+                return Ok(false);
+            }
+            let start = bytes.len();
+            let more = self.piece_bytes.saturating_sub(start);
+            bytes.resize(start + more.max(self.piece_bytes.min(64 * 1024)), 0);
+            let read = loop {
+                match self.reader.read(&mut bytes[start..]) {
+                    Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                    other => break other,
+                }
+            };
+            match read {
+                Ok(0) => {
+                    bytes.truncate(start);
+                    return Ok(true);
+                }
+                Ok(n) => {
+                    bytes.truncate(start + n);
+                    has_line_end |= bytes[start..].contains(&b'\n');
+                }
+                Err(e) => {
+                    bytes.truncate(start);
+                    return Err(e);
+                }
+            }
+        }
+    }
+}
+
+impl Iterator for PieceSource {
+    type Item = io::Result<Piece>;
+
+    fn next(&mut self) -> Option<io::Result<Piece>> {
+        if self.done {
+            return None;
+        }
+        let mut bytes = std::mem::take(&mut self.carry);
+        bytes.reserve(self.piece_bytes + self.piece_bytes.min(64 * 1024));
+        let ended = match self.fill(&mut bytes) {
+            Ok(ended) => ended,
+            Err(e) => {
+                self.done = true;
+                return Some(Err(e));
+            }
+        };
+        if ended {
+            self.done = true;
+        } else if let Some(last) = bytes.iter().rposition(|&b| b == b'\n') {
+            self.carry = bytes[last + 1..].to_vec();
+            bytes.truncate(last + 1);
+        }
+        if bytes.is_empty() {
+            return None;
+        }
+        let lines_before = self.lines;
+        self.lines += bytes.iter().filter(|&&b| b == b'\n').count() as u64;
+        Some(Ok(Piece { bytes, lines_before }))
+    }
+}
+
 /// The rows of one input file.
 pub enum Rows {
     /// A (decompressed) CSV log.
@@ -427,6 +604,40 @@ impl Rows {
     }
 }
 
+impl Rows {
+    /// Hands every row to `f`, in order, with its line (CSV; the header is
+    /// line 1) or row number (Parquet, from 1): its vehicle id and sample,
+    /// or why it could not be read; stops at the first error of `f`. A
+    /// Parquet file's rows are read from its columns without a record per
+    /// row ([`SampleParquetReader::next_sample`]); the truth is not read.
+    pub fn for_each_sample<E>(
+        &mut self,
+        mut f: impl FnMut(u64, Result<(&str, &Sample), CsvError>) -> Result<(), E>,
+    ) -> Result<(), E> {
+        match self {
+            Rows::Csv(reader) => {
+                while let Some(row) = reader.next() {
+                    let line = reader.line();
+                    match row {
+                        Ok(record) => f(line, Ok((record.vehicle_id.as_str(), &record.sample)))?,
+                        Err(e) => f(line, Err(e))?,
+                    }
+                }
+            }
+            #[cfg(feature = "parquet")]
+            Rows::Parquet(reader) => {
+                while let Some((line, row)) = reader.next_sample() {
+                    match row {
+                        Ok((id, sample)) => f(line, Ok((id, &sample)))?,
+                        Err(e) => f(line, Err(e))?,
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Iterator for Rows {
     type Item = Result<SampleRecord, CsvError>;
     fn next(&mut self) -> Option<Self::Item> {
@@ -444,6 +655,61 @@ mod tests {
 
     fn partition(index: u64, count: u64) -> Partition {
         Partition { index, count }
+    }
+
+    /// Every row's line and id and sample, or error, from `rows`.
+    fn rows_of(mut rows: Rows, out: &mut Vec<(u64, String)>) {
+        rows.for_each_sample(|line, row| {
+            let row = row.map(|(id, sample)| (id.to_owned(), *sample));
+            out.push((line, format!("{row:?}")));
+            Ok::<(), ()>(())
+        })
+        .unwrap();
+    }
+
+    #[test]
+    fn a_csv_file_read_in_pieces_gives_the_rows_and_lines_of_reading_it_whole() {
+        let dir = std::env::temp_dir().join(format!("sideslip-pieces-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A byte-order mark, CRLF and LF, blank lines, bad rows, and a last
+        // line without a line end.
+        let mut text = String::from("\u{feff}t,vehicle_id,steer,ax,yaw_rate,ay,speed\r\n");
+        for k in 0..400 {
+            match k % 37 {
+                5 => text.push_str("\n"),
+                9 => text.push_str(&format!("{k}.0,car-{},abc,0,,,\n", k % 3)),
+                11 => text.push_str("car-1,1.0\r\n"),
+                _ => text.push_str(&format!("{}.01,car-{},0.{k},-0.5,0.1,,20.5\r\n", k / 3, k % 3)),
+            }
+        }
+        text.push_str("9.99,car-9,0.1,0.0,,,1.0");
+        let plain = dir.join("log.csv");
+        std::fs::write(&plain, &text).unwrap();
+        let gz = dir.join("log.csv.gz");
+        let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        std::io::Write::write_all(&mut encoder, text.as_bytes()).unwrap();
+        std::fs::write(&gz, encoder.finish().unwrap()).unwrap();
+        for path in [&plain, &gz] {
+            let input = discover(std::slice::from_ref(path)).unwrap().remove(0);
+            let mut whole = Vec::new();
+            rows_of(Rows::open(&input).unwrap(), &mut whole);
+            assert_eq!(whole.len(), 400 - 11 + 1, "{}", path.display());
+            for piece_bytes in [1, 50, 333, 4096, PIECE_BYTES] {
+                let counter = ReadCounter::default();
+                let (first, pieces) = CsvPieces::open_with(&input, &counter, piece_bytes).unwrap();
+                let mut got = Vec::new();
+                rows_of(first, &mut got);
+                let parser = pieces.parser();
+                let mut count = 1;
+                for piece in pieces {
+                    rows_of(parser.rows(piece.unwrap()), &mut got);
+                    count += 1;
+                }
+                assert_eq!(got, whole, "{} in pieces of {piece_bytes} bytes", path.display());
+                assert!(count > 1 || piece_bytes >= text.len(), "{count} pieces");
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -1,8 +1,10 @@
 //! Offline fleet re-estimation (`sideslip batch`): sample logs in, one
 //! estimate log out, with memory that does not grow with the logs.
 //!
-//! 1. **Spill.** Every input is read once, row by row (gzip decompressed as
-//!    it streams, Parquet by row groups), the input files in parallel; of a
+//! 1. **Spill.** Every input is read once (gzip decompressed as it streams,
+//!    Parquet batch by batch from its columns, CSV in pieces cut at line
+//!    ends that the workers parse in parallel), the input files in
+//!    parallel; of a
 //!    bucketed layout ([`repartition`], SPEC §7.6) only the buckets that can
 //!    hold the partition's vehicles, and the bytes read are counted. Rows
 //!    of the vehicles of this `--partition` are appended as compact binary
@@ -61,7 +63,7 @@ use sideslip_proto::partition::{fnv1a64, Partition};
 
 use estimate::{Engine, EngineStats, EstimateSink, Identified, Worker, GROUP_BYTES_PER_ROW};
 use identify::{failure_status, TablePart};
-use input::{InputFile, InputFormat, ReadCounter, Rows};
+use input::{CsvPieces, InputFile, InputFormat, ReadCounter, Rows};
 use output::{OutputFormat, PartWriter};
 use report::{reason_of_parse_error, reason_of_sample_error, IdentifyReport, InputRead, Rejections, Summary};
 use spill::{sort_bucket, Buckets, Origin, SortStats, SpilledBucket, SORT_BYTES_PER_ROW};
@@ -175,7 +177,8 @@ pub fn run(options: &Options) -> Result<Summary, String> {
 
     let parts: Vec<PathBuf> = estimated.iter().map(|b| b.part.clone()).collect();
     let staged = scratch.dir.join("output");
-    output::join(&parts, options.format, &staged)?;
+    // The Parquet join encodes row groups on the workers.
+    pool.install(|| output::join(&parts, options.format, &staged))?;
     std::fs::rename(&staged, &options.output)
         .map_err(|e| format!("cannot move the output to {}: {e}", options.output.display()))?;
     let identified = match &options.identify {
@@ -309,6 +312,15 @@ struct ReadTotals {
     rejections: Rejections,
 }
 
+impl ReadTotals {
+    fn merge(mut self, other: ReadTotals) -> ReadTotals {
+        self.rows += other.rows;
+        self.samples += other.samples;
+        self.rejections.merge(other.rejections);
+        self
+    }
+}
+
 fn bar(options: &Options, len: Option<u64>, template: &str) -> ProgressBar {
     if !options.progress {
         return ProgressBar::hidden();
@@ -347,12 +359,7 @@ fn spill_inputs(
             };
             spill_file(&source, buckets, options.partition, &progress)
         })
-        .try_reduce(ReadTotals::default, |mut a, b| {
-            a.rows += b.rows;
-            a.samples += b.samples;
-            a.rejections.merge(b.rejections);
-            Ok(a)
-        });
+        .try_reduce(ReadTotals::default, |a, b| Ok(a.merge(b)));
     progress.finish_and_clear();
     totals
 }
@@ -364,8 +371,36 @@ struct Source<'a> {
     read_bytes: &'a ReadCounter,
 }
 
+/// Spills one input: a Parquet file row group after row group, a CSV file
+/// in pieces parsed by the workers in parallel.
 fn spill_file(
     source: &Source<'_>,
+    buckets: &Buckets,
+    partition: Partition,
+    progress: &ProgressBar,
+) -> Result<ReadTotals, String> {
+    if source.file.format == InputFormat::Parquet {
+        let rows = Rows::open_counted(source.file, source.read_bytes)?;
+        return spill_rows(source, rows, buckets, partition, progress);
+    }
+    let (first, pieces) = CsvPieces::open(source.file, source.read_bytes)?;
+    let first = spill_rows(source, first, buckets, partition, progress)?;
+    let path = &source.file.path;
+    let parser = pieces.parser();
+    let rest = pieces
+        .par_bridge()
+        .map(|piece| {
+            let piece = piece.map_err(|e| format!("{}: {e}", path.display()))?;
+            spill_rows(source, parser.rows(piece), buckets, partition, progress)
+        })
+        .try_reduce(ReadTotals::default, |a, b| Ok(a.merge(b)))?;
+    Ok(first.merge(rest))
+}
+
+/// Spills the rows of one input (or of one piece of it).
+fn spill_rows(
+    source: &Source<'_>,
+    mut rows: Rows,
     buckets: &Buckets,
     partition: Partition,
     progress: &ProgressBar,
@@ -376,8 +411,7 @@ fn spill_file(
     let mut totals = ReadTotals::default();
     let mut spiller = buckets.spiller();
     let mut unreported = 0;
-    let mut rows = Rows::open_counted(file, source.read_bytes)?;
-    while let Some(row) = rows.next() {
+    rows.for_each_sample(|line, row| {
         totals.rows += 1;
         unreported += 1;
         if unreported == 4096 {
@@ -385,15 +419,13 @@ fn spill_file(
             unreported = 0;
         }
         match row {
-            Ok(record) => {
-                let id = record.vehicle_id.as_str();
+            Ok((id, sample)) => {
                 let hash = fnv1a64(id.as_bytes());
                 if let Some(bucket) = file.bucket.filter(|b| !b.holds(hash)) {
                     return Err(format!(
-                        "{}: row {}: vehicle {id} belongs in bucket={} of a layout of {} buckets \
+                        "{}: row {line}: vehicle {id} belongs in bucket={} of a layout of {} buckets \
                          (fnv1a64 of its id mod {}), not in bucket={}: this is not a layout `sideslip repartition` wrote",
                         path.display(),
-                        rows.line(),
                         hash % bucket.count,
                         bucket.count,
                         bucket.count,
@@ -401,12 +433,9 @@ fn spill_file(
                     ));
                 }
                 if partition.contains(hash) {
-                    let origin = Origin {
-                        file: index,
-                        line: rows.line(),
-                    };
+                    let origin = Origin { file: index, line };
                     spiller
-                        .push(id, hash, origin, &sample_from_wire(&record.sample))
+                        .push(id, hash, origin, &sample_from_wire(sample))
                         .map_err(spill_error)?;
                     totals.samples += 1;
                 }
@@ -430,7 +459,8 @@ fn spill_file(
                 }
             }
         }
-    }
+        Ok(())
+    })?;
     progress.inc(unreported);
     spiller.flush().map_err(spill_error)?;
     Ok(totals)

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use sideslip_estimator::Estimate;
 use sideslip_proto::csvlog::EstimateLogWriter;
 #[cfg(feature = "parquet")]
-use sideslip_proto::parquetlog::EstimateParquetWriter;
+use sideslip_proto::parquetlog::{ColumnEncoder, EstimateColumns, EstimateRowGroups, ROW_GROUP_ROWS};
 use sideslip_proto::VehicleId;
 
 use sideslip_convert::wire_estimate;
@@ -63,7 +63,12 @@ pub enum PartWriter {
         current: Option<(Arc<str>, VehicleId)>,
     },
     /// Binary records for the Parquet writer.
-    Binary(BufWriter<File>),
+    Binary {
+        /// The part file.
+        out: BufWriter<File>,
+        /// One record, reused.
+        record: Vec<u8>,
+    },
 }
 
 impl PartWriter {
@@ -75,7 +80,10 @@ impl PartWriter {
                 writer: EstimateLogWriter::new(file)?,
                 current: None,
             },
-            OutputFormat::Parquet => PartWriter::Binary(file),
+            OutputFormat::Parquet => PartWriter::Binary {
+                out: file,
+                record: Vec::with_capacity(160),
+            },
         })
     }
 
@@ -94,10 +102,10 @@ impl PartWriter {
                 };
                 writer.write(id, &wire_estimate(e))
             }
-            PartWriter::Binary(out) => {
-                let mut buf = Vec::with_capacity(160);
-                encode_estimate(vehicle, e, &mut buf);
-                out.write_all(&buf)
+            PartWriter::Binary { out, record } => {
+                record.clear();
+                encode_estimate(vehicle, e, record);
+                out.write_all(record)
             }
         }
     }
@@ -106,7 +114,7 @@ impl PartWriter {
     pub fn finish(self) -> io::Result<()> {
         match self {
             PartWriter::Csv { writer, .. } => writer.into_inner()?.flush(),
-            PartWriter::Binary(mut out) => out.flush(),
+            PartWriter::Binary { mut out, .. } => out.flush(),
         }
     }
 }
@@ -190,26 +198,69 @@ pub fn join(parts: &[PathBuf], format: OutputFormat, path: &Path) -> Result<(), 
         OutputFormat::Parquet => return Err(fail(&NO_PARQUET)),
         #[cfg(feature = "parquet")]
         OutputFormat::Parquet => {
-            let mut writer = EstimateParquetWriter::new(out).map_err(|e| fail(&e))?;
-            let mut id = Vec::with_capacity(128);
-            for part in parts {
-                let mut reader =
-                    BufReader::with_capacity(256 * 1024, File::open(part).map_err(|e| fail(&e))?);
-                while let Some(e) = decode_estimate(&mut reader, &mut id).map_err(|e| fail(&e))? {
-                    let vehicle = std::str::from_utf8(&id).map_err(|e| fail(&e))?;
-                    writer
-                        .write_str(vehicle, &wire_estimate(&e))
-                        .map_err(|e| fail(&e))?;
-                }
-                drop(reader);
-                std::fs::remove_file(part).map_err(|e| fail(&e))?;
-            }
-            let out = writer.finish().map_err(|e| fail(&e))?;
+            let out = join_parquet(parts, out).map_err(|e| fail(&e))?;
             let file = out.into_inner().map_err(|e| fail(&e.error()))?;
             file.sync_all().map_err(|e| fail(&e))?;
         }
     }
     Ok(())
+}
+
+/// Joins the binary `parts` into a Parquet estimate log on `out`, removing
+/// each part once read: the records are read into row groups of
+/// [`ROW_GROUP_ROWS`] rows on this thread, and the columns of up to one row
+/// group per worker are encoded in parallel (on the current rayon pool)
+/// while nothing else is read; the bytes are those of one
+/// [`EstimateParquetWriter`](sideslip_proto::parquetlog::EstimateParquetWriter)
+/// fed the same rows.
+#[cfg(feature = "parquet")]
+fn join_parquet<W: Write + Send>(parts: &[PathBuf], out: W) -> Result<W, String> {
+    use rayon::prelude::*;
+    let text = |e: &dyn std::fmt::Display| e.to_string();
+    let mut writer = EstimateRowGroups::new(out).map_err(|e| text(&e))?;
+    let wave = rayon::current_num_threads().max(1);
+    let mut rows = EstimateColumns::default();
+    let mut pending: Vec<ColumnEncoder> = Vec::new();
+    let mut groups = 0;
+    let encode = |pending: &mut Vec<ColumnEncoder>, groups: &mut usize, writer: &mut EstimateRowGroups<W>| {
+        let encoded = std::mem::take(pending)
+            .into_par_iter()
+            .map(ColumnEncoder::encode)
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| text(&e))?;
+        let width = encoded.len() / (*groups).max(1);
+        let mut encoded = encoded.into_iter();
+        for _ in 0..*groups {
+            writer
+                .append(encoded.by_ref().take(width).collect())
+                .map_err(|e| text(&e))?;
+        }
+        *groups = 0;
+        Ok::<(), String>(())
+    };
+    let mut id = Vec::with_capacity(128);
+    for part in parts {
+        let mut reader = BufReader::with_capacity(256 * 1024, File::open(part).map_err(|e| text(&e))?);
+        while let Some(e) = decode_estimate(&mut reader, &mut id).map_err(|e| text(&e))? {
+            let vehicle = std::str::from_utf8(&id).map_err(|e| text(&e))?;
+            rows.push(vehicle, &wire_estimate(&e)).map_err(|e| text(&e))?;
+            if rows.len() == ROW_GROUP_ROWS {
+                pending.extend(writer.encoders(&mut rows).map_err(|e| text(&e))?);
+                groups += 1;
+                if groups == wave {
+                    encode(&mut pending, &mut groups, &mut writer)?;
+                }
+            }
+        }
+        drop(reader);
+        std::fs::remove_file(part).map_err(|e| text(&e))?;
+    }
+    if !rows.is_empty() {
+        pending.extend(writer.encoders(&mut rows).map_err(|e| text(&e))?);
+        groups += 1;
+    }
+    encode(&mut pending, &mut groups, &mut writer)?;
+    writer.finish().map_err(|e| text(&e))
 }
 
 #[cfg(test)]

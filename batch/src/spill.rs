@@ -375,19 +375,25 @@ fn read_chunk(reader: &mut impl Read, max_rows: usize, expected: usize) -> io::R
     let mut ids: Vec<Arc<str>> = Vec::new();
     let mut rows = Vec::with_capacity(expected.min(max_rows));
     let mut id = Vec::with_capacity(128);
+    // The vehicle of the row before: a vehicle's rows usually come in runs.
+    let mut last: Option<(Vec<u8>, u32)> = None;
     while rows.len() < max_rows {
         let Some(d) = decode(reader, &mut id)? else {
             break;
         };
-        let vehicle = match index.get(&id) {
-            Some(&v) => v,
-            None => {
+        let vehicle = match (&last, index.get(&id)) {
+            (Some((last_id, v)), _) if *last_id == id => *v,
+            (_, Some(&v)) => v,
+            (_, None) => {
                 let v = u32::try_from(ids.len()).map_err(|_| io::Error::other("too many vehicles"))?;
                 ids.push(Arc::from(id_str(&id)?));
                 index.insert(id.clone(), v);
                 v
             }
         };
+        if last.as_ref().is_none_or(|(last_id, _)| *last_id != id) {
+            last = Some((id.clone(), vehicle));
+        }
         rows.push(MemoryRow {
             vehicle,
             file: d.origin.file,

@@ -288,27 +288,90 @@ pub fn seconds_to_micros(text: &str) -> Option<i64> {
 /// assert_eq!(seconds_to_micros(&micros_to_seconds(i64::MIN)), Some(i64::MIN));
 /// ```
 pub fn micros_to_seconds(us: i64) -> String {
-    let sign = if us < 0 { "-" } else { "" };
-    let abs = us.unsigned_abs();
-    let secs = abs / 1_000_000;
-    let frac = abs % 1_000_000;
-    let mut frac_s = format!("{frac:06}");
-    while frac_s.len() > 1 && frac_s.ends_with('0') {
-        frac_s.pop();
+    let mut out = Vec::with_capacity(24);
+    push_micros(&mut out, us);
+    String::from_utf8(out).unwrap_or_default()
+}
+
+/// Appends [`micros_to_seconds`] of `us` to `out`, without allocating.
+pub fn push_micros(out: &mut Vec<u8>, us: i64) {
+    if us < 0 {
+        out.push(b'-');
     }
-    format!("{sign}{secs}.{frac_s}")
+    let abs = us.unsigned_abs();
+    push_unsigned(out, abs / 1_000_000);
+    out.push(b'.');
+    let mut frac = abs % 1_000_000;
+    let mut digits = [b'0'; 6];
+    for d in digits.iter_mut().rev() {
+        *d = b'0' + (frac % 10) as u8;
+        frac /= 10;
+    }
+    let kept = digits.iter().rposition(|&d| d != b'0').map_or(1, |last| last + 1);
+    out.extend_from_slice(&digits[..kept]);
+}
+
+/// Appends the decimal digits of `n` to `out`.
+fn push_unsigned(out: &mut Vec<u8>, mut n: u64) {
+    let mut digits = [0u8; 20];
+    let mut start = digits.len();
+    loop {
+        start -= 1;
+        digits[start] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&digits[start..]);
 }
 
 /// Formats a float in the shortest form that parses back to the same value
 /// (Rust's `{:?}`: `0.1`, `1e-7`, `NaN`, `inf`).
 pub fn format_f64(x: f64) -> String {
-    format!("{x:?}")
+    let mut out = Vec::with_capacity(24);
+    push_f64(&mut out, x);
+    String::from_utf8(out).unwrap_or_default()
 }
 
-fn format_opt(x: Option<f64>) -> String {
-    match x {
-        Some(v) if v.is_finite() => format_f64(v),
-        _ => String::new(),
+/// Appends [`format_f64`] of `x` to `out`: the same bytes as Rust's `{:?}`,
+/// from the shortest round-trip digits of `ryu` (several times faster, and
+/// no allocation). `{:?}` writes `0 < |x| < 10⁻⁴` and `|x| ≥ 10¹⁶` in
+/// exponent form and everything else as a decimal with at least one
+/// fractional digit; ryu agrees except for `10⁻⁵ ≤ |x| < 10⁻⁴`, which it
+/// writes as `0.0000ddd` and which is rewritten here as `d.dde-5`.
+pub fn push_f64(out: &mut Vec<u8>, x: f64) {
+    let mut buffer = ryu::Buffer::new();
+    let text = buffer.format(x).as_bytes();
+    let abs = x.abs();
+    let exponent_form = (abs != 0.0 && abs < 1e-4) || abs >= 1e16;
+    if !x.is_finite() || !exponent_form || text.contains(&b'e') {
+        out.extend_from_slice(text);
+        return;
+    }
+    // `[-]0.0000ddd` (four zeros: 10⁻⁵ ≤ |x| < 10⁻⁴) → `[-]d[.dd]e-5`.
+    let (sign, rest) = match text.split_first() {
+        Some((b'-', rest)) => (true, rest),
+        _ => (false, text),
+    };
+    let digits = rest.strip_prefix(b"0.0000").unwrap_or(rest);
+    if sign {
+        out.push(b'-');
+    }
+    if let Some((first, more)) = digits.split_first() {
+        out.push(*first);
+        if !more.is_empty() {
+            out.push(b'.');
+            out.extend_from_slice(more);
+        }
+    }
+    out.extend_from_slice(b"e-5");
+}
+
+/// Appends `x` as [`format_f64`] does if it is finite, nothing otherwise.
+fn push_opt(out: &mut Vec<u8>, x: Option<f64>) {
+    if let Some(v) = x.filter(|v| v.is_finite()) {
+        push_f64(out, v);
     }
 }
 
@@ -334,7 +397,7 @@ impl<R: BufRead> Lines<R> {
 
     /// The next non-blank line (without its line ending), or `None` at the
     /// end; after an I/O error, `None` forever.
-    fn next_line(&mut self) -> Option<Result<(u64, String), CsvError>> {
+    fn next_line(&mut self) -> Option<Result<(u64, &str), CsvError>> {
         if self.failed {
             return None;
         }
@@ -344,14 +407,16 @@ impl<R: BufRead> Lines<R> {
                 Ok(0) => return None,
                 Ok(_) => {
                     self.line_no += 1;
-                    let mut line = self.buf.trim_end_matches(['\n', '\r']);
-                    if self.line_no == 1 {
-                        line = line.strip_prefix('\u{feff}').unwrap_or(line);
-                    }
-                    if line.trim().is_empty() {
+                    let end = self.buf.trim_end_matches(['\n', '\r']).len();
+                    let start = if self.line_no == 1 && self.buf.starts_with('\u{feff}') {
+                        '\u{feff}'.len_utf8().min(end)
+                    } else {
+                        0
+                    };
+                    if self.buf[start..end].trim().is_empty() {
                         continue;
                     }
-                    return Some(Ok((self.line_no, line.to_owned())));
+                    return Some(Ok((self.line_no, &self.buf[start..end])));
                 }
                 Err(e) => {
                     self.failed = true;
@@ -376,9 +441,81 @@ fn split_fields(line: &str) -> Vec<&str> {
 }
 
 /// Column positions found from the header.
+#[derive(Debug, Clone)]
 struct Header {
     width: usize,
     index: HashMap<String, usize>,
+    /// The position of each of [`KNOWN_COLUMNS`], looked up once.
+    known: [Option<usize>; KNOWN_COLUMNS.len()],
+}
+
+/// Every column the readers look for; a [`Col`] is a place in this list.
+const KNOWN_COLUMNS: [&str; 20] = [
+    "vehicle_id",
+    "t",
+    "steer",
+    "ax",
+    "yaw_rate",
+    "ay",
+    "speed",
+    "true_yaw_rate",
+    "true_beta",
+    "true_speed",
+    "beta",
+    "p11",
+    "p12",
+    "p13",
+    "p22",
+    "p23",
+    "p33",
+    "nis",
+    "iterations",
+    "flags",
+];
+
+/// A column the readers look for, by its place in [`KNOWN_COLUMNS`].
+#[derive(Debug, Clone, Copy)]
+struct Col(usize);
+
+impl Col {
+    /// The column of `name`, one of [`KNOWN_COLUMNS`] (checked when the
+    /// constant is evaluated: see [`col!`]).
+    const fn named(name: &str) -> Col {
+        let mut i = 0;
+        while i < KNOWN_COLUMNS.len() {
+            if const_eq(KNOWN_COLUMNS[i], name) {
+                return Col(i);
+            }
+            i += 1;
+        }
+        panic!("not one of KNOWN_COLUMNS")
+    }
+
+    fn name(self) -> &'static str {
+        KNOWN_COLUMNS[self.0]
+    }
+}
+
+/// The [`Col`] of a column name, found at compile time.
+macro_rules! col {
+    ($name:literal) => {
+        const { Col::named($name) }
+    };
+}
+
+const fn const_eq(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
 }
 
 impl Header {
@@ -416,9 +553,14 @@ impl Header {
                 kind: CsvErrorKind::MissingColumns(missing),
             });
         }
+        let mut known = [None; KNOWN_COLUMNS.len()];
+        for (slot, name) in known.iter_mut().zip(KNOWN_COLUMNS) {
+            *slot = index.get(name).copied();
+        }
         Ok(Header {
             width: fields.len(),
             index,
+            known,
         })
     }
 
@@ -451,20 +593,20 @@ impl<'a> Row<'a> {
         Ok(Row { line, fields, header })
     }
 
-    fn err(&self, column: &str, kind: CsvErrorKind) -> CsvError {
+    fn err(&self, column: Col, kind: CsvErrorKind) -> CsvError {
         CsvError {
             line: self.line,
-            column: Some(column.to_owned()),
+            column: Some(column.name().to_owned()),
             kind,
         }
     }
 
     /// The field of `column`, `None` if the file has no such column.
-    fn get(&self, column: &str) -> Option<&'a str> {
-        self.header.index.get(column).map(|&i| self.fields[i])
+    fn get(&self, column: Col) -> Option<&'a str> {
+        self.header.known[column.0].map(|i| self.fields[i])
     }
 
-    fn required(&self, column: &str) -> Result<&'a str, CsvError> {
+    fn required(&self, column: Col) -> Result<&'a str, CsvError> {
         match self.get(column) {
             Some(f) if !f.is_empty() => Ok(f),
             _ => Err(self.err(column, CsvErrorKind::Empty)),
@@ -472,22 +614,22 @@ impl<'a> Row<'a> {
     }
 
     fn vehicle_id(&self) -> Result<VehicleId, CsvError> {
-        let f = self.required("vehicle_id")?;
-        VehicleId::new(f).map_err(|e| self.err("vehicle_id", CsvErrorKind::VehicleId(e)))
+        let f = self.required(col!("vehicle_id"))?;
+        VehicleId::new(f).map_err(|e| self.err(col!("vehicle_id"), CsvErrorKind::VehicleId(e)))
     }
 
     fn time(&self) -> Result<i64, CsvError> {
-        let f = self.required("t")?;
-        seconds_to_micros(f).ok_or_else(|| self.err("t", CsvErrorKind::BadTime(f.to_owned())))
+        let f = self.required(col!("t"))?;
+        seconds_to_micros(f).ok_or_else(|| self.err(col!("t"), CsvErrorKind::BadTime(f.to_owned())))
     }
 
-    fn number(&self, column: &str) -> Result<f64, CsvError> {
+    fn number(&self, column: Col) -> Result<f64, CsvError> {
         let f = self.required(column)?;
         f.parse::<f64>()
             .map_err(|_| self.err(column, CsvErrorKind::NotANumber(f.to_owned())))
     }
 
-    fn finite(&self, column: &str) -> Result<f64, CsvError> {
+    fn finite(&self, column: Col) -> Result<f64, CsvError> {
         let v = self.number(column)?;
         if v.is_finite() {
             Ok(v)
@@ -498,7 +640,7 @@ impl<'a> Row<'a> {
     }
 
     /// Empty or missing column → `None`; non-finite → `None` (absent).
-    fn channel(&self, column: &str) -> Result<Option<f64>, CsvError> {
+    fn channel(&self, column: Col) -> Result<Option<f64>, CsvError> {
         match self.get(column) {
             None | Some("") => Ok(None),
             Some(_) => Ok(Some(self.number(column)?).filter(|v| v.is_finite())),
@@ -506,14 +648,14 @@ impl<'a> Row<'a> {
     }
 
     /// Empty → `None`; any number (also non-finite) → `Some`.
-    fn optional(&self, column: &str) -> Result<Option<f64>, CsvError> {
+    fn optional(&self, column: Col) -> Result<Option<f64>, CsvError> {
         match self.get(column) {
             None | Some("") => Ok(None),
             Some(_) => self.number(column).map(Some),
         }
     }
 
-    fn unsigned<T: std::str::FromStr>(&self, column: &str) -> Result<T, CsvError> {
+    fn unsigned<T: std::str::FromStr>(&self, column: Col) -> Result<T, CsvError> {
         let f = self.required(column)?;
         f.parse::<T>()
             .map_err(|_| self.err(column, CsvErrorKind::NotAnInteger(f.to_owned())))
@@ -522,6 +664,11 @@ impl<'a> Row<'a> {
 
 // ---------------------------------------------------------------------------
 // Sample logs
+
+/// The header of a sample log: where its columns are (see
+/// [`SampleLogReader::continuing`]).
+#[derive(Debug, Clone)]
+pub struct SampleHeader(Header);
 
 /// Reads a sample log record by record.
 pub struct SampleLogReader<R> {
@@ -538,6 +685,26 @@ impl<R: BufRead> SampleLogReader<R> {
         Ok(Self { lines, header })
     }
 
+    /// The header this reader found, to read other pieces of the same file
+    /// with [`SampleLogReader::continuing`].
+    pub fn header(&self) -> SampleHeader {
+        SampleHeader(self.header.clone())
+    }
+
+    /// Reads `reader`, a piece of a sample log whose header is `header`:
+    /// the lines after line `lines_before` of the file (the header being
+    /// line 1), numbered as in the whole file. A file cut at line ends
+    /// into pieces read this way, in any order or in parallel, yields the
+    /// records (and errors, with their lines) of reading it whole.
+    pub fn continuing(reader: R, header: &SampleHeader, lines_before: u64) -> Self {
+        let mut lines = Lines::new(reader);
+        lines.line_no = lines_before;
+        Self {
+            lines,
+            header: header.0.clone(),
+        }
+    }
+
     /// The line number of the record (or error) returned last; the header
     /// is line 1 and blank lines count.
     pub fn line(&self) -> u64 {
@@ -549,21 +716,21 @@ impl<R: BufRead> SampleLogReader<R> {
         TRUTH_COLUMNS.iter().any(|c| self.header.has(c))
     }
 
-    fn parse(&self, line: u64, text: &str) -> Result<SampleRecord, CsvError> {
-        let row = Row::new(line, text, &self.header)?;
+    fn parse(header: &Header, line: u64, text: &str) -> Result<SampleRecord, CsvError> {
+        let row = Row::new(line, text, header)?;
         let vehicle_id = row.vehicle_id()?;
         let sample = Sample {
             t_us: row.time()?,
-            steer: row.finite("steer")?,
-            ax: row.finite("ax")?,
-            yaw_rate: row.channel("yaw_rate")?,
-            ay: row.channel("ay")?,
-            speed: row.channel("speed")?,
+            steer: row.finite(col!("steer"))?,
+            ax: row.finite(col!("ax"))?,
+            yaw_rate: row.channel(col!("yaw_rate"))?,
+            ay: row.channel(col!("ay"))?,
+            speed: row.channel(col!("speed"))?,
         };
         let truth = Truth {
-            yaw_rate: row.channel("true_yaw_rate")?,
-            beta: row.channel("true_beta")?,
-            speed: row.channel("true_speed")?,
+            yaw_rate: row.channel(col!("true_yaw_rate"))?,
+            beta: row.channel(col!("true_beta"))?,
+            speed: row.channel(col!("true_speed"))?,
         };
         Ok(SampleRecord {
             vehicle_id,
@@ -579,7 +746,7 @@ impl<R: BufRead> Iterator for SampleLogReader<R> {
         Some(
             self.lines
                 .next_line()?
-                .and_then(|(line, text)| self.parse(line, &text)),
+                .and_then(|(line, text)| Self::parse(&self.header, line, text)),
         )
     }
 }
@@ -605,6 +772,8 @@ impl<R: BufRead> Iterator for SampleLogReader<R> {
 pub struct SampleLogWriter<W: Write> {
     out: W,
     truth: bool,
+    /// One record's text, reused.
+    line: Vec<u8>,
 }
 
 impl<W: Write> SampleLogWriter<W> {
@@ -619,6 +788,7 @@ impl<W: Write> SampleLogWriter<W> {
         Ok(Self {
             out,
             truth: with_truth,
+            line: Vec::with_capacity(256),
         })
     }
 
@@ -626,27 +796,27 @@ impl<W: Write> SampleLogWriter<W> {
     /// the truth is written only if the writer was made `with_truth`).
     pub fn write(&mut self, rec: &SampleRecord) -> io::Result<()> {
         let s = &rec.sample;
-        write!(
-            self.out,
-            "{},{},{},{},{},{},{}",
-            rec.vehicle_id,
-            micros_to_seconds(s.t_us),
-            format_f64(s.steer),
-            format_f64(s.ax),
-            format_opt(s.yaw_rate),
-            format_opt(s.ay),
-            format_opt(s.speed)
-        )?;
-        if self.truth {
-            write!(
-                self.out,
-                ",{},{},{}",
-                format_opt(rec.truth.yaw_rate),
-                format_opt(rec.truth.beta),
-                format_opt(rec.truth.speed)
-            )?;
+        let line = &mut self.line;
+        line.clear();
+        line.extend_from_slice(rec.vehicle_id.as_str().as_bytes());
+        line.push(b',');
+        push_micros(line, s.t_us);
+        line.push(b',');
+        push_f64(line, s.steer);
+        line.push(b',');
+        push_f64(line, s.ax);
+        for channel in [s.yaw_rate, s.ay, s.speed] {
+            line.push(b',');
+            push_opt(line, channel);
         }
-        writeln!(self.out)
+        if self.truth {
+            for channel in [rec.truth.yaw_rate, rec.truth.beta, rec.truth.speed] {
+                line.push(b',');
+                push_opt(line, channel);
+            }
+        }
+        line.push(b'\n');
+        self.out.write_all(line)
     }
 
     /// Flushes the output.
@@ -679,22 +849,30 @@ impl<R: BufRead> EstimateLogReader<R> {
         Ok(Self { lines, header })
     }
 
-    fn parse(&self, line: u64, text: &str) -> Result<EstimateRecord, CsvError> {
-        let row = Row::new(line, text, &self.header)?;
+    fn parse(header: &Header, line: u64, text: &str) -> Result<EstimateRecord, CsvError> {
+        let row = Row::new(line, text, header)?;
         let vehicle_id = row.vehicle_id()?;
         let mut covariance = [0.0; 6];
-        for (c, name) in covariance.iter_mut().zip(&ESTIMATE_COLUMNS[5..11]) {
-            *c = row.number(name)?;
+        let columns = [
+            col!("p11"),
+            col!("p12"),
+            col!("p13"),
+            col!("p22"),
+            col!("p23"),
+            col!("p33"),
+        ];
+        for (c, column) in covariance.iter_mut().zip(columns) {
+            *c = row.number(column)?;
         }
         let estimate = Estimate {
             t_us: row.time()?,
-            yaw_rate: row.number("yaw_rate")?,
-            beta: row.number("beta")?,
-            speed: row.number("speed")?,
+            yaw_rate: row.number(col!("yaw_rate"))?,
+            beta: row.number(col!("beta"))?,
+            speed: row.number(col!("speed"))?,
             covariance,
-            nis: row.optional("nis")?,
-            iterations: row.unsigned("iterations")?,
-            flags: row.unsigned("flags")?,
+            nis: row.optional(col!("nis"))?,
+            iterations: row.unsigned(col!("iterations"))?,
+            flags: row.unsigned(col!("flags"))?,
         };
         Ok(EstimateRecord { vehicle_id, estimate })
     }
@@ -706,7 +884,7 @@ impl<R: BufRead> Iterator for EstimateLogReader<R> {
         Some(
             self.lines
                 .next_line()?
-                .and_then(|(line, text)| self.parse(line, &text)),
+                .and_then(|(line, text)| Self::parse(&self.header, line, text)),
         )
     }
 }
@@ -727,31 +905,41 @@ impl<R: BufRead> Iterator for EstimateLogReader<R> {
 /// ```
 pub struct EstimateLogWriter<W: Write> {
     out: W,
+    /// One record's text, reused.
+    line: Vec<u8>,
 }
 
 impl<W: Write> EstimateLogWriter<W> {
     /// Writes the header.
     pub fn new(mut out: W) -> io::Result<Self> {
         writeln!(out, "{}", ESTIMATE_COLUMNS.join(","))?;
-        Ok(Self { out })
+        Ok(Self {
+            out,
+            line: Vec::with_capacity(320),
+        })
     }
 
     /// Writes one estimate of `vehicle_id`.
     pub fn write(&mut self, vehicle_id: &VehicleId, e: &Estimate) -> io::Result<()> {
-        write!(
-            self.out,
-            "{},{},{},{},{}",
-            vehicle_id,
-            micros_to_seconds(e.t_us),
-            format_f64(e.yaw_rate),
-            format_f64(e.beta),
-            format_f64(e.speed)
-        )?;
-        for c in e.covariance {
-            write!(self.out, ",{}", format_f64(c))?;
+        let line = &mut self.line;
+        line.clear();
+        line.extend_from_slice(vehicle_id.as_str().as_bytes());
+        line.push(b',');
+        push_micros(line, e.t_us);
+        for v in [e.yaw_rate, e.beta, e.speed].iter().chain(&e.covariance) {
+            line.push(b',');
+            push_f64(line, *v);
         }
-        let nis = e.nis.map(format_f64).unwrap_or_default();
-        writeln!(self.out, ",{nis},{},{}", e.iterations, e.flags)
+        line.push(b',');
+        if let Some(nis) = e.nis {
+            push_f64(line, nis);
+        }
+        line.push(b',');
+        push_unsigned(line, u64::from(e.iterations));
+        line.push(b',');
+        push_unsigned(line, u64::from(e.flags));
+        line.push(b'\n');
+        self.out.write_all(line)
     }
 
     /// Writes one [`EstimateRecord`].

@@ -56,6 +56,7 @@ use std::fmt;
 use std::io::Write;
 use std::sync::Arc;
 
+use arrow_array::builder::StringBuilder;
 use arrow_array::cast::AsArray;
 use arrow_array::types::{
     Decimal128Type, Decimal32Type, Decimal64Type, Float32Type, Float64Type, Int64Type,
@@ -67,10 +68,14 @@ use arrow_array::{
 };
 use arrow_schema::{DataType, Field, Schema, SchemaRef, TimeUnit};
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_writer::{
+    compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
+};
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 use parquet::file::reader::ChunkReader;
+use parquet::file::writer::SerializedFileWriter;
 
 use crate::csvlog::{
     CsvError, CsvErrorKind, EstimateRecord, SampleRecord, Truth, ESTIMATE_COLUMNS, SAMPLE_COLUMNS,
@@ -615,6 +620,126 @@ const SAMPLE_READ: [(&str, Expect, bool); 10] = [
 pub struct SampleParquetReader {
     rows: Rows,
     total: u64,
+    /// The current batch's columns for [`SampleParquetReader::next_sample`].
+    columns: Option<SampleColumns>,
+    /// The last vehicle id [`SampleParquetReader::next_sample`] found valid.
+    valid_id: String,
+    /// A record made by the row-by-row path, whose id `next_sample` lends.
+    fallback: Option<SampleRecord>,
+}
+
+/// One decoded batch's columns, converted once per batch: what
+/// [`SampleParquetReader::next_sample`] reads a row from without looking
+/// up, downcasting or converting cell by cell.
+struct SampleColumns {
+    ids: TextColumn,
+    /// The times in microseconds; `None` for a null or a time that does
+    /// not convert (the row's error comes from the row-by-row path).
+    times: Vec<Option<i64>>,
+    /// steer, ax, yaw_rate, ay, speed.
+    floats: [Float64Array; 5],
+}
+
+/// A string column of any of the accepted types.
+enum TextColumn {
+    Utf8(StringArray),
+    Large(arrow_array::LargeStringArray),
+    View(arrow_array::StringViewArray),
+}
+
+impl TextColumn {
+    fn of(array: &ArrayRef) -> Option<TextColumn> {
+        if let Some(a) = array.as_string_opt::<i32>() {
+            Some(TextColumn::Utf8(a.clone()))
+        } else if let Some(a) = array.as_string_opt::<i64>() {
+            Some(TextColumn::Large(a.clone()))
+        } else {
+            array.as_string_view_opt().map(|a| TextColumn::View(a.clone()))
+        }
+    }
+
+    /// Row `i`'s text, `None` if null.
+    fn get(&self, i: usize) -> Option<&str> {
+        match self {
+            TextColumn::Utf8(a) => a.is_valid(i).then(|| a.value(i)),
+            TextColumn::Large(a) => a.is_valid(i).then(|| a.value(i)),
+            TextColumn::View(a) => a.is_valid(i).then(|| a.value(i)),
+        }
+    }
+}
+
+impl SampleColumns {
+    /// The columns of the reader's current batch; `None` if a column is
+    /// not of a type converted here (the rows then take the row-by-row path).
+    fn of(rows: &Rows) -> Option<SampleColumns> {
+        let batch = rows.batch.as_ref()?;
+        let column = |k: usize| rows.columns[k].map(|i| batch.column(i));
+        let ids = TextColumn::of(column(0)?)?;
+        let times = batch_micros(column(1)?);
+        let float = |k: usize| -> Option<Float64Array> {
+            let a = column(k)?;
+            a.as_primitive_opt::<Float64Type>().cloned().or_else(|| {
+                a.as_primitive_opt::<Float32Type>()
+                    .map(|x| x.unary::<_, Float64Type>(f64::from))
+            })
+        };
+        Some(SampleColumns {
+            ids,
+            times,
+            floats: [float(2)?, float(3)?, float(4)?, float(5)?, float(6)?],
+        })
+    }
+
+    /// Row `i` as a sample if every check passes, `None` otherwise.
+    fn sample(&self, i: usize) -> Option<Sample> {
+        let value = |k: usize| {
+            let a = &self.floats[k];
+            a.is_valid(i).then(|| a.value(i))
+        };
+        let channel = |k: usize| value(k).filter(|v| v.is_finite());
+        Some(Sample {
+            t_us: self.times[i]?,
+            steer: value(0).filter(|v| v.is_finite())?,
+            ax: value(1).filter(|v| v.is_finite())?,
+            yaw_rate: channel(2),
+            ay: channel(3),
+            speed: channel(4),
+        })
+    }
+}
+
+/// The times of a `t` column in microseconds, as [`Cell::time`] and
+/// [`TimeCell::micros`] convert them, column by column.
+fn batch_micros(array: &ArrayRef) -> Vec<Option<i64>> {
+    fn each<T: arrow_array::ArrowPrimitiveType>(
+        array: &ArrayRef,
+        convert: impl Fn(T::Native) -> Option<i64>,
+    ) -> Option<Vec<Option<i64>>> {
+        let a = array.as_primitive_opt::<T>()?;
+        Some(
+            (0..a.len())
+                .map(|i| if a.is_valid(i) { convert(a.value(i)) } else { None })
+                .collect(),
+        )
+    }
+    let scaled = |scale: i8| move |v: i64| decimal_to_micros(i128::from(v), scale);
+    let converted = match array.data_type() {
+        DataType::Decimal128(_, s) => each::<Decimal128Type>(array, |v| decimal_to_micros(v, *s)),
+        DataType::Decimal64(_, s) => each::<Decimal64Type>(array, |v| decimal_to_micros(i128::from(v), *s)),
+        DataType::Decimal32(_, s) => each::<Decimal32Type>(array, |v| decimal_to_micros(i128::from(v), *s)),
+        DataType::Int64 => each::<Int64Type>(array, Some),
+        DataType::Float64 => each::<Float64Type>(array, float_seconds_to_micros),
+        DataType::Timestamp(TimeUnit::Second, _) => each::<TimestampSecondType>(array, scaled(0)),
+        DataType::Timestamp(TimeUnit::Millisecond, _) => each::<TimestampMillisecondType>(array, scaled(3)),
+        DataType::Timestamp(TimeUnit::Microsecond, _) => each::<TimestampMicrosecondType>(array, scaled(6)),
+        DataType::Timestamp(TimeUnit::Nanosecond, _) => each::<TimestampNanosecondType>(array, scaled(9)),
+        _ => None,
+    };
+    converted.unwrap_or_else(|| {
+        (0..array.len())
+            .map(|row| Cell { array, row }.time().and_then(TimeCell::micros))
+            .collect()
+    })
 }
 
 impl SampleParquetReader {
@@ -627,7 +752,46 @@ impl SampleParquetReader {
         Ok(Self {
             total: rows.total,
             rows,
+            columns: None,
+            valid_id: String::new(),
+            fallback: None,
         })
+    }
+
+    /// The next row's number (from 1) and its vehicle id and sample, or
+    /// the row's error: the rows, samples and errors of the iterator, which
+    /// makes a [`SampleRecord`] (an owned, checked id and the truth) of
+    /// every row. Here each batch's columns are converted once, the id is
+    /// lent from the batch and checked once for each run of rows of one
+    /// vehicle, and the truth is not read. A row that fails a check is
+    /// handed to the iterator's path, which names what is wrong.
+    pub fn next_sample(&mut self) -> Option<(u64, Result<(&str, Sample), CsvError>)> {
+        let row = match self.rows.advance()? {
+            Ok(row) => row,
+            Err(e) => return Some((self.row(), Err(e))),
+        };
+        if self.rows.pos == 1 {
+            self.columns = SampleColumns::of(&self.rows);
+        }
+        let i = self.rows.pos - 1;
+        if let Some(columns) = &self.columns {
+            if let (Some(id), Some(sample)) = (columns.ids.get(i), columns.sample(i)) {
+                if id == self.valid_id || VehicleId::new(id).is_ok() {
+                    if id != self.valid_id {
+                        self.valid_id.clear();
+                        self.valid_id.push_str(id);
+                    }
+                    return Some((row, Ok((id, sample))));
+                }
+            }
+        }
+        match self.record(row) {
+            Ok(record) => {
+                let record = self.fallback.insert(record);
+                Some((row, Ok((record.vehicle_id.as_str(), record.sample))))
+            }
+            Err(e) => Some((row, Err(e))),
+        }
     }
 
     /// The number of rows in the file (from its footer).
@@ -860,6 +1024,63 @@ impl<W: Write + Send> SampleParquetWriter<W> {
     }
 }
 
+/// Estimate rows buffered column by column: one row group of an estimate
+/// log before it is encoded.
+#[derive(Debug, Default)]
+pub struct EstimateColumns {
+    /// The rows' ids (appended without a `String` each).
+    ids: StringBuilder,
+    times: Vec<i128>,
+    /// yaw_rate, beta, speed, p11 … p33.
+    values: [Vec<f64>; 9],
+    nis: Vec<Option<f64>>,
+    iterations: Vec<u8>,
+    flags: Vec<u32>,
+}
+
+impl EstimateColumns {
+    /// Appends one estimate of `vehicle_id` (an id already validated).
+    pub fn push(&mut self, vehicle_id: &str, e: &Estimate) -> Result<(), ParquetLogError> {
+        self.times.push(time_micros(e.t_us)?);
+        self.ids.append_value(vehicle_id);
+        let c = e.covariance;
+        let row = [e.yaw_rate, e.beta, e.speed, c[0], c[1], c[2], c[3], c[4], c[5]];
+        for (column, v) in self.values.iter_mut().zip(row) {
+            column.push(v);
+        }
+        self.nis.push(e.nis);
+        self.iterations.push(e.iterations);
+        self.flags.push(e.flags);
+        Ok(())
+    }
+
+    /// Rows buffered.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Whether no row is buffered.
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// The buffered rows as a record batch of [`estimate_schema`], leaving
+    /// this empty.
+    fn take_batch(&mut self, schema: &SchemaRef) -> Result<RecordBatch, ParquetLogError> {
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(self.ids.finish()),
+            time_array(std::mem::take(&mut self.times))?,
+        ];
+        for column in &mut self.values {
+            columns.push(Arc::new(Float64Array::from(std::mem::take(column))));
+        }
+        columns.push(Arc::new(Float64Array::from(std::mem::take(&mut self.nis))));
+        columns.push(Arc::new(UInt8Array::from(std::mem::take(&mut self.iterations))));
+        columns.push(Arc::new(UInt32Array::from(std::mem::take(&mut self.flags))));
+        Ok(RecordBatch::try_new(schema.clone(), columns)?)
+    }
+}
+
 /// Writes a Parquet estimate log, one row group per [`ROW_GROUP_ROWS`] rows.
 ///
 /// ```
@@ -877,13 +1098,7 @@ impl<W: Write + Send> SampleParquetWriter<W> {
 pub struct EstimateParquetWriter<W: Write + Send> {
     writer: ArrowWriter<W>,
     schema: SchemaRef,
-    ids: Vec<String>,
-    times: Vec<i128>,
-    /// yaw_rate, beta, speed, p11 … p33.
-    values: [Vec<f64>; 9],
-    nis: Vec<Option<f64>>,
-    iterations: Vec<u8>,
-    flags: Vec<u32>,
+    rows: EstimateColumns,
 }
 
 impl<W: Write + Send> EstimateParquetWriter<W> {
@@ -894,12 +1109,7 @@ impl<W: Write + Send> EstimateParquetWriter<W> {
         Ok(Self {
             writer,
             schema,
-            ids: Vec::new(),
-            times: Vec::new(),
-            values: Default::default(),
-            nis: Vec::new(),
-            iterations: Vec::new(),
-            flags: Vec::new(),
+            rows: EstimateColumns::default(),
         })
     }
 
@@ -910,37 +1120,18 @@ impl<W: Write + Send> EstimateParquetWriter<W> {
 
     /// As [`EstimateParquetWriter::write`], for an id already validated.
     pub fn write_str(&mut self, vehicle_id: &str, e: &Estimate) -> Result<(), ParquetLogError> {
-        self.times.push(time_micros(e.t_us)?);
-        self.ids.push(vehicle_id.to_owned());
-        let c = e.covariance;
-        let row = [e.yaw_rate, e.beta, e.speed, c[0], c[1], c[2], c[3], c[4], c[5]];
-        for (column, v) in self.values.iter_mut().zip(row) {
-            column.push(v);
-        }
-        self.nis.push(e.nis);
-        self.iterations.push(e.iterations);
-        self.flags.push(e.flags);
-        if self.ids.len() >= ROW_GROUP_ROWS {
+        self.rows.push(vehicle_id, e)?;
+        if self.rows.len() >= ROW_GROUP_ROWS {
             self.flush_rows()?;
         }
         Ok(())
     }
 
     fn flush_rows(&mut self) -> Result<(), ParquetLogError> {
-        if self.ids.is_empty() {
+        if self.rows.is_empty() {
             return Ok(());
         }
-        let mut columns: Vec<ArrayRef> = vec![
-            Arc::new(StringArray::from(std::mem::take(&mut self.ids))),
-            time_array(std::mem::take(&mut self.times))?,
-        ];
-        for column in &mut self.values {
-            columns.push(Arc::new(Float64Array::from(std::mem::take(column))));
-        }
-        columns.push(Arc::new(Float64Array::from(std::mem::take(&mut self.nis))));
-        columns.push(Arc::new(UInt8Array::from(std::mem::take(&mut self.iterations))));
-        columns.push(Arc::new(UInt32Array::from(std::mem::take(&mut self.flags))));
-        let batch = RecordBatch::try_new(self.schema.clone(), columns)?;
+        let batch = self.rows.take_batch(&self.schema)?;
         self.writer.write(&batch)?;
         Ok(())
     }
@@ -949,6 +1140,95 @@ impl<W: Write + Send> EstimateParquetWriter<W> {
     pub fn finish(mut self) -> Result<W, ParquetLogError> {
         self.flush_rows()?;
         Ok(self.writer.into_inner()?)
+    }
+}
+
+/// Writes a Parquet estimate log whose row groups are encoded elsewhere,
+/// column by column, on any threads: the same bytes as an
+/// [`EstimateParquetWriter`] given the same rows. Full groups of
+/// [`ROW_GROUP_ROWS`] rows go to [`EstimateRowGroups::encoders`], whose
+/// [`ColumnEncoder::encode`] may run in parallel, and their results, in
+/// order, to [`EstimateRowGroups::append`].
+pub struct EstimateRowGroups<W: Write + Send> {
+    file: SerializedFileWriter<W>,
+    factory: ArrowRowGroupWriterFactory,
+    schema: SchemaRef,
+    /// Row groups handed out to encoders so far.
+    groups: usize,
+}
+
+/// The encoding of one column of one row group, to run on any thread.
+pub struct ColumnEncoder {
+    writer: ArrowColumnWriter,
+    field: arrow_schema::FieldRef,
+    column: ArrayRef,
+}
+
+/// One encoded column chunk, for [`EstimateRowGroups::append`].
+pub struct EncodedColumn(ArrowColumnChunk);
+
+impl ColumnEncoder {
+    /// Encodes the column.
+    pub fn encode(mut self) -> Result<EncodedColumn, ParquetLogError> {
+        for leaf in compute_leaves(&self.field, &self.column)? {
+            self.writer.write(&leaf)?;
+        }
+        Ok(EncodedColumn(self.writer.close()?))
+    }
+}
+
+impl<W: Write + Send> EstimateRowGroups<W> {
+    /// Starts the file.
+    pub fn new(out: W) -> Result<Self, ParquetLogError> {
+        let schema = estimate_schema();
+        let writer = ArrowWriter::try_new(out, schema.clone(), Some(writer_properties(ROW_GROUP_ROWS)))?;
+        let (file, factory) = writer.into_serialized_writer()?;
+        Ok(Self {
+            file,
+            factory,
+            schema,
+            groups: 0,
+        })
+    }
+
+    /// The encoders of the next row group: the rows of `rows` (at most
+    /// [`ROW_GROUP_ROWS`]; fewer only for the last group), which is left
+    /// empty. One encoder per column, in column order.
+    pub fn encoders(&mut self, rows: &mut EstimateColumns) -> Result<Vec<ColumnEncoder>, ParquetLogError> {
+        if rows.len() > ROW_GROUP_ROWS {
+            return Err(ParquetLogError::Parquet(format!(
+                "a row group of {} rows, more than {ROW_GROUP_ROWS}",
+                rows.len()
+            )));
+        }
+        let batch = rows.take_batch(&self.schema)?;
+        let writers = self.factory.create_column_writers(self.groups)?;
+        self.groups += 1;
+        Ok(writers
+            .into_iter()
+            .zip(self.schema.fields().iter())
+            .zip(batch.columns())
+            .map(|((writer, field), column)| ColumnEncoder {
+                writer,
+                field: field.clone(),
+                column: column.clone(),
+            })
+            .collect())
+    }
+
+    /// Writes one row group: its encoded columns, in column order.
+    pub fn append(&mut self, columns: Vec<EncodedColumn>) -> Result<(), ParquetLogError> {
+        let mut group = self.file.next_row_group()?;
+        for EncodedColumn(chunk) in columns {
+            chunk.append_to_row_group(&mut group)?;
+        }
+        group.close()?;
+        Ok(())
+    }
+
+    /// Writes the footer and returns the output.
+    pub fn finish(self) -> Result<W, ParquetLogError> {
+        Ok(self.file.into_inner()?)
     }
 }
 
@@ -1007,6 +1287,7 @@ mod tests {
             ("t", t),
             ("vehicle_id", ids),
         ]);
+        assert_both_ways_agree(bytes.clone());
         let mut reader = SampleParquetReader::new(bytes).unwrap();
         assert_eq!(reader.num_rows(), 5);
         let first = reader.next().unwrap().unwrap();
@@ -1077,6 +1358,7 @@ mod tests {
             w.write(&rec).unwrap();
         }
         let bytes = bytes::Bytes::from(w.finish().unwrap());
+        assert_both_ways_agree(bytes.clone());
         let mut reader = SampleParquetReader::new(bytes).unwrap();
         let mut k: usize = 0;
         while let Some(rec) = reader.next() {
@@ -1114,12 +1396,35 @@ mod tests {
         bytes::Bytes::from(w.into_inner().unwrap())
     }
 
-    /// The times read back from a file, or each row's error.
+    /// The times read back from a file, or each row's error (the same by
+    /// both ways of reading, checked).
     fn times_of(bytes: bytes::Bytes) -> Vec<Result<i64, CsvError>> {
+        assert_both_ways_agree(bytes.clone());
         SampleParquetReader::new(bytes)
             .unwrap()
             .map(|r| r.map(|rec| rec.sample.t_us))
             .collect()
+    }
+
+    /// Asserts that [`SampleParquetReader::next_sample`] gives every row's
+    /// number, id and sample, or error, as the record iterator does.
+    fn assert_both_ways_agree(bytes: bytes::Bytes) {
+        let mut records = SampleParquetReader::new(bytes.clone()).unwrap();
+        let mut expected = Vec::new();
+        while let Some(r) = records.next() {
+            expected.push((
+                records.row(),
+                r.map(|rec| (rec.vehicle_id.into_string(), rec.sample)),
+            ));
+        }
+        let mut samples = SampleParquetReader::new(bytes).unwrap();
+        let mut got = Vec::new();
+        while let Some((row, r)) = samples.next_sample() {
+            got.push((row, r.map(|(id, sample)| (id.to_owned(), sample))));
+        }
+        // Errors may hold NaN: compare their text.
+        assert_eq!(format!("{got:?}"), format!("{expected:?}"));
+        assert_eq!(got.len(), expected.len());
     }
 
     #[test]
@@ -1279,5 +1584,94 @@ mod tests {
         assert_eq!(decimal_to_micros(3, -2), Some(300_000_000));
         assert_eq!(decimal_to_micros(i128::MAX, 0), None);
         assert_eq!(decimal_to_micros(7, 60), Some(0));
+    }
+
+    /// Float32 channels and a LargeUtf8 id column take the columnar way too.
+    #[test]
+    fn other_column_types_read_the_same_both_ways() {
+        use arrow_array::{Float32Array, Int64Array, LargeStringArray};
+        let n = 300;
+        let f32s = |scale: f32| -> ArrayRef {
+            Arc::new(Float32Array::from(
+                (0..n)
+                    .map(|k| (k % 5 != 0).then_some(k as f32 * scale))
+                    .collect::<Vec<_>>(),
+            ))
+        };
+        let ids: ArrayRef = Arc::new(LargeStringArray::from(
+            (0..n).map(|k| format!("car-{}", k / 70)).collect::<Vec<_>>(),
+        ));
+        let t: ArrayRef = Arc::new(Int64Array::from(
+            (0..n as i64).map(|k| k * 10_000).collect::<Vec<_>>(),
+        ));
+        let steer: ArrayRef = Arc::new(Float32Array::from(vec![0.25f32; n]));
+        let bytes = file_of(vec![
+            ("vehicle_id", ids),
+            ("t", t),
+            ("steer", steer),
+            ("ax", f32s(1e-3)),
+            ("yaw_rate", f32s(1e-4)),
+            ("ay", f32s(1e-2)),
+            ("speed", f32s(0.1)),
+        ]);
+        assert_both_ways_agree(bytes);
+    }
+
+    /// Row groups encoded column by column, out of order on other threads,
+    /// give the bytes of the one-thread writer.
+    #[test]
+    fn row_groups_encoded_elsewhere_give_the_writer_s_bytes() {
+        let n = 2 * ROW_GROUP_ROWS + 1_234;
+        let estimate = |k: usize| Estimate {
+            t_us: k as i64 * 10_000 - 7,
+            yaw_rate: (k as f64 * 0.001).sin(),
+            beta: -1e-5 * k as f64,
+            speed: 20.0 + (k % 13) as f64,
+            covariance: [1e-4, -2e-6, 3e-6, 4e-7, -5e-8, 1e-2 + k as f64 * 1e-9],
+            nis: (k % 3 != 0).then_some(k as f64 * 0.5),
+            iterations: (k % 4) as u8,
+            flags: (k % 64) as u32,
+        };
+        let id = |k: usize| format!("car-{}", k / 10_000);
+        let mut one = EstimateParquetWriter::new(Vec::new()).unwrap();
+        for k in 0..n {
+            one.write_str(&id(k), &estimate(k)).unwrap();
+        }
+        let expected = one.finish().unwrap();
+        let mut groups = EstimateRowGroups::new(Vec::new()).unwrap();
+        let mut rows = EstimateColumns::default();
+        let mut pending = Vec::new();
+        for k in 0..n {
+            rows.push(&id(k), &estimate(k)).unwrap();
+            if rows.len() == ROW_GROUP_ROWS || k + 1 == n {
+                pending.push(groups.encoders(&mut rows).unwrap());
+            }
+        }
+        assert_eq!(pending.len(), 3);
+        let encoded: Vec<Vec<EncodedColumn>> = std::thread::scope(|scope| {
+            let handles: Vec<Vec<_>> = pending
+                .into_iter()
+                .map(|group| {
+                    group
+                        .into_iter()
+                        .rev()
+                        .map(|column| scope.spawn(move || column.encode().unwrap()))
+                        .collect()
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|group| {
+                    let mut columns: Vec<EncodedColumn> =
+                        group.into_iter().map(|h| h.join().unwrap()).collect();
+                    columns.reverse();
+                    columns
+                })
+                .collect()
+        });
+        for columns in encoded {
+            groups.append(columns).unwrap();
+        }
+        assert!(groups.finish().unwrap() == expected);
     }
 }

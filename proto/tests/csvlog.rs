@@ -3,8 +3,8 @@
 
 use proptest::prelude::*;
 use sideslip_proto::csvlog::{
-    micros_to_seconds, seconds_to_micros, CsvErrorKind, EstimateLogReader, EstimateLogWriter, EstimateRecord,
-    SampleLogReader, SampleLogWriter, SampleRecord, Truth,
+    format_f64, micros_to_seconds, push_micros, seconds_to_micros, CsvErrorKind, EstimateLogReader,
+    EstimateLogWriter, EstimateRecord, SampleLogReader, SampleLogWriter, SampleRecord, Truth,
 };
 use sideslip_proto::{golden, Sample, VehicleId};
 
@@ -361,4 +361,82 @@ fn protocol_doc_csv_examples_are_writer_output() {
         doc.contains(&format!("```csv\n{smp}```")),
         "sample example:\n{smp}"
     );
+}
+
+/// The fast float text is Rust's `{:?}` byte for byte: on the edges of its
+/// two forms, on powers of ten, subnormals and non-finite values, and on a
+/// million random bit patterns and a million estimate-like magnitudes.
+#[test]
+fn float_text_is_exactly_rust_debug() {
+    let mut values = vec![
+        0.0,
+        -0.0,
+        1.0,
+        -1.0,
+        0.1,
+        1e-4,
+        1e-5,
+        1e16,
+        9.999999999999999e15,
+        1e15,
+        1.5e-5,
+        -2.5e-5,
+        9.99e-5,
+        0.00009999999999999999,
+        1e-6,
+        123456789.125,
+        f64::MIN_POSITIVE,
+        5e-324,
+        f64::MAX,
+        f64::MIN,
+        f64::EPSILON,
+        f64::NAN,
+        -f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for e in -330..310 {
+        let p = 10f64.powi(e);
+        values.extend([p, -p, p.next_up(), p.next_down(), 1.5 * p, 3.0 * p]);
+    }
+    let mut k: u64 = 0x9e37_79b9_7f4a_7c15;
+    for _ in 0..1_000_000 {
+        k ^= k << 13;
+        k ^= k >> 7;
+        k ^= k << 17;
+        values.push(f64::from_bits(k));
+        // Magnitudes of states and covariances: 1e-12 … 1e4.
+        let m = (k >> 11) as f64 / (1u64 << 53) as f64;
+        values.push((m - 0.5) * 10f64.powi((k % 17) as i32 - 12));
+    }
+    for x in values {
+        assert_eq!(format_f64(x), format!("{x:?}"), "{:#x}", x.to_bits());
+    }
+}
+
+#[test]
+fn micros_text_appends_without_allocating_a_string() {
+    for us in [
+        0,
+        1,
+        -1,
+        10,
+        999_999,
+        1_000_000,
+        -1_500_000,
+        123_456_789,
+        i64::MAX,
+        i64::MIN,
+    ] {
+        let mut out = b"x".to_vec();
+        push_micros(&mut out, us);
+        assert_eq!(out, format!("x{}", micros_to_seconds(us)).into_bytes());
+        // The decimal text, exactly: seconds, a point, 1–6 fractional digits.
+        let sign = if us < 0 { "-" } else { "" };
+        let (secs, frac) = (us.unsigned_abs() / 1_000_000, us.unsigned_abs() % 1_000_000);
+        let frac = format!("{frac:06}");
+        let frac = frac.trim_end_matches('0');
+        let frac = if frac.is_empty() { "0" } else { frac };
+        assert_eq!(micros_to_seconds(us), format!("{sign}{secs}.{frac}"));
+    }
 }
