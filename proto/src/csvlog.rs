@@ -336,11 +336,17 @@ pub fn format_f64(x: f64) -> String {
 
 /// Appends [`format_f64`] of `x` to `out`: the same bytes as Rust's `{:?}`,
 /// from the shortest round-trip digits of `ryu` (several times faster, and
-/// no allocation). `{:?}` writes `0 < |x| < 10⁻⁴` and `|x| ≥ 10¹⁶` in
+/// no allocation; values whose digits could tie take `{:?}`, see
+/// [`may_tie`]). `{:?}` writes `0 < |x| < 10⁻⁴` and `|x| ≥ 10¹⁶` in
 /// exponent form and everything else as a decimal with at least one
 /// fractional digit; ryu agrees except for `10⁻⁵ ≤ |x| < 10⁻⁴`, which it
 /// writes as `0.0000ddd` and which is rewritten here as `d.dde-5`.
 pub fn push_f64(out: &mut Vec<u8>, x: f64) {
+    if may_tie(x) {
+        // Writing to a Vec cannot fail.
+        let _ = write!(out, "{x:?}");
+        return;
+    }
     let mut buffer = ryu::Buffer::new();
     let text = buffer.format(x).as_bytes();
     let abs = x.abs();
@@ -366,6 +372,33 @@ pub fn push_f64(out: &mut Vec<u8>, x: f64) {
         }
     }
     out.extend_from_slice(b"e-5");
+}
+
+/// Whether two shortest digit strings may be equally near `x`, where ryu
+/// (ties to even) and `{:?}` (ties away) can differ: only when the exact
+/// value of `x` has at most 18 significant digits (`m·2^e` with m odd and
+/// e < 0 is `m·5^−e` over a power of ten), or `x` is an integer beyond
+/// 2⁵³, whose neighbours are more than 1 apart. Such values (0.5, 22.25,
+/// large integers) take `{:?}` itself.
+fn may_tie(x: f64) -> bool {
+    if !x.is_finite() || x == 0.0 {
+        return false;
+    }
+    let bits = x.to_bits();
+    let biased = ((bits >> 52) & 0x7ff) as i32;
+    let fraction = bits & ((1 << 52) - 1);
+    let (mantissa, exponent) = if biased == 0 {
+        (fraction, -1074)
+    } else {
+        (fraction | (1 << 52), biased - 1075)
+    };
+    let zeros = mantissa.trailing_zeros();
+    let (odd, exponent) = (mantissa >> zeros, exponent + zeros as i32);
+    if exponent >= 0 {
+        return x.abs() >= 9_007_199_254_740_992.0;
+    }
+    let fives = exponent.unsigned_abs();
+    fives <= 27 && u128::from(odd) * 5u128.pow(fives) < 10u128.pow(18)
 }
 
 /// Appends `x` as [`format_f64`] does if it is finite, nothing otherwise.
