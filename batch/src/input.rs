@@ -429,7 +429,7 @@ impl CsvPieces {
         let reader: Box<dyn BufRead + Send> = Box::new(Cursor::new(first.bytes));
         let rows = SampleLogReader::new(reader).map_err(|e| format!("{}: {e}", path.display()))?;
         let header = rows.header();
-        Ok((Rows::Csv(rows), CsvPieces { source, header }))
+        Ok((Rows::Csv(Box::new(rows)), CsvPieces { source, header }))
     }
 
     /// What parses the pieces (the file's header), for the workers.
@@ -449,11 +449,8 @@ impl PieceParser {
     /// The rows of `piece`, numbered as in the file.
     pub fn rows(&self, piece: Piece) -> Rows {
         let reader: Box<dyn BufRead + Send> = Box::new(Cursor::new(piece.bytes));
-        Rows::Csv(SampleLogReader::continuing(
-            reader,
-            &self.header,
-            piece.lines_before,
-        ))
+        let rows = SampleLogReader::continuing(reader, &self.header, piece.lines_before);
+        Rows::Csv(Box::new(rows))
     }
 }
 
@@ -535,10 +532,10 @@ impl Iterator for PieceSource {
 /// The rows of one input file.
 pub enum Rows {
     /// A (decompressed) CSV log.
-    Csv(SampleLogReader<Box<dyn BufRead + Send>>),
+    Csv(Box<SampleLogReader<Box<dyn BufRead + Send>>>),
     /// A Parquet log.
     #[cfg(feature = "parquet")]
-    Parquet(SampleParquetReader),
+    Parquet(Box<SampleParquetReader>),
 }
 
 impl Rows {
@@ -568,7 +565,7 @@ impl Rows {
                     counter: counter.clone(),
                 };
                 return SampleParquetReader::new(file)
-                    .map(Rows::Parquet)
+                    .map(|reader| Rows::Parquet(Box::new(reader)))
                     .map_err(|e| format!("{}: {e}", path.display()));
             }
             InputFormat::Csv => Box::new(BufReader::with_capacity(256 * 1024, counted)),
@@ -578,7 +575,7 @@ impl Rows {
             )),
         };
         SampleLogReader::new(reader)
-            .map(Rows::Csv)
+            .map(|reader| Rows::Csv(Box::new(reader)))
             .map_err(|e| format!("{}: {e}", path.display()))
     }
 }
@@ -676,7 +673,7 @@ mod tests {
         let mut text = String::from("\u{feff}t,vehicle_id,steer,ax,yaw_rate,ay,speed\r\n");
         for k in 0..400 {
             match k % 37 {
-                5 => text.push_str("\n"),
+                5 => text.push('\n'),
                 9 => text.push_str(&format!("{k}.0,car-{},abc,0,,,\n", k % 3)),
                 11 => text.push_str("car-1,1.0\r\n"),
                 _ => text.push_str(&format!("{}.01,car-{},0.{k},-0.5,0.1,,20.5\r\n", k / 3, k % 3)),

@@ -563,7 +563,7 @@ impl Header {
                 })
             }
         };
-        let fields = split_fields(&line);
+        let fields = split_fields(line);
         let mut index = HashMap::new();
         for (i, name) in fields.iter().enumerate().filter(|(_, n)| !n.is_empty()) {
             if index.insert((*name).to_owned(), i).is_some() {

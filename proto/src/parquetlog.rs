@@ -616,6 +616,10 @@ const SAMPLE_READ: [(&str, Expect, bool); 10] = [
     ("true_speed", Expect::Float, false),
 ];
 
+/// One row of [`SampleParquetReader::next_sample`]: the vehicle id (lent
+/// by the reader) and the sample, or why the row cannot be read.
+pub type SampleRow<'a> = Result<(&'a str, Sample), CsvError>;
+
 /// Reads a Parquet sample log row by row (see the module docs).
 pub struct SampleParquetReader {
     rows: Rows,
@@ -765,7 +769,7 @@ impl SampleParquetReader {
     /// lent from the batch and checked once for each run of rows of one
     /// vehicle, and the truth is not read. A row that fails a check is
     /// handed to the iterator's path, which names what is wrong.
-    pub fn next_sample(&mut self) -> Option<(u64, Result<(&str, Sample), CsvError>)> {
+    pub fn next_sample(&mut self) -> Option<(u64, SampleRow<'_>)> {
         let row = match self.rows.advance()? {
             Ok(row) => row,
             Err(e) => return Some((self.row(), Err(e))),
@@ -1594,7 +1598,7 @@ mod tests {
         let f32s = |scale: f32| -> ArrayRef {
             Arc::new(Float32Array::from(
                 (0..n)
-                    .map(|k| (k % 5 != 0).then_some(k as f32 * scale))
+                    .map(|k: usize| (!k.is_multiple_of(5)).then_some(k as f32 * scale))
                     .collect::<Vec<_>>(),
             ))
         };
@@ -1628,7 +1632,7 @@ mod tests {
             beta: -1e-5 * k as f64,
             speed: 20.0 + (k % 13) as f64,
             covariance: [1e-4, -2e-6, 3e-6, 4e-7, -5e-8, 1e-2 + k as f64 * 1e-9],
-            nis: (k % 3 != 0).then_some(k as f64 * 0.5),
+            nis: (!k.is_multiple_of(3)).then_some(k as f64 * 0.5),
             iterations: (k % 4) as u8,
             flags: (k % 64) as u32,
         };
