@@ -663,6 +663,29 @@ fn is_version_chunk(s: &str) -> bool {
     s.len() >= 2 && s.starts_with('v') && s[1..].bytes().all(|b| b.is_ascii_digit())
 }
 
+/// The prefix of `key`: its first `end` chunks (at least one).
+fn prefix_before(key: &str, chunks: &[&str], end: usize) -> Result<Prefix, KeyError> {
+    if end == 0 {
+        return Err(KeyError::Foreign { key: key.to_owned() });
+    }
+    Prefix::new(chunks[..end].join("/")).map_err(|error| KeyError::InvalidPrefix {
+        key: key.to_owned(),
+        error,
+    })
+}
+
+/// `Ok` for this build's version chunk, else the version `key` speaks.
+fn check_version_chunk(key: &str, chunk: &str) -> Result<(), KeyError> {
+    if chunk == VERSION_CHUNK {
+        Ok(())
+    } else {
+        Err(KeyError::UnsupportedVersion {
+            key: key.to_owned(),
+            found: chunk.to_owned(),
+        })
+    }
+}
+
 /// Parses a concrete key back into its prefix and target.
 ///
 /// The key is split into chunks and matched from the end, so any valid
@@ -681,25 +704,8 @@ pub fn parse_key(key: &str) -> Result<ParsedKey, KeyError> {
     let chunks: Vec<&str> = key.split('/').collect();
     let n = chunks.len();
     let foreign = || KeyError::Foreign { key: key.to_owned() };
-    let prefix_of = |end: usize| -> Result<Prefix, KeyError> {
-        if end == 0 {
-            return Err(foreign());
-        }
-        Prefix::new(chunks[..end].join("/")).map_err(|error| KeyError::InvalidPrefix {
-            key: key.to_owned(),
-            error,
-        })
-    };
-    let check_version = |chunk: &str| -> Result<(), KeyError> {
-        if chunk == VERSION_CHUNK {
-            Ok(())
-        } else {
-            Err(KeyError::UnsupportedVersion {
-                key: key.to_owned(),
-                found: chunk.to_owned(),
-            })
-        }
-    };
+    let prefix_of = |end: usize| prefix_before(key, &chunks, end);
+    let check_version = |chunk: &str| check_version_chunk(key, chunk);
     let invalid_id = |error| KeyError::InvalidId {
         key: key.to_owned(),
         error,
@@ -755,25 +761,8 @@ fn shard_number(chunk: &str) -> Option<u32> {
 /// `…/vN/service/{instance}/shards/{count}/{set}`; `None` for other shapes.
 fn parse_shard_key(key: &str, chunks: &[&str]) -> Result<Option<ParsedKey>, KeyError> {
     let n = chunks.len();
-    let prefix_of = |end: usize| -> Result<Prefix, KeyError> {
-        if end == 0 {
-            return Err(KeyError::Foreign { key: key.to_owned() });
-        }
-        Prefix::new(chunks[..end].join("/")).map_err(|error| KeyError::InvalidPrefix {
-            key: key.to_owned(),
-            error,
-        })
-    };
-    let version = |chunk: &str| -> Result<(), KeyError> {
-        if chunk == VERSION_CHUNK {
-            Ok(())
-        } else {
-            Err(KeyError::UnsupportedVersion {
-                key: key.to_owned(),
-                found: chunk.to_owned(),
-            })
-        }
-    };
+    let prefix_of = |end: usize| prefix_before(key, chunks, end);
+    let version = |chunk: &str| check_version_chunk(key, chunk);
     let invalid_shard = |detail: String| KeyError::InvalidShard {
         key: key.to_owned(),
         detail,

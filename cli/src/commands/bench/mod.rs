@@ -558,18 +558,7 @@ async fn declare_fleet(rig: &Rig, vehicles: u64, advanced: bool) -> Result<Vec<G
                 .map_err(|e| format!("cannot declare an advanced publisher: {e}"))?,
         ));
     }
-    // As in `declare_publishers`: a query answered after the declarations.
-    let replies = rig
-        .gateway
-        .get(rig.keys.all_status())
-        .timeout(Duration::from_secs(WARM_UP_TIMEOUT_S))
-        .await
-        .map_err(|e| format!("cannot query the service status: {e}"))?;
-    if replies.recv_async().await.is_err() {
-        return Err(format!(
-            "the service did not answer a status query within {WARM_UP_TIMEOUT_S} s of the publisher declarations"
-        ));
-    }
+    declarations_done(rig).await?;
     Ok(publishers)
 }
 
@@ -590,10 +579,16 @@ async fn declare_publishers(
                 .map_err(|e| format!("cannot declare a publisher: {e}"))?,
         );
     }
-    // The router handles a link's messages in order: once it answers a
-    // query sent after the declarations, it has processed them all (with
-    // thousands of them that takes a while, see `WARM_UP_TIMEOUT_S`), and
-    // the timed puts do not queue up behind them.
+    declarations_done(rig).await?;
+    Ok(publishers)
+}
+
+/// Waits until the service's router has processed the gateway's
+/// declarations. The router handles a link's messages in order: once it
+/// answers a query sent after the declarations, it has processed them all
+/// (with thousands of them that takes a while, see `WARM_UP_TIMEOUT_S`), and
+/// the timed puts do not queue up behind them.
+async fn declarations_done(rig: &Rig) -> Result<(), String> {
     let replies = rig
         .gateway
         .get(rig.keys.all_status())
@@ -605,7 +600,7 @@ async fn declare_publishers(
             "the service did not answer a status query within {WARM_UP_TIMEOUT_S} s of the publisher declarations"
         ));
     }
-    Ok(publishers)
+    Ok(())
 }
 
 /// Reference: messages/s from a client session's blocking publisher to a
