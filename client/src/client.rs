@@ -278,7 +278,7 @@ impl Client {
     /// Fails with [`Error::Timeout`] if no instance answered (none runs, or
     /// the instances predate the shard keys).
     pub async fn shard_maps(&self) -> Result<Vec<ShardMap>> {
-        let key = format!("{}/v1/service/*/shards", self.keys.prefix());
+        let key = self.keys.all_shard_maps();
         let replies = self.query::<ShardMap>(key, None).await?;
         let mut maps = self.many(replies, "shard maps of the service instances", false)?;
         maps.sort_by(|a, b| a.instance.cmp(&b.instance));

@@ -490,6 +490,17 @@ impl Keys {
         format!("{}/{VERSION_CHUNK}/service/{instance}/shards", self.prefix)
     }
 
+    /// `{prefix}/v1/service/*/shards`: every instance's [`crate::ShardMap`]
+    /// queryable.
+    ///
+    /// ```
+    /// use sideslip_proto::keys::Keys;
+    /// assert_eq!(Keys::default().all_shard_maps(), "sideslip/v1/service/*/shards");
+    /// ```
+    pub fn all_shard_maps(&self) -> String {
+        format!("{}/{VERSION_CHUNK}/service/*/shards", self.prefix)
+    }
+
     /// `{prefix}/v1/service/{instance}/shards/{count}/{set}`: the liveliness
     /// token naming the shards the instance serves, e.g.
     /// `sideslip/v1/service/eu-1/shards/256/0-127`.

@@ -199,6 +199,24 @@ impl ShardSet {
         self.ranges.iter().any(|r| r.first <= s && s <= r.last)
     }
 
+    /// Whether the vehicle `vehicle_id` hashes to a shard of the set
+    /// ([`shard_of`] with the set's count): an instance serving the set owns
+    /// that vehicle on either path, its shard keys and its per-vehicle keys
+    /// (docs/PROTOCOL.md §15.1), so two instances of one deployment never
+    /// both keep a filter for one vehicle.
+    ///
+    /// ```
+    /// use sideslip_proto::shards::{shard_of, ShardSet};
+    /// let all = ShardSet::all(256).unwrap();
+    /// assert!(all.contains_vehicle("car-1"));
+    /// let own = shard_of("car-1", 256);
+    /// let one = ShardSet::parse(&own.to_string(), 256).unwrap();
+    /// assert!(one.contains_vehicle("car-1"));
+    /// ```
+    pub fn contains_vehicle(&self, vehicle_id: &str) -> bool {
+        self.is_all() || self.contains(shard_of(vehicle_id, self.count))
+    }
+
     /// Whether the set is every shard.
     pub fn is_all(&self) -> bool {
         self.len() == self.count as usize

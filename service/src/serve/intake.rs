@@ -51,14 +51,6 @@ pub struct Intake {
     pub served: ShardSet,
 }
 
-/// Whether an instance serving `served` owns vehicle `id`, on either path:
-/// with part of the shards, the per-vehicle keys of the other shards'
-/// vehicles are another instance's (`docs/PROTOCOL.md` §15.1), so two
-/// instances of one deployment never both keep a filter for one vehicle.
-pub fn serves_vehicle(served: &ShardSet, id: &VehicleId) -> bool {
-    served.is_all() || served.contains(sideslip_proto::shard_of(id.as_str(), served.count()))
-}
-
 /// What a sequenced publisher publishes for: one vehicle on its own key,
 /// or one shard's fleet batches.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -170,7 +162,7 @@ impl Intake {
                     .reject(RejectReason::InvalidVehicleId, 1, &e.to_string())
             }
         };
-        if !serves_vehicle(&self.served, &id) {
+        if !self.served.contains_vehicle(id.as_str()) {
             return; // another instance's vehicle: not ours to count
         }
         let encoding = sample.encoding().to_string();

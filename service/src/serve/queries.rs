@@ -16,7 +16,6 @@ use sideslip_proto::{
 };
 use zenoh::query::Query;
 
-use super::intake::serves_vehicle;
 use super::publish::Outbox;
 use super::routing::WorkerQueues;
 use super::stats::Stats;
@@ -91,7 +90,7 @@ impl Queries {
         match self.outbox.keys().parse(key) {
             // Another instance's vehicle: no reply (its instance answers).
             Ok(KeyTarget::Vehicle { id, channel: c }) if c == channel => {
-                serves_vehicle(&self.served, &id).then_some(id)
+                self.served.contains_vehicle(id.as_str()).then_some(id)
             }
             Ok(_) => {
                 let message = format!("`{key}` is not a {channel} key");

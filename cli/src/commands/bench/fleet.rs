@@ -367,9 +367,16 @@ async fn listen(subscriber: FleetSubscriber, received: Arc<Received>) {
     }
 }
 
+/// At most this many samples are built up front for the in-process
+/// reference (about 64 bytes each), so that 100,000 vehicles time a few
+/// rounds instead of holding every round in memory.
+const REFERENCE_SAMPLES: u64 = 1_000_000;
+
 /// The in-process reference: [`Lanes::step`] one round at a time over the
-/// fleet, the default filter, after an untimed first round; samples/s.
+/// fleet, the default filter, after an untimed first round; samples/s over
+/// `rounds` rounds, or fewer when they would exceed [`REFERENCE_SAMPLES`].
 fn lanes_rate(runs: &Runs, vehicles: u64, rounds: u64) -> Result<f64, String> {
+    let rounds = rounds.min((REFERENCE_SAMPLES / vehicles.max(1)).max(1));
     let configs = vec![TrackerConfig::default(); vehicles as usize];
     let mut lanes = Lanes::new(&configs).map_err(|e| e.to_string())?;
     let mut out = vec![None; lanes.len()];
