@@ -195,10 +195,13 @@ impl Queries {
         }
     }
 
-    /// A query on the shard-map queryable: the shards this instance serves.
-    pub fn on_shard_map(&self, query: Query, map: &ShardMap) {
+    /// A query on the shard-map queryable: the shards this instance serves,
+    /// replied on the instance's own `key` (a wildcard query on
+    /// `…/service/*/shards` then gets one reply per instance: replies on the
+    /// query's key would be consolidated into one).
+    pub fn on_shard_map(&self, query: Query, key: &str, map: &ShardMap) {
         let Some(codec) = self.codec(&query) else { return };
-        self.outbox.reply(&query, query.key_expr().as_str(), map, codec);
+        self.outbox.reply(&query, key, map, codec);
     }
 
     /// A query on the status queryable.

@@ -455,11 +455,12 @@ impl Server {
         let map_key = plan.keys.shard_map(&plan.instance);
         let map = ShardMap::new(plan.instance.to_string(), &plan.served);
         let q = queries.clone();
+        let reply_key = map_key.clone();
         queryables.push(
             session
                 .declare_queryable(map_key.clone())
                 .complete(true)
-                .callback(move |query| q.on_shard_map(query, &map))
+                .callback(move |query| q.on_shard_map(query, &reply_key, &map))
                 .await
                 .map_err(zerr("shard map queryable", &map_key))?,
         );

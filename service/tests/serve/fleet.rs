@@ -279,6 +279,14 @@ async fn the_shard_map_and_the_shard_token_name_the_served_shards() {
     assert_eq!(key, "sideslip/v1/service/test-1/shards");
     assert_eq!((map.instance.as_str(), map.count), ("test-1", 16));
     assert_eq!(map.served, [ShardRange { first: 8, last: 15 }]);
+    // A query on every instance's map is answered on the instance's own key:
+    // on the query's wildcard key, two instances' replies would be
+    // consolidated into one (cli/tests/shard_instances.rs runs two).
+    let (key, _) = client
+        .query_one::<ShardMap>("sideslip/v1/service/*/shards", None)
+        .await
+        .expect("shard map");
+    assert_eq!(key, "sideslip/v1/service/test-1/shards");
     let replies = client
         .session
         .liveliness()
