@@ -123,14 +123,21 @@ impl Process {
     /// SIGTERM, and the exit code.
     fn terminate(mut self) -> Option<i32> {
         let pid = self.child.id().to_string();
-        let sent = Command::new("kill").args(["-TERM", &pid]).status().expect("kill -TERM");
+        let sent = Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .expect("kill -TERM");
         assert!(sent.success(), "kill -TERM {pid}");
         let deadline = Instant::now() + TIMEOUT;
         loop {
             if let Some(status) = self.child.try_wait().expect("wait") {
                 return status.code();
             }
-            assert!(Instant::now() < deadline, "{} did not exit after SIGTERM", self.name);
+            assert!(
+                Instant::now() < deadline,
+                "{} did not exit after SIGTERM",
+                self.name
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -173,11 +180,20 @@ fn probe_in(shard: u32) -> VehicleId {
 /// Feeds `probe` one sample at a time (from `next`) until an estimate of it
 /// comes back: the whole path gateway → router → instance → router →
 /// backend routes for its shard.
-async fn probe(fleet: &FleetPublisher, received: &Received, probe: &VehicleId, samples: &[Sample], next: &mut usize) {
+async fn probe(
+    fleet: &FleetPublisher,
+    received: &Received,
+    probe: &VehicleId,
+    samples: &[Sample],
+    next: &mut usize,
+) {
     let before = count(received, probe);
     let deadline = Instant::now() + TIMEOUT;
     while count(received, probe) == before {
-        assert!(Instant::now() < deadline, "probe {probe} never got an estimate back");
+        assert!(
+            Instant::now() < deadline,
+            "probe {probe} never got an estimate back"
+        );
         fleet.add(probe, &samples[*next..*next + 1]).await.expect("add");
         fleet.flush().await.expect("flush");
         *next += 1;
@@ -186,7 +202,11 @@ async fn probe(fleet: &FleetPublisher, received: &Received, probe: &VehicleId, s
 }
 
 /// Publishes rounds `rounds` of `vehicles`, one batch each per round.
-async fn stream(fleet: &FleetPublisher, vehicles: &[&(VehicleId, Vec<Sample>)], rounds: std::ops::Range<usize>) {
+async fn stream(
+    fleet: &FleetPublisher,
+    vehicles: &[&(VehicleId, Vec<Sample>)],
+    rounds: std::ops::Range<usize>,
+) {
     for round in rounds {
         for (id, samples) in vehicles {
             fleet
@@ -220,7 +240,8 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
         ShardSet::parse("0/2", DEFAULT_SHARD_COUNT).expect("half"),
         ShardSet::parse("1/2", DEFAULT_SHARD_COUNT).expect("half"),
     ];
-    let half_of = |id: &VehicleId| usize::from(!halves[0].contains(shard_of(id.as_str(), DEFAULT_SHARD_COUNT)));
+    let half_of =
+        |id: &VehicleId| usize::from(!halves[0].contains(shard_of(id.as_str(), DEFAULT_SHARD_COUNT)));
     let fleet: Vec<(VehicleId, Vec<Sample>)> = simulated_fleet(VEHICLES)
         .into_iter()
         .map(|(id, s)| (id.parse().expect("a valid id"), s))
@@ -234,7 +255,10 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
     );
     let rounds = fleet[0].1.len() / BATCH;
     // The probes sit in the last shard each instance declares.
-    let probes = [probe_in(halves[0].iter().last().expect("a shard")), probe_in(DEFAULT_SHARD_COUNT - 1)];
+    let probes = [
+        probe_in(halves[0].iter().last().expect("a shard")),
+        probe_in(DEFAULT_SHARD_COUNT - 1),
+    ];
     let probe_samples = &fleet[0].1;
 
     let second = runtime.block_on(async {
@@ -243,12 +267,16 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
             query_timeout: Duration::from_secs(2),
             ..ClientConfig::default()
         };
-        let gateway = Client::connect(config.clone()).await.expect("the gateway connects");
+        let gateway = Client::connect(config.clone())
+            .await
+            .expect("the gateway connects");
         let backend = Client::connect(config).await.expect("the backend connects");
         let estimates = FleetSubscriber::new(&backend, FleetSubscriberOptions::default())
             .await
             .expect("subscribed to the fleet's estimates");
-        let events = FleetEvents::new(&backend).await.expect("subscribed to the fleet's events");
+        let events = FleetEvents::new(&backend)
+            .await
+            .expect("subscribed to the fleet's events");
         let received: Received = Arc::default();
         let sink = received.clone();
         tokio::spawn(async move {
@@ -274,7 +302,10 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
                 other => assert!(
                     Instant::now() < deadline,
                     "the two shard maps never both answered: {other:?}, status {:?}, instances {:?}",
-                    backend.status().await.map(|s| s.into_iter().map(|s| s.instance).collect::<Vec<_>>()),
+                    backend
+                        .status()
+                        .await
+                        .map(|s| s.into_iter().map(|s| s.instance).collect::<Vec<_>>()),
                     backend.instances().await
                 ),
             }
@@ -308,7 +339,9 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
         let everyone: Vec<&(VehicleId, Vec<Sample>)> = fleet.iter().collect();
         stream(&publisher, &everyone, 0..STOP_AT_ROUND).await;
         until("every estimate of phase 1", || {
-            fleet.iter().all(|(id, _)| count(&received, id) == STOP_AT_ROUND * BATCH)
+            fleet
+                .iter()
+                .all(|(id, _)| count(&received, id) == STOP_AT_ROUND * BATCH)
         })
         .await;
 
@@ -316,7 +349,12 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
         let stopped = Instant::now();
         assert_eq!(second.terminate(), Some(0), "a graceful shutdown exits with 0");
         let stop_took = stopped.elapsed();
-        stream(&publisher, &by_half[0], STOP_AT_ROUND..STOP_AT_ROUND + OUTAGE_ROUNDS).await;
+        stream(
+            &publisher,
+            &by_half[0],
+            STOP_AT_ROUND..STOP_AT_ROUND + OUTAGE_ROUNDS,
+        )
+        .await;
         until("the first half's estimates during the outage", || {
             by_half[0]
                 .iter()
@@ -324,7 +362,9 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
         })
         .await;
         assert!(
-            by_half[1].iter().all(|(id, _)| count(&received, id) == STOP_AT_ROUND * BATCH),
+            by_half[1]
+                .iter()
+                .all(|(id, _)| count(&received, id) == STOP_AT_ROUND * BATCH),
             "nothing of the second half was estimated while its instance was down"
         );
 
@@ -353,7 +393,11 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
 
         let got = received.lock().expect("lock").clone();
         for (id, samples) in &fleet {
-            assert_bit_identical(&got[id], &reference(samples, TrackerConfig::default()), id.as_str());
+            assert_bit_identical(
+                &got[id],
+                &reference(samples, TrackerConfig::default()),
+                id.as_str(),
+            );
         }
         let mut restored = restored.lock().expect("lock").clone();
         restored.sort();
@@ -361,7 +405,10 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
         let mut want: Vec<VehicleId> = by_half[1].iter().map(|(id, _)| id.clone()).collect();
         want.push(probes[1].clone());
         want.sort();
-        assert_eq!(restored, want, "each of the restarted instance's vehicles was restored");
+        assert_eq!(
+            restored, want,
+            "each of the restarted instance's vehicles was restored"
+        );
 
         let status = backend.status().await.expect("status");
         let names: Vec<&str> = status.iter().map(|s| s.instance.as_str()).collect();

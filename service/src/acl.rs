@@ -24,7 +24,7 @@
 //! writes it and `sideslip serve --access-control` loads it.
 //!
 //! ```
-//! use sideslip_proto::Keys;
+//! use sideslip_proto::{Keys, DEFAULT_SHARD_COUNT};
 //! use sideslip_service::acl::{access_control, Fleet, Roles, SubjectKind};
 //! let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,gw-north\ncar-2,gw-north\n").unwrap();
 //! let roles = Roles {
@@ -33,7 +33,7 @@
 //!     backends: vec!["dashboard".into()],
 //!     operators: vec![],
 //! };
-//! let acl = access_control(&Keys::default(), &fleet, &roles).unwrap();
+//! let acl = access_control(&Keys::default(), &fleet, &roles, DEFAULT_SHARD_COUNT).unwrap();
 //! let text = serde_json::to_string(&acl).unwrap();
 //! assert!(text.contains("sideslip/v1/vehicles/car-2/samples"));
 //! let mut config = zenoh::Config::default();
@@ -46,7 +46,8 @@ use std::path::Path;
 use std::str::FromStr;
 
 use serde_json::{json, Value};
-use sideslip_proto::{Channel, Keys, VehicleId};
+use sideslip_proto::shards::{shard_of, DEFAULT_SHARD_COUNT, MAX_SHARD_COUNT};
+use sideslip_proto::{Channel, Keys, ShardChannel, VehicleId};
 
 use crate::serve::ServeConfigError;
 
@@ -279,17 +280,38 @@ fn heartbeats(key: &str) -> String {
 /// advanced publishers answer the service's advanced subscriber from their
 /// sample caches, the service answers backends' advanced subscribers from
 /// its estimate cache.
+///
+/// Every data key has its shard-key twin (`docs/PROTOCOL.md` §15): samples
+/// on `…/shards/*/samples` beside `…/vehicles/*/samples` (with the same
+/// recovery rules: a gateway's fleet publishers are advanced publishers),
+/// estimates and events on `…/shards/*/estimates` and `…/shards/*/events`,
+/// the shard maps `…/service/*/shards` beside the status and the shard
+/// tokens `…/service/*/shards/**` beside the liveliness tokens. Estimates on
+/// shard keys carry no sequence numbers, so they have no recovery rules.
 fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
     let all = |channel: Channel| keys.all_vehicles(channel);
-    let published = [all(Channel::Estimates), all(Channel::Events)];
-    let queried = [all(Channel::State), all(Channel::Config), keys.all_status()];
-    let read = [all(Channel::State), keys.all_status()];
+    let shards = |channel: ShardChannel| keys.all_shards(channel);
+    let published = [
+        all(Channel::Estimates),
+        all(Channel::Events),
+        shards(ShardChannel::Estimates),
+        shards(ShardChannel::Events),
+    ];
+    let shard_maps = [shard_maps(keys)];
+    let queried = [
+        all(Channel::State),
+        all(Channel::Config),
+        keys.all_status(),
+        shard_maps[0].clone(),
+    ];
+    let read = [all(Channel::State), keys.all_status(), shard_maps[0].clone()];
     let config = [all(Channel::Config)];
-    let liveliness = [keys.all_liveliness()];
-    let samples = [all(Channel::Samples)];
+    let liveliness = [keys.all_liveliness(), keys.all_shard_tokens()];
+    let samples = [all(Channel::Samples), shards(ShardChannel::Samples)];
     let estimates = [all(Channel::Estimates)];
-    let sample_caches = [publisher_cache(&samples[0])];
-    let sample_recovery = [recovery_queries(&samples[0])];
+    let sample_caches = samples.each_ref().map(|k| publisher_cache(k));
+    let sample_recovery = samples.each_ref().map(|k| recovery_queries(k));
+    let sample_heartbeats = samples.each_ref().map(|k| heartbeats(k));
     let estimate_caches = [publisher_cache(&estimates[0])];
     let estimate_recovery = [recovery_queries(&estimates[0])];
     let service = |name, flow, messages: &[&str], key_exprs: &[String]| {
@@ -316,7 +338,7 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
                 "subscribe-heartbeats",
                 "ingress",
                 &["declare_subscriber"],
-                &[heartbeats(&samples[0])],
+                &sample_heartbeats,
             ),
             service("receive-heartbeats", "egress", &["put"], &sample_caches),
             service("recover-samples", "ingress", &["query"], &sample_recovery),
@@ -391,19 +413,50 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
                 "see-intake",
                 "egress",
                 &["declare_subscriber"],
-                &[samples[0].clone(), heartbeats(&samples[0])],
+                &[samples.as_slice(), sample_heartbeats.as_slice()].concat(),
             ),
             gateway("receive-recovery-queries", "egress", &["query"], &sample_recovery),
+            gateway("read-shard-maps", "ingress", &["query"], &shard_maps),
+            gateway(
+                "receive-shard-maps",
+                "egress",
+                &["reply", "declare_queryable"],
+                &shard_maps,
+            ),
         ],
     );
     roles
 }
 
+/// `{prefix}/v1/service/*/shards`: every instance's shard-map queryable.
+fn shard_maps(keys: &Keys) -> String {
+    format!("{}/v1/service/*/shards", keys.prefix())
+}
+
+/// The shards of `vehicles` among `shard_count`, ascending.
+pub fn shards_of(vehicles: &BTreeSet<VehicleId>, shard_count: u32) -> BTreeSet<u32> {
+    vehicles
+        .iter()
+        .map(|v| shard_of(v.as_str(), shard_count))
+        .collect()
+}
+
 /// The rules of gateway `gateway` for its own `vehicles`: put their
 /// samples and their publishers' heartbeats, declare their publishers'
-/// cache queryables, and resend their samples from those caches.
-fn gateway_rules(keys: &Keys, gateway: &str, vehicles: &BTreeSet<VehicleId>) -> Vec<(String, Value)> {
-    let samples: Vec<String> = vehicles.iter().map(|v| keys.samples(v)).collect();
+/// cache queryables, and resend their samples from those caches — on the
+/// vehicles' own keys and on the shard keys of the shards they hash to
+/// (`shard_of` among `shard_count`).
+fn gateway_rules(
+    keys: &Keys,
+    gateway: &str,
+    vehicles: &BTreeSet<VehicleId>,
+    shard_count: u32,
+) -> Vec<(String, Value)> {
+    let own = vehicles.iter().map(|v| keys.samples(v));
+    let shards = shards_of(vehicles, shard_count)
+        .into_iter()
+        .map(|s| keys.shard(s, ShardChannel::Samples));
+    let samples: Vec<String> = own.chain(shards).collect();
     let caches: Vec<String> = samples.iter().map(|k| publisher_cache(k)).collect();
     let puts: Vec<String> = samples.iter().chain(&caches).cloned().collect();
     let name = format!("gateway-{gateway}");
@@ -417,7 +470,17 @@ fn gateway_rules(keys: &Keys, gateway: &str, vehicles: &BTreeSet<VehicleId>) -> 
 /// The `access_control` section for `fleet` and `roles` under `keys`'
 /// prefix: enabled, default deny, one subject and policy per role and per
 /// gateway. Fails if an identity is invalid or has two roles.
-pub fn access_control(keys: &Keys, fleet: &Fleet, roles: &Roles) -> Result<Value, RolesError> {
+pub fn access_control(
+    keys: &Keys,
+    fleet: &Fleet,
+    roles: &Roles,
+    shard_count: u32,
+) -> Result<Value, RolesError> {
+    if !(1..=MAX_SHARD_COUNT).contains(&shard_count) {
+        return Err(RolesError(format!(
+            "shard count {shard_count} is out of range: give 1 to {MAX_SHARD_COUNT}, the deployment's (default {DEFAULT_SHARD_COUNT})"
+        )));
+    }
     let mut role_of: BTreeMap<&str, &str> = BTreeMap::new();
     let gateways = fleet.gateways().map(|(g, _)| ("gateway", g));
     let others = [
@@ -470,7 +533,7 @@ pub fn access_control(keys: &Keys, fleet: &Fleet, roles: &Roles) -> Result<Value
     for (gateway, vehicles) in fleet.gateways() {
         let mut ids = grant("gateway", &mut rules);
         let id = format!("gateway-{gateway}");
-        for (own, value) in gateway_rules(keys, gateway, vehicles) {
+        for (own, value) in gateway_rules(keys, gateway, vehicles, shard_count) {
             rules.push(value);
             ids.push(own);
         }
@@ -605,34 +668,57 @@ mod tests {
 
     #[test]
     fn each_gateway_may_put_only_its_own_vehicles_samples() {
+        // 16 shards: car-1 in shard 15, car-2 (gw-a's) and truck-9 (gw-b's)
+        // both in shard 2: both gateways may put on it, and the rules cannot
+        // keep them apart within it (docs/DEPLOY.md).
+        const SHARDS: u32 = 16;
         let fleet = Fleet::from_csv(FLEET).expect("fleet");
-        let acl = access_control(&Keys::default(), &fleet, &roles()).expect("acl");
+        let acl = access_control(&Keys::default(), &fleet, &roles(), SHARDS).expect("acl");
         assert_eq!(acl["enabled"], true);
         assert_eq!(acl["default_permission"], "deny");
         let car = |id: &str| format!("sideslip/v1/vehicles/{id}/samples");
-        let cache = |id: &str| format!("{}/@adv/pub/*/*/_", car(id));
+        let shard = |id: &str| format!("sideslip/v1/shards/{}/samples", shard_of(id, SHARDS));
+        let cache = |key: String| format!("{key}/@adv/pub/*/*/_");
         let own = |ids: &[&str], f: &dyn Fn(&str) -> String| -> BTreeSet<String> {
             ids.iter().map(|id| f(id)).collect()
         };
-        let mut puts = own(&["car-1", "car-2"], &car);
-        puts.extend(own(&["car-1", "car-2"], &cache));
+        let keys = |ids: &[&str]| -> BTreeSet<String> {
+            let mut keys = own(ids, &car);
+            keys.extend(own(ids, &shard));
+            keys
+        };
+        let caches = |ids: &[&str]| -> BTreeSet<String> { keys(ids).into_iter().map(cache).collect() };
+        assert_eq!(
+            [shard("car-1"), shard("car-2"), shard("truck-9")],
+            [
+                "sideslip/v1/shards/15/samples",
+                "sideslip/v1/shards/2/samples",
+                "sideslip/v1/shards/2/samples"
+            ]
+        );
+        let mut puts = keys(&["car-1", "car-2"]);
+        puts.extend(caches(&["car-1", "car-2"]));
         assert_eq!(allowed(&acl, "gateway-gw-a", "ingress", "put"), puts);
         assert_eq!(
             allowed(&acl, "gateway-gw-a", "ingress", "declare_queryable"),
-            own(&["car-1", "car-2"], &cache),
-            "a cache queryable for its own vehicles only"
+            caches(&["car-1", "car-2"]),
+            "a cache queryable for its own vehicles and shards only"
         );
         assert_eq!(
             allowed(&acl, "gateway-gw-a", "ingress", "reply"),
-            own(&["car-1", "car-2"], &car),
-            "it resends its own vehicles' samples only"
+            keys(&["car-1", "car-2"]),
+            "it resends its own vehicles' and shards' samples only"
         );
-        let mut puts = own(&["truck-9"], &car);
-        puts.extend(own(&["truck-9"], &cache));
+        let mut puts = keys(&["truck-9"]);
+        puts.extend(caches(&["truck-9"]));
         assert_eq!(allowed(&acl, "gateway-gw-b", "ingress", "put"), puts);
+        assert_eq!(
+            allowed(&acl, "gateway-gw-a", "ingress", "query"),
+            set(&["sideslip/v1/service/*/shards"]),
+            "it may read the shard maps, to check its shard count"
+        );
         for message in [
             "declare_subscriber",
-            "query",
             "delete",
             "liveliness_token",
             "liveliness_query",
@@ -644,10 +730,16 @@ mod tests {
             );
         }
         assert!(allowed(&acl, "gateway-gw-a", "egress", "put").is_empty());
-        assert!(allowed(&acl, "gateway-gw-a", "egress", "reply").is_empty());
+        assert_eq!(
+            allowed(&acl, "gateway-gw-a", "egress", "reply"),
+            set(&["sideslip/v1/service/*/shards"])
+        );
         assert_eq!(
             allowed(&acl, "gateway-gw-a", "egress", "query"),
-            set(&["sideslip/v1/vehicles/*/samples/@adv/*/*/*/**"]),
+            set(&[
+                "sideslip/v1/vehicles/*/samples/@adv/*/*/*/**",
+                "sideslip/v1/shards/*/samples/@adv/*/*/*/**"
+            ]),
             "the service's recovery queries reach it"
         );
         let subject = acl["subjects"]
@@ -659,7 +751,8 @@ mod tests {
 
     #[test]
     fn only_the_service_resends_estimates_and_it_recovers_samples() {
-        let acl = access_control(&Keys::default(), &Fleet::default(), &roles()).expect("acl");
+        let acl =
+            access_control(&Keys::default(), &Fleet::default(), &roles(), DEFAULT_SHARD_COUNT).expect("acl");
         let v = "sideslip/v1/vehicles/*";
         assert_eq!(
             allowed(&acl, "services", "ingress", "declare_queryable"),
@@ -667,17 +760,21 @@ mod tests {
                 &format!("{v}/state"),
                 &format!("{v}/config"),
                 "sideslip/v1/service/*/status",
+                "sideslip/v1/service/*/shards",
                 &format!("{v}/estimates/@adv/pub/*/*/_"),
             ])
         );
         assert!(allowed(&acl, "services", "ingress", "reply").contains(&format!("{v}/estimates")));
         assert_eq!(
             allowed(&acl, "services", "ingress", "query"),
-            set(&[&format!("{v}/samples/@adv/*/*/*/**")])
+            set(&[
+                &format!("{v}/samples/@adv/*/*/*/**"),
+                "sideslip/v1/shards/*/samples/@adv/*/*/*/**"
+            ])
         );
         assert_eq!(
             allowed(&acl, "services", "egress", "reply"),
-            set(&[&format!("{v}/samples")])
+            set(&[&format!("{v}/samples"), "sideslip/v1/shards/*/samples"])
         );
         for role in ["backends", "operators"] {
             assert!(allowed(&acl, role, "ingress", "query").contains(&format!("{v}/estimates/@adv/*/*/*/**")));
@@ -694,10 +791,12 @@ mod tests {
     #[test]
     fn only_the_service_publishes_and_answers_and_only_operators_touch_configs() {
         let keys = Keys::new(Prefix::new("fleet/eu").expect("prefix"));
-        let acl = access_control(&keys, &Fleet::default(), &roles()).expect("acl");
+        let acl = access_control(&keys, &Fleet::default(), &roles(), DEFAULT_SHARD_COUNT).expect("acl");
         let published = set(&[
             "fleet/eu/v1/vehicles/*/estimates",
             "fleet/eu/v1/vehicles/*/events",
+            "fleet/eu/v1/shards/*/estimates",
+            "fleet/eu/v1/shards/*/events",
         ]);
         assert_eq!(allowed(&acl, "services", "ingress", "put"), published);
         assert_eq!(
@@ -716,6 +815,7 @@ mod tests {
         let read = set(&[
             "fleet/eu/v1/vehicles/*/state",
             "fleet/eu/v1/service/*/status",
+            "fleet/eu/v1/service/*/shards",
             "fleet/eu/v1/vehicles/*/estimates/@adv/*/*/*/**",
         ]);
         assert_eq!(allowed(&acl, "backends", "ingress", "query"), read);
@@ -725,6 +825,7 @@ mod tests {
         let replies = set(&[
             "fleet/eu/v1/vehicles/*/state",
             "fleet/eu/v1/service/*/status",
+            "fleet/eu/v1/service/*/shards",
             "fleet/eu/v1/vehicles/*/config",
             "fleet/eu/v1/vehicles/*/estimates",
         ]);
@@ -738,11 +839,70 @@ mod tests {
     }
 
     #[test]
+    fn the_service_serves_the_shard_keys_and_backends_follow_them() {
+        let acl =
+            access_control(&Keys::default(), &Fleet::default(), &roles(), DEFAULT_SHARD_COUNT).expect("acl");
+        let s = "sideslip/v1/shards/*";
+        for (message, flow, key) in [
+            ("declare_subscriber", "ingress", format!("{s}/samples")),
+            (
+                "declare_subscriber",
+                "ingress",
+                format!("{s}/samples/@adv/pub/**"),
+            ),
+            ("put", "egress", format!("{s}/samples")),
+            ("put", "egress", format!("{s}/samples/@adv/pub/*/*/_")),
+            (
+                "declare_queryable",
+                "egress",
+                format!("{s}/samples/@adv/pub/*/*/_"),
+            ),
+            ("put", "ingress", format!("{s}/estimates")),
+            ("put", "ingress", format!("{s}/events")),
+            (
+                "declare_queryable",
+                "ingress",
+                "sideslip/v1/service/*/shards".to_owned(),
+            ),
+            ("reply", "ingress", "sideslip/v1/service/*/shards".to_owned()),
+            (
+                "liveliness_token",
+                "ingress",
+                "sideslip/v1/service/*/shards/**".to_owned(),
+            ),
+        ] {
+            assert!(
+                allowed(&acl, "services", flow, message).contains(&key),
+                "service {flow} {message} {key}"
+            );
+        }
+        for role in ["backends", "operators"] {
+            for key in [format!("{s}/estimates"), format!("{s}/events")] {
+                assert!(
+                    allowed(&acl, role, "ingress", "declare_subscriber").contains(&key),
+                    "{role} {key}"
+                );
+                assert!(
+                    allowed(&acl, role, "egress", "put").contains(&key),
+                    "{role} {key}"
+                );
+            }
+            assert!(allowed(&acl, role, "ingress", "liveliness_query")
+                .contains("sideslip/v1/service/*/shards/**"));
+            assert!(!allowed(&acl, role, "ingress", "declare_subscriber")
+                .iter()
+                .any(|k| k.contains("samples")));
+        }
+        let zero = access_control(&Keys::default(), &Fleet::default(), &roles(), 0).expect_err("0 shards");
+        assert!(zero.to_string().contains("shard count 0"), "{zero}");
+    }
+
+    #[test]
     fn zenoh_accepts_the_section_for_both_subject_kinds() {
         let fleet = Fleet::from_csv(FLEET).expect("fleet");
         for subject in [SubjectKind::Username, SubjectKind::CertCommonName] {
             let roles = Roles { subject, ..roles() };
-            let acl = access_control(&Keys::default(), &fleet, &roles).expect("acl");
+            let acl = access_control(&Keys::default(), &fleet, &roles, DEFAULT_SHARD_COUNT).expect("acl");
             let text = to_json5("generated\nfor a test", &acl);
             assert!(text.starts_with("// generated\n// for a test\n{"), "{text}");
             let mut config = zenoh::Config::default();
@@ -756,7 +916,8 @@ mod tests {
     #[test]
     fn an_identity_has_one_role() {
         let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,dash\n").expect("fleet");
-        let err = access_control(&Keys::default(), &fleet, &roles()).expect_err("two roles");
+        let err =
+            access_control(&Keys::default(), &fleet, &roles(), DEFAULT_SHARD_COUNT).expect_err("two roles");
         assert!(
             err.to_string().contains("`dash` is both a gateway and a backend"),
             "{err}"
@@ -765,7 +926,8 @@ mod tests {
             operators: vec!["bad,name".into()],
             ..roles()
         };
-        let err = access_control(&Keys::default(), &Fleet::default(), &roles).expect_err("a comma");
+        let err = access_control(&Keys::default(), &Fleet::default(), &roles, DEFAULT_SHARD_COUNT)
+            .expect_err("a comma");
         assert!(err.to_string().contains("','"), "{err}");
         assert_eq!("cert-common-name".parse(), Ok(SubjectKind::CertCommonName));
         assert!("cn".parse::<SubjectKind>().is_err());

@@ -50,7 +50,13 @@ fn the_example_access_control_loads_and_is_generated_from_the_example_fleet() {
         backends: vec!["dashboard".into()],
         operators: vec!["ops".into()],
     };
-    let generated = access_control(&Keys::default(), &fleet, &roles).expect("the rules");
+    let generated = access_control(
+        &Keys::default(),
+        &fleet,
+        &roles,
+        sideslip_proto::DEFAULT_SHARD_COUNT,
+    )
+    .expect("the rules");
     assert_eq!(
         shipped, generated,
         "regenerate deploy/acl.json5 with the command above"

@@ -251,7 +251,13 @@ async fn mtls_identities_get_only_their_roles() {
         backends: vec!["backend-1".to_owned()],
         ..Roles::default()
     };
-    let rules = access_control(&sideslip_proto::Keys::default(), &fleet, &roles).expect("the rules");
+    let rules = access_control(
+        &sideslip_proto::Keys::default(),
+        &fleet,
+        &roles,
+        sideslip_proto::DEFAULT_SHARD_COUNT,
+    )
+    .expect("the rules");
     let acl = dir.0.join("acl.json5");
     std::fs::write(&acl, to_json5("test rules", &rules)).expect("write the rules");
 
@@ -318,6 +324,157 @@ async fn mtls_identities_get_only_their_roles() {
         Err(Error::InvalidInput(e)) => panic!("the change itself was refused, not the backend: {e}"),
         Err(_) => {} // no reply: the router dropped the query
     }
+    gateway.close().await.expect("closed");
+    backend.close().await.expect("closed");
+    service.shutdown().await.expect("the service stops");
+}
+
+/// Fleet estimates from `estimates` into `estimated` (per vehicle) until
+/// each vehicle of `want` has at least its number.
+async fn receive_until(
+    estimates: &sideslip_client::FleetSubscriber,
+    estimated: &mut std::collections::BTreeMap<VehicleId, usize>,
+    want: &[(VehicleId, usize)],
+) {
+    while want
+        .iter()
+        .any(|(car, n)| estimated.get(car).copied().unwrap_or(0) < *n)
+    {
+        let (car, batch) = tokio::time::timeout(Duration::from_secs(20), estimates.recv())
+            .await
+            .expect("estimates within 20 s")
+            .expect("the subscription is open")
+            .expect("a decodable fleet estimate batch");
+        *estimated.entry(car).or_default() += batch.len();
+    }
+}
+
+/// Access control on the shard keys (`docs/DEPLOY.md`, "Access control by
+/// role"), mutual-TLS identities, 16 shards: `gw-a` owns `car-1` (shard 15)
+/// and `car-19` (shard 2), `gw-b` owns `car-2` (shard 2) and `car-3`
+/// (shard 5). `gw-a`'s fleet publisher gets `car-1`'s and `car-19`'s
+/// samples estimated and to the backend's fleet subscriber; its fleet batch
+/// for `car-3`, on shard 5 where none of its vehicles is, is denied at the
+/// router and never counted. What the rules cannot stop, and
+/// `docs/DEPLOY.md` says so: its entry for `car-2`, on shard 2 which it may
+/// put on for `car-19`, reaches the service and is estimated.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
+    use sideslip_client::{FleetOptions, FleetPublisher, FleetSubscriber, FleetSubscriberOptions};
+    use sideslip_service::acl::{access_control, to_json5, Fleet, Roles, SubjectKind};
+
+    const SHARDS: u32 = 16;
+    let id = |s: &str| VehicleId::new(s).expect("a valid id");
+    let [car_1, car_19, car_2, car_3] = ["car-1", "car-19", "car-2", "car-3"].map(id);
+    for (car, shard) in [(&car_1, 15), (&car_19, 2), (&car_2, 2), (&car_3, 5)] {
+        assert_eq!(sideslip_client::shard_of(car.as_str(), SHARDS), shard, "{car}");
+    }
+    let dir = Dir::new("acl-shards");
+    let authority = Authority::new("fleet CA").expect("a CA");
+    let ca = authority.write(&dir.0.join("fleet-ca.pem")).expect("the CA file");
+    let issue = |name: &str, usage| authority.issue(&dir.0, name, usage).expect("a certificate");
+    let server = issue("service", Usage::Server);
+    let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,gw-a\ncar-19,gw-a\ncar-2,gw-b\ncar-3,gw-b\n")
+        .expect("the fleet");
+    let roles = Roles {
+        subject: SubjectKind::CertCommonName,
+        backends: vec!["backend-1".to_owned()],
+        ..Roles::default()
+    };
+    let rules = access_control(&sideslip_proto::Keys::default(), &fleet, &roles, SHARDS).expect("the rules");
+    let acl = dir.0.join("acl.json5");
+    std::fs::write(&acl, to_json5("test rules", &rules)).expect("write the rules");
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let config = ServeConfig {
+        listen: vec![endpoint.clone()],
+        db: dir.0.join("state.redb"),
+        workers: 1,
+        instance: Some("acl-shards".into()),
+        shard_count: SHARDS,
+        tls: TlsConfig {
+            root_ca_certificate: Some(ca.clone()),
+            certificate: Some(server.certificate),
+            private_key: Some(server.private_key),
+            mtls: true,
+            ..TlsConfig::default()
+        },
+        access_control: Some(acl),
+        ..ServeConfig::default()
+    };
+    let service = Server::start(config).await.expect("the service starts");
+    let connect = |name: &str| {
+        let issued = issue(name, Usage::Client);
+        let tls = TlsConfig {
+            root_ca_certificate: Some(ca.clone()),
+            certificate: Some(issued.certificate),
+            private_key: Some(issued.private_key),
+            ..TlsConfig::default()
+        };
+        Client::connect(client_config(&endpoint, tls, None))
+    };
+    let gateway = connect("gw-a").await.expect("the gateway connects");
+    let backend = connect("backend-1").await.expect("the backend connects");
+    let shard_maps = gateway
+        .shard_maps()
+        .await
+        .expect("a gateway may read the shard maps");
+    assert_eq!(shard_maps.len(), 1);
+    assert_eq!(shard_maps[0].count, SHARDS);
+    let options = FleetSubscriberOptions {
+        shard_count: Some(SHARDS),
+        ..FleetSubscriberOptions::default()
+    };
+    let estimates = FleetSubscriber::new(&backend, options).await.expect("subscribed");
+    let options = FleetOptions {
+        shard_count: SHARDS,
+        ..FleetOptions::default()
+    };
+    let publisher = FleetPublisher::new(&gateway, options)
+        .await
+        .expect("the fleet publisher");
+    let samples = straight_ahead(40);
+    let mut estimated: std::collections::BTreeMap<VehicleId, usize> = Default::default();
+    // The route from the gateway to the backend is up once an estimate of
+    // car-1 came back (polled: nothing is assumed about propagation).
+    let mut put = 0;
+    while estimated.get(&car_1).is_none() {
+        publisher.add(&car_1, &samples[put..put + 1]).await.expect("add");
+        publisher.flush().await.expect("flush");
+        put += 1;
+        assert!(put < 20, "no estimate of the gateway's own vehicle came back");
+        let want = [(car_1.clone(), 1)];
+        let _ = tokio::time::timeout(
+            Duration::from_millis(300),
+            receive_until(&estimates, &mut estimated, &want),
+        )
+        .await;
+    }
+    // The denied batch goes first on the link; once the own vehicles'
+    // estimates are back, it would have been counted had it passed.
+    publisher
+        .add(&car_3, &samples)
+        .await
+        .expect("a denied put is dropped, not an error");
+    publisher.flush().await.expect("flush");
+    publisher.add(&car_1, &samples[put..]).await.expect("add");
+    publisher.add(&car_19, &samples).await.expect("add");
+    publisher.add(&car_2, &samples).await.expect("add");
+    publisher.flush().await.expect("flush");
+    let want = [&car_1, &car_19, &car_2].map(|car| (car.clone(), samples.len()));
+    receive_until(&estimates, &mut estimated, &want).await;
+    let status = service.status();
+    assert_eq!(
+        status.samples_in,
+        3 * samples.len() as u64,
+        "car-1's, car-19's and car-2's samples reached the service, car-3's did not"
+    );
+    assert_eq!(estimated.get(&car_3), None, "car-3 was never estimated");
+    assert!(
+        backend.state(&car_3).await.is_err(),
+        "car-3 is unknown to the service"
+    );
+    let stats = publisher.close().await.expect("the publisher closes");
+    assert_eq!(stats.samples_put, 4 * samples.len() as u64);
     gateway.close().await.expect("closed");
     backend.close().await.expect("closed");
     service.shutdown().await.expect("the service stops");

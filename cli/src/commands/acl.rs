@@ -1,6 +1,7 @@
 //! `sideslip acl`: writes the Zenoh `access_control` section of a fleet —
 //! each gateway may put samples only for the vehicles it owns in
-//! `FLEET.csv`, and the service, backend and operator identities get their
+//! `FLEET.csv`, on their own keys and on the shard keys of their shards
+//! (`--shard-count`), and the service, backend and operator identities get their
 //! roles' rights (`docs/DEPLOY.md`, "Access control by role"). The rules
 //! themselves are `sideslip_service::acl`.
 
@@ -39,6 +40,11 @@ pub struct Args {
     /// Identity of an operator: a backend's rights and config get and set (repeatable).
     #[arg(long, value_name = "NAME")]
     pub operator: Vec<String>,
+    /// The deployment's shard count S (`sideslip serve --shard-count`): a
+    /// gateway may put on the shard keys of the shards its vehicles hash to,
+    /// fnv1a64(id) mod S.
+    #[arg(long, value_name = "S", default_value_t = sideslip_proto::DEFAULT_SHARD_COUNT)]
+    pub shard_count: u32,
     /// What the identities are: username (user/password authentication) or
     /// cert-common-name (mutual TLS).
     #[arg(long, value_name = "KIND", default_value = "username")]
@@ -63,6 +69,9 @@ fn command_line(args: &Args) -> String {
             line.push_str(&format!(" --{flag} {name}"));
         }
     }
+    if args.shard_count != sideslip_proto::DEFAULT_SHARD_COUNT {
+        line.push_str(&format!(" --shard-count {}", args.shard_count));
+    }
     if args.identity != "username" {
         line.push_str(&format!(" --identity {}", args.identity));
     }
@@ -82,14 +91,16 @@ pub fn generate(args: &Args) -> Result<String, String> {
         backends: args.backend.clone(),
         operators: args.operator.clone(),
     };
-    let acl = access_control(&Keys::new(prefix), &fleet, &roles).map_err(|e| e.to_string())?;
+    let acl =
+        access_control(&Keys::new(prefix), &fleet, &roles, args.shard_count).map_err(|e| e.to_string())?;
     let header = format!(
         "Zenoh access_control section written by\n  {}\n\
-         {} gateways, {} vehicles; {} service, {} backend and {} operator identities ({}).\n\
+         {} gateways, {} vehicles, {} shards; {} service, {} backend and {} operator identities ({}).\n\
          docs/DEPLOY.md, \"Access control by role\", explains every rule.",
         command_line(args),
         fleet.gateways().count(),
         fleet.vehicles(),
+        args.shard_count,
         roles.services.len(),
         roles.backends.len(),
         roles.operators.len(),

@@ -44,7 +44,13 @@ fn rules(dir: &TempDir, services: &[&str]) -> PathBuf {
         operators: vec!["ops".into()],
     };
     let fleet = Fleet::from_csv(FLEET).expect("fleet");
-    let acl = access_control(&Keys::default(), &fleet, &roles).expect("rules");
+    let acl = access_control(
+        &Keys::default(),
+        &fleet,
+        &roles,
+        sideslip_proto::DEFAULT_SHARD_COUNT,
+    )
+    .expect("rules");
     let path = dir.path("acl.json5");
     std::fs::write(&path, to_json5("test rules", &acl)).expect("write the rules");
     path
