@@ -75,18 +75,19 @@ impl WorkerQueues {
     }
 
     /// Queues `command` for the worker of `id`, waiting while its queue is
-    /// full.
+    /// full ([`send_waiting`]).
     pub fn send(&self, id: &VehicleId, command: Command) -> Result<(), Closed> {
         let worker = worker_of(id.as_str(), self.senders.len());
-        self.counted(worker, |s| s.send(command).map_err(|_| Closed))
+        self.counted(worker, |s| send_waiting(s, command))
     }
 
-    /// Queues `command` for worker `worker`, waiting while its queue is full.
+    /// Queues `command` for worker `worker`, waiting while its queue is full
+    /// ([`send_waiting`]).
     pub fn send_to(&self, worker: usize, command: Command) -> Result<(), Closed> {
         if worker >= self.senders.len() {
             return Err(Closed);
         }
-        self.counted(worker, |s| s.send(command).map_err(|_| Closed))
+        self.counted(worker, |s| send_waiting(s, command))
     }
 
     /// Queues `command` for the worker of `id` if its queue has room.
@@ -117,9 +118,33 @@ impl WorkerQueues {
     /// worker is gone.
     pub fn broadcast(&self, make: impl Fn() -> Command) -> Result<(), Closed> {
         for worker in 0..self.senders.len() {
-            self.counted(worker, |s| s.send(make()).map_err(|_| Closed))?;
+            self.counted(worker, |s| send_waiting(s, make()))?;
         }
         Ok(())
+    }
+}
+
+/// Sends `command`, waiting for room if the queue is full. The sends come
+/// from Zenoh callbacks, which run on the threads of Zenoh's RX runtime (2
+/// by default) that read every link: a wait there stalls the other links
+/// that thread serves. On a multi-thread Tokio runtime the wait is therefore
+/// announced with `block_in_place`, which hands the thread's other tasks to
+/// another thread while this one waits; only the link whose batch waits is
+/// held back (that is the intended back-pressure). Elsewhere (a plain thread,
+/// a current-thread runtime, where `block_in_place` would panic) it just
+/// waits.
+fn send_waiting(sender: &SyncSender<Command>, command: Command) -> Result<(), Closed> {
+    use tokio::runtime::{Handle, RuntimeFlavor};
+    match sender.try_send(command) {
+        Ok(()) => Ok(()),
+        Err(TrySendError::Disconnected(_)) => Err(Closed),
+        Err(TrySendError::Full(command)) => {
+            let wait = || sender.send(command).map_err(|_| Closed);
+            match Handle::try_current().map(|h| h.runtime_flavor()) {
+                Ok(RuntimeFlavor::MultiThread) => tokio::task::block_in_place(wait),
+                _ => wait(),
+            }
+        }
     }
 }
 

@@ -19,5 +19,6 @@ mod eviction;
 mod fleet;
 mod inputs;
 mod metrics;
+mod overload;
 mod recovery;
 mod restart;
