@@ -437,7 +437,7 @@ async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
     // The route from the gateway to the backend is up once an estimate of
     // car-1 came back (polled: nothing is assumed about propagation).
     let mut put = 0;
-    while estimated.get(&car_1).is_none() {
+    while !estimated.contains_key(&car_1) {
         publisher.add(&car_1, &samples[put..put + 1]).await.expect("add");
         publisher.flush().await.expect("flush");
         put += 1;

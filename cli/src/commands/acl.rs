@@ -165,6 +165,18 @@ mod tests {
             .insert_json5("access_control", &text)
             .expect("Zenoh accepts it");
 
+        // The gateways' shard keys follow --shard-count.
+        let sharded = generate(&args(&["acl", "--fleet", &fleet, "--shard-count", "16"])).expect("16 shards");
+        assert!(sharded.contains("--shard-count 16"), "{sharded}");
+        assert!(sharded.contains("3 vehicles, 16 shards"), "{sharded}");
+        let shard = sideslip_proto::shard_of("car-3", 16);
+        assert!(
+            sharded.contains(&format!("\"sideslip/v1/shards/{shard}/samples\"")),
+            "{sharded}"
+        );
+        let zero = args(&["acl", "--fleet", &fleet, "--shard-count", "0"]);
+        assert!(generate(&zero).unwrap_err().contains("shard count 0"));
+
         let bad = args(&["acl", "--fleet", &fleet, "--identity", "cn"]);
         assert!(generate(&bad).unwrap_err().contains("--identity"));
         let twice = args(&["acl", "--fleet", &fleet, "--backend", "gw-1"]);
