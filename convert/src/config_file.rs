@@ -10,6 +10,7 @@
 //! tyre = "fiala"        # linear (default) or fiala (SPEC §1.4)
 //! friction = 0.9        # μ of the Fiala tyre
 //! roll_gradient = 0.008 # rad per m/s² (SPEC §1.5); 0 for a levelled sensor
+//! augment = "stiffness-scale" # none or stiffness-scale (SPEC §1.6)
 //!
 //! [filter]
 //! kind = "imcc-aickf"
@@ -99,6 +100,7 @@ mod tests {
         t.vehicle.tyre = sideslip_estimator::TyreModel::Fiala;
         t.vehicle.friction = 0.85;
         t.vehicle.roll_gradient = 0.007;
+        t.vehicle.augment = sideslip_estimator::Augmentation::StiffnessScale;
         t.filter.process_noise = [1e-3, 2e-6, 3e-4];
         t.initial_speed = 12.0;
         t.max_gap = 0.25;
@@ -136,6 +138,36 @@ mod tests {
         expected.max_gap = 0.25;
         expected.filter.correntropy.kernel_width = EstKernelWidth::Fixed { sigma: 3.0 };
         assert_eq!(t, expected);
+    }
+
+    #[test]
+    fn the_vehicle_table_selects_the_augmentation() {
+        for (name, augment) in [
+            (
+                "stiffness-scale",
+                sideslip_estimator::Augmentation::StiffnessScale,
+            ),
+            ("none", sideslip_estimator::Augmentation::None),
+        ] {
+            let text = format!("[vehicle]\naugment = \"{name}\"");
+            assert_eq!(
+                tracker_config(&parse(&text, false).unwrap())
+                    .unwrap()
+                    .vehicle
+                    .augment,
+                augment
+            );
+            let json = format!(r#"{{"vehicle": {{"augment": "{name}"}}}}"#);
+            assert_eq!(
+                tracker_config(&parse(&json, true).unwrap())
+                    .unwrap()
+                    .vehicle
+                    .augment,
+                augment
+            );
+        }
+        let err = parse("[vehicle]\naugment = \"mu\"", false).unwrap_err();
+        assert!(err.contains("mu"), "{err}");
     }
 
     #[test]

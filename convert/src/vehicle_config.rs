@@ -86,6 +86,22 @@ pub fn tyre_to_wire(tyre: est::TyreModel) -> proto::TyreModel {
     }
 }
 
+/// The estimator's augmentation for a wire one (the names are the same).
+pub fn augment_from_wire(augment: proto::Augmentation) -> est::Augmentation {
+    match augment {
+        proto::Augmentation::None => est::Augmentation::None,
+        proto::Augmentation::StiffnessScale => est::Augmentation::StiffnessScale,
+    }
+}
+
+/// The wire's augmentation for an estimator one.
+pub fn augment_to_wire(augment: est::Augmentation) -> proto::Augmentation {
+    match augment {
+        est::Augmentation::None => proto::Augmentation::None,
+        est::Augmentation::StiffnessScale => proto::Augmentation::StiffnessScale,
+    }
+}
+
 fn kernel_from_wire(k: proto::KernelKind) -> est::KernelShape {
     match k {
         proto::KernelKind::Joint => est::KernelShape::Joint,
@@ -151,6 +167,9 @@ pub fn apply(wire: &VehicleConfig, base: &TrackerConfig) -> TrackerConfig {
     }
     if let Some(tyre) = v.tyre {
         p.tyre = tyre_from_wire(tyre);
+    }
+    if let Some(augment) = v.augment {
+        p.augment = augment_from_wire(augment);
     }
     let f = &wire.filter;
     let tf = &mut t.filter;
@@ -230,6 +249,7 @@ pub fn to_wire(t: &TrackerConfig) -> VehicleConfig {
             tyre: Some(tyre_to_wire(p.tyre)),
             friction: Some(p.friction),
             roll_gradient: Some(p.roll_gradient),
+            augment: Some(augment_to_wire(p.augment)),
         },
         filter: proto::FilterConfig {
             kind: Some(kind_to_wire(f.kind)),
@@ -303,6 +323,7 @@ mod tests {
         t.vehicle.tyre = est::TyreModel::Fiala;
         t.vehicle.friction = 0.7;
         t.vehicle.roll_gradient = 0.008;
+        t.vehicle.augment = est::Augmentation::StiffnessScale;
         t.filter.process_noise = [1e-3, 2e-6, 3e-4];
         t.filter.correntropy.kernel = est::KernelShape::PerChannel;
         t.filter.correntropy.kernel_width = est::KernelWidth::Fixed { sigma: 2.5 };
@@ -354,6 +375,37 @@ mod tests {
             assert_eq!(tyre_to_wire(tyre).as_str(), tyre.name());
             assert_eq!(tyre_from_wire(tyre_to_wire(tyre)), tyre);
         }
+        for augment in est::Augmentation::ALL {
+            assert_eq!(augment_to_wire(augment).as_str(), augment.name());
+            assert_eq!(augment_from_wire(augment_to_wire(augment)), augment);
+        }
+    }
+
+    #[test]
+    fn augment_selects_the_model_in_both_directions() {
+        let base = TrackerConfig::default();
+        let mut change = VehicleConfig::default();
+        change.vehicle.augment = Some(proto::Augmentation::StiffnessScale);
+        let augmented = resolve(&change, &base).unwrap();
+        assert_eq!(augmented.vehicle.augment, est::Augmentation::StiffnessScale);
+        assert!(matches!(
+            est::Tracker::new(augmented).unwrap().filter(),
+            est::TrackerFilter::Augmented(_)
+        ));
+        change.vehicle.augment = Some(proto::Augmentation::None);
+        let plain = resolve(&change, &augmented).unwrap();
+        assert_eq!(plain.vehicle.augment, est::Augmentation::None);
+        assert!(matches!(
+            est::Tracker::new(plain).unwrap().filter(),
+            est::TrackerFilter::Plain(_)
+        ));
+        // A change that leaves `augment` out keeps the vehicle's.
+        let mut other = VehicleConfig::default();
+        other.filter.kind = Some(proto::FilterKind::Ckf);
+        assert_eq!(
+            resolve(&other, &augmented).unwrap().vehicle.augment,
+            est::Augmentation::StiffnessScale
+        );
     }
 
     #[test]

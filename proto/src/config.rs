@@ -153,6 +153,60 @@ impl FromStr for TyreModel {
     }
 }
 
+/// The states the vehicle model adds to `[r, β, u]` (SPEC §1.6). Wire
+/// names as in configs and on every command line; in postcard discriminant
+/// 0 = none, 1 = stiffness-scale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Augmentation {
+    /// `none`: the paper's three states.
+    #[default]
+    None,
+    /// `stiffness-scale`: a fourth state, the log of a factor on both
+    /// axles' cornering stiffness, estimated online.
+    StiffnessScale,
+}
+
+impl Augmentation {
+    /// Every augmentation, in wire (discriminant) order.
+    pub const ALL: [Augmentation; 2] = [Augmentation::None, Augmentation::StiffnessScale];
+
+    /// The kebab-case name, e.g. `"stiffness-scale"`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Augmentation::None => "none",
+            Augmentation::StiffnessScale => "stiffness-scale",
+        }
+    }
+}
+
+impl fmt::Display for Augmentation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Augmentation {
+    type Err = UnknownName;
+    /// Parses a name.
+    ///
+    /// ```
+    /// use sideslip_proto::Augmentation;
+    /// assert_eq!("stiffness-scale".parse::<Augmentation>().unwrap(), Augmentation::StiffnessScale);
+    /// assert!("mu".parse::<Augmentation>().unwrap_err().to_string().contains("none, stiffness-scale"));
+    /// ```
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Augmentation::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownName {
+                what: "augmentation",
+                given: s.to_owned(),
+                allowed: Augmentation::ALL.iter().map(|k| k.as_str()).collect(),
+            })
+    }
+}
+
 /// Which correntropy kernel the IMCC update uses (SPEC §4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -301,11 +355,11 @@ mod tagged {
 
 /// Vehicle parameters (SPEC §1). `None` = keep the default.
 ///
-/// The last three fields (the tyre law and the roll term, SPEC §1.4–1.5)
-/// are the *model extension*: in JSON they are ordinary fields of
-/// `vehicle`, left out when `None`; in postcard they travel after the whole
-/// [`VehicleConfig`] (docs/PROTOCOL.md §4.5), so a config that does not set
-/// them has the same bytes as before they existed.
+/// The last four fields (the tyre law, the roll term and the augmentation,
+/// SPEC §1.4–1.6) are the *model extension*: in JSON they are ordinary
+/// fields of `vehicle`, left out when `None`; in postcard they travel after
+/// the whole [`VehicleConfig`] (docs/PROTOCOL.md §4.5), so a config that does
+/// not set them has the same bytes as before they existed.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct VehicleParamsConfig {
     /// Mass m, kg.
@@ -329,10 +383,14 @@ pub struct VehicleParamsConfig {
     /// Steady-state roll gradient k_φ, rad per m/s², of the accelerometer's
     /// gravity term (model extension).
     pub roll_gradient: Option<f64>,
+    /// The states the model adds to `[r, β, u]`, `none` or
+    /// `stiffness-scale` (model extension, SPEC §1.6).
+    pub augment: Option<Augmentation>,
 }
 
 impl VehicleParamsConfig {
-    /// The model extension's fields.
+    /// The model extension's first block: the fields it had before
+    /// `augment` existed.
     fn extension(&self) -> ModelExtension {
         ModelExtension {
             tyre: self.tyre,
@@ -340,10 +398,18 @@ impl VehicleParamsConfig {
             roll_gradient: self.roll_gradient,
         }
     }
+
+    /// The model extension's second block.
+    fn augmentation_block(&self) -> AugmentationBlock {
+        AugmentationBlock {
+            augment: self.augment,
+        }
+    }
 }
 
-/// The model extension of a [`VehicleConfig`] in postcard: written after
-/// `filter` when any of its fields is set (docs/PROTOCOL.md §4.5).
+/// The first block of the model extension of a [`VehicleConfig`] in
+/// postcard: written after `filter` when any field of the extension is set
+/// (docs/PROTOCOL.md §4.5).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub(crate) struct ModelExtension {
     tyre: Option<TyreModel>,
@@ -354,6 +420,20 @@ pub(crate) struct ModelExtension {
 impl ModelExtension {
     fn is_empty(&self) -> bool {
         *self == ModelExtension::default()
+    }
+}
+
+/// The second block of the model extension: written after the first when
+/// `augment` is set, read when bytes remain after the first (a config of
+/// the build before it ends after the first block).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub(crate) struct AugmentationBlock {
+    augment: Option<Augmentation>,
+}
+
+impl AugmentationBlock {
+    fn is_empty(&self) -> bool {
+        *self == AugmentationBlock::default()
     }
 }
 
@@ -440,7 +520,10 @@ pub struct VehicleConfig {
 
 impl VehicleConfig {
     /// Reads a postcard `VehicleConfig` from the front of `bytes`: the base,
-    /// then the model extension if bytes remain (docs/PROTOCOL.md §4.5).
+    /// then the model extension's first block if bytes remain, then its
+    /// second block if bytes still remain (docs/PROTOCOL.md §4.5). A
+    /// `VehicleConfig` is always a whole message, never embedded in another,
+    /// so "bytes remain" is unambiguous.
     pub(crate) fn take_postcard(bytes: &[u8]) -> postcard::Result<(Self, &[u8])> {
         let (mut config, rest) = postcard::take_from_bytes::<VehicleConfig>(bytes)?;
         if rest.is_empty() {
@@ -449,6 +532,11 @@ impl VehicleConfig {
         let (extension, rest) = postcard::take_from_bytes::<ModelExtension>(rest)?;
         let v = &mut config.vehicle;
         (v.tyre, v.friction, v.roll_gradient) = (extension.tyre, extension.friction, extension.roll_gradient);
+        if rest.is_empty() {
+            return Ok((config, rest));
+        }
+        let (block, rest) = postcard::take_from_bytes::<AugmentationBlock>(rest)?;
+        config.vehicle.augment = block.augment;
         Ok((config, rest))
     }
 }
@@ -461,7 +549,7 @@ mod extended {
     use serde::ser::SerializeStruct;
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-    use super::{FilterConfig, TyreModel, VehicleConfig, VehicleParamsConfig};
+    use super::{Augmentation, FilterConfig, TyreModel, VehicleConfig, VehicleParamsConfig};
 
     #[derive(Serialize, Deserialize)]
     #[serde(default, deny_unknown_fields)]
@@ -480,6 +568,8 @@ mod extended {
         friction: Option<f64>,
         #[serde(skip_serializing_if = "Option::is_none")]
         roll_gradient: Option<f64>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        augment: Option<Augmentation>,
     }
 
     #[derive(Serialize, Deserialize)]
@@ -519,6 +609,7 @@ mod extended {
                     tyre: v.tyre,
                     friction: v.friction,
                     roll_gradient: v.roll_gradient,
+                    augment: v.augment,
                 }
                 .serialize(s)
             } else {
@@ -551,6 +642,7 @@ mod extended {
                     tyre: p.tyre,
                     friction: p.friction,
                     roll_gradient: p.roll_gradient,
+                    augment: p.augment,
                 }
             } else {
                 let p = ParamsBin::deserialize(d)?;
@@ -571,13 +663,20 @@ mod extended {
     impl Serialize for VehicleConfig {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
             let extension = self.vehicle.extension();
-            let binary_extension = !s.is_human_readable() && !extension.is_empty();
-            let mut out = s.serialize_struct("VehicleConfig", 3 + usize::from(binary_extension))?;
+            let block = self.vehicle.augmentation_block();
+            let binary = !s.is_human_readable();
+            let second_block = binary && !block.is_empty();
+            let first_block = second_block || (binary && !extension.is_empty());
+            let fields = 3 + usize::from(first_block) + usize::from(second_block);
+            let mut out = s.serialize_struct("VehicleConfig", fields)?;
             out.serialize_field("version", &self.version)?;
             out.serialize_field("vehicle", &self.vehicle)?;
             out.serialize_field("filter", &self.filter)?;
-            if binary_extension {
+            if first_block {
                 out.serialize_field("model", &extension)?;
+            }
+            if second_block {
+                out.serialize_field("augmentation", &block)?;
             }
             out.end()
         }
@@ -655,12 +754,12 @@ impl VehicleParamsConfig {
     pub fn merged_onto(&self, base: &VehicleParamsConfig) -> VehicleParamsConfig {
         merged!(VehicleParamsConfig, self, base;
             mass, yaw_inertia, cg_to_front, cg_to_rear, cornering_front,
-            cornering_rear, steering_ratio, tyre, friction, roll_gradient)
+            cornering_rear, steering_ratio, tyre, friction, roll_gradient, augment)
     }
 
     /// Whether every field is set.
     pub fn is_complete(&self) -> bool {
-        self.fields().iter().all(|(_, v)| v.is_some()) && self.tyre.is_some()
+        self.fields().iter().all(|(_, v)| v.is_some()) && self.tyre.is_some() && self.augment.is_some()
     }
 
     fn fields(&self) -> [(&'static str, Option<f64>); 9] {

@@ -12,7 +12,8 @@
 use std::collections::BTreeMap;
 
 use crate::config::{
-    FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, VehicleConfig, VehicleParamsConfig,
+    Augmentation, FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, TyreModel, VehicleConfig,
+    VehicleParamsConfig,
 };
 use crate::fleet::{FleetEstimateBatch, FleetSampleBatch, ShardMap, VehicleEstimates, VehicleSamples};
 use crate::messages::{
@@ -135,6 +136,7 @@ pub fn vehicle_config() -> VehicleConfig {
             tyre: None,
             friction: None,
             roll_gradient: None,
+            augment: None,
         },
         filter: FilterConfig {
             kind: Some(FilterKind::ImccAickfSqrt),
@@ -164,6 +166,28 @@ pub fn vehicle_config() -> VehicleConfig {
             q_floor: Some([0.0, 0.0, 0.0]),
             q_ceiling: None,
         },
+    }
+}
+
+/// The named extra vectors: `(file stem, what they show)`. Each is a second
+/// reference value of a message type, in `proto/vectors/<stem>.bin` and
+/// `.json`, with a hex dump in docs/PROTOCOL.md like the others.
+pub const EXTRA_VECTORS: [&str; 1] = ["VehicleConfig.model"];
+
+/// A config that uses the model extension (docs/PROTOCOL.md §4.5): both of
+/// its blocks, an absent field in the first (`roll_gradient`) and nothing
+/// else set.
+pub fn vehicle_config_model() -> VehicleConfig {
+    VehicleConfig {
+        version: PROTOCOL_VERSION,
+        vehicle: VehicleParamsConfig {
+            mass: Some(1776.0),
+            tyre: Some(TyreModel::Fiala),
+            friction: Some(1.5),
+            augment: Some(Augmentation::StiffnessScale),
+            ..VehicleParamsConfig::default()
+        },
+        filter: FilterConfig::default(),
     }
 }
 

@@ -49,7 +49,8 @@ pub mod shards;
 
 pub use codec::{decode, encode, encode_with, Codec, DecodeError, Limits};
 pub use config::{
-    FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, TyreModel, VehicleConfig, VehicleParamsConfig,
+    Augmentation, FilterConfig, FilterKind, KernelKind, KernelWidth, Memory, TyreModel, VehicleConfig,
+    VehicleParamsConfig,
 };
 pub use fleet::{FleetEstimateBatch, FleetSampleBatch, ShardMap, VehicleEstimates, VehicleSamples};
 pub use keys::{Channel, InstanceId, Keys, Prefix, ShardChannel, VehicleId};

@@ -25,12 +25,20 @@ fn json_text<T: Message>(value: &T) -> String {
 }
 
 fn check<T: Message + PartialEq + Debug>(value: T) {
-    let name = T::TYPE_NAME;
+    check_named(value, T::TYPE_NAME);
+}
+
+/// [`check`] of the vector files `<name>.bin` and `<name>.json`.
+fn check_named<T: Message + PartialEq + Debug>(value: T, name: &str) {
+    let type_name = T::TYPE_NAME;
     let dir = vectors_dir();
     let bin_path = dir.join(format!("{name}.bin"));
     let json_path = dir.join(format!("{name}.json"));
     let (bin, encoding) = codec::encode(&value).expect("reference value encodes");
-    assert_eq!(encoding, format!("application/x-postcard;sideslip.v1.{name}"));
+    assert_eq!(
+        encoding,
+        format!("application/x-postcard;sideslip.v1.{type_name}")
+    );
     if blessing() {
         fs::create_dir_all(&dir).expect("create vectors dir");
         fs::write(&bin_path, &bin).expect("write .bin");
@@ -89,6 +97,40 @@ fn vehicle_config() {
     check(golden::vehicle_config());
 }
 
+/// The second `VehicleConfig` vector: both blocks of the model extension.
+#[test]
+fn vehicle_config_model() {
+    check_named(golden::vehicle_config_model(), golden::EXTRA_VECTORS[0]);
+}
+
+/// A config written by the build before `augment` existed (the model
+/// extension's first block only) still decodes, and a config that sets
+/// none of the extension has the bytes of the version-1 base.
+#[test]
+fn configs_of_earlier_builds_decode() {
+    let mut first_block_only = golden::vehicle_config_model();
+    first_block_only.vehicle.augment = None;
+    let (bytes, encoding) = codec::encode(&first_block_only).expect("encodes");
+    let (with_block, _) = codec::encode(&golden::vehicle_config_model()).expect("encodes");
+    // The second block is one option byte and the discriminant, at the end.
+    assert_eq!(with_block.len(), bytes.len() + 2);
+    assert_eq!(&with_block[..bytes.len()], &bytes[..]);
+    let decoded: sideslip_proto::VehicleConfig = codec::decode(&bytes, &encoding).expect("decodes");
+    assert_eq!(decoded, first_block_only);
+    // Only `augment` set: the first block is written empty, then the second.
+    let mut only_augment = sideslip_proto::VehicleConfig::default();
+    only_augment.vehicle.augment = Some(sideslip_proto::Augmentation::None);
+    let (bytes, encoding) = codec::encode(&only_augment).expect("encodes");
+    let (base, _) = codec::encode(&sideslip_proto::VehicleConfig::default()).expect("encodes");
+    assert_eq!(&bytes[base.len()..], &[0, 0, 0, 1, 0]);
+    assert_eq!(
+        codec::decode::<sideslip_proto::VehicleConfig>(&bytes, &encoding).unwrap(),
+        only_augment
+    );
+    // A second block cut short is an error, not a silently different model.
+    assert!(codec::decode::<sideslip_proto::VehicleConfig>(&bytes[..bytes.len() - 1], &encoding).is_err());
+}
+
 #[test]
 fn service_status() {
     check(golden::service_status());
@@ -116,7 +158,10 @@ fn shard_map() {
 
 #[test]
 fn every_message_type_has_vectors() {
-    for name in sideslip_proto::MESSAGE_TYPES {
+    for name in sideslip_proto::MESSAGE_TYPES
+        .into_iter()
+        .chain(golden::EXTRA_VECTORS)
+    {
         for ext in ["bin", "json"] {
             let p = vectors_dir().join(format!("{name}.{ext}"));
             assert!(p.is_file(), "missing golden vector {}", p.display());
@@ -143,7 +188,10 @@ fn hex(bytes: &[u8]) -> String {
 fn protocol_doc_hex_dumps_match_the_vectors() {
     let doc_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/PROTOCOL.md");
     let doc = fs::read_to_string(&doc_path).expect("docs/PROTOCOL.md exists");
-    for name in sideslip_proto::MESSAGE_TYPES {
+    for name in sideslip_proto::MESSAGE_TYPES
+        .into_iter()
+        .chain(golden::EXTRA_VECTORS)
+    {
         let marker = format!("<!-- golden-hex: {name} -->");
         let start = doc
             .find(&marker)

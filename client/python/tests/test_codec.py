@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from sideslip import (
+    Augmentation,
     AdaptiveWidth,
     ErrorCode,
     ErrorReply,
@@ -107,7 +108,9 @@ def test_encoder_rejects_out_of_range_integers() -> None:
 
 def full_config() -> VehicleConfig:
     return VehicleConfig(
-        vehicle=VehicleParamsConfig(1500.0, 2500.0, 1.2, 1.4, 80_000.0, 90_000.0, 16.0, TyreModel.FIALA, 0.9, 0.008),
+        vehicle=VehicleParamsConfig(1500.0, 2500.0, 1.2, 1.4, 80_000.0, 90_000.0, 16.0, TyreModel.FIALA, 0.9, 0.008,
+            Augmentation.STIFFNESS_SCALE,
+        ),
         filter=FilterConfig(
             kind=FilterKind.UKF, process_noise=(1e-4, 1e-6, 1e-2), measurement_noise=(2.5e-5, 2.5e-3, 2.5e-3),
             initial_covariance=(0.01, 0.001, 1.0), initial_speed=10.0, low_speed=2.0, max_gap=0.5,
@@ -196,9 +199,10 @@ def test_every_truncation_of_a_vector_is_truncated(type_name: str) -> None:
 
 @pytest.mark.parametrize("type_name", sorted(MESSAGE_TYPES))
 def test_trailing_bytes_are_malformed(type_name: str) -> None:
-    # Bytes after a VehicleConfig start its model extension (three Options):
-    # the byte after a complete (empty) extension is the trailing one.
-    extension = b"\x00\x00\x00" if type_name == "VehicleConfig" else b""
+    # Bytes after a VehicleConfig start its model extension (two blocks,
+    # of three Options and one): the byte after a complete (empty) extension
+    # is the trailing one.
+    extension = b"\x00\x00\x00\x00" if type_name == "VehicleConfig" else b""
     with pytest.raises(Malformed, match="1 trailing bytes"):
         pc(MESSAGE_TYPES[type_name], golden(type_name) + extension + b"\x00")
 
@@ -353,6 +357,24 @@ def test_the_model_extension_follows_the_filter_only_when_set() -> None:
     assert (cfg.vehicle.tyre, cfg.vehicle.friction) == (TyreModel.FIALA, 0.8)
     with pytest.raises(Malformed, match="magic"):
         VehicleConfig.from_dict({"vehicle": {"tyre": "magic"}})
+
+
+def test_augment_is_the_second_block_of_the_model_extension() -> None:
+    base = VehicleConfig(vehicle=VehicleParamsConfig(mass=1500.0))
+    base_bytes, _ = codec.encode(base, "postcard")
+    only_augment = VehicleConfig(vehicle=VehicleParamsConfig(mass=1500.0, augment=Augmentation.NONE))
+    data, encoding = codec.encode(only_augment, "postcard")
+    # An empty block 1, then block 2: Some(none).
+    assert data == base_bytes + bytes([0, 0, 0, 1, 0]), "the same layout as the Rust codec's test"
+    assert codec.decode(VehicleConfig, data, encoding) == only_augment
+    with pytest.raises(Truncated):
+        codec.decode(VehicleConfig, data[:-1], encoding)
+    cfg = VehicleConfig.from_dict({"vehicle": {"augment": "stiffness-scale"}})
+    assert cfg.vehicle.augment is Augmentation.STIFFNESS_SCALE
+    assert json.loads(codec.encode(cfg, "json")[0])["vehicle"]["augment"] == "stiffness-scale"
+    assert b"augment" not in codec.encode(base, "json")[0]
+    with pytest.raises(Malformed, match="mu"):
+        VehicleConfig.from_dict({"vehicle": {"augment": "mu"}})
 
 
 def test_minimal_config_set_from_the_protocol() -> None:

@@ -504,6 +504,40 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// A 4-state vehicle (SPEC §1.6) round-trips through its record and
+    /// continues as if never stored.
+    #[test]
+    fn an_augmented_vehicle_survives_its_record() {
+        let mut config = TrackerConfig::default();
+        config.vehicle.augment = sideslip_estimator::Augmentation::StiffnessScale;
+        let mut vehicle = Vehicle::new(config).unwrap();
+        let samples: Vec<_> = (0..60)
+            .map(|k| sideslip_proto::Sample {
+                t_us: k * 10_000,
+                steer: 0.3,
+                ax: 0.1,
+                yaw_rate: Some(0.3),
+                ay: Some(5.0),
+                speed: Some(20.0),
+            })
+            .collect();
+        vehicle.process(&samples[..30], &ClockPolicy::unbounded());
+        let mut restored = decode_record(&encode_record(&vehicle).unwrap()).unwrap();
+        assert_eq!(restored.config().vehicle.augment, config.vehicle.augment);
+        assert!(matches!(
+            restored.tracker.filter(),
+            sideslip_estimator::TrackerFilter::Augmented(_)
+        ));
+        assert_eq!(
+            restored
+                .process(&samples[30..], &ClockPolicy::unbounded())
+                .estimates,
+            vehicle
+                .process(&samples[30..], &ClockPolicy::unbounded())
+                .estimates
+        );
+    }
+
     #[test]
     fn a_format_3_record_is_read() {
         let vehicle = Vehicle::new(TrackerConfig::default()).unwrap();

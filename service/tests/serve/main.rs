@@ -11,6 +11,7 @@
 
 mod acl;
 mod admission;
+mod augment;
 mod clock;
 mod common;
 mod config;

@@ -19,7 +19,7 @@ from .config import (
     VehicleParamsConfig,
     WindowMemory,
 )
-from .enums import ErrorCode, EventKind, FilterKind, Flags, KernelKind, RejectReason, TyreModel, flag_names
+from .enums import Augmentation, ErrorCode, EventKind, FilterKind, Flags, KernelKind, RejectReason, TyreModel, flag_names
 from .errors import (
     DecodeError,
     EncodeError,
@@ -57,7 +57,7 @@ from .wire import PROTOCOL_VERSION
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALL", "DEFAULT_SHARD_COUNT", "FleetEstimateBatch", "FleetEvents", "FleetPublisher", "FleetSampleBatch", "FleetSubscriber",
+    "ALL", "Augmentation", "DEFAULT_SHARD_COUNT", "FleetEstimateBatch", "FleetEvents", "FleetPublisher", "FleetSampleBatch", "FleetSubscriber",
     "ShardMap", "ShardRange", "ShardSet", "VehicleEstimates", "VehicleSamples", "shard_of", "PROTOCOL_VERSION", "AdaptiveWidth", "Client", "ConnectError", "DecodeError", "EncodeError",
     "ErrorCode", "ErrorReply", "Estimate", "EstimateBatch", "Event", "EventKind", "FilterConfig",
     "FilterHealth", "FilterKind", "FixedWidth", "Flags", "KernelKind", "Malformed", "NoReply",

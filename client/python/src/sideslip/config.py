@@ -3,9 +3,11 @@ and filter settings, as the payload of a config-set query and its reply.
 
 Every field is optional: None means "keep the current value (or the
 default)", and the service merges a partial config onto the vehicle's
-current one. The vehicle's tyre law, friction and roll gradient are the
-*model extension*: fields of ``vehicle`` in JSON, a block after ``filter``
-in postcard that is written only when one of them is set. :meth:`VehicleConfig.from_dict` accepts the JSON form, where
+current one. The vehicle's tyre law, friction, roll gradient and
+augmentation are the *model extension*: fields of ``vehicle`` in JSON, two
+blocks after ``filter`` in postcard, each written only when needed (block 1,
+``tyre``/``friction``/``roll_gradient``, when any extension field is set;
+block 2, ``augment``, when it is set). :meth:`VehicleConfig.from_dict` accepts the JSON form, where
 unknown field names are an error (a typo must not be silently ignored):
 
 >>> cfg = VehicleConfig.from_dict({"filter": {"kind": "ckf", "max_gap": 0.25}})
@@ -20,7 +22,16 @@ from typing import Any, ClassVar, Mapping, Optional, Union
 
 from .codec.jsonform import U32_MAX, JsonReader, required_finite
 from .codec.postcard import Reader, Writer
-from .enums import FILTER_KINDS, KERNEL_KINDS, TYRE_MODELS, FilterKind, KernelKind, TyreModel
+from .enums import (
+    AUGMENTATIONS,
+    FILTER_KINDS,
+    KERNEL_KINDS,
+    TYRE_MODELS,
+    Augmentation,
+    FilterKind,
+    KernelKind,
+    TyreModel,
+)
 from .errors import EncodeError
 from .wire import PROTOCOL_VERSION, Message, read_enum, write_enum
 
@@ -65,7 +76,7 @@ Memory = Union[WindowMemory, SageHusaMemory]
 
 
 # How each optional config field travels: "f64", "u32", "bool", "triple",
-# "filter_kind", "kernel", "kernel_width", "memory", "tyre".
+# "filter_kind", "kernel", "kernel_width", "memory", "tyre", "augment".
 _VEHICLE_BASE_FIELDS: tuple[tuple[str, str], ...] = tuple(
     (name, "f64")
     for name in (
@@ -73,12 +84,15 @@ _VEHICLE_BASE_FIELDS: tuple[tuple[str, str], ...] = tuple(
         "cornering_front", "cornering_rear", "steering_ratio",
     )
 )
-# The model extension (docs/PROTOCOL.md §4.5): after ``filter`` in postcard.
-_MODEL_EXTENSION_FIELDS: tuple[tuple[str, str], ...] = (
+# The model extension (docs/PROTOCOL.md §4.5): after ``filter`` in postcard,
+# in two blocks; a decoder reads each when bytes remain.
+_EXTENSION_BLOCK_1: tuple[tuple[str, str], ...] = (
     ("tyre", "tyre"),
     ("friction", "f64"),
     ("roll_gradient", "f64"),
 )
+_EXTENSION_BLOCK_2: tuple[tuple[str, str], ...] = (("augment", "augment"),)
+_MODEL_EXTENSION_FIELDS = _EXTENSION_BLOCK_1 + _EXTENSION_BLOCK_2
 _VEHICLE_FIELDS = _VEHICLE_BASE_FIELDS + _MODEL_EXTENSION_FIELDS
 _FILTER_FIELDS: tuple[tuple[str, str], ...] = (
     ("kind", "filter_kind"),
@@ -132,6 +146,9 @@ class VehicleParamsConfig:
     roll_gradient: Optional[float] = None
     """Steady-state roll gradient k_φ, rad per m/s², of the accelerometer's
     gravity term (model extension)."""
+    augment: Optional[Augmentation] = None
+    """The states the model adds to ``[r, β, u]``: none or stiffness-scale
+    (model extension, SPEC §1.6)."""
 
     FIELDS: ClassVar[tuple[tuple[str, str], ...]] = _VEHICLE_FIELDS
 
@@ -189,6 +206,8 @@ def _write_value(w: Writer, kind: str, value: Any, path: str) -> None:
         write_enum(w, KERNEL_KINDS, value)
     elif kind == "tyre":
         write_enum(w, TYRE_MODELS, value)
+    elif kind == "augment":
+        write_enum(w, AUGMENTATIONS, value)
     elif kind == "kernel_width":
         if isinstance(value, FixedWidth):
             w.varint(0)
@@ -224,6 +243,8 @@ def _read_value(r: Reader, kind: str) -> Any:
         return read_enum(r, KERNEL_KINDS)
     if kind == "tyre":
         return read_enum(r, TYRE_MODELS)
+    if kind == "augment":
+        return read_enum(r, AUGMENTATIONS)
     if kind == "kernel_width":
         if r.enum(2, "kernel width") == 0:
             return FixedWidth(r.f64())
@@ -234,13 +255,21 @@ def _read_value(r: Reader, kind: str) -> Any:
     return SageHusaMemory(r.f64())
 
 
+_ENUM_CLASSES: dict[str, Any] = {
+    "filter_kind": FilterKind,
+    "kernel": KernelKind,
+    "tyre": TyreModel,
+    "augment": Augmentation,
+}
+
+
 def _json_value(kind: str, value: Any, path: str) -> Any:
     if kind == "f64":
         return required_finite(value, path)
     if kind == "triple":
         return [required_finite(x, f"{path}[{i}]") for i, x in enumerate(value)]
-    if kind in ("filter_kind", "kernel", "tyre"):
-        return {"filter_kind": FilterKind, "kernel": KernelKind, "tyre": TyreModel}[kind](value).value
+    if kind in _ENUM_CLASSES:
+        return _ENUM_CLASSES[kind](value).value
     if kind == "kernel_width":
         if isinstance(value, FixedWidth):
             return {"mode": "fixed", "sigma": required_finite(value.sigma, f"{path}.sigma")}
@@ -271,6 +300,8 @@ def _from_json_value(jr: JsonReader, kind: str, value: Any, path: str) -> Any:
         return jr.enum(KernelKind, value, path)
     if kind == "tyre":
         return jr.enum(TyreModel, value, path)
+    if kind == "augment":
+        return jr.enum(Augmentation, value, path)
     obj = jr.obj(value, path)
     mode = jr.field(obj, "mode", path)
     if kind == "kernel_width":
@@ -349,16 +380,21 @@ class VehicleConfig(Message):
         w.u16(self.version)
         _write_part(w, self.vehicle, "vehicle", _VEHICLE_BASE_FIELDS)
         _write_part(w, self.filter, "filter")
-        if any(getattr(self.vehicle, name) is not None for name, _ in _MODEL_EXTENSION_FIELDS):
-            _write_part(w, self.vehicle, "vehicle", _MODEL_EXTENSION_FIELDS)
+        second = any(getattr(self.vehicle, name) is not None for name, _ in _EXTENSION_BLOCK_2)
+        if second or any(getattr(self.vehicle, name) is not None for name, _ in _EXTENSION_BLOCK_1):
+            _write_part(w, self.vehicle, "vehicle", _EXTENSION_BLOCK_1)
+        if second:
+            _write_part(w, self.vehicle, "vehicle", _EXTENSION_BLOCK_2)
 
     @classmethod
     def _read(cls, r: Reader) -> VehicleConfig:
         vehicle = _read_part(r, VehicleParamsConfig, _VEHICLE_BASE_FIELDS)
         filt = _read_part(r, FilterConfig)
-        if r.pos < len(r.data):
-            extension = _read_part(r, VehicleParamsConfig, _MODEL_EXTENSION_FIELDS)
-            for name, _ in _MODEL_EXTENSION_FIELDS:
+        for block in (_EXTENSION_BLOCK_1, _EXTENSION_BLOCK_2):
+            if r.pos == len(r.data):
+                break
+            extension = _read_part(r, VehicleParamsConfig, block)
+            for name, _ in block:
                 setattr(vehicle, name, getattr(extension, name))
         return cls(vehicle, filt)
 

@@ -113,6 +113,17 @@ class TyreModel(str, Enum):
         return self.value
 
 
+class Augmentation(str, Enum):
+    """The states the vehicle model adds to ``[r, β, u]`` (SPEC §1.6): none, or
+    an online scale on both axles' cornering stiffness."""
+
+    NONE = "none"
+    STIFFNESS_SCALE = "stiffness-scale"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 class Flags(IntFlag):
     """The bits of ``Estimate.flags`` (docs/PROTOCOL.md §7). Readers ignore unknown bits."""
 
@@ -159,3 +170,4 @@ EVENT_KINDS = EnumTable(EventKind, "event kind")
 FILTER_KINDS = EnumTable(FilterKind, "filter kind")
 KERNEL_KINDS = EnumTable(KernelKind, "kernel kind")
 TYRE_MODELS = EnumTable(TyreModel, "tyre model")
+AUGMENTATIONS = EnumTable(Augmentation, "augmentation")
