@@ -59,6 +59,18 @@ fn fleet_log() -> &'static Path {
     })
 }
 
+/// The default filter on the linear three-state model (SPEC §1.1–1.3),
+/// which the lanes kernel covers and the smoothers run on: the tracker of
+/// [`Run::new`], so that the engine's lanes path is what these tests
+/// exercise. The default model (Fiala tyre with the stiffness scale, SPEC
+/// §1.6) runs in scalar lanes:
+/// `the_default_model_runs_by_trackers_bit_for_bit`.
+fn lanes_model() -> TrackerConfig {
+    let mut config = TrackerConfig::default();
+    config.vehicle = sideslip_estimator::VehicleParams::linear();
+    config
+}
+
 /// One batch run, set up as `sideslip batch` sets it up from its flags.
 struct Run(Options);
 
@@ -69,7 +81,7 @@ impl Run {
             inputs: vec![input.to_path_buf()],
             output: output.to_path_buf(),
             format: OutputFormat::choose(None, output).unwrap(),
-            tracker: TrackerConfig::default(),
+            tracker: lanes_model(),
             smooth: None,
             identify: None,
             partition: Partition { index: 0, count: 1 },
@@ -214,11 +226,24 @@ fn shuffle<T>(items: &mut [T], seed: u64) {
 }
 
 #[test]
+fn the_default_model_runs_by_trackers_bit_for_bit() {
+    let dir = workdir("default-model");
+    let out = dir.join("estimates.csv");
+    let mut run = Run::new(fleet_log(), &out);
+    run.0.tracker = TrackerConfig::default();
+    run.run();
+    assert!(
+        fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()),
+        "batch output (default model) differs from in-process trackers"
+    );
+}
+
+#[test]
 fn estimates_equal_in_process_trackers_bit_for_bit() {
     let dir = workdir("reference");
     let out = dir.join("estimates.csv");
     let stderr = Run::new(fleet_log(), &out).run();
-    let expected = reference_output(fleet_log(), TrackerConfig::default());
+    let expected = reference_output(fleet_log(), lanes_model());
     assert!(
         fs::read(&out).unwrap() == expected,
         "batch output (lanes) differs from in-process trackers"
@@ -248,7 +273,7 @@ fn shuffled_rows_give_the_same_output() {
     write_log(&shuffled, &header, &lines);
     let out = dir.join("estimates.csv");
     let stderr = Run::new(&shuffled, &out).jobs(2).run();
-    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), lanes_model()));
     // The sorted path, where the test above took the one that skips it.
     assert!(
         stderr.contains("0 vehicles already in time order (not sorted), 6 sorted"),
@@ -273,7 +298,7 @@ fn gzip_and_directory_inputs_give_the_same_output() {
     }
     fs::write(logs.join("day-2").join("rest.csv.gz"), gz.finish().unwrap()).unwrap();
     fs::write(logs.join("notes.txt"), "not a log").unwrap();
-    let expected = reference_output(fleet_log(), TrackerConfig::default());
+    let expected = reference_output(fleet_log(), lanes_model());
 
     let out = dir.join("from-dir.csv");
     let stderr = Run::new(&logs, &out).run();
@@ -286,7 +311,7 @@ fn gzip_and_directory_inputs_give_the_same_output() {
     Run::new(&gz_path, &alone).run();
     let plain = dir.join("rest.csv");
     write_log(&plain, &header, second);
-    assert!(fs::read(&alone).unwrap() == reference_output(&plain, TrackerConfig::default()));
+    assert!(fs::read(&alone).unwrap() == reference_output(&plain, lanes_model()));
 }
 
 /// An estimate log (CSV or Parquet) as CSV bytes.
@@ -305,7 +330,7 @@ fn as_csv(path: &Path) -> Vec<u8> {
 #[test]
 fn parquet_input_and_output_equal_the_csv_run() {
     let dir = workdir("parquet");
-    let expected = reference_output(fleet_log(), TrackerConfig::default());
+    let expected = reference_output(fleet_log(), lanes_model());
     // Parquet output from CSV input.
     let out = dir.join("estimates.parquet");
     Run::new(fleet_log(), &out).run();
@@ -437,7 +462,7 @@ fn a_tiny_memory_budget_forces_the_external_sort_and_gives_the_same_output() {
         stderr.contains("sort: 1 buckets, 1 sorted by external merge"),
         "{stderr}"
     );
-    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), lanes_model()));
 }
 
 #[test]
@@ -466,7 +491,7 @@ fn a_config_file_sets_every_vehicle_s_tracker() {
 fn smoothed_estimates_equal_the_in_process_smoother() {
     sideslip_estimator::smoother::use_sequential_linear_algebra();
     let dir = workdir("smooth");
-    let config = TrackerConfig::default();
+    let config = lanes_model();
     let log = fleet_log();
     for method in [SmootherMethod::Rts, SmootherMethod::gauss_newton()] {
         let out = dir.join(format!("{}.csv", method.name()));
@@ -951,5 +976,5 @@ fn parquet_time_columns_of_other_tools_give_the_same_estimates() {
     let out = dir.join("estimates.csv");
     let stderr = Run::new(&input, &out).run();
     assert!(stderr.contains("rejected rows: none"), "{stderr}");
-    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), TrackerConfig::default()));
+    assert!(fs::read(&out).unwrap() == reference_output(fleet_log(), lanes_model()));
 }

@@ -312,7 +312,7 @@ mod tests {
     /// The linear car, the Fiala car on a wet road, and the Fiala car with
     /// a roll term.
     fn bases() -> [SingleTrack; 3] {
-        let linear = VehicleParams::default();
+        let linear = VehicleParams::linear();
         let fiala = VehicleParams {
             tyre: TyreModel::Fiala,
             friction: 0.6,

@@ -575,7 +575,12 @@ pub fn identify(
 ) -> Result<Identification, IdentifyError> {
     options.validate()?;
     config.validate()?;
+    // The fit is of the stiffnesses themselves, which the online scale of
+    // SPEC §1.6 would only duplicate (and the smoothers run on three
+    // states): identify on the three-state model, and hand back the
+    // caller's augmentation with the fitted values.
     let mut current = *config;
+    current.vehicle.augment = crate::augmented::Augmentation::None;
     let mut last = None;
     let mut rounds = 0;
     for _ in 0..options.rounds {
@@ -614,7 +619,10 @@ pub fn identify(
     }
     let (result, samples_used) = last.ok_or(IdentifyError::NotIdentifiable)?;
     Ok(Identification {
-        params: current.vehicle,
+        params: VehicleParams {
+            augment: config.vehicle.augment,
+            ..current.vehicle
+        },
         cornering_front: Interval::new(result.theta[0], result.std_errors[0]),
         cornering_rear: Interval::new(result.theta[1], result.std_errors[1]),
         yaw_inertia: options

@@ -65,8 +65,9 @@ pub struct VehicleParams {
     /// by it to get δ. Default 15; set 1 when samples carry the road-wheel
     /// angle.
     pub steering_ratio: f64,
-    /// The axles' lateral force law, `linear` (default) or `fiala`
-    /// (SPEC §1.4).
+    /// The axles' lateral force law, `linear` or `fiala` (default; SPEC
+    /// §1.4): with the stiffness scale it beats the linear law on both real
+    /// data sets (results/defaults.md, addendum on the stiffness scale).
     pub tyre: TyreModel,
     /// Road friction μ of the Fiala tyre: each axle's force saturates at
     /// μ·F_z of its static load. Default 1.5, above what road tyres reach
@@ -79,9 +80,9 @@ pub struct VehicleParams {
     /// `φ = k_φ·a_y` (SPEC §1.5). Default 0 (a levelled or roll-free
     /// sensor); passenger cars roll about 0.005–0.01 rad per m/s².
     pub roll_gradient: f64,
-    /// States the model adds to `[r, β, u]`: `none` (default) or
-    /// `stiffness-scale`, a factor on both axles' cornering stiffness
-    /// estimated online (SPEC §1.6).
+    /// States the model adds to `[r, β, u]`: `none` or `stiffness-scale`
+    /// (default), a factor on both axles' cornering stiffness estimated
+    /// online (SPEC §1.6).
     pub augment: Augmentation,
 }
 
@@ -95,10 +96,31 @@ impl Default for VehicleParams {
             cornering_front: 100_000.0,
             cornering_rear: 120_000.0,
             steering_ratio: 15.0,
-            tyre: TyreModel::Linear,
+            tyre: TyreModel::Fiala,
             friction: 1.5,
             roll_gradient: 0.0,
+            augment: Augmentation::StiffnessScale,
+        }
+    }
+}
+
+impl VehicleParams {
+    /// The default parameters on the paper's model (SPEC §1.1–1.3): the
+    /// linear tyre and the three states `[r, β, u]`, without the stiffness
+    /// scale of the default. For the paper's filter, and for tests of what
+    /// holds on that model only (the linear reductions, the lanes kernel).
+    ///
+    /// ```
+    /// use sideslip_estimator::{Augmentation, TyreModel, VehicleParams};
+    /// let paper = VehicleParams::linear();
+    /// assert_eq!((paper.tyre, paper.augment), (TyreModel::Linear, Augmentation::None));
+    /// assert_eq!(paper.mass, VehicleParams::default().mass);
+    /// ```
+    pub fn linear() -> Self {
+        Self {
+            tyre: TyreModel::Linear,
             augment: Augmentation::None,
+            ..Self::default()
         }
     }
 }
@@ -477,7 +499,7 @@ mod tests {
     use super::*;
 
     fn model() -> SingleTrack {
-        SingleTrack::new(VehicleParams::default())
+        SingleTrack::new(VehicleParams::linear())
     }
 
     #[test]
@@ -519,7 +541,7 @@ mod tests {
     /// The paper's model, the Fiala tyre on a wet road, and the Fiala tyre
     /// with a roll term.
     fn model_variants() -> [SingleTrack; 3] {
-        let linear = VehicleParams::default();
+        let linear = VehicleParams::linear();
         let fiala = VehicleParams {
             tyre: TyreModel::Fiala,
             friction: 0.6,

@@ -84,13 +84,17 @@ fn assert_no_allocation(config: TrackerConfig, label: &str) {
 fn a_step_allocates_nothing() {
     for kind in FilterKind::ALL {
         assert_no_allocation(TrackerConfig::with_kind(kind), kind.name());
+        assert_no_allocation(
+            common::linear_config(kind),
+            &format!("{kind}, linear three-state"),
+        );
     }
     let mut config = common::all_options_config();
     assert_no_allocation(config, "adaptive kernel with Q adaptation");
     config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     assert_no_allocation(config, "Sage–Husa");
     for kind in FilterKind::ALL {
-        let mut config = TrackerConfig::with_kind(kind);
+        let mut config = common::linear_config(kind);
         config.vehicle.tyre = TyreModel::Fiala;
         config.vehicle.friction = 0.5;
         config.vehicle.roll_gradient = 0.01;
@@ -105,13 +109,16 @@ fn a_step_allocates_nothing() {
 #[test]
 fn a_lanes_step_allocates_nothing() {
     let samples = varied_samples();
+    // On the linear three-state model, which the lanes kernel covers, plus
+    // the default (4-state) model in scalar lanes.
     let mut configs: Vec<TrackerConfig> = FilterKind::ALL
         .iter()
-        .map(|k| TrackerConfig::with_kind(*k))
+        .map(|k| common::linear_config(*k))
         .collect();
-    configs.extend([TrackerConfig::default(); 12]);
+    configs.extend([common::linear_config(FilterKind::default()); 12]);
+    configs.push(TrackerConfig::default());
     configs.push(common::all_options_config());
-    let mut saturating = TrackerConfig::default();
+    let mut saturating = common::linear_config(FilterKind::default());
     saturating.vehicle.tyre = TyreModel::Fiala;
     configs.push(saturating);
     let mut lanes = Lanes::new(&configs).unwrap();

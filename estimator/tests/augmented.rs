@@ -15,9 +15,10 @@ use sideslip_estimator::{
 };
 
 /// A weaving drive at 20 m/s of a car whose tyres are `stiffer` times
-/// stiffer than [`VehicleParams::default`]: the samples and true β.
+/// stiffer than [`VehicleParams::linear`] (a linear-tyre car): the samples
+/// and true β.
 fn weaving_drive(stiffer: f64, steps: usize, seed: u64) -> (Vec<Sample>, Vec<f64>) {
-    let nominal = VehicleParams::default();
+    let nominal = VehicleParams::linear();
     let params = VehicleParams {
         cornering_front: nominal.cornering_front * stiffer,
         cornering_rear: nominal.cornering_rear * stiffer,
@@ -53,9 +54,19 @@ fn weaving_drive(stiffer: f64, steps: usize, seed: u64) -> (Vec<Sample>, Vec<f64
     (samples, betas)
 }
 
+/// The linear model with the stiffness scale; [`plain_config`] without.
 fn augmented_config() -> TrackerConfig {
-    let mut config = TrackerConfig::default();
+    let mut config = plain_config();
     config.vehicle.augment = Augmentation::StiffnessScale;
+    config
+}
+
+/// The filter on the linear three-state model the drives are simulated
+/// with (set explicitly: the default model has the Fiala tyre and the
+/// scale).
+fn plain_config() -> TrackerConfig {
+    let mut config = TrackerConfig::default();
+    config.vehicle = VehicleParams::linear();
     config
 }
 
@@ -75,7 +86,7 @@ fn late_beta_rmse(tracker: &mut Tracker, samples: &[Sample], betas: &[f64]) -> f
 #[test]
 fn the_scale_converges_to_the_cars_and_beta_improves() {
     let (samples, betas) = weaving_drive(1.5, 6_000, 7);
-    let mut plain = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut plain = Tracker::new(plain_config()).unwrap();
     let mut augmented = Tracker::new(augmented_config()).unwrap();
     let plain_rmse = late_beta_rmse(&mut plain, &samples, &betas);
     let augmented_rmse = late_beta_rmse(&mut augmented, &samples, &betas);
@@ -114,7 +125,7 @@ fn a_car_at_its_parameters_keeps_a_unit_scale() {
 #[test]
 fn lanes_run_an_augmented_vehicle_as_its_tracker() {
     let (samples, _) = weaving_drive(1.3, 500, 3);
-    let configs = [augmented_config(), TrackerConfig::default()];
+    let configs = [augmented_config(), plain_config()];
     let mut lanes = Lanes::new(&configs).unwrap();
     assert_eq!(lanes.mode(0), Mode::Scalar);
     assert_eq!(lanes.mode(1), Mode::Lanes);

@@ -14,7 +14,7 @@ use sideslip_estimator::{Controls, Model, Sample, SingleTrack, TrackerConfig, Ve
 /// held (SPEC §1), plus Gaussian sensor noise of the nominal σ (SPEC §5) on
 /// r, a_y, u and 0.002 rad on the hand-wheel angle.
 fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<f64>>) {
-    let params = VehicleParams::default();
+    let params = VehicleParams::linear();
     let model = SingleTrack::new(params);
     let mut rng = Rng::new(seed);
     let mut truth = Vector3::new(0.0, 0.0, 20.0);
@@ -48,7 +48,7 @@ fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<f64>
 /// The default vehicle (the generator's truth) with c_f, c_r (and I_z)
 /// scaled: the wrong model the identification starts from.
 fn wrong_config(stiffness: f64, inertia: f64) -> TrackerConfig {
-    let mut config = TrackerConfig::default();
+    let mut config = linear_tracker_config();
     config.vehicle.cornering_front *= stiffness;
     config.vehicle.cornering_rear *= stiffness;
     config.vehicle.yaw_inertia *= inertia;
@@ -57,7 +57,7 @@ fn wrong_config(stiffness: f64, inertia: f64) -> TrackerConfig {
 
 #[test]
 fn recovers_the_cornering_stiffnesses_within_the_reported_intervals() {
-    let truth = VehicleParams::default();
+    let truth = VehicleParams::linear();
     let (samples, _) = steering_manoeuvre(3000, 31);
     for scale in [0.7, 1.3] {
         let fit = identify(&wrong_config(scale, 1.0), &IdentifyConfig::default(), &samples).unwrap();
@@ -87,7 +87,7 @@ fn recovers_the_cornering_stiffnesses_within_the_reported_intervals() {
 
 #[test]
 fn recovers_the_yaw_inertia_when_asked() {
-    let truth = VehicleParams::default();
+    let truth = VehicleParams::linear();
     let (samples, _) = steering_manoeuvre(3000, 32);
     let options = IdentifyConfig {
         fit_yaw_inertia: true,
@@ -114,7 +114,7 @@ fn recovers_the_yaw_inertia_when_asked() {
 
 #[test]
 fn robust_weights_keep_the_fit_through_outliers() {
-    let truth = VehicleParams::default();
+    let truth = VehicleParams::linear();
     let (clean, _) = steering_manoeuvre(3000, 33);
     let mut rng = Rng::new(7);
     let dirty: Vec<Sample> = clean
@@ -172,7 +172,7 @@ fn a_straight_line_is_a_clear_error() {
             speed: Some(20.0 + SENSOR_STD[2] * rng.normal()),
         })
         .collect();
-    let error = identify(&TrackerConfig::default(), &IdentifyConfig::default(), &straight).unwrap_err();
+    let error = identify(&linear_tracker_config(), &IdentifyConfig::default(), &straight).unwrap_err();
     assert!(
         matches!(error, IdentifyError::NoExcitation { excited: 0, .. }),
         "{error:?}"
@@ -182,8 +182,17 @@ fn a_straight_line_is_a_clear_error() {
         excitation: 5.0,
         ..IdentifyConfig::default()
     };
-    assert!(identify(&TrackerConfig::default(), &bad, &straight)
+    assert!(identify(&linear_tracker_config(), &bad, &straight)
         .unwrap_err()
         .to_string()
         .contains("max_lateral_acceleration"));
+}
+
+/// The tracker config on the linear three-state model the data are
+/// generated with (the default model has the Fiala tyre and the stiffness
+/// scale, SPEC §1.6).
+fn linear_tracker_config() -> TrackerConfig {
+    let mut config = TrackerConfig::default();
+    config.vehicle = VehicleParams::linear();
+    config
 }

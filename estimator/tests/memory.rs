@@ -91,9 +91,30 @@ fn tracker_heap(config: TrackerConfig) -> (Tracker, i64) {
 /// and Zenoh state (service/tests/memory.rs).
 const DEFAULT_TRACKER_BUDGET: i64 = 2_048;
 
+/// The budget of the default tracker since its model has four states (the
+/// stiffness scale, SPEC §1.6, 2026-12-20): the boxed `AnyFilter<4>` adds its
+/// heap to the three-state tracker's. Measured 1,800 B inline + 1,616 B heap
+/// = 3,416 B (debug build, this test with `--nocapture`); the bound is that
+/// plus 5 %. The three-state tracker keeps [`DEFAULT_TRACKER_BUDGET`]
+/// (`a_linear_tracker_with_a_full_window_fits_its_budget`).
+const AUGMENTED_TRACKER_BUDGET: i64 = 3_584;
+
 #[test]
 fn a_default_tracker_with_a_full_window_fits_its_budget() {
-    let (tracker, heap) = tracker_heap(TrackerConfig::default());
+    let (_, heap) = tracker_heap(TrackerConfig::default());
+    let inline = std::mem::size_of::<Tracker>() as i64;
+    println!("default (4-state) imcc-aickf tracker: {inline} B inline + {heap} B heap");
+    assert!(
+        inline + heap <= AUGMENTED_TRACKER_BUDGET,
+        "default tracker: {inline} B inline + {heap} B heap > {AUGMENTED_TRACKER_BUDGET} B"
+    );
+}
+
+#[test]
+fn a_linear_tracker_with_a_full_window_fits_its_budget() {
+    let mut linear = TrackerConfig::default();
+    linear.vehicle = sideslip_estimator::VehicleParams::linear();
+    let (tracker, heap) = tracker_heap(linear);
     let inline = std::mem::size_of::<Tracker>() as i64;
     println!("default imcc-aickf tracker: {inline} B inline + {heap} B heap");
     for (what, size) in [
@@ -116,7 +137,7 @@ fn a_default_tracker_with_a_full_window_fits_its_budget() {
     }
     assert!(
         inline + heap <= DEFAULT_TRACKER_BUDGET,
-        "default tracker: {inline} B inline + {heap} B heap > {DEFAULT_TRACKER_BUDGET} B"
+        "linear tracker: {inline} B inline + {heap} B heap > {DEFAULT_TRACKER_BUDGET} B"
     );
     // A full window does not grow: more samples allocate nothing more.
     let (_, more) = heap_of(|| {
@@ -173,22 +194,33 @@ fn the_adaptation_window_keeps_only_what_the_adaptation_reads() {
 /// the enum's, the heap what the options need.
 #[test]
 fn every_kind_reports_its_memory() {
-    let everything_adapted = {
+    // On the linear three-state model, whose trackers fit half the
+    // service's budget; the 4-state default is bounded above.
+    let linear = {
         let mut c = TrackerConfig::default();
+        c.vehicle = sideslip_estimator::VehicleParams::linear();
+        c
+    };
+    let everything_adapted = {
+        let mut c = linear;
         c.filter.adaptation.adapt_r = true;
         c.filter.adaptation.adapt_q = true;
         c.filter.adaptation.weighted = true;
         c
     };
     let sage_husa = {
-        let mut c = TrackerConfig::default();
+        let mut c = linear;
         c.filter.adaptation.adapt_r = true;
         c.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
         c
     };
     let mut configs: Vec<(String, TrackerConfig)> = FilterKind::ALL
         .iter()
-        .map(|kind| (kind.to_string(), TrackerConfig::with_kind(*kind)))
+        .map(|kind| {
+            let mut c = linear;
+            c.filter.kind = *kind;
+            (kind.to_string(), c)
+        })
         .collect();
     configs.push((
         "imcc-aickf, adapt_r + adapt_q + weighted".into(),

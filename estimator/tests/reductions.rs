@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{steering_manoeuvre, Rng};
+use common::{linear_config, steering_manoeuvre, Rng};
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 use proptest::prelude::*;
 use sideslip_estimator::{
@@ -151,9 +151,9 @@ fn run_filters(
     seed: u64,
     check: impl Fn(usize, &AnyFilter, &AnyFilter),
 ) {
-    let model = SingleTrack::new(VehicleParams::default());
+    let model = SingleTrack::new(VehicleParams::linear());
     let (samples, _) = steering_manoeuvre(steps, seed);
-    let ratio = VehicleParams::default().steering_ratio;
+    let ratio = VehicleParams::linear().steering_ratio;
     let controls = |s: &sideslip_estimator::Sample| Controls {
         steer: s.steer / ratio,
         ax: s.ax,
@@ -175,7 +175,7 @@ fn run_filters(
 }
 
 fn filter(kind: FilterKind, edit: impl FnOnce(&mut TrackerConfig)) -> AnyFilter {
-    let mut config = TrackerConfig::with_kind(kind);
+    let mut config = linear_config(kind);
     edit(&mut config);
     AnyFilter::new(&config).unwrap()
 }
@@ -302,7 +302,7 @@ impl IteratedCkf {
 /// SPEC §4.9 reduction: IMCC with σ = 1e12 and J = 3 is the iterated CKF.
 #[test]
 fn imcc_with_an_infinite_kernel_and_three_iterations_is_the_iterated_ckf() {
-    let config = TrackerConfig::default();
+    let config = linear_config(FilterKind::default());
     let model = SingleTrack::new(config.vehicle);
     let correntropy = CorrentropyConfig {
         max_iterations: 3,

@@ -17,13 +17,18 @@ use sideslip_estimator::{Tracker, TrackerConfig};
 use sideslip_proto::csvlog::SampleLogReader;
 use sideslip_proto::VehicleConfig;
 
-// Bounds: the RMSEs measured with the defaults of 2026-12-16 plus 10 %
-// (`sideslip evaluate --input data/race-track/250lm.csv.gz --config
-// data/race-track/vehicle.toml`, default filter imcc-aickf): β 0.01884 rad,
-// r 0.00286 rad/s, u 0.120 m/s. Tighten them when the defaults improve.
-const MAX_BETA_RMSE: f64 = 0.0207;
-const MAX_YAW_RATE_RMSE: f64 = 0.00315;
-const MAX_SPEED_RMSE: f64 = 0.132;
+// Bounds: the RMSEs measured with the defaults of 2026-12-20 (the Fiala tyre
+// at μ 1.5 with the stiffness scale, SPEC §1.6) plus 10 %: `sideslip evaluate
+// --input data/race-track/250lm.csv.gz --config F --filter imcc-aickf ckf`
+// (debug build of 4c5ea73, F = data/race-track/vehicle.toml plus `tyre =
+// "fiala"`, `friction = 1.5`, `augment = "stiffness-scale"`, the defaults
+// since) gave β 0.00746 rad, r 0.00131 rad/s, u 0.075 m/s for imcc-aickf, as
+// results/defaults.md's addendum on the stiffness scale. (With the linear
+// three-state model, the default before: β 0.01884, r 0.00286, u 0.120.)
+// Tighten them when the defaults improve.
+const MAX_BETA_RMSE: f64 = 0.0082;
+const MAX_YAW_RATE_RMSE: f64 = 0.00144;
+const MAX_SPEED_RMSE: f64 = 0.083;
 
 fn repository(path: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)

@@ -26,7 +26,7 @@
 //!
 //! ```
 //! use sideslip_estimator::smoother::{smooth, SmootherMethod};
-//! use sideslip_estimator::{Sample, TrackerConfig};
+//! use sideslip_estimator::{Sample, TrackerConfig, VehicleParams};
 //!
 //! let samples: Vec<Sample> = (0..300)
 //!     .map(|k| Sample {
@@ -34,7 +34,9 @@
 //!         yaw_rate: Some(0.1), ay: Some(2.0), speed: Some(20.0),
 //!     })
 //!     .collect();
-//! let config = TrackerConfig::default();
+//! // The smoothers run on three states: the default's stiffness scale is off.
+//! let mut config = TrackerConfig::default();
+//! config.vehicle = VehicleParams::linear();
 //! for method in [SmootherMethod::Rts, SmootherMethod::gauss_newton()] {
 //!     let estimates = smooth(&config, method, &samples)?;
 //!     assert_eq!(estimates.len(), samples.len());

@@ -49,11 +49,12 @@ impl Rng {
 pub const SENSOR_STD: [f64; 3] = [0.005, 0.05, 0.05];
 
 /// A sinusoidal steering manoeuvre at about 20 m/s with light braking and
-/// acceleration, integrated with the model itself on a 1 ms grid and sampled
+/// acceleration, integrated with the linear three-state model
+/// ([`VehicleParams::linear`]) on a 1 ms grid and sampled
 /// at 100 Hz with Gaussian sensor noise. Returns the samples and the true
 /// states.
 pub fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<f64>>) {
-    let params = VehicleParams::default();
+    let params = VehicleParams::linear();
     let model = SingleTrack::new(params);
     let mut rng = Rng::new(seed);
     let mut truth = Vector3::new(0.0, 0.0, 20.0);
@@ -85,10 +86,20 @@ pub fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<
     (samples, states)
 }
 
-/// The default tracker with every optional mechanism switched on: the
-/// per-channel kernel, the adaptive kernel width and Q adaptation.
+/// The tracker of `kind` on the paper's linear three-state model
+/// ([`VehicleParams::linear`]): the model of [`steering_manoeuvre`], of the
+/// linear reductions and of the lanes kernel.
+pub fn linear_config(kind: sideslip_estimator::FilterKind) -> TrackerConfig {
+    let mut config = TrackerConfig::with_kind(kind);
+    config.vehicle = VehicleParams::linear();
+    config
+}
+
+/// The default filter on the linear three-state model with every optional
+/// mechanism switched on: the per-channel kernel, the adaptive kernel width
+/// and Q adaptation.
 pub fn all_options_config() -> TrackerConfig {
-    let mut config = TrackerConfig::default();
+    let mut config = linear_config(sideslip_estimator::FilterKind::default());
     config.filter.correntropy.kernel = KernelShape::PerChannel;
     config.filter.correntropy.kernel_width = KernelWidth::Adaptive {
         scale: 2.0,
