@@ -460,6 +460,12 @@ impl AugmentedFilter {
         &self.filter
     }
 
+    /// The filter on the augmented state, for the lanes' gather and
+    /// scatter.
+    pub(crate) fn filter_mut(&mut self) -> &mut AnyFilter<AUGMENTED_STATES> {
+        &mut self.filter
+    }
+
     /// `[x, ζ]` and `blockdiag(P, σ²_ζ)`.
     fn augment(state: &Vector3<f64>, log_scale: f64) -> AugmentedVector {
         AugmentedVector::new(state[0], state[1], state[2], log_scale)

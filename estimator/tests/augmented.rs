@@ -1,8 +1,8 @@
 //! The tracker with the online stiffness scale (SPEC §1.6): it learns a
 //! car's true stiffness from the measured channels, estimates β better
 //! than the three-state model on a car stiffer than its parameters, and
-//! runs in `Lanes` as a scalar lane with the tracker's results; the
-//! smoothers refuse it.
+//! runs in the `Lanes` kernel with the tracker's results bit for bit (the
+//! randomised fleets are in `tests/batch.rs`); the smoothers refuse it.
 
 mod common;
 
@@ -111,19 +111,34 @@ fn a_car_at_its_parameters_keeps_a_unit_scale() {
     );
 }
 
+/// An augmented vehicle runs in the lanes kernel and gives its tracker's
+/// estimates bit for bit, on a car stiffer than its parameters (the scale
+/// moves away from 1). A block holds one state count: a three-state lane
+/// in a block whose kernel is augmented is a scalar lane, and agrees too.
 #[test]
 fn lanes_run_an_augmented_vehicle_as_its_tracker() {
     let (samples, _) = weaving_drive(1.3, 500, 3);
-    let configs = [augmented_config(), TrackerConfig::default()];
+    let configs = [augmented_config(), TrackerConfig::default(), augmented_config()];
     let mut lanes = Lanes::new(&configs).unwrap();
-    assert_eq!(lanes.mode(0), Mode::Scalar);
-    assert_eq!(lanes.mode(1), Mode::Lanes);
-    let mut reference = Tracker::new(configs[0]).unwrap();
-    let mut out = vec![None; 2];
+    assert_eq!(lanes.mode(0), Mode::Lanes);
+    assert_eq!(lanes.mode(1), Mode::Scalar, "three states in a four-state block");
+    assert_eq!(lanes.mode(2), Mode::Lanes);
+    let mut references: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+    let mut out = vec![None; 3];
     for sample in &samples {
-        lanes.step(&[Some(*sample), Some(*sample)], &mut out);
-        assert_eq!(out[0], Some(reference.step(sample)));
+        lanes.step(&[Some(*sample); 3], &mut out);
+        for (l, reference) in references.iter_mut().enumerate() {
+            assert_eq!(out[l], Some(reference.step(sample)), "lane {l}");
+        }
     }
+    let TrackerFilter::Augmented(filter) = references[0].filter() else {
+        panic!("an augmented config builds an augmented filter");
+    };
+    let scale = filter.augmented_state()[LOG_STIFFNESS_SCALE].exp();
+    assert!(scale > 1.1, "the scale has moved: {scale}");
+    // Lanes 0 and 2 in the kernel after their first sample; lane 1 scalar.
+    let counts = lanes.counts();
+    assert_eq!(counts.lanes, 2 * (samples.len() as u64 - 1), "{counts:?}");
 }
 
 #[test]

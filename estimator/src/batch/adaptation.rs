@@ -6,7 +6,7 @@
 // The loops index by row and column, in the scalar code's order, on purpose.
 #![allow(clippy::needless_range_loop)]
 
-use super::lane::{by_pair, select_symmetric, sym_index, Symmetric, Vector};
+use super::lane::{by_pair, select_matrix, sym_index, Square, Symmetric, Vector};
 use super::linalg::cholesky;
 use super::pack::{Mask, Pack, WIDTH};
 
@@ -256,33 +256,43 @@ impl HistoryLanes {
 /// `DiagonalBounds::apply` on an exactly symmetric matrix: the new value
 /// per lane, and the lanes where there is one (all entries finite).
 #[inline(always)]
-pub(super) fn bounded(m: &Symmetric, floor: &Vector, ceiling: &Vector) -> (Symmetric, Mask) {
+pub(super) fn bounded<const N: usize>(
+    m: &Square<N>,
+    floor: &[Pack; N],
+    ceiling: &[Pack; N],
+) -> (Square<N>, Mask) {
     let mut finite = Mask::splat(true);
-    for entry in m {
-        finite = finite & entry.finite();
-    }
-    let mut m = *m;
-    for i in 0..3 {
-        let diagonal = m[sym_index(i, i)];
-        let over = diagonal.gt(ceiling[i]);
-        let scale = Pack::select(over, (ceiling[i] / diagonal).sqrt(), Pack::splat(1.0));
-        for j in 0..3 {
-            // The scalar loop scales (i, j) and (j, i), two entries that are
-            // one here, and so (i, i) twice.
-            let index = sym_index(i, j);
-            m[index] = if i == j {
-                m[index] * scale * scale
-            } else {
-                m[index] * scale
-            };
+    for i in 0..N {
+        for k in i..N {
+            finite = finite & m[i][k].finite();
         }
     }
-    for i in 0..3 {
-        let d = m[sym_index(i, i)];
+    let mut m = *m;
+    for i in 0..N {
+        let diagonal = m[i][i];
+        let over = diagonal.gt(ceiling[i]);
+        let scale = Pack::select(over, (ceiling[i] / diagonal).sqrt(), Pack::splat(1.0));
+        for j in 0..N {
+            // The scalar loop scales (i, j) and (j, i), equal entries, and
+            // so (i, i) twice.
+            if i == j {
+                m[i][i] = m[i][i] * scale * scale;
+            } else {
+                let scaled = m[i][j] * scale;
+                m[i][j] = scaled;
+                m[j][i] = scaled;
+            }
+        }
+    }
+    for i in 0..N {
+        let d = m[i][i];
         let raise = d.test(floor[i], |v, f| v.is_nan() | (v < f));
-        m[sym_index(i, i)] = Pack::select(raise, floor[i], d);
+        m[i][i] = Pack::select(raise, floor[i], d);
     }
     let (_, definite) = cholesky(&m);
-    let diagonal_only = [m[0], Pack::zero(), Pack::zero(), m[3], Pack::zero(), m[5]];
-    (select_symmetric(definite, &m, &diagonal_only), finite)
+    let mut diagonal_only = [[Pack::zero(); N]; N];
+    for i in 0..N {
+        diagonal_only[i][i] = m[i][i];
+    }
+    (select_matrix(definite, &m, &diagonal_only), finite)
 }

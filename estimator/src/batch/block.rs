@@ -9,8 +9,18 @@
 //! gathered from the arrays before a scalar step and scattered back after
 //! it. For a lane the kernel does not cover ([`Mode::Scalar`]) it is the
 //! state itself.
+//!
+//! A block's arrays hold one state count, the `N` of [`StateBlock`]: three
+//! states, or four with the stiffness scale (SPEC §1.6). [`Block`] is either;
+//! the state count is part of the kernel plan, so a lane with the other
+//! state count than its block's plan is a scalar lane, as a lane of another
+//! filter kind is. A block takes the plan of its first lane the kernel
+//! covers, and changes state count when a re-seat leaves it no lane in the
+//! kernel.
 
-use nalgebra::{Matrix3, Vector3};
+use std::any::Any;
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use super::adaptation::{AdaptationPlan, HistoryLanes, WindowLanes};
 use super::cubature::CorrentropyPlan;
@@ -19,11 +29,13 @@ use super::lane::{sym_index, Symmetric};
 use super::pack::{Mask, Pack, WIDTH};
 use super::step::{FilterLanes, Outcome, ParamLanes, Plan, StepLanes};
 use super::vehicle::VehicleLanes;
+use crate::augmented::{Augmentation, AUGMENTED_STATES};
 use crate::config::{ConfigError, FilterKind, KernelShape, KernelWidth, Memory};
+use crate::cubature::CubatureFilter;
 use crate::tracker::{
     flags, AnyFilter, Estimate, LastSample, Sample, SampleError, Tracker, TrackerConfig, TrackerFilter,
 };
-use crate::vehicle::{substep_count, Controls, Integrator};
+use crate::vehicle::{substep_count, Controls, Integrator, CHANNELS, STATES};
 
 /// How a lane is stepped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,14 +66,13 @@ impl std::ops::AddAssign for StepCounts {
 }
 
 /// The kernel plan of a configuration, or `None` when the lanes kernel
-/// does not cover it: the square-root forms, the EKF and the UKF, RK4,
-/// Sage–Husa memory and the stiffness-scale state (SPEC §1.6). Either tyre law and the roll term (SPEC §1.4–1.5) are
-/// per-lane numbers, not part of the plan: linear and Fiala vehicles, with
-/// and without roll, share a block's kernel.
+/// does not cover it: the square-root forms, the EKF and the UKF, RK4 and
+/// Sage–Husa memory. The state count (three, or four with the stiffness
+/// scale of SPEC §1.6) is part of the plan. Either tyre law and the roll
+/// term (SPEC §1.4–1.5) are per-lane numbers, not part of the plan: linear
+/// and Fiala vehicles, with and without roll, share a block's kernel.
 pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
-    if config.integrator != Integrator::Euler
-        || config.vehicle.augment != crate::augmented::Augmentation::None
-    {
+    if config.integrator != Integrator::Euler {
         return None;
     }
     let f = &config.filter;
@@ -92,7 +103,12 @@ pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
     if adaptation.is_some() && f.adaptation.memory != Memory::Window {
         return None;
     }
+    let states = match config.vehicle.augment {
+        Augmentation::None => STATES,
+        Augmentation::StiffnessScale => AUGMENTED_STATES,
+    };
     Some(Plan {
+        states,
         correntropy,
         adaptation,
     })
@@ -138,7 +154,7 @@ impl Checks {
 
 /// One lane's tracker and mode.
 #[derive(Clone, Debug)]
-struct Slot {
+pub(crate) struct Slot {
     /// The lane's tracker: a template in lanes mode, the state in scalar
     /// mode.
     tracker: Tracker,
@@ -148,17 +164,17 @@ struct Slot {
     mode: Mode,
 }
 
-/// Up to `WIDTH` lanes and their state.
+/// Up to `WIDTH` lanes whose kernel runs on `N` states, and their state.
 #[derive(Clone, Debug)]
-pub(crate) struct Block {
-    /// The kernel of this block's lanes-mode lanes.
+pub(crate) struct StateBlock<const N: usize> {
+    /// The kernel of this block's lanes-mode lanes (on `N` states).
     plan: Option<Plan>,
     /// The lanes, at most `WIDTH`.
     slots: Vec<Slot>,
     /// Each lane's numeric options.
-    params: ParamLanes,
+    params: ParamLanes<N>,
     /// Each lane's state, covariance and noise.
-    filter: FilterLanes,
+    filter: FilterLanes<N>,
     /// Each lane's adaptation window, for plans that adapt.
     window: Option<WindowLanes>,
     /// Each lane's kernel distances, for an adaptive kernel width.
@@ -184,6 +200,29 @@ pub(crate) struct Block {
 /// A lane whose sample takes the scalar path this step.
 type Fallbacks = [bool; WIDTH];
 
+/// Up to `WIDTH` lanes on the state count of their kernel plan.
+#[derive(Clone, Debug)]
+// Inline on purpose: blocks are stepped in order from one `Vec`, and the
+// four-state block is larger by its wider covariance and noise arrays only
+// (a few hundred bytes per block of `WIDTH` vehicles).
+#[allow(clippy::large_enum_variant)]
+pub(crate) enum Block {
+    /// A kernel on `[r, β, u]`.
+    Plain(StateBlock<STATES>),
+    /// A kernel on `[r, β, u, ζ]` (SPEC §1.6).
+    Augmented(StateBlock<AUGMENTED_STATES>),
+}
+
+/// `$body` with `$b` bound to the block of either state count.
+macro_rules! each_block {
+    ($block:expr, $b:ident => $body:expr) => {
+        match $block {
+            Block::Plain($b) => $body,
+            Block::Augmented($b) => $body,
+        }
+    };
+}
+
 impl Block {
     /// A block of `configs.len() ≤ WIDTH` fresh lanes; `first_lane` numbers
     /// the errors.
@@ -197,6 +236,89 @@ impl Block {
                 mode: Mode::Scalar,
             });
         }
+        let plan = slots.iter().find_map(|s| s.plan);
+        Ok(Self::from_slots(slots, plan))
+    }
+
+    /// A block of scalar-mode `slots` with the kernel `plan`, on its state
+    /// count.
+    fn from_slots(slots: Vec<Slot>, plan: Option<Plan>) -> Self {
+        if plan.is_some_and(|p| p.states == AUGMENTED_STATES) {
+            Block::Augmented(StateBlock::from_slots(slots, plan))
+        } else {
+            Block::Plain(StateBlock::from_slots(slots, plan))
+        }
+    }
+
+    /// How many steps took each path so far.
+    pub(crate) fn counts(&self) -> StepCounts {
+        each_block!(self, b => b.counts)
+    }
+
+    /// Lane `lane`'s mode.
+    pub(crate) fn mode(&self, lane: usize) -> Mode {
+        each_block!(self, b => b.modes[lane])
+    }
+
+    /// Replaces lane `lane` with a fresh tracker for `config`.
+    pub(crate) fn reseat(
+        &mut self,
+        lane: usize,
+        config: TrackerConfig,
+        index: usize,
+    ) -> Result<(), ConfigError> {
+        let tracker = lane_tracker(config, index)?;
+        let plan = plan_of(&config);
+        let (block_plan, others_in_lanes) = each_block!(self, b => {
+            b.slots[lane] = Slot {
+                tracker,
+                plan,
+                mode: Mode::Scalar,
+            };
+            b.modes[lane] = Mode::Scalar;
+            let others = b
+                .slots
+                .iter()
+                .enumerate()
+                .any(|(i, s)| i != lane && s.mode == Mode::Lanes);
+            (b.plan, others)
+        });
+        if plan.is_some() && plan == block_plan {
+            each_block!(self, b => b.enter_lanes(lane));
+        } else if !others_in_lanes {
+            let first = each_block!(self, b => b.slots.iter().find_map(|s| s.plan));
+            self.replan(plan.or(first));
+        }
+        Ok(())
+    }
+
+    /// Sets the block's kernel plan, on its state count, and moves every
+    /// lane with that plan into lanes mode (all lanes are scalar when this
+    /// is called).
+    fn replan(&mut self, plan: Option<Plan>) {
+        let states = each_block!(self, b => b.filter.state.len());
+        if plan.is_none_or(|p| p.states == states) {
+            each_block!(self, b => b.replan(plan));
+        } else {
+            let slots = each_block!(self, b => std::mem::take(&mut b.slots));
+            *self = Self::from_slots(slots, plan);
+        }
+    }
+
+    /// One sample (or none) per lane; `out[l]` gets lane `l`'s result.
+    pub(crate) fn step(
+        &mut self,
+        samples: &[Option<Sample>],
+        out: &mut [Option<Result<Estimate, SampleError>>],
+    ) {
+        each_block!(self, b => b.step(samples, out))
+    }
+}
+
+impl<const N: usize> StateBlock<N> {
+    /// A block of scalar-mode `slots` (at least one) with the kernel
+    /// `plan` on `N` states.
+    fn from_slots(slots: Vec<Slot>, plan: Option<Plan>) -> Self {
         let template = &slots[0].tracker;
         let mut block = Self {
             plan: None,
@@ -214,51 +336,15 @@ impl Block {
             checks: [Checks::of(&slots[0].tracker); WIDTH],
             slots,
         };
-        block.replan(block.slots.iter().find_map(|s| s.plan));
-        Ok(block)
+        block.replan(plan);
+        block
     }
 
-    /// How many steps took each path so far.
-    pub(crate) fn counts(&self) -> StepCounts {
-        self.counts
-    }
-
-    /// Lane `lane`'s mode.
-    pub(crate) fn mode(&self, lane: usize) -> Mode {
-        self.modes[lane]
-    }
-
-    /// Replaces lane `lane` with a fresh tracker for `config`.
-    pub(crate) fn reseat(
-        &mut self,
-        lane: usize,
-        config: TrackerConfig,
-        index: usize,
-    ) -> Result<(), ConfigError> {
-        let tracker = lane_tracker(config, index)?;
-        let plan = plan_of(&config);
-        self.slots[lane] = Slot {
-            tracker,
-            plan,
-            mode: Mode::Scalar,
-        };
-        self.modes[lane] = Mode::Scalar;
-        let others_in_lanes = self
-            .slots
-            .iter()
-            .enumerate()
-            .any(|(i, s)| i != lane && s.mode == Mode::Lanes);
-        if plan.is_some() && plan == self.plan {
-            self.enter_lanes(lane);
-        } else if !others_in_lanes {
-            self.replan(plan.or_else(|| self.slots.iter().find_map(|s| s.plan)));
-        }
-        Ok(())
-    }
-
-    /// Sets the block's kernel plan and moves every lane with that plan
-    /// into lanes mode (all lanes are scalar when this is called).
+    /// Sets the block's kernel plan (on `N` states, or none) and moves
+    /// every lane with that plan into lanes mode (all lanes are scalar when
+    /// this is called).
     fn replan(&mut self, plan: Option<Plan>) {
+        debug_assert!(plan.is_none_or(|p| p.states == N));
         self.plan = plan;
         self.window = plan
             .and_then(|p| p.adaptation)
@@ -302,8 +388,11 @@ impl Block {
         for i in 0..3 {
             set(&mut p.r_floor[i], a.r_floor[i]);
             set(&mut p.r_ceiling[i], a.r_ceiling[i]);
-            set(&mut p.q_floor[i], a.q_floor[i]);
-            set(&mut p.q_ceiling[i], a.q_ceiling[i]);
+        }
+        let (q_floor, q_ceiling) = q_bounds::<N>(c);
+        for i in 0..N {
+            set(&mut p.q_floor[i], q_floor[i]);
+            set(&mut p.q_ceiling[i], q_ceiling[i]);
         }
     }
 
@@ -318,13 +407,11 @@ impl Block {
             },
         });
         tracker.low_speed = self.low_speed[lane];
-        let TrackerFilter::Plain(AnyFilter::Cubature(filter)) = &mut tracker.filter else {
-            unreachable!("lanes mode holds cubature filters only");
-        };
+        let filter = cubature_mut::<N>(tracker);
         let lanes = &self.filter;
-        filter.state = Vector3::from_fn(|i, _| lanes.state[i].0[lane]);
-        filter.spread = matrix(&lanes.covariance, lane);
-        filter.process_noise_rate = matrix(&lanes.process_noise_rate, lane);
+        filter.state = SVector::from_fn(|i, _| lanes.state[i].0[lane]);
+        filter.spread = SMatrix::from_fn(|i, j| lanes.covariance[i][j].0[lane]);
+        filter.process_noise_rate = SMatrix::from_fn(|i, j| lanes.process_noise_rate[i][j].0[lane]);
         filter.measurement_noise = matrix(&lanes.measurement_noise, lane);
         filter.set_aside = Vector3::from_fn(|i, _| lanes.set_aside[i].0[lane]);
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_mut(), self.window.as_ref()) {
@@ -364,15 +451,15 @@ impl Block {
             None => self.initialised[lane] = false,
         }
         self.low_speed[lane] = tracker.low_speed;
-        let TrackerFilter::Plain(AnyFilter::Cubature(filter)) = &tracker.filter else {
-            unreachable!("lanes mode holds cubature filters only");
-        };
+        let filter = cubature::<N>(tracker);
         let lanes = &mut self.filter;
-        for i in 0..3 {
+        for i in 0..N {
             lanes.state[i].0[lane] = filter.state[i];
+            for j in 0..N {
+                lanes.covariance[i][j].0[lane] = filter.spread[(i, j)];
+                lanes.process_noise_rate[i][j].0[lane] = filter.process_noise_rate[(i, j)];
+            }
         }
-        store(&mut lanes.covariance, &filter.spread, lane);
-        store(&mut lanes.process_noise_rate, &filter.process_noise_rate, lane);
         store(&mut lanes.measurement_noise, &filter.measurement_noise, lane);
         for i in 0..3 {
             lanes.set_aside[i].0[lane] = filter.set_aside[i];
@@ -426,7 +513,8 @@ impl Block {
             previous_steer: Pack::zero(),
             previous_ax: Pack::zero(),
             steer: Pack::zero(),
-            measured: self.filter.state,
+            // Harmless measurements for the lanes without a sample.
+            measured: [self.filter.state[0], self.filter.state[1], self.filter.state[2]],
             two_sigma_squared: Pack::splat(2.0),
         };
         let mut any_fast = false;
@@ -591,7 +679,8 @@ impl Block {
                 yaw_rate: f.state[0].0[lane],
                 beta: f.state[1].0[lane],
                 speed: f.state[2].0[lane],
-                covariance: f.covariance.map(|p| p.0[lane]),
+                covariance: [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+                    .map(|(i, k)| f.covariance[i][k].0[lane]),
                 nis: nis.is_finite().then_some(nis),
                 iterations: outcome.iterations[lane],
                 flags,
@@ -603,6 +692,51 @@ impl Block {
 /// A lane's tracker, its configuration error naming the lane.
 fn lane_tracker(config: TrackerConfig, index: usize) -> Result<Tracker, ConfigError> {
     Tracker::new(config).map_err(|e| ConfigError::new(format!("lanes[{index}].{}", e.field), e.message))
+}
+
+/// The covariance-form cubature filter on `N` states of a lanes-mode
+/// lane's tracker.
+fn cubature<const N: usize>(tracker: &Tracker) -> &CubatureFilter<N, CHANNELS> {
+    let filter: &dyn Any = match &tracker.filter {
+        TrackerFilter::Plain(AnyFilter::Cubature(filter)) => filter,
+        TrackerFilter::Augmented(augmented) => match augmented.filter() {
+            AnyFilter::Cubature(filter) => filter,
+            _ => unreachable!("lanes mode holds cubature filters only"),
+        },
+        _ => unreachable!("lanes mode holds cubature filters only"),
+    };
+    filter
+        .downcast_ref()
+        .expect("a lanes-mode lane has its block's state count")
+}
+
+/// [`cubature`], mutable.
+fn cubature_mut<const N: usize>(tracker: &mut Tracker) -> &mut CubatureFilter<N, CHANNELS> {
+    let filter: &mut dyn Any = match &mut tracker.filter {
+        TrackerFilter::Plain(AnyFilter::Cubature(filter)) => filter,
+        TrackerFilter::Augmented(augmented) => match augmented.filter_mut() {
+            AnyFilter::Cubature(filter) => filter,
+            _ => unreachable!("lanes mode holds cubature filters only"),
+        },
+        _ => unreachable!("lanes mode holds cubature filters only"),
+    };
+    filter
+        .downcast_mut()
+        .expect("a lanes-mode lane has its block's state count")
+}
+
+/// A diagonal over `N` states: `head` for `[r, β, u]`, `tail` for ζ (the
+/// tracker's `state_diagonal`).
+fn state_diagonal<const N: usize>(head: [f64; STATES], tail: f64) -> [f64; N] {
+    std::array::from_fn(|i| if i < STATES { head[i] } else { tail })
+}
+
+/// The floor and ceiling of the adapted Q rate's diagonal on `N` states:
+/// ζ's rate is held at its configured value (SPEC §1.6).
+fn q_bounds<const N: usize>(config: &TrackerConfig) -> ([f64; N], [f64; N]) {
+    let a = &config.filter.adaptation;
+    let zeta = config.filter.augmented.process_noise;
+    (state_diagonal(a.q_floor, zeta), state_diagonal(a.q_ceiling, zeta))
 }
 
 fn matrix(m: &Symmetric, lane: usize) -> Matrix3<f64> {
@@ -619,11 +753,12 @@ fn store(m: &mut Symmetric, value: &Matrix3<f64>, lane: usize) {
 
 /// Every lane's parameters set to `config`'s (the unused lanes of a block
 /// keep them, so that the kernel's arithmetic on them stays harmless).
-fn broadcast_params(tracker: &Tracker) -> ParamLanes {
+fn broadcast_params<const N: usize>(tracker: &Tracker) -> ParamLanes<N> {
     let config = tracker.config();
     let k = &config.filter.correntropy;
     let a = &config.filter.adaptation;
     let splat3 = |x: [f64; 3]| x.map(Pack::splat);
+    let (q_floor, q_ceiling) = q_bounds::<N>(config);
     ParamLanes {
         vehicle: VehicleLanes::splat(&tracker.model, config.min_speed),
         tolerance: Pack::splat(k.tolerance),
@@ -634,23 +769,30 @@ fn broadcast_params(tracker: &Tracker) -> ParamLanes {
         configured_noise: splat3(config.filter.measurement_noise),
         r_floor: splat3(a.r_floor),
         r_ceiling: splat3(a.r_ceiling),
-        q_floor: splat3(a.q_floor),
-        q_ceiling: splat3(a.q_ceiling),
+        q_floor: q_floor.map(Pack::splat),
+        q_ceiling: q_ceiling.map(Pack::splat),
     }
 }
 
-/// Every lane's filter state set to a fresh `tracker`'s: the initial state,
-/// P₀ and the nominal noise (harmless arithmetic in unused lanes).
-fn broadcast_filter(tracker: &Tracker) -> FilterLanes {
+/// Every lane's filter state set to a fresh `tracker`'s: the initial state
+/// (ζ = 0), P₀ and the nominal noise (harmless arithmetic in unused lanes).
+fn broadcast_filter<const N: usize>(tracker: &Tracker) -> FilterLanes<N> {
     let x = tracker.filter().state();
-    let p = tracker.config().initial_covariance();
     let f = &tracker.config().filter;
-    let diagonal = |d: [f64; 3]| [d[0], 0.0, 0.0, d[1], 0.0, d[2]].map(Pack::splat);
+    let square = |d: [f64; N]| {
+        let mut m = [[Pack::zero(); N]; N];
+        for (i, value) in d.into_iter().enumerate() {
+            m[i][i] = Pack::splat(value);
+        }
+        m
+    };
+    let state = state_diagonal([x[0], x[1], x[2].max(1.0)], 0.0);
+    let m = f.measurement_noise;
     FilterLanes {
-        state: [x[0], x[1], x[2].max(1.0)].map(Pack::splat),
-        covariance: [p[(0, 0)], 0.0, 0.0, p[(1, 1)], 0.0, p[(2, 2)]].map(Pack::splat),
-        process_noise_rate: diagonal(f.process_noise),
-        measurement_noise: diagonal(f.measurement_noise),
+        state: state.map(Pack::splat),
+        covariance: square(state_diagonal(f.initial_covariance, f.augmented.initial_variance)),
+        process_noise_rate: square(state_diagonal(f.process_noise, f.augmented.process_noise)),
+        measurement_noise: [m[0], 0.0, 0.0, m[1], 0.0, m[2]].map(Pack::splat),
         set_aside: [Pack::zero(); 3],
     }
 }

@@ -1,6 +1,7 @@
 //! The lanes' counterpart of the measurement updates of `cubature.rs`: the
 //! cubature Kalman update (SPEC §4.1) and the iterated maximum-correntropy
-//! update (SPEC §4.3) in covariance form, for every lane of a block.
+//! update (SPEC §4.3) in covariance form, for every lane of a block, on N =
+//! 3 or 4 states and the three channels.
 //!
 //! `exp` of the kernel is the scalar `f64` function, called lane by lane.
 
@@ -9,13 +10,13 @@
 
 use super::filter::Points;
 use super::lane::{
-    add, apply, by_index, by_pair, full, map_points, norm_squared, product, product_transposed,
-    select_matrix, select_symmetric, select_vector, subtract, sym_index, Matrix, Symmetric, Vector,
+    add, apply, by_index, by_pair, by_upper, full, norm_squared, product, product_transposed, select_matrix,
+    select_symmetric, select_vector, subtract, sym_index, Matrix, Rows, Square, Symmetric, Vector,
 };
 use super::linalg::{cholesky, cholesky_solve, mahalanobis_squared, right_solve, solve_lower};
 use super::pack::{Mask, Pack, WIDTH};
 use super::step::{ParamLanes, StepLanes};
-use super::vehicle::{measure, VehicleLanes};
+use super::vehicle::{measure_points, VehicleLanes};
 
 /// The structural options of the IMCC update.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,7 +34,7 @@ pub(crate) struct CorrentropyPlan {
 /// exponent and clamped. For an exponent ≤ 0, exp ≤ 1 ≤ λ_min, so the clamp
 /// gives λ_min without calling `exp`.
 #[inline(always)]
-pub(super) fn inflation(exponent: Pack, params: &ParamLanes) -> Pack {
+pub(super) fn inflation<const N: usize>(exponent: Pack, params: &ParamLanes<N>) -> Pack {
     let mut out = [0.0; WIDTH];
     for (l, lambda) in out.iter_mut().enumerate() {
         let e = exponent.0[l];
@@ -50,13 +51,13 @@ pub(super) fn inflation(exponent: Pack, params: &ParamLanes) -> Pack {
 
 /// The updated state and covariance of an update, with the quantities the
 /// adaptation needs.
-pub(super) struct Posterior {
+pub(super) struct Posterior<const N: usize> {
     /// x̂⁺.
-    pub(super) state: Vector,
+    pub(super) state: [Pack; N],
     /// P⁺.
-    pub(super) covariance: Symmetric,
+    pub(super) covariance: Square<N>,
     /// The final gain K̄ (for SPEC §4.4, P36).
-    pub(super) gain: Matrix,
+    pub(super) gain: Rows<N, 3>,
     /// The first-iteration innovation v_k, SPEC §4.4 (P34).
     pub(super) innovation: Vector,
     /// The final kernel value L_r (the adaptation weight ω).
@@ -77,32 +78,31 @@ pub(super) struct Posterior {
 
 /// `CubatureFilter::kalman_covariance` (SPEC §4.1, P15–P19).
 #[inline(always)]
-pub(super) fn kalman_update(
+pub(super) fn kalman_update<const N: usize>(
     vehicle: &VehicleLanes,
-    prior: &Vector,
-    prior_covariance: &Symmetric,
+    prior: &[Pack; N],
+    prior_covariance: &Square<N>,
     noise: &Symmetric,
     input: &StepLanes,
-) -> Posterior {
+) -> Posterior<N> {
     let (factor, mut ok) = cholesky(prior_covariance);
     let points = Points::new(prior, &factor.lower);
-    let images = map_points!(points, x => measure(vehicle, x, input.steer));
+    let images = measure_points(vehicle, &points, input.steer);
     let predicted = images.mean();
     let z_dev = images.centred(&predicted);
     let x_dev = points.centred(prior);
-    let z_spread = z_dev.spread();
+    let z_spread = z_dev.measurement_spread();
     let innovation_covariance: Symmetric =
         by_pair!(i, k => z_spread[sym_index(i, k)] + noise[sym_index(i, k)]);
     let cross_covariance = x_dev.cross(&z_dev);
     let innovation = subtract(&input.measured, &predicted);
-    let (innovation_factor, factor_ok) = cholesky(&innovation_covariance);
+    let (innovation_factor, factor_ok) = cholesky(&full(&innovation_covariance));
     ok = ok & factor_ok;
     let gain = right_solve(&innovation_factor, &cross_covariance);
     let shrink = product_transposed(&product(&gain, &full(&innovation_covariance)), &gain);
-    let prior_full = full(prior_covariance);
-    let covariance = by_pair!(i, k => {
-        let upper = prior_full[i][k] - shrink[i][k];
-        let lower = prior_full[k][i] - shrink[k][i];
+    let covariance = by_upper!(N, i, k => {
+        let upper = prior_covariance[i][k] - shrink[i][k];
+        let lower = prior_covariance[k][i] - shrink[k][i];
         (upper + lower) * Pack::splat(0.5)
     });
     Posterior {
@@ -125,30 +125,31 @@ pub(super) fn kalman_update(
 /// results are frozen while the others go on.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(super) fn correntropy_update(
+pub(super) fn correntropy_update<const N: usize>(
     plan: &CorrentropyPlan,
     weighted: bool,
-    params: &ParamLanes,
-    prior: &Vector,
-    prior_covariance: &Symmetric,
+    params: &ParamLanes<N>,
+    prior: &[Pack; N],
+    prior_covariance: &Square<N>,
     nominal_noise: &Symmetric,
     input: &StepLanes,
-) -> Posterior {
+) -> Posterior<N> {
     let vehicle = &params.vehicle;
     let (factor, mut ok) = cholesky(prior_covariance);
-    let (noise_factor, noise_ok) = cholesky(nominal_noise);
+    let (noise_factor, noise_ok) = cholesky(&full(nominal_noise));
     ok = ok & noise_ok;
     let two_sigma_squared = input.two_sigma_squared;
 
-    let zero_matrix = [[Pack::zero(); 3]; 3];
+    let zero_matrix: Matrix = [[Pack::zero(); 3]; 3];
+    let zero_gain: Rows<N, 3> = [[Pack::zero(); 3]; N];
     let mut iterate = *prior;
     let mut running = input.fast;
     let mut first_innovation = [Pack::zero(); 3];
     let mut first_distance_squared = Pack::zero();
     let mut nis = Pack::zero();
     let mut iterations = [0u8; WIDTH];
-    let mut gain = zero_matrix;
-    let mut cross_covariance = zero_matrix;
+    let mut gain = zero_gain;
+    let mut cross_covariance = zero_gain;
     let mut spread_measurement: Symmetric = [Pack::zero(); 6];
     let mut last_distance_squared = Pack::zero();
     let mut largest_inflation = Pack::splat(1.0);
@@ -156,15 +157,20 @@ pub(super) fn correntropy_update(
     for it in 1..=plan.max_iterations {
         // Step 1: points around the iterate, P⁰_zz (no R), P_xz, H.
         let points = Points::new(&iterate, &factor.lower);
-        let images = map_points!(points, x => measure(vehicle, x, input.steer));
+        let images = measure_points(vehicle, &points, input.steer);
         let predicted = images.mean();
         let z_dev = images.centred(&predicted);
         let x_dev = points.centred(&iterate);
-        let spread = z_dev.spread();
+        let spread = z_dev.measurement_spread();
         let cross = x_dev.cross(&z_dev);
         // H = (P⁻⁻¹·P_xz)ᵀ: row c of H solves column c of P_xz.
-        let pseudo_observation: Matrix =
-            by_index!(c => cholesky_solve(&factor, &[cross[0][c], cross[1][c], cross[2][c]]));
+        let pseudo_observation: Rows<3, N> = by_index!(c => {
+            let mut column = [Pack::zero(); N];
+            for (i, entry) in column.iter_mut().enumerate() {
+                *entry = cross[i][c];
+            }
+            cholesky_solve(&factor, &column)
+        });
         let innovation = subtract(&input.measured, &predicted);
 
         // Step 2: kernel distances at the iterate.
@@ -209,7 +215,7 @@ pub(super) fn correntropy_update(
             first_distance_squared = distance_squared;
             let nominal: Symmetric =
                 by_pair!(i, k => spread[sym_index(i, k)] + nominal_noise[sym_index(i, k)]);
-            let (nominal_factor, nominal_ok) = cholesky(&nominal);
+            let (nominal_factor, nominal_ok) = cholesky(&full(&nominal));
             ok = ok & nominal_ok;
             nis = mahalanobis_squared(&nominal_factor, &innovation);
         }
@@ -217,7 +223,7 @@ pub(super) fn correntropy_update(
         // Step 4: K̄ = P_xz·(P⁰_zz + λR)⁻¹.
         let noise_part = product_transposed(&inflated, &inflated);
         let total: Symmetric = by_pair!(i, k => spread[sym_index(i, k)] + noise_part[i][k]);
-        let (total_factor, total_ok) = cholesky(&total);
+        let (total_factor, total_ok) = cholesky(&full(&total));
         ok = ok & (total_ok | !running);
         let step_gain = right_solve(&total_factor, &cross);
 
@@ -248,14 +254,13 @@ pub(super) fn correntropy_update(
     }
 
     // SPEC §4.3 (P31) with the final K̄ and the nominal R.
-    let prior_full = full(prior_covariance);
     let gain_cross = product_transposed(&gain, &cross_covariance);
     let measurement_total =
         full(&by_pair!(i, k => spread_measurement[sym_index(i, k)] + nominal_noise[sym_index(i, k)]));
     let noise_term = product_transposed(&product(&gain, &measurement_total), &gain);
-    let covariance = by_pair!(i, k => {
-        let upper = prior_full[i][k] - gain_cross[i][k] - gain_cross[k][i] + noise_term[i][k];
-        let lower = prior_full[k][i] - gain_cross[k][i] - gain_cross[i][k] + noise_term[k][i];
+    let covariance = by_upper!(N, i, k => {
+        let upper = prior_covariance[i][k] - gain_cross[i][k] - gain_cross[k][i] + noise_term[i][k];
+        let lower = prior_covariance[k][i] - gain_cross[k][i] - gain_cross[i][k] + noise_term[k][i];
         (upper + lower) * Pack::splat(0.5)
     });
     let weight = if weighted {

@@ -7,7 +7,8 @@
 
 use super::adaptation::{HistoryLanes, WindowLanes};
 use super::cubature::{correntropy_update, kalman_update, CorrentropyPlan, Posterior};
-use super::lane::{Symmetric, Vector};
+use super::lane::{Square, Symmetric};
+use super::pack::Pack;
 use super::step::{step_lanes, FilterLanes, Outcome, ParamLanes, Plan, StepLanes};
 use super::vehicle::VehicleLanes;
 
@@ -20,25 +21,25 @@ use super::vehicle::VehicleLanes;
 /// Kalman update on its own).
 pub(super) trait Isa {
     /// [`kalman_update`].
-    fn kalman_update(
+    fn kalman_update<const N: usize>(
         vehicle: &VehicleLanes,
-        prior: &Vector,
-        prior_covariance: &Symmetric,
+        prior: &[Pack; N],
+        prior_covariance: &Square<N>,
         noise: &Symmetric,
         input: &StepLanes,
-    ) -> Posterior;
+    ) -> Posterior<N>;
 
     /// [`correntropy_update`].
     #[allow(clippy::too_many_arguments)]
-    fn correntropy_update(
+    fn correntropy_update<const N: usize>(
         plan: &CorrentropyPlan,
         weighted: bool,
-        params: &ParamLanes,
-        prior: &Vector,
-        prior_covariance: &Symmetric,
+        params: &ParamLanes<N>,
+        prior: &[Pack; N],
+        prior_covariance: &Square<N>,
         nominal_noise: &Symmetric,
         input: &StepLanes,
-    ) -> Posterior;
+    ) -> Posterior<N>;
 }
 
 /// The baseline target: everything inlined into [`step_portable`].
@@ -46,26 +47,26 @@ struct Portable;
 
 impl Isa for Portable {
     #[inline(always)]
-    fn kalman_update(
+    fn kalman_update<const N: usize>(
         vehicle: &VehicleLanes,
-        prior: &Vector,
-        prior_covariance: &Symmetric,
+        prior: &[Pack; N],
+        prior_covariance: &Square<N>,
         noise: &Symmetric,
         input: &StepLanes,
-    ) -> Posterior {
+    ) -> Posterior<N> {
         kalman_update(vehicle, prior, prior_covariance, noise, input)
     }
 
     #[inline(always)]
-    fn correntropy_update(
+    fn correntropy_update<const N: usize>(
         plan: &CorrentropyPlan,
         weighted: bool,
-        params: &ParamLanes,
-        prior: &Vector,
-        prior_covariance: &Symmetric,
+        params: &ParamLanes<N>,
+        prior: &[Pack; N],
+        prior_covariance: &Square<N>,
         nominal_noise: &Symmetric,
         input: &StepLanes,
-    ) -> Posterior {
+    ) -> Posterior<N> {
         correntropy_update(
             plan,
             weighted,
@@ -86,28 +87,28 @@ struct Avx2;
 #[cfg(target_arch = "x86_64")]
 impl Isa for Avx2 {
     #[inline(always)]
-    fn kalman_update(
+    fn kalman_update<const N: usize>(
         vehicle: &VehicleLanes,
-        prior: &Vector,
-        prior_covariance: &Symmetric,
+        prior: &[Pack; N],
+        prior_covariance: &Square<N>,
         noise: &Symmetric,
         input: &StepLanes,
-    ) -> Posterior {
+    ) -> Posterior<N> {
         // SAFETY: only `step_avx2` uses `Avx2`, and it runs only where AVX2
         // and FMA were detected.
         unsafe { kalman_update_avx2(vehicle, prior, prior_covariance, noise, input) }
     }
 
     #[inline(always)]
-    fn correntropy_update(
+    fn correntropy_update<const N: usize>(
         plan: &CorrentropyPlan,
         weighted: bool,
-        params: &ParamLanes,
-        prior: &Vector,
-        prior_covariance: &Symmetric,
+        params: &ParamLanes<N>,
+        prior: &[Pack; N],
+        prior_covariance: &Square<N>,
         nominal_noise: &Symmetric,
         input: &StepLanes,
-    ) -> Posterior {
+    ) -> Posterior<N> {
         // SAFETY: as above.
         unsafe {
             correntropy_update_avx2(
@@ -127,13 +128,13 @@ impl Isa for Avx2 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn kalman_update_avx2(
+fn kalman_update_avx2<const N: usize>(
     vehicle: &VehicleLanes,
-    prior: &Vector,
-    prior_covariance: &Symmetric,
+    prior: &[Pack; N],
+    prior_covariance: &Square<N>,
     noise: &Symmetric,
     input: &StepLanes,
-) -> Posterior {
+) -> Posterior<N> {
     kalman_update(vehicle, prior, prior_covariance, noise, input)
 }
 
@@ -141,15 +142,15 @@ fn kalman_update_avx2(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn correntropy_update_avx2(
+fn correntropy_update_avx2<const N: usize>(
     plan: &CorrentropyPlan,
     weighted: bool,
-    params: &ParamLanes,
-    prior: &Vector,
-    prior_covariance: &Symmetric,
+    params: &ParamLanes<N>,
+    prior: &[Pack; N],
+    prior_covariance: &Square<N>,
     nominal_noise: &Symmetric,
     input: &StepLanes,
-) -> Posterior {
+) -> Posterior<N> {
     correntropy_update(
         plan,
         weighted,
@@ -162,15 +163,15 @@ fn correntropy_update_avx2(
 }
 
 /// [`step_lanes`] compiled for the baseline target.
-fn step_portable(
+fn step_portable<const N: usize>(
     plan: &Plan,
-    params: &ParamLanes,
-    lanes: &mut FilterLanes,
+    params: &ParamLanes<N>,
+    lanes: &mut FilterLanes<N>,
     window: Option<&mut WindowLanes>,
     history: Option<&mut HistoryLanes>,
     input: &StepLanes,
 ) -> Outcome {
-    step_lanes::<Portable>(plan, params, lanes, window, history, input)
+    step_lanes::<Portable, N>(plan, params, lanes, window, history, input)
 }
 
 /// [`step_lanes`] compiled with AVX2 and FMA enabled (wider registers; Rust
@@ -178,24 +179,24 @@ fn step_portable(
 /// same as [`step_portable`]'s).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn step_avx2(
+fn step_avx2<const N: usize>(
     plan: &Plan,
-    params: &ParamLanes,
-    lanes: &mut FilterLanes,
+    params: &ParamLanes<N>,
+    lanes: &mut FilterLanes<N>,
     window: Option<&mut WindowLanes>,
     history: Option<&mut HistoryLanes>,
     input: &StepLanes,
 ) -> Outcome {
-    step_lanes::<Avx2>(plan, params, lanes, window, history, input)
+    step_lanes::<Avx2, N>(plan, params, lanes, window, history, input)
 }
 
 /// One fast step of a block, with AVX2/FMA when this CPU has them. (An
 /// AVX-512 build of the same kernel measured slower here, up to 1.5× for
 /// IMCC-AICKF, and is not offered.)
-pub(crate) fn step(
+pub(crate) fn step<const N: usize>(
     plan: &Plan,
-    params: &ParamLanes,
-    lanes: &mut FilterLanes,
+    params: &ParamLanes<N>,
+    lanes: &mut FilterLanes<N>,
     window: Option<&mut WindowLanes>,
     history: Option<&mut HistoryLanes>,
     input: &StepLanes,

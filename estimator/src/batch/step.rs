@@ -25,12 +25,12 @@ use super::cubature::CorrentropyPlan;
 use super::dispatch::Isa;
 use super::filter::Points;
 use super::lane::{
-    by_index, by_pair, full, map_points, product, product_transposed, select_symmetric, select_vector,
-    subtract, sym_index, Symmetric, Vector,
+    by_index, by_pair, by_upper, full, product, product_transposed, select_matrix, select_symmetric,
+    select_vector, subtract, sym_index, upper, Square, Symmetric, Vector,
 };
 use super::linalg::cholesky;
 use super::pack::{Mask, Pack, WIDTH};
-use super::vehicle::{measure, transition, VehicleLanes};
+use super::vehicle::{measure_points, transition, VehicleLanes};
 use crate::cubature::SET_ASIDE_INFLATION;
 
 /// What the kernel does, the same for every lane of a block: the structural
@@ -38,6 +38,9 @@ use crate::cubature::SET_ASIDE_INFLATION;
 /// their plans are equal; the numbers may differ lane by lane.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Plan {
+    /// The state count: 3 for `[r, β, u]`, 4 with the stiffness scale
+    /// (SPEC §1.6). A block's arrays hold one state count.
+    pub(crate) states: usize,
     /// The IMCC update (SPEC §4.3) with these options, or the cubature
     /// Kalman update (SPEC §4.1) when `None`.
     pub(crate) correntropy: Option<CorrentropyPlan>,
@@ -45,9 +48,9 @@ pub(crate) struct Plan {
     pub(crate) adaptation: Option<AdaptationPlan>,
 }
 
-/// The numeric options of each lane's filter.
+/// The numeric options of each lane's filter on N states.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct ParamLanes {
+pub(crate) struct ParamLanes<const N: usize> {
     /// The vehicle model.
     pub(crate) vehicle: VehicleLanes,
     /// The IMCC stopping tolerance ε (SPEC §4.3 step 6).
@@ -67,21 +70,22 @@ pub(crate) struct ParamLanes {
     pub(crate) r_floor: Vector,
     /// Ceilings of the adapted R's diagonal.
     pub(crate) r_ceiling: Vector,
-    /// Floors of the adapted Q rate's diagonal.
-    pub(crate) q_floor: Vector,
-    /// Ceilings of the adapted Q rate's diagonal.
-    pub(crate) q_ceiling: Vector,
+    /// Floors of the adapted Q rate's diagonal (ζ's: its fixed rate).
+    pub(crate) q_floor: [Pack; N],
+    /// Ceilings of the adapted Q rate's diagonal (ζ's: its fixed rate).
+    pub(crate) q_ceiling: [Pack; N],
 }
 
-/// The filter state of each lane that the fast path reads and writes.
+/// The filter state of each lane on N states that the fast path reads and
+/// writes.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct FilterLanes {
-    /// x̂ = [r, β, u].
-    pub(crate) state: Vector,
+pub(crate) struct FilterLanes<const N: usize> {
+    /// x̂ = [r, β, u], or [r, β, u, ζ].
+    pub(crate) state: [Pack; N],
     /// P.
-    pub(crate) covariance: Symmetric,
+    pub(crate) covariance: Square<N>,
     /// The current (adapted or nominal) Q rate.
-    pub(crate) process_noise_rate: Symmetric,
+    pub(crate) process_noise_rate: Square<N>,
     /// The current (adapted or nominal) R.
     pub(crate) measurement_noise: Symmetric,
     /// How long each channel has been set aside, s (SPEC §4.7).
@@ -134,10 +138,10 @@ pub(crate) struct Outcome {
 /// update, §4.4 adaptation, §4.6 checks); commits the lanes that stayed on
 /// the fast path.
 #[inline(always)]
-pub(super) fn step_lanes<I: Isa>(
+pub(super) fn step_lanes<I: Isa, const N: usize>(
     plan: &Plan,
-    params: &ParamLanes,
-    lanes: &mut FilterLanes,
+    params: &ParamLanes<N>,
+    lanes: &mut FilterLanes<N>,
     window: Option<&mut WindowLanes>,
     history: Option<&mut HistoryLanes>,
     input: &StepLanes,
@@ -149,8 +153,8 @@ pub(super) fn step_lanes<I: Isa>(
     let images = transition(vehicle, &points, input);
     let prior = images.mean();
     let spread = images.centred(&prior).spread();
-    let prior_covariance: Symmetric =
-        by_pair!(i, k => spread[sym_index(i, k)] + lanes.process_noise_rate[sym_index(i, k)] * input.dt);
+    let prior_covariance: Square<N> =
+        by_upper!(N, i, k => spread[i][k] + lanes.process_noise_rate[i][k] * input.dt);
 
     let weighted = plan.adaptation.is_some_and(|a| a.weighted);
     let posterior = match &plan.correntropy {
@@ -175,7 +179,7 @@ pub(super) fn step_lanes<I: Isa>(
     // The tracker's checks (SPEC §4.6): finite state and covariance, and a
     // covariance that factorises (its factor also serves the adaptation).
     let mut ok = input.fast & predict_ok & posterior.ok;
-    for v in posterior.state.iter().chain(&posterior.covariance) {
+    for v in posterior.state.iter().chain(posterior.covariance.iter().flatten()) {
         ok = ok & v.finite();
     }
     let (posterior_factor, posterior_ok) = cholesky(&posterior.covariance);
@@ -185,9 +189,9 @@ pub(super) fn step_lanes<I: Isa>(
     if let (Some(adaptation), Some(window)) = (&plan.adaptation, window) {
         // SPEC §4.4 (P34–P37): post-fit residual from points of the posterior.
         let points = Points::new(&posterior.state, &posterior_factor.lower);
-        let images = map_points!(points, x => measure(vehicle, x, input.steer));
+        let images = measure_points(vehicle, &points, input.steer);
         let fitted = images.mean();
-        let fitted_spread = images.centred(&fitted).spread();
+        let fitted_spread = images.centred(&fitted).measurement_spread();
         let residual = subtract(&input.measured, &fitted);
         for v in residual.iter().chain(&posterior.innovation) {
             ok = ok & v.finite();
@@ -215,17 +219,18 @@ pub(super) fn step_lanes<I: Isa>(
                         residual_sum[index] / total + fitted_spread[index]
                     }
                 });
-                let (r, valid) = bounded(&candidate, &params.r_floor, &params.r_ceiling);
-                lanes.measurement_noise = select_symmetric(estimated & valid, &r, &lanes.measurement_noise);
+                let (r, valid) = bounded(&full(&candidate), &params.r_floor, &params.r_ceiling);
+                lanes.measurement_noise =
+                    select_symmetric(estimated & valid, &upper(&r), &lanes.measurement_noise);
             }
             if adaptation.adapt_q {
                 // SPEC §4.4 (P36): Q = K̄·E^v·K̄ᵀ, as a rate.
                 let spread = full(&by_pair!(i, k => innovation_sum[sym_index(i, k)] / total));
                 let q = product_transposed(&product(&posterior.gain, &spread), &posterior.gain);
-                let candidate: Symmetric =
-                    by_pair!(i, k => (q[i][k] / input.dt + q[k][i] / input.dt) * Pack::splat(0.5));
+                let candidate: Square<N> =
+                    by_upper!(N, i, k => (q[i][k] / input.dt + q[k][i] / input.dt) * Pack::splat(0.5));
                 let (q, valid) = bounded(&candidate, &params.q_floor, &params.q_ceiling);
-                lanes.process_noise_rate = select_symmetric(estimated & valid, &q, &lanes.process_noise_rate);
+                lanes.process_noise_rate = select_matrix(estimated & valid, &q, &lanes.process_noise_rate);
             }
         }
     }
@@ -241,7 +246,7 @@ pub(super) fn step_lanes<I: Isa>(
         lanes.set_aside = select_vector(ok, &counted, &lanes.set_aside);
     }
     lanes.state = select_vector(ok, &posterior.state, &lanes.state);
-    lanes.covariance = select_symmetric(ok, &posterior.covariance, &lanes.covariance);
+    lanes.covariance = select_matrix(ok, &posterior.covariance, &lanes.covariance);
     if let Some(history) = history {
         history.push(ok, posterior.first_distance_squared);
     }

@@ -1,16 +1,19 @@
-//! The lanes' counterpart of `vehicle.rs` and `tyre.rs`: the single-track
-//! model's numbers per lane and its transition (with Euler sub-steps) and
-//! measurement functions (SPEC §1–2, P1–P4), with each lane's tyre law —
-//! linear, or the Fiala tyre saturating at μ·F_z (SPEC §1.4) — and roll
-//! term (SPEC §1.5).
+//! The lanes' counterpart of `vehicle.rs`, `augmented.rs` and `tyre.rs`:
+//! the single-track model's numbers per lane and its transition (with Euler
+//! sub-steps) and measurement functions (SPEC §1–2, P1–P4), with each lane's
+//! tyre law — linear, or the Fiala tyre saturating at μ·F_z (SPEC §1.4) —
+//! and roll term (SPEC §1.5), on the three states `[r, β, u]` or on the four
+//! of the stiffness-scale model `[r, β, u, ζ]` (SPEC §1.6: both axles fed
+//! the slips scaled by `e^ζ`, ζ held to ±`MAX_LOG_SCALE`, `ζ̇ = 0`).
 //!
-//! `tan`, `sin` and `cos` are the scalar `f64` functions, called lane by
-//! lane.
+//! `tan`, `exp`, `sin` and `cos` are the scalar `f64` functions, called
+//! lane by lane.
 
 use super::filter::Points;
-use super::lane::{by_index, select_vector, Vector, ONE};
+use super::lane::{select_vector, Vector, ONE};
 use super::pack::{Mask, Pack, WIDTH};
 use super::step::StepLanes;
+use crate::augmented::{AUGMENTED_STATES, LOG_STIFFNESS_SCALE, MAX_LOG_SCALE};
 use crate::tyre::{AxleTyre, TyreModel, GRAVITY};
 use crate::vehicle::SingleTrack;
 
@@ -125,13 +128,33 @@ impl VehicleLanes {
         self.any_roll = self.roll_gradient.0.iter().any(|k| *k != 0.0);
     }
 
-    /// The axle forces `(F_yf, F_yr)` at yaw rate `r`, sideslip `beta`,
-    /// `1/u_eff` and steering `steer` (SPEC §1, §1.4), as
-    /// `SingleTrack::lateral_forces`.
+    /// The guarded speed u_eff: `SingleTrack`'s `max(u, u_min)` on three
+    /// states, `AugmentedSingleTrack::guarded_speed` (u_min where
+    /// `u ≤ u_min`) on four.
     #[inline(always)]
-    fn lateral_forces(&self, r: Pack, beta: Pack, inverse_speed: Pack, steer: Pack) -> (Pack, Pack) {
-        let slip_front = beta + self.cg_to_front * r * inverse_speed - steer;
-        let slip_rear = beta - self.cg_to_rear * r * inverse_speed;
+    fn guarded_speed<const N: usize>(&self, speed: Pack) -> Pack {
+        if N == AUGMENTED_STATES {
+            Pack::select(speed.le(self.min_speed), self.min_speed, speed)
+        } else {
+            speed.max(self.min_speed)
+        }
+    }
+
+    /// The axle forces `(F_yf, F_yr)` at the state `x`, `1/u_eff` and
+    /// steering `steer` (SPEC §1, §1.4), as `SingleTrack::lateral_forces`;
+    /// on four states with the slips scaled by `s = e^ζ` (SPEC §1.6), as
+    /// `AugmentedSingleTrack::axle_forces`.
+    #[inline(always)]
+    fn lateral_forces<const N: usize>(&self, x: &[Pack; N], inverse_speed: Pack, steer: Pack) -> (Pack, Pack) {
+        let (r, beta) = (x[0], x[1]);
+        let mut slip_front = beta + self.cg_to_front * r * inverse_speed - steer;
+        let mut slip_rear = beta - self.cg_to_rear * r * inverse_speed;
+        if N == AUGMENTED_STATES {
+            let held = x[LOG_STIFFNESS_SCALE.min(N - 1)].map(|z| z.clamp(-MAX_LOG_SCALE, MAX_LOG_SCALE));
+            let scale = held.exp();
+            slip_front = scale * slip_front;
+            slip_rear = scale * slip_rear;
+        }
         (
             self.front.force(slip_front, self.fiala, self.any_fiala),
             self.rear.force(slip_rear, self.fiala, self.any_fiala),
@@ -157,55 +180,54 @@ impl VehicleLanes {
     }
 }
 
-/// `SingleTrack::derivative`, SPEC §1.2 (P1)–(P3), given `tan β` of `x`.
+/// `SingleTrack::derivative` (`AugmentedSingleTrack::derivative` on four
+/// states, whose ζ̇ is 0), SPEC §1.2 (P1)–(P3), given `tan β` of `x`.
 #[inline(always)]
-pub(super) fn derivative(
+pub(super) fn derivative<const N: usize>(
     vehicle: &VehicleLanes,
-    x: &Vector,
+    x: &[Pack; N],
     tan_beta: Pack,
     steer: Pack,
     ax: Pack,
-) -> Vector {
-    let u = x[2].max(vehicle.min_speed);
+) -> [Pack; N] {
+    let u = vehicle.guarded_speed::<N>(x[2]);
     let inverse_speed = Pack::splat(ONE) / u;
-    let (r, beta) = (x[0], x[1]);
-    let (front, rear) = vehicle.lateral_forces(r, beta, inverse_speed, steer);
+    let r = x[0];
+    let (front, rear) = vehicle.lateral_forces(x, inverse_speed, steer);
     let lateral_speed = u * tan_beta;
-    [
-        (vehicle.cg_to_front * front - vehicle.cg_to_rear * rear) * vehicle.inverse_yaw_inertia,
-        (front + rear) * inverse_speed * vehicle.inverse_mass - r,
-        ax + lateral_speed * r,
-    ]
+    let mut d = [Pack::zero(); N];
+    d[0] = (vehicle.cg_to_front * front - vehicle.cg_to_rear * rear) * vehicle.inverse_yaw_inertia;
+    d[1] = (front + rear) * inverse_speed * vehicle.inverse_mass - r;
+    d[2] = ax + lateral_speed * r;
+    d
 }
 
-/// `SingleTrack::transition` of every cubature point, with Euler sub-steps
+/// The model's transition of every cubature point, with Euler sub-steps
 /// (SPEC §1).
 ///
-/// The factor is lower triangular, so the third pair of points keeps the
-/// mean's β exactly: on the first sub-step their `tan β` is one call.
+/// The factor is lower triangular, so the points of the third and later
+/// pairs keep the mean's β exactly: on the first sub-step their `tan β` is
+/// one call.
 #[inline(always)]
-pub(super) fn transition(vehicle: &VehicleLanes, points: &Points, input: &StepLanes) -> Points {
+pub(super) fn transition<const N: usize>(
+    vehicle: &VehicleLanes,
+    points: &Points<N, N>,
+    input: &StepLanes,
+) -> Points<N, N> {
     let shared = points.plus[2][1].tan();
     let mut images = *points;
     for s in 0..input.most_substeps {
-        let (third_plus, third_minus) = if s == 0 {
-            (shared, shared)
-        } else {
-            (images.plus[2][1].tan(), images.minus[2][1].tan())
-        };
-        let (p, m) = (&images.plus, &images.minus);
-        images = Points {
-            plus: [
-                substep(vehicle, &p[0], p[0][1].tan(), input, s),
-                substep(vehicle, &p[1], p[1][1].tan(), input, s),
-                substep(vehicle, &p[2], third_plus, input, s),
-            ],
-            minus: [
-                substep(vehicle, &m[0], m[0][1].tan(), input, s),
-                substep(vehicle, &m[1], m[1][1].tan(), input, s),
-                substep(vehicle, &m[2], third_minus, input, s),
-            ],
-        };
+        let current = images;
+        for j in 0..N {
+            let (p, m) = (&current.plus[j], &current.minus[j]);
+            let (tan_plus, tan_minus) = if s == 0 && j >= 2 {
+                (shared, shared)
+            } else {
+                (p[1].tan(), m[1].tan())
+            };
+            images.plus[j] = substep(vehicle, p, tan_plus, input, s);
+            images.minus[j] = substep(vehicle, m, tan_minus, input, s);
+        }
     }
     images
 }
@@ -213,15 +235,19 @@ pub(super) fn transition(vehicle: &VehicleLanes, points: &Points, input: &StepLa
 /// Euler sub-step `s` of one point, `x + dt_s·f(x, w)`, for the lanes that
 /// have that many sub-steps.
 #[inline(always)]
-pub(super) fn substep(
+pub(super) fn substep<const N: usize>(
     vehicle: &VehicleLanes,
-    x: &Vector,
+    x: &[Pack; N],
     tan_beta: Pack,
     input: &StepLanes,
     s: u32,
-) -> Vector {
+) -> [Pack; N] {
     let d = derivative(vehicle, x, tan_beta, input.previous_steer, input.previous_ax);
-    let next = by_index!(i => x[i] + d[i] * input.substep);
+    let mut next = *x;
+    for i in 0..N {
+        // On four states ζ + 0·dt_s, as nalgebra adds the whole vector.
+        next[i] = x[i] + d[i] * input.substep;
+    }
     if input.most_substeps == 1 {
         next
     } else {
@@ -233,14 +259,33 @@ pub(super) fn substep(
     }
 }
 
-/// `SingleTrack::measure`: `h(x, w) = [r, a_y, u]` (SPEC §2, P4), a_y as
-/// the accelerometer reads it (SPEC §1.5).
+/// `SingleTrack::measure` (`AugmentedSingleTrack::measure` on four
+/// states): `h(x, w) = [r, a_y, u]` (SPEC §2, P4), a_y as the accelerometer
+/// reads it (SPEC §1.5).
 #[inline(always)]
-pub(super) fn measure(vehicle: &VehicleLanes, x: &Vector, steer: Pack) -> Vector {
-    let inverse_speed = Pack::splat(ONE) / x[2].max(vehicle.min_speed);
-    let (front, rear) = vehicle.lateral_forces(x[0], x[1], inverse_speed, steer);
+pub(super) fn measure<const N: usize>(vehicle: &VehicleLanes, x: &[Pack; N], steer: Pack) -> Vector {
+    let inverse_speed = Pack::splat(ONE) / vehicle.guarded_speed::<N>(x[2]);
+    let (front, rear) = vehicle.lateral_forces(x, inverse_speed, steer);
     let lateral = (front + rear) * vehicle.inverse_mass;
     [x[0], vehicle.accelerometer_reading(lateral), x[2]]
+}
+
+/// [`measure`] of every cubature point.
+#[inline(always)]
+pub(super) fn measure_points<const N: usize>(
+    vehicle: &VehicleLanes,
+    points: &Points<N, N>,
+    steer: Pack,
+) -> Points<3, N> {
+    let mut images = Points {
+        plus: [[Pack::zero(); 3]; N],
+        minus: [[Pack::zero(); 3]; N],
+    };
+    for j in 0..N {
+        images.plus[j] = measure(vehicle, &points.plus[j], steer);
+        images.minus[j] = measure(vehicle, &points.minus[j], steer);
+    }
+    images
 }
 
 #[cfg(test)]
