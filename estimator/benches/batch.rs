@@ -1,6 +1,8 @@
 //! Vehicle-steps per second of the batch lanes against the online
-//! per-vehicle loop, for CKF and IMCC-AICKF at 1, 100, 1 000 and 10 000
-//! vehicles (issue 6). Run with `cargo bench -p sideslip-estimator --bench batch`.
+//! per-vehicle loop, for CKF and IMCC-AICKF on the linear tyre, and
+//! IMCC-AICKF on the Fiala tyre (μ 1.5) with the online stiffness scale
+//! (SPEC §1.6, four states), at 1, 100, 1 000 and 10 000 vehicles
+//! (issue 6). Run with `cargo bench -p sideslip-estimator --bench batch`.
 //!
 //! Every vehicle has its own parameters (mass, inertia, cornering
 //! stiffness varied by up to ±20 %) and runs 1 000 samples (10 s at 100 Hz)
@@ -28,7 +30,9 @@ use std::time::Duration;
 use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion, Throughput};
 use rayon::prelude::*;
 use sideslip_estimator::batch::Lanes;
-use sideslip_estimator::{Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig};
+use sideslip_estimator::{
+    Augmentation, Estimate, FilterKind, Sample, SampleError, Tracker, TrackerConfig, TyreModel,
+};
 
 /// Samples per vehicle.
 const STEPS: usize = 1_000;
@@ -43,11 +47,11 @@ struct Fleet {
 }
 
 impl Fleet {
-    fn new(kind: FilterKind, vehicles: usize) -> Self {
+    fn new(base: TrackerConfig, vehicles: usize) -> Self {
         let mut rng = common::Rng::new(7);
         let configs = (0..vehicles)
             .map(|_| {
-                let mut config = TrackerConfig::with_kind(kind);
+                let mut config = base;
                 let v = &mut config.vehicle;
                 v.mass *= rng.range(0.8, 1.2);
                 v.yaw_inertia *= rng.range(0.8, 1.2);
@@ -121,11 +125,25 @@ fn lanes_step(fleet: &Fleet, lanes: &mut Lanes) -> f64 {
     sum
 }
 
+/// The benchmarked filters: a name and the configuration every vehicle's
+/// is varied from.
+fn cases() -> [(&'static str, TrackerConfig); 3] {
+    let mut scaled = TrackerConfig::with_kind(FilterKind::ImccAickf);
+    scaled.vehicle.tyre = TyreModel::Fiala;
+    scaled.vehicle.friction = 1.5;
+    scaled.vehicle.augment = Augmentation::StiffnessScale;
+    [
+        ("ckf", TrackerConfig::with_kind(FilterKind::Ckf)),
+        ("imcc-aickf", TrackerConfig::with_kind(FilterKind::ImccAickf)),
+        ("imcc-aickf-fiala-scale", scaled),
+    ]
+}
+
 fn batch(c: &mut Criterion) {
-    for kind in [FilterKind::Ckf, FilterKind::ImccAickf] {
-        let mut group = c.benchmark_group(format!("batch/{kind}"));
+    for (name, base) in cases() {
+        let mut group = c.benchmark_group(format!("batch/{name}"));
         for vehicles in [1, 100, 1_000, 10_000] {
-            let fleet = Fleet::new(kind, vehicles);
+            let fleet = Fleet::new(base, vehicles);
             group.throughput(Throughput::Elements((vehicles * STEPS) as u64));
             if vehicles >= 1_000 {
                 group.sample_size(10).measurement_time(Duration::from_secs(10));

@@ -100,8 +100,8 @@ fn a_step_allocates_nothing() {
     }
 }
 
-/// A `Lanes::step_sequential` over a fleet of mixed kinds (lanes kernel and
-/// scalar lanes) on the varied samples allocates nothing.
+/// A `Lanes::step_sequential` over a fleet of mixed kinds and state counts
+/// (lanes kernel and scalar lanes) on the varied samples allocates nothing.
 #[test]
 fn a_lanes_step_allocates_nothing() {
     let samples = varied_samples();
@@ -114,6 +114,13 @@ fn a_lanes_step_allocates_nothing() {
     let mut saturating = TrackerConfig::default();
     saturating.vehicle.tyre = TyreModel::Fiala;
     configs.push(saturating);
+    // Blocks of four-state lanes (SPEC §1.6), with Q adapted on four states.
+    for mut scaled in [common::all_options_config(), TrackerConfig::with_kind(FilterKind::Ckf)] {
+        scaled.vehicle.tyre = TyreModel::Fiala;
+        scaled.vehicle.friction = 1.5;
+        scaled.vehicle.augment = Augmentation::StiffnessScale;
+        configs.extend([scaled; 9]);
+    }
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut out = vec![None; configs.len()];
     let mut row = vec![None; configs.len()];

@@ -4,7 +4,9 @@
 //! duplicate samples, outliers, sensor faults long enough for a
 //! re-admission (SPEC §4.7), long intervals with sub-steps, idle lanes)
 //! give, at every step and for every filter kind, the estimate or error a
-//! `Tracker` with the lane's configuration gives.
+//! `Tracker` with the lane's configuration gives: on three states and on
+//! the four of the online stiffness scale (SPEC §1.6), in blocks of one
+//! state count and in fleets that mix them.
 
 mod common;
 
@@ -12,8 +14,8 @@ use common::{steering_manoeuvre, Rng, SENSOR_STD};
 use nalgebra::Vector3;
 use sideslip_estimator::batch::{run_fleet, Lanes, Mode, WIDTH};
 use sideslip_estimator::{
-    flags, Controls, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Model, Sample, SampleError,
-    SingleTrack, Tracker, TrackerConfig, TyreModel, VehicleParams,
+    flags, Augmentation, Controls, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Model, Sample,
+    SampleError, SingleTrack, Tracker, TrackerConfig, TyreModel, VehicleParams,
 };
 
 /// Largest relative difference allowed between a lane and its tracker.
@@ -111,6 +113,12 @@ fn hazardous_track(seed: u64, len: usize) -> Vec<Sample> {
         previous_t = s.t_us.max(previous_t);
     }
     samples
+}
+
+/// `config` with the online stiffness scale (SPEC §1.6): four states.
+fn augmented(mut config: TrackerConfig) -> TrackerConfig {
+    config.vehicle.augment = Augmentation::StiffnessScale;
+    config
 }
 
 /// `base` with this lane's vehicle and noise varied.
@@ -218,6 +226,8 @@ fn every_kind_agrees_with_the_tracker_at_every_step() {
     for (i, kind) in FilterKind::ALL.into_iter().enumerate() {
         // 13 lanes: one full block and a partial one.
         assert_fleet_agrees(TrackerConfig::with_kind(kind), 13, 100 + i as u64, kind.name());
+        let label = format!("{kind}, stiffness scale");
+        assert_fleet_agrees(augmented(TrackerConfig::with_kind(kind)), 13, 150 + i as u64, &label);
     }
 }
 
@@ -260,6 +270,21 @@ fn every_option_of_the_lanes_kernel_agrees() {
     let mut substeps = TrackerConfig::with_kind(FilterKind::ImccAickf);
     substeps.max_substep = 0.004;
     assert_fleet_agrees(substeps, 10, 35, "imcc-aickf with sub-steps on every sample");
+    // The same options on four states (SPEC §1.6): Q adapted over r, β, u
+    // with ζ's rate held, a fixed or adaptive width, sub-steps.
+    for (seed, (config, label)) in [
+        (options, "per-channel kernel, adaptive width, Q adaptation, weighted"),
+        (fixed, "imcc-ckf with a fixed kernel width"),
+        (joint_q, "aickf with Q adaptation, window 5"),
+        (many, "imcc-aickf, J = 6"),
+        (substeps, "imcc-aickf with sub-steps on every sample"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let label = format!("{label}, stiffness scale");
+        assert_fleet_agrees(augmented(config), 10, 36 + seed as u64, &label);
+    }
 }
 
 /// The sensor faults of the random tracks set channels aside long enough
@@ -283,7 +308,11 @@ fn readmissions_agree_with_the_tracker() {
                 config.filter.correntropy.kernel_width = width;
                 config.filter.correntropy.kernel = shape;
                 config.filter.correntropy.readmit_after = 0.1;
-                let label = format!("{kind}, {width:?}, {shape:?}");
+                // Every other case on four states (SPEC §1.6).
+                if (j + s) % 2 == 1 {
+                    config = augmented(config);
+                }
+                let label = format!("{kind}, {width:?}, {shape:?}, {:?}", config.vehicle.augment);
                 let seed = 200 + 10 * i as u64 + 2 * j as u64 + s as u64;
                 let readmitted = assert_fleet_agrees(config, 9, seed, &label);
                 assert!(readmitted > 0, "{label}: no re-admission to compare");
@@ -376,52 +405,107 @@ fn front_slides(config: &TrackerConfig, estimate: &Estimate, steer: f64) -> bool
     slip.abs() >= sliding
 }
 
+/// Hazardous tracks for `count` lanes, every other one on a sliding car:
+/// the hazards of the random tracks with the steering of a hard manoeuvre
+/// at μ = 0.5.
+fn sliding_tracks(count: usize, seed: u64) -> Vec<Vec<Sample>> {
+    (0..count)
+        .map(|l| {
+            let seed = seed + l as u64;
+            if l % 2 == 0 {
+                hazardous_track(seed, 500)
+            } else {
+                let hard = saturating_manoeuvre(500, seed, 0.5);
+                hazardous_track(seed, 500)
+                    .into_iter()
+                    .zip(hard)
+                    .map(|(h, s)| Sample {
+                        steer: if h.steer.is_finite() && h.steer.abs() < 10.0 {
+                            s.steer
+                        } else {
+                            h.steer
+                        },
+                        ..h
+                    })
+                    .collect()
+            }
+        })
+        .collect()
+}
+
 /// Fiala vehicles at several μ, with and without a roll term, mixed with
 /// linear vehicles in one group, run in the lanes for every kind of the
 /// kernel, and agree with their trackers on hazardous tracks, half of them
-/// hard enough to slide (SPEC §1.4–1.5).
+/// hard enough to slide (SPEC §1.4–1.5); on three states and with the
+/// stiffness scale (SPEC §1.6).
 #[test]
 fn fiala_and_roll_vehicles_run_in_the_lanes() {
-    for (i, kind) in LANES_KINDS.into_iter().enumerate() {
-        let mut rng = Rng::new(430 + i as u64);
-        let configs: Vec<TrackerConfig> = (0..13)
-            .map(|l| mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l))
-            .collect();
-        let lanes = Lanes::new(&configs).unwrap();
-        assert!((0..configs.len()).all(|l| lanes.mode(l) == Mode::Lanes), "{kind}");
-        let tracks: Vec<Vec<Sample>> = (0..configs.len())
-            .map(|l| {
-                let seed = 4300 + 100 * i as u64 + l as u64;
-                if l % 2 == 0 {
-                    hazardous_track(seed, 500)
-                } else {
-                    // The hazards of the random tracks on a sliding car.
-                    let hard = saturating_manoeuvre(500, seed, 0.5);
-                    hazardous_track(seed, 500)
-                        .into_iter()
-                        .zip(hard)
-                        .map(|(h, s)| Sample {
-                            steer: if h.steer.is_finite() && h.steer.abs() < 10.0 {
-                                s.steer
-                            } else {
-                                h.steer
-                            },
-                            ..h
-                        })
-                        .collect()
-                }
-            })
-            .collect();
-        let (difference, compared, in_lanes, _) = compare(&configs, &configs, &tracks, 440 + i as u64);
-        if let Some(why) = difference {
-            panic!("{kind}, mixed tyres: {why}");
+    for scale in [Augmentation::None, Augmentation::StiffnessScale] {
+        for (i, kind) in LANES_KINDS.into_iter().enumerate() {
+            let mut rng = Rng::new(430 + i as u64);
+            let configs: Vec<TrackerConfig> = (0..13)
+                .map(|l| {
+                    let mut config = mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l);
+                    config.vehicle.augment = scale;
+                    config
+                })
+                .collect();
+            let lanes = Lanes::new(&configs).unwrap();
+            assert!((0..configs.len()).all(|l| lanes.mode(l) == Mode::Lanes), "{kind}, {scale}");
+            let tracks = sliding_tracks(configs.len(), 4300 + 100 * i as u64);
+            let (difference, compared, in_lanes, _) = compare(&configs, &configs, &tracks, 440 + i as u64);
+            if let Some(why) = difference {
+                panic!("{kind}, {scale}, mixed tyres: {why}");
+            }
+            assert!(
+                in_lanes as f64 > 0.6 * compared as f64,
+                "{kind}, {scale}: only {in_lanes} of {compared} steps in lanes"
+            );
         }
-        assert!(
-            in_lanes as f64 > 0.6 * compared as f64,
-            "{kind}: only {in_lanes} of {compared} steps in lanes"
-        );
     }
 }
+
+/// A fleet that mixes three-state and four-state vehicles (SPEC §1.6):
+/// blocks of one state count run in the kernel, a lane with the other state
+/// count than its block's plan runs scalar, and every lane agrees with its
+/// tracker.
+#[test]
+fn a_fleet_of_mixed_state_counts_agrees() {
+    let mut rng = Rng::new(57);
+    let count = 6 * WIDTH + 3;
+    let configs: Vec<TrackerConfig> = (0..count)
+        .map(|l| {
+            let mut config = mixed_tyre_config(varied_config(TrackerConfig::default(), &mut rng), l);
+            // Blocks alternate; the third lane of every third block has the
+            // other state count than its block.
+            let block = l / WIDTH;
+            let odd_one = block % 3 == 0 && l % WIDTH == 2;
+            if (block % 2 == 1) != odd_one {
+                config = augmented(config);
+            }
+            config
+        })
+        .collect();
+    let lanes = Lanes::new(&configs).unwrap();
+    for l in 0..count {
+        let expected = if l / WIDTH % 3 == 0 && l % WIDTH == 2 {
+            Mode::Scalar
+        } else {
+            Mode::Lanes
+        };
+        assert_eq!(lanes.mode(l), expected, "lane {l}");
+    }
+    let tracks = sliding_tracks(count, 5700);
+    let (difference, compared, in_lanes, _) = compare(&configs, &configs, &tracks, 58);
+    if let Some(why) = difference {
+        panic!("mixed state counts: {why}");
+    }
+    assert!(
+        in_lanes as f64 > 0.6 * compared as f64,
+        "only {in_lanes} of {compared} steps in lanes"
+    );
+}
+
 #[test]
 fn a_fleet_of_mixed_kinds_agrees() {
     let mut rng = Rng::new(51);
@@ -445,13 +529,18 @@ fn the_kernel_covers_the_cubature_covariance_forms() {
         .iter()
         .flat_map(|c| std::iter::repeat_n(*c, WIDTH))
         .collect();
-    let lanes = Lanes::new(&spread).unwrap();
-    for (i, kind) in kinds.iter().enumerate() {
-        let expected = match kind {
-            FilterKind::Srckf | FilterKind::ImccAickfSqrt | FilterKind::Ekf | FilterKind::Ukf => Mode::Scalar,
-            _ => Mode::Lanes,
-        };
-        assert_eq!(lanes.mode(i * WIDTH), expected, "{kind}");
+    // The same kinds on four states (SPEC §1.6) cover the same.
+    let scaled: Vec<TrackerConfig> = spread.iter().map(|c| augmented(*c)).collect();
+    for lanes in [Lanes::new(&spread).unwrap(), Lanes::new(&scaled).unwrap()] {
+        for (i, kind) in kinds.iter().enumerate() {
+            let expected = match kind {
+                FilterKind::Srckf | FilterKind::ImccAickfSqrt | FilterKind::Ekf | FilterKind::Ukf => {
+                    Mode::Scalar
+                }
+                _ => Mode::Lanes,
+            };
+            assert_eq!(lanes.mode(i * WIDTH), expected, "{kind}");
+        }
     }
     // In a block of mixed plans, the lanes with the first plan are lanes.
     let mixed = Lanes::new(&configs).unwrap();
@@ -484,15 +573,17 @@ fn clean_samples_stay_on_the_fast_path() {
 /// just close but identical, bit for bit.
 #[test]
 fn clean_fleets_are_bit_identical() {
-    for kind in [
-        FilterKind::Ckf,
-        FilterKind::ImccAickf,
-        FilterKind::Aickf,
-        FilterKind::MccCkf,
-    ] {
+    for (kind, scale) in LANES_KINDS
+        .into_iter()
+        .flat_map(|k| [(k, Augmentation::None), (k, Augmentation::StiffnessScale)])
+    {
         let mut rng = Rng::new(65);
         let configs: Vec<TrackerConfig> = (0..WIDTH + 3)
-            .map(|_| varied_config(TrackerConfig::with_kind(kind), &mut rng))
+            .map(|_| {
+                let mut config = varied_config(TrackerConfig::with_kind(kind), &mut rng);
+                config.vehicle.augment = scale;
+                config
+            })
             .collect();
         let tracks: Vec<Vec<Sample>> = (0..configs.len())
             .map(|l| steering_manoeuvre(400, 650 + l as u64).0)
@@ -505,7 +596,7 @@ fn clean_fleets_are_bit_identical() {
         assert_eq!(
             lanes.counts().scalar,
             configs.len() as u64,
-            "{kind}: only the first samples"
+            "{kind}, {scale}: only the first samples"
         );
     }
 }
@@ -539,10 +630,18 @@ fn step_both(
 /// bit for bit, with estimates on both sides of the sliding slip.
 #[test]
 fn clean_mixed_tyre_fleets_are_bit_identical() {
-    for (i, kind) in LANES_KINDS.into_iter().enumerate() {
+    for (i, (kind, scale)) in LANES_KINDS
+        .into_iter()
+        .flat_map(|k| [(k, Augmentation::None), (k, Augmentation::StiffnessScale)])
+        .enumerate()
+    {
         let mut rng = Rng::new(66 + i as u64);
         let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
-            .map(|l| mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l))
+            .map(|l| {
+                let mut config = mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l);
+                config.vehicle.augment = scale;
+                config
+            })
             .collect();
         let tracks: Vec<Vec<Sample>> = (0..configs.len())
             .map(|l| match l % 2 {
@@ -569,12 +668,12 @@ fn clean_mixed_tyre_fleets_are_bit_identical() {
         }
         assert!(
             sliding > 100 && gripping > 100,
-            "{kind}: {sliding} sliding, {gripping} gripping"
+            "{kind}, {scale}: {sliding} sliding, {gripping} gripping"
         );
         let counts = lanes.counts();
         assert!(
             counts.lanes as f64 >= 0.95 * (counts.lanes + counts.scalar) as f64,
-            "{kind}: {counts:?}"
+            "{kind}, {scale}: {counts:?}"
         );
     }
 }

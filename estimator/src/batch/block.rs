@@ -796,3 +796,106 @@ fn broadcast_filter<const N: usize>(tracker: &Tracker) -> FilterLanes<N> {
         set_aside: [Pack::zero(); 3],
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tyre::TyreModel;
+
+    /// Clean samples of a weave at 20 m/s with a little noise.
+    fn sample(k: i64, lane: usize) -> Sample {
+        let t = k as f64 * 0.01;
+        let wobble = (0.37 * k as f64 + lane as f64).sin();
+        let steer = 1.5 * (1.3 * t + lane as f64).sin();
+        Sample {
+            t_us: k * 10_000,
+            steer,
+            ax: 0.2 * (0.4 * t).cos(),
+            yaw_rate: Some(0.02 * steer + 0.002 * wobble),
+            ay: Some(0.3 * steer + 0.05 * wobble),
+            speed: Some(20.0 + 0.02 * wobble),
+        }
+    }
+
+    /// Augmented lanes of one plan (IMCC-AICKF with a kernel history and Q
+    /// adapted on four states), linear and Fiala tyres.
+    fn augmented_configs() -> Vec<TrackerConfig> {
+        (0..WIDTH)
+            .map(|l| {
+                let mut config = TrackerConfig::with_kind(FilterKind::ImccAickf);
+                config.vehicle.augment = Augmentation::StiffnessScale;
+                config.vehicle.cornering_front *= 1.0 + 0.1 * l as f64;
+                config.filter.adaptation.adapt_q = true;
+                if l >= 2 {
+                    config.vehicle.tyre = TyreModel::Fiala;
+                    config.vehicle.friction = 1.5;
+                }
+                config
+            })
+            .collect()
+    }
+
+    /// A lane's gathered tracker is the per-vehicle tracker's state exactly
+    /// (filter, windows, kernel history, last sample); written to a
+    /// checkpoint, restored and scattered back, the lane goes on as if
+    /// never stopped, bit for bit.
+    #[test]
+    fn an_augmented_lane_gathers_round_trips_and_goes_on() {
+        let configs = augmented_configs();
+        let mut block = Block::new(&configs, 0).unwrap();
+        assert!(matches!(block, Block::Augmented(_)));
+        let mut references: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+        let mut untouched = block.clone();
+        let mut out = vec![None; WIDTH];
+        let mut expected_out = vec![None; WIDTH];
+        for k in 0..400 {
+            let samples: Vec<Option<Sample>> = (0..WIDTH).map(|l| Some(sample(k, l))).collect();
+            block.step(&samples, &mut out);
+            untouched.step(&samples, &mut expected_out);
+            for (l, reference) in references.iter_mut().enumerate() {
+                let expected = reference.step(&sample(k, l));
+                assert_eq!(out[l], Some(expected), "lane {l}, sample {k}");
+                assert_eq!(expected_out[l], Some(expected), "lane {l}, sample {k}");
+            }
+            if k % 97 != 96 {
+                continue;
+            }
+            let Block::Augmented(lanes) = &mut block else {
+                unreachable!("checked above");
+            };
+            for (l, reference) in references.iter().enumerate() {
+                lanes.gather(l);
+                let gathered = &lanes.slots[l].tracker;
+                assert_eq!(gathered.filter, reference.filter, "lane {l}, sample {k}");
+                assert_eq!((gathered.last, gathered.low_speed), (reference.last, reference.low_speed));
+                let checkpoint = postcard::to_allocvec(gathered).unwrap();
+                lanes.slots[l].tracker = postcard::from_bytes(&checkpoint).unwrap();
+                lanes.scatter(l);
+            }
+        }
+        let counts = block.counts();
+        assert_eq!(counts.scalar, WIDTH as u64, "only the first samples: {counts:?}");
+    }
+
+    /// A re-seat that leaves a block no lane in the kernel moves the block
+    /// to the state count of the new lane's plan, and back.
+    #[test]
+    fn a_reseat_changes_the_blocks_state_count() {
+        let plain = vec![TrackerConfig::default(); WIDTH];
+        let mut block = Block::new(&plain, 0).unwrap();
+        assert!(matches!(block, Block::Plain(_)));
+        let augmented = augmented_configs();
+        for (lane, config) in augmented.iter().enumerate() {
+            // Until the last plain lane leaves, the new lanes are scalar.
+            assert!(matches!(block, Block::Plain(_)));
+            block.reseat(lane, *config, lane).unwrap();
+        }
+        assert!(matches!(block, Block::Augmented(_)));
+        assert!((0..WIDTH).all(|l| block.mode(l) == Mode::Lanes));
+        for lane in 0..WIDTH {
+            block.reseat(lane, TrackerConfig::default(), lane).unwrap();
+        }
+        assert!(matches!(block, Block::Plain(_)));
+        assert!((0..WIDTH).all(|l| block.mode(l) == Mode::Lanes));
+    }
+}

@@ -35,7 +35,17 @@
 //! per-channel kernel, fixed or adaptive width), for the linear and the
 //! Fiala tyre (SPEC §1.4, a per-lane selection between the brush law and
 //! its saturated branch) with or without the roll term (SPEC §1.5), mixed
-//! freely in a block. The square-root forms
+//! freely in a block, on the three states `[r, β, u]` and on the four of
+//! the online stiffness scale (SPEC §1.6, `vehicle.augment =
+//! stiffness-scale`: 2·4 cubature points, ζ held to ±`MAX_LOG_SCALE`, the
+//! slips scaled by `e^ζ` through the axle law, ζ's process noise from
+//! `filter.augmented`, and Q adapted on four states with ζ's rate held).
+//! The kernel is one code for both state counts, generic over N; a block's
+//! arrays hold one state count, which is part of its plan: a block takes
+//! the plan of its first covered lane, and a lane with another state count
+//! (or kind, or option) than its block's runs scalar. Fleets that mix state
+//! counts run fastest with each block's [`WIDTH`] consecutive lanes of one
+//! state count. The square-root forms
 //! (`srckf`, `imcc-aickf-sqrt`: Givens rotations with a `hypot` per entry),
 //! the baselines `ekf` and `ukf`, RK4 integration and Sage–Husa memory run
 //! per lane through their scalar tracker ([`Mode::Scalar`]): same results,
@@ -388,12 +398,22 @@ mod tests {
         fiala.vehicle.tyre = crate::TyreModel::Fiala;
         fiala.vehicle.friction = 0.3;
         fiala.vehicle.roll_gradient = 0.008;
+        // The stiffness scale (SPEC §1.6) on four states.
+        let augmented = |mut config: TrackerConfig| {
+            config.vehicle.augment = crate::Augmentation::StiffnessScale;
+            config
+        };
+        let mut dry = fiala;
+        dry.vehicle.friction = 1.5;
         let bases = [
             TrackerConfig::with_kind(FilterKind::ImccAickf),
             options,
             fiala,
             TrackerConfig::with_kind(FilterKind::Ckf),
             TrackerConfig::with_kind(FilterKind::Aickf),
+            augmented(options),
+            augmented(dry),
+            augmented(TrackerConfig::with_kind(FilterKind::Ckf)),
         ];
         for base in bases {
             let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)

@@ -3,12 +3,15 @@
 //! `Tracker::filter_step` with `CubatureFilter::predict`, `update` and
 //! `adapt`: the block's plan, each lane's parameters, state, inputs and
 //! outcome, and the step that commits the lanes that stayed on the fast
-//! path.
+//! path. The step is generic over the state count N: 3 for the single
+//! track, 4 with the stiffness scale of SPEC §1.6; the measurement side
+//! (three channels) is the same for both.
 //!
 //! Each line mirrors the scalar code with the same IEEE operations in the
 //! same order as nalgebra performs them there (a product `C = A·B` sums
-//! `A[i][0]·B[0][j] + A[i][1]·B[1][j] + A[i][2]·B[2][j]` left to right; a
-//! norm adds the squares in index order), so a lane's result is the scalar
+//! `A[i][0]·B[0][j] + A[i][1]·B[1][j] + …` left to right; a norm adds the
+//! squares in index order for three entries, as `(a + c) + (b + d)` for
+//! four), so a lane's result is the scalar
 //! result for its vehicle, to the last bit in practice. Wherever the scalar
 //! code would branch into its rare paths (a Cholesky that needs jitter, a
 //! non-finite result, a failed factor of the posterior), the lane is left

@@ -372,6 +372,56 @@ mod tests {
         assert!(unsaturated > 5 && saturated > 5, "{unsaturated}, {saturated}");
     }
 
+    /// On four states the lanes' dynamics and measurement equal
+    /// `AugmentedSingleTrack`'s bit for bit (SPEC §1.6): scales below, at
+    /// and above 1, ζ beyond the hold at either sign, −0, slips on both
+    /// sides of the sliding slip, and speeds at and below the guard.
+    #[test]
+    fn augmented_lanes_equal_the_augmented_single_track_bit_for_bit() {
+        use crate::augmented::{AugmentedSingleTrack, AugmentedVector};
+        let models = models();
+        let mut vehicle = VehicleLanes::splat(&models[0], 1.0);
+        for (lane, model) in models.iter().enumerate() {
+            vehicle.set(lane, model, 1.0);
+        }
+        let augmented = models.map(AugmentedSingleTrack::new);
+        let mut compared = 0;
+        for (r, beta, u) in [
+            (0.05, 0.002, 20.0),
+            (0.3, 0.11, 15.0),
+            (-0.6, -0.25, 12.0),
+            (0.1, -0.05, 1.0),
+            (0.1, -0.05, 0.5),
+        ] {
+            for log_scale in [-0.0, 0.0, 0.3, -0.7, MAX_LOG_SCALE, 2.5, -9.0] {
+                for steer in [-0.3, 0.0, 0.12] {
+                    let x = AugmentedVector::new(r, beta, u, log_scale);
+                    let controls = Controls { steer, ax: 0.4 };
+                    let lanes_x = [r, beta, u, log_scale].map(Pack::splat);
+                    let derivative = derivative(
+                        &vehicle,
+                        &lanes_x,
+                        Pack::splat(beta.tan()),
+                        Pack::splat(steer),
+                        Pack::splat(controls.ax),
+                    );
+                    let measured = measure(&vehicle, &lanes_x, Pack::splat(steer));
+                    for (lane, model) in augmented.iter().enumerate() {
+                        let expected = model.derivative(&x, &controls);
+                        let got = AugmentedVector::from_fn(|i, _| derivative[i].0[lane]);
+                        let bits = |v: &AugmentedVector| v.map(f64::to_bits);
+                        assert_eq!(bits(&got), bits(&expected), "lane {lane}, x = {x:?}, δ = {steer}");
+                        let expected = model.measure(&x, &controls);
+                        let got = Vector3::from_fn(|i, _| measured[i].0[lane]);
+                        assert_eq!(got, expected, "lane {lane}, x = {x:?}, δ = {steer}");
+                        compared += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(compared, 5 * 7 * 3 * WIDTH);
+    }
+
     /// A lane's force law is its `AxleTyre`'s, bit for bit, on either
     /// side of the sliding slip and exactly at it.
     #[test]
