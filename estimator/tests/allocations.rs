@@ -115,7 +115,10 @@ fn a_lanes_step_allocates_nothing() {
     saturating.vehicle.tyre = TyreModel::Fiala;
     configs.push(saturating);
     // Blocks of four-state lanes (SPEC §1.6), with Q adapted on four states.
-    for mut scaled in [common::all_options_config(), TrackerConfig::with_kind(FilterKind::Ckf)] {
+    for mut scaled in [
+        common::all_options_config(),
+        TrackerConfig::with_kind(FilterKind::Ckf),
+    ] {
         scaled.vehicle.tyre = TyreModel::Fiala;
         scaled.vehicle.friction = 1.5;
         scaled.vehicle.augment = Augmentation::StiffnessScale;

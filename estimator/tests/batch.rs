@@ -227,7 +227,12 @@ fn every_kind_agrees_with_the_tracker_at_every_step() {
         // 13 lanes: one full block and a partial one.
         assert_fleet_agrees(TrackerConfig::with_kind(kind), 13, 100 + i as u64, kind.name());
         let label = format!("{kind}, stiffness scale");
-        assert_fleet_agrees(augmented(TrackerConfig::with_kind(kind)), 13, 150 + i as u64, &label);
+        assert_fleet_agrees(
+            augmented(TrackerConfig::with_kind(kind)),
+            13,
+            150 + i as u64,
+            &label,
+        );
     }
 }
 
@@ -273,7 +278,10 @@ fn every_option_of_the_lanes_kernel_agrees() {
     // The same options on four states (SPEC §1.6): Q adapted over r, β, u
     // with ζ's rate held, a fixed or adaptive width, sub-steps.
     for (seed, (config, label)) in [
-        (options, "per-channel kernel, adaptive width, Q adaptation, weighted"),
+        (
+            options,
+            "per-channel kernel, adaptive width, Q adaptation, weighted",
+        ),
         (fixed, "imcc-ckf with a fixed kernel width"),
         (joint_q, "aickf with Q adaptation, window 5"),
         (many, "imcc-aickf, J = 6"),
@@ -445,13 +453,17 @@ fn fiala_and_roll_vehicles_run_in_the_lanes() {
             let mut rng = Rng::new(430 + i as u64);
             let configs: Vec<TrackerConfig> = (0..13)
                 .map(|l| {
-                    let mut config = mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l);
+                    let mut config =
+                        mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l);
                     config.vehicle.augment = scale;
                     config
                 })
                 .collect();
             let lanes = Lanes::new(&configs).unwrap();
-            assert!((0..configs.len()).all(|l| lanes.mode(l) == Mode::Lanes), "{kind}, {scale}");
+            assert!(
+                (0..configs.len()).all(|l| lanes.mode(l) == Mode::Lanes),
+                "{kind}, {scale}"
+            );
             let tracks = sliding_tracks(configs.len(), 4300 + 100 * i as u64);
             let (difference, compared, in_lanes, _) = compare(&configs, &configs, &tracks, 440 + i as u64);
             if let Some(why) = difference {
@@ -463,6 +475,12 @@ fn fiala_and_roll_vehicles_run_in_the_lanes() {
             );
         }
     }
+}
+
+/// Whether lane `l` has the other state count than its block in
+/// [`a_fleet_of_mixed_state_counts_agrees`].
+fn odd_one(l: usize) -> bool {
+    (l / WIDTH).is_multiple_of(3) && l % WIDTH == 2
 }
 
 /// A fleet that mixes three-state and four-state vehicles (SPEC §1.6):
@@ -478,9 +496,7 @@ fn a_fleet_of_mixed_state_counts_agrees() {
             let mut config = mixed_tyre_config(varied_config(TrackerConfig::default(), &mut rng), l);
             // Blocks alternate; the third lane of every third block has the
             // other state count than its block.
-            let block = l / WIDTH;
-            let odd_one = block % 3 == 0 && l % WIDTH == 2;
-            if (block % 2 == 1) != odd_one {
+            if ((l / WIDTH) % 2 == 1) != odd_one(l) {
                 config = augmented(config);
             }
             config
@@ -488,11 +504,7 @@ fn a_fleet_of_mixed_state_counts_agrees() {
         .collect();
     let lanes = Lanes::new(&configs).unwrap();
     for l in 0..count {
-        let expected = if l / WIDTH % 3 == 0 && l % WIDTH == 2 {
-            Mode::Scalar
-        } else {
-            Mode::Lanes
-        };
+        let expected = if odd_one(l) { Mode::Scalar } else { Mode::Lanes };
         assert_eq!(lanes.mode(l), expected, "lane {l}");
     }
     let tracks = sliding_tracks(count, 5700);
@@ -638,7 +650,8 @@ fn clean_mixed_tyre_fleets_are_bit_identical() {
         let mut rng = Rng::new(66 + i as u64);
         let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
             .map(|l| {
-                let mut config = mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l);
+                let mut config =
+                    mixed_tyre_config(varied_config(TrackerConfig::with_kind(kind), &mut rng), l);
                 config.vehicle.augment = scale;
                 config
             })

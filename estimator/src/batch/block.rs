@@ -867,7 +867,10 @@ mod tests {
                 lanes.gather(l);
                 let gathered = &lanes.slots[l].tracker;
                 assert_eq!(gathered.filter, reference.filter, "lane {l}, sample {k}");
-                assert_eq!((gathered.last, gathered.low_speed), (reference.last, reference.low_speed));
+                assert_eq!(
+                    (gathered.last, gathered.low_speed),
+                    (reference.last, reference.low_speed)
+                );
                 let checkpoint = postcard::to_allocvec(gathered).unwrap();
                 lanes.slots[l].tracker = postcard::from_bytes(&checkpoint).unwrap();
                 lanes.scatter(l);

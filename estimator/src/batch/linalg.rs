@@ -105,7 +105,10 @@ pub(super) fn mahalanobis_squared<const N: usize>(factor: &Factor<N>, v: &[Pack;
 
 /// The rows of `K = P_xz·(L·Lᵀ)⁻¹` (`linalg::right_cholesky_solve`).
 #[inline(always)]
-pub(super) fn right_solve<const R: usize, const N: usize>(factor: &Factor<N>, cross: &Rows<R, N>) -> Rows<R, N> {
+pub(super) fn right_solve<const R: usize, const N: usize>(
+    factor: &Factor<N>,
+    cross: &Rows<R, N>,
+) -> Rows<R, N> {
     let mut gain = *cross;
     for r in 0..R {
         gain[r] = cholesky_solve(factor, &cross[r]);

@@ -182,7 +182,11 @@ pub(super) fn step_lanes<I: Isa, const N: usize>(
     // The tracker's checks (SPEC §4.6): finite state and covariance, and a
     // covariance that factorises (its factor also serves the adaptation).
     let mut ok = input.fast & predict_ok & posterior.ok;
-    for v in posterior.state.iter().chain(posterior.covariance.iter().flatten()) {
+    for v in posterior
+        .state
+        .iter()
+        .chain(posterior.covariance.iter().flatten())
+    {
         ok = ok & v.finite();
     }
     let (posterior_factor, posterior_ok) = cholesky(&posterior.covariance);

@@ -145,7 +145,12 @@ impl VehicleLanes {
     /// on four states with the slips scaled by `s = e^ζ` (SPEC §1.6), as
     /// `AugmentedSingleTrack::axle_forces`.
     #[inline(always)]
-    fn lateral_forces<const N: usize>(&self, x: &[Pack; N], inverse_speed: Pack, steer: Pack) -> (Pack, Pack) {
+    fn lateral_forces<const N: usize>(
+        &self,
+        x: &[Pack; N],
+        inverse_speed: Pack,
+        steer: Pack,
+    ) -> (Pack, Pack) {
         let (r, beta) = (x[0], x[1]);
         let mut slip_front = beta + self.cg_to_front * r * inverse_speed - steer;
         let mut slip_rear = beta - self.cg_to_rear * r * inverse_speed;
