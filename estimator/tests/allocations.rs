@@ -104,13 +104,13 @@ fn a_step_allocates_nothing() {
     }
 }
 
-/// A `Lanes::step_sequential` over a fleet of mixed kinds (lanes kernel and
-/// scalar lanes) on the varied samples allocates nothing.
+/// A `Lanes::step_sequential` over a fleet of mixed kinds and state counts
+/// (lanes kernel and scalar lanes) on the varied samples allocates nothing.
 #[test]
 fn a_lanes_step_allocates_nothing() {
     let samples = varied_samples();
     // On the linear three-state model, which the lanes kernel covers, plus
-    // the default (4-state) model in scalar lanes.
+    // the default model (Fiala tyre, four states) in the kernel.
     let mut configs: Vec<TrackerConfig> = FilterKind::ALL
         .iter()
         .map(|k| common::linear_config(*k))
@@ -121,6 +121,16 @@ fn a_lanes_step_allocates_nothing() {
     let mut saturating = common::linear_config(FilterKind::default());
     saturating.vehicle.tyre = TyreModel::Fiala;
     configs.push(saturating);
+    // Blocks of four-state lanes (SPEC §1.6), with Q adapted on four states.
+    for mut scaled in [
+        common::all_options_config(),
+        TrackerConfig::with_kind(FilterKind::Ckf),
+    ] {
+        scaled.vehicle.tyre = TyreModel::Fiala;
+        scaled.vehicle.friction = 1.5;
+        scaled.vehicle.augment = Augmentation::StiffnessScale;
+        configs.extend([scaled; 9]);
+    }
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut out = vec![None; configs.len()];
     let mut row = vec![None; configs.len()];
