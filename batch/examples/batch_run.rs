@@ -9,6 +9,8 @@
 //!     INPUT... --output OUT [--jobs N] [--memory-budget MB]
 //! cargo run --release -p sideslip-batch --features parquet --example batch_run -- \
 //!     --to-parquet IN.csv OUT.parquet     # a CSV sample log as one Parquet file
+//! cargo run --release -p sideslip-batch --features parquet --example batch_run -- \
+//!     --estimates-to-csv IN.parquet OUT.csv   # a Parquet estimate log as CSV, to compare
 //! ```
 
 use std::path::PathBuf;
@@ -34,6 +36,12 @@ fn run() -> Result<(), String> {
         return match &args[1..] {
             [input, output] => to_parquet(input, output),
             _ => Err("--to-parquet IN.csv OUT.parquet".into()),
+        };
+    }
+    if args.first().map(String::as_str) == Some("--estimates-to-csv") {
+        return match &args[1..] {
+            [input, output] => estimates_to_csv(input, output),
+            _ => Err("--estimates-to-csv IN.parquet OUT.csv".into()),
         };
     }
     let mut inputs = Vec::new();
@@ -88,7 +96,29 @@ fn to_parquet(input: &str, output: &str) -> Result<(), String> {
     Ok(())
 }
 
+#[cfg(feature = "parquet")]
+fn estimates_to_csv(input: &str, output: &str) -> Result<(), String> {
+    use sideslip_proto::csvlog::EstimateLogWriter;
+    use sideslip_proto::parquetlog::EstimateParquetReader;
+    let file = std::fs::File::open(input).map_err(|e| format!("{input}: {e}"))?;
+    let reader = EstimateParquetReader::new(file).map_err(|e| e.to_string())?;
+    let out = std::fs::File::create(output).map_err(|e| format!("{output}: {e}"))?;
+    let mut writer = EstimateLogWriter::new(std::io::BufWriter::new(out)).map_err(|e| e.to_string())?;
+    for record in reader {
+        writer
+            .write_record(&record.map_err(|e| e.to_string())?)
+            .map_err(|e| e.to_string())?;
+    }
+    std::io::Write::flush(&mut writer.into_inner().map_err(|e| e.to_string())?).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
 #[cfg(not(feature = "parquet"))]
 fn to_parquet(_: &str, _: &str) -> Result<(), String> {
+    Err(sideslip_batch::output::NO_PARQUET.into())
+}
+
+#[cfg(not(feature = "parquet"))]
+fn estimates_to_csv(_: &str, _: &str) -> Result<(), String> {
     Err(sideslip_batch::output::NO_PARQUET.into())
 }

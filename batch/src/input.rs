@@ -314,11 +314,49 @@ impl<R: Read> Read for Counted<R> {
 
 /// A Parquet input file whose reads are counted: the bytes the Parquet
 /// decoder asks for (footer, page headers, pages of the columns read).
+/// Clones share the open file and read it at positions, never moving a
+/// shared offset, so the row groups can be read on several threads.
 #[cfg(feature = "parquet")]
+#[derive(Clone)]
 pub struct CountedFile {
-    file: File,
+    file: Arc<File>,
     len: u64,
     counter: ReadCounter,
+}
+
+#[cfg(feature = "parquet")]
+impl CountedFile {
+    /// Opens `input` for the Parquet reader, counting into `counter`.
+    pub fn open(input: &InputFile, counter: &ReadCounter) -> Result<CountedFile, String> {
+        let path = &input.path;
+        let file = File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+        let len = file
+            .metadata()
+            .map_err(|e| format!("cannot open {}: {e}", path.display()))?
+            .len();
+        Ok(CountedFile {
+            file: Arc::new(file),
+            len,
+            counter: counter.clone(),
+        })
+    }
+}
+
+/// A reader of a shared file from a position on.
+#[cfg(feature = "parquet")]
+pub struct FileAt {
+    file: Arc<File>,
+    position: u64,
+}
+
+#[cfg(feature = "parquet")]
+impl Read for FileAt {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        use std::os::unix::fs::FileExt;
+        let n = self.file.read_at(buf, self.position)?;
+        self.position += n as u64;
+        Ok(n)
+    }
 }
 
 #[cfg(feature = "parquet")]
@@ -332,28 +370,29 @@ impl parquet::file::reader::Length for CountedFile {
 impl parquet::file::reader::ChunkReader for CountedFile {
     /// Counted above the buffer: the bytes the decoder takes, not the
     /// buffer's read-ahead past a page header.
-    type T = Counted<BufReader<File>>;
+    type T = Counted<BufReader<FileAt>>;
 
     fn get_read(&self, start: u64) -> parquet::errors::Result<Self::T> {
-        use std::io::{Seek, SeekFrom};
-        let mut file = self.file.try_clone()?;
-        file.seek(SeekFrom::Start(start))?;
-        Ok(Counted::new(BufReader::new(file), self.counter.clone()))
+        let at = FileAt {
+            file: self.file.clone(),
+            position: start,
+        };
+        Ok(Counted::new(BufReader::new(at), self.counter.clone()))
     }
 
     fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<bytes::Bytes> {
-        use std::io::{Seek, SeekFrom};
-        let mut file = self.file.try_clone()?;
-        file.seek(SeekFrom::Start(start))?;
-        let mut buffer = Vec::with_capacity(length);
-        let read = Counted::new(file, self.counter.clone())
-            .take(length as u64)
-            .read_to_end(&mut buffer)?;
-        if read != length {
-            return Err(parquet::errors::ParquetError::EOF(format!(
-                "expected to read {length} bytes at {start}, read only {read}"
-            )));
-        }
+        use std::os::unix::fs::FileExt;
+        let mut buffer = vec![0; length];
+        self.file.read_exact_at(&mut buffer, start).map_err(|e| {
+            if e.kind() == io::ErrorKind::UnexpectedEof {
+                parquet::errors::ParquetError::EOF(format!(
+                    "expected to read {length} bytes at {start}: the file ends before"
+                ))
+            } else {
+                e.into()
+            }
+        })?;
+        self.counter.fetch_add(length as u64, Ordering::Relaxed);
         Ok(buffer.into())
     }
 }
@@ -548,30 +587,23 @@ impl Rows {
     /// As [`Rows::open`], adding every byte read from the file to `counter`.
     pub fn open_counted(input: &InputFile, counter: &ReadCounter) -> Result<Rows, String> {
         let path = &input.path;
-        let file = File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
-        let counted = Counted::new(file, counter.clone());
+        let open = || {
+            let file = File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+            Ok::<_, String>(Counted::new(file, counter.clone()))
+        };
         let reader: Box<dyn BufRead + Send> = match input.format {
             #[cfg(not(feature = "parquet"))]
             InputFormat::Parquet => return Err(format!("{}: {}", path.display(), crate::output::NO_PARQUET)),
             #[cfg(feature = "parquet")]
             InputFormat::Parquet => {
-                let file = CountedFile {
-                    len: counted
-                        .inner
-                        .metadata()
-                        .map_err(|e| format!("cannot open {}: {e}", path.display()))?
-                        .len(),
-                    file: counted.inner,
-                    counter: counter.clone(),
-                };
-                return SampleParquetReader::new(file)
+                return SampleParquetReader::new(CountedFile::open(input, counter)?)
                     .map(|reader| Rows::Parquet(Box::new(reader)))
                     .map_err(|e| format!("{}: {e}", path.display()));
             }
-            InputFormat::Csv => Box::new(BufReader::with_capacity(256 * 1024, counted)),
+            InputFormat::Csv => Box::new(BufReader::with_capacity(256 * 1024, open()?)),
             InputFormat::CsvGz => Box::new(BufReader::with_capacity(
                 256 * 1024,
-                MultiGzDecoder::new(BufReader::new(counted)),
+                MultiGzDecoder::new(BufReader::new(open()?)),
             )),
         };
         SampleLogReader::new(reader)

@@ -4,7 +4,7 @@
 //! 1. **Spill.** Every input is read once (gzip decompressed as it streams,
 //!    Parquet batch by batch from its columns, CSV in pieces cut at line
 //!    ends that the workers parse in parallel), the input files in
-//!    parallel; of a
+//!    parallel, and a Parquet file's row groups in parallel; of a
 //!    bucketed layout ([`repartition`], SPEC §7.6) only the buckets that can
 //!    hold the partition's vehicles, and the bytes read are counted. Rows
 //!    of the vehicles of this `--partition` are appended as compact binary
@@ -371,8 +371,8 @@ struct Source<'a> {
     read_bytes: &'a ReadCounter,
 }
 
-/// Spills one input: a Parquet file row group after row group, a CSV file
-/// in pieces parsed by the workers in parallel.
+/// Spills one input: a Parquet file's row groups, or a CSV file's pieces,
+/// decoded and parsed by the workers in parallel.
 fn spill_file(
     source: &Source<'_>,
     buckets: &Buckets,
@@ -380,8 +380,7 @@ fn spill_file(
     progress: &ProgressBar,
 ) -> Result<ReadTotals, String> {
     if source.file.format == InputFormat::Parquet {
-        let rows = Rows::open_counted(source.file, source.read_bytes)?;
-        return spill_rows(source, rows, buckets, partition, progress);
+        return spill_parquet(source, buckets, partition, progress);
     }
     let (first, pieces) = CsvPieces::open(source.file, source.read_bytes)?;
     let first = spill_rows(source, first, buckets, partition, progress)?;
@@ -395,6 +394,45 @@ fn spill_file(
         })
         .try_reduce(ReadTotals::default, |a, b| Ok(a.merge(b)))?;
     Ok(first.merge(rest))
+}
+
+/// Spills one Parquet input, its row groups read in parallel.
+#[cfg(feature = "parquet")]
+fn spill_parquet(
+    source: &Source<'_>,
+    buckets: &Buckets,
+    partition: Partition,
+    progress: &ProgressBar,
+) -> Result<ReadTotals, String> {
+    use sideslip_proto::parquetlog::SampleParquetFile;
+    let path = &source.file.path;
+    let file = SampleParquetFile::open(input::CountedFile::open(source.file, source.read_bytes)?)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    (0..file.row_groups())
+        .into_par_iter()
+        .map(|group| {
+            let reader = file
+                .row_group(group)
+                .map_err(|e| format!("{}: row group {group}: {e}", path.display()))?;
+            spill_rows(
+                source,
+                Rows::Parquet(Box::new(reader)),
+                buckets,
+                partition,
+                progress,
+            )
+        })
+        .try_reduce(ReadTotals::default, |a, b| Ok(a.merge(b)))
+}
+
+#[cfg(not(feature = "parquet"))]
+fn spill_parquet(
+    source: &Source<'_>,
+    _buckets: &Buckets,
+    _partition: Partition,
+    _progress: &ProgressBar,
+) -> Result<ReadTotals, String> {
+    Err(format!("{}: {}", source.file.path.display(), output::NO_PARQUET))
 }
 
 /// Spills the rows of one input (or of one piece of it).

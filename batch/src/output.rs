@@ -7,8 +7,6 @@
 //! name beside the output and renamed into place when complete.
 
 use std::fs::File;
-#[cfg(any(feature = "parquet", test))]
-use std::io::Read;
 use std::io::{self, BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -135,31 +133,25 @@ fn encode_estimate(vehicle: &str, e: &Estimate, out: &mut Vec<u8>) {
 /// Reads back one record of [`encode_estimate`] into `id` and the
 /// estimate; `None` at the end of the part.
 #[cfg(any(feature = "parquet", test))]
-fn decode_estimate(r: &mut impl Read, id: &mut Vec<u8>) -> io::Result<Option<Estimate>> {
-    fn f64_of(r: &mut impl Read) -> io::Result<f64> {
-        let mut b = [0; 8];
-        r.read_exact(&mut b)?;
-        Ok(f64::from_le_bytes(b))
+fn decode_estimate(r: &mut impl BufRead, id: &mut Vec<u8>) -> io::Result<Option<Estimate>> {
+    use crate::spill::{read_array, record_start};
+    fn f64_of(r: &mut impl BufRead) -> io::Result<f64> {
+        Ok(f64::from_le_bytes(read_array(r)?))
     }
-    let mut len = [0u8; 1];
-    if r.read(&mut len)? == 0 {
+    let Some(len) = record_start(r)? else {
         return Ok(None);
-    }
-    id.resize(usize::from(len[0]), 0);
+    };
+    id.resize(usize::from(len), 0);
     r.read_exact(id)?;
-    let mut t = [0; 8];
-    r.read_exact(&mut t)?;
+    let t = read_array::<8>(r)?;
     let mut values = [0.0; 9];
     for v in &mut values {
         *v = f64_of(r)?;
     }
-    let mut has_nis = [0; 1];
-    r.read_exact(&mut has_nis)?;
+    let has_nis = read_array::<1>(r)?;
     let nis = f64_of(r)?;
-    let mut iterations = [0; 1];
-    r.read_exact(&mut iterations)?;
-    let mut flags = [0; 4];
-    r.read_exact(&mut flags)?;
+    let iterations = read_array::<1>(r)?;
+    let flags = read_array::<4>(r)?;
     let [yaw_rate, beta, speed, c @ ..] = values;
     Ok(Some(Estimate {
         t_us: i64::from_le_bytes(t),
@@ -207,10 +199,11 @@ pub fn join(parts: &[PathBuf], format: OutputFormat, path: &Path) -> Result<(), 
 }
 
 /// Joins the binary `parts` into a Parquet estimate log on `out`, removing
-/// each part once read: the records are read into row groups of
-/// [`ROW_GROUP_ROWS`] rows on this thread, and the columns of up to one row
-/// group per worker are encoded in parallel (on the current rayon pool)
-/// while nothing else is read; the bytes are those of one
+/// each part once read. The records are read into row groups of
+/// [`ROW_GROUP_ROWS`] rows on this thread, a wave of one row group per
+/// worker at a time; while the next wave is read, the columns of the wave
+/// before are encoded in parallel (on the current rayon pool). The bytes
+/// are those of one
 /// [`EstimateParquetWriter`](sideslip_proto::parquetlog::EstimateParquetWriter)
 /// fed the same rows.
 #[cfg(feature = "parquet")]
@@ -219,48 +212,97 @@ fn join_parquet<W: Write + Send>(parts: &[PathBuf], out: W) -> Result<W, String>
     let text = |e: &dyn std::fmt::Display| e.to_string();
     let mut writer = EstimateRowGroups::new(out).map_err(|e| text(&e))?;
     let wave = rayon::current_num_threads().max(1);
-    let mut rows = EstimateColumns::default();
-    let mut pending: Vec<ColumnEncoder> = Vec::new();
-    let mut groups = 0;
-    let encode = |pending: &mut Vec<ColumnEncoder>, groups: &mut usize, writer: &mut EstimateRowGroups<W>| {
-        let encoded = std::mem::take(pending)
-            .into_par_iter()
-            .map(ColumnEncoder::encode)
+    let mut source = PartRows::new(parts);
+    let mut groups = source.read_wave(wave)?;
+    while !groups.is_empty() {
+        let encoders = groups
+            .iter_mut()
+            .map(|rows| writer.encoders(rows))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| text(&e))?;
-        let width = encoded.len() / (*groups).max(1);
-        let mut encoded = encoded.into_iter();
-        for _ in 0..*groups {
-            writer
-                .append(encoded.by_ref().take(width).collect())
-                .map_err(|e| text(&e))?;
+        let (encoded, next) = rayon::join(
+            || {
+                encoders
+                    .into_par_iter()
+                    .map(|group| {
+                        group
+                            .into_par_iter()
+                            .map(ColumnEncoder::encode)
+                            .collect::<Result<Vec<_>, _>>()
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+            },
+            || source.read_wave(wave),
+        );
+        for group in encoded.map_err(|e| text(&e))? {
+            writer.append(group).map_err(|e| text(&e))?;
         }
-        *groups = 0;
-        Ok::<(), String>(())
-    };
-    let mut id = Vec::with_capacity(128);
-    for part in parts {
-        let mut reader = BufReader::with_capacity(256 * 1024, File::open(part).map_err(|e| text(&e))?);
-        while let Some(e) = decode_estimate(&mut reader, &mut id).map_err(|e| text(&e))? {
-            let vehicle = std::str::from_utf8(&id).map_err(|e| text(&e))?;
-            rows.push(vehicle, &wire_estimate(&e)).map_err(|e| text(&e))?;
-            if rows.len() == ROW_GROUP_ROWS {
-                pending.extend(writer.encoders(&mut rows).map_err(|e| text(&e))?);
-                groups += 1;
-                if groups == wave {
-                    encode(&mut pending, &mut groups, &mut writer)?;
+        groups = next?;
+    }
+    writer.finish().map_err(|e| text(&e))
+}
+
+/// The records of the binary parts, in order, read into row groups; each
+/// part is removed once read.
+#[cfg(feature = "parquet")]
+struct PartRows<'a> {
+    parts: std::slice::Iter<'a, PathBuf>,
+    reader: Option<(BufReader<File>, &'a PathBuf)>,
+    id: Vec<u8>,
+}
+
+#[cfg(feature = "parquet")]
+impl<'a> PartRows<'a> {
+    fn new(parts: &'a [PathBuf]) -> Self {
+        PartRows {
+            parts: parts.iter(),
+            reader: None,
+            id: Vec::with_capacity(128),
+        }
+    }
+
+    /// Up to `groups` row groups: full ones of [`ROW_GROUP_ROWS`] rows but
+    /// for the file's last; none at the end.
+    fn read_wave(&mut self, groups: usize) -> Result<Vec<EstimateColumns>, String> {
+        let mut wave = Vec::with_capacity(groups);
+        while wave.len() < groups {
+            let mut rows = EstimateColumns::default();
+            self.fill(&mut rows)?;
+            if rows.is_empty() {
+                break;
+            }
+            wave.push(rows);
+        }
+        Ok(wave)
+    }
+
+    /// Reads records into `rows` until it holds [`ROW_GROUP_ROWS`] or the
+    /// parts end.
+    fn fill(&mut self, rows: &mut EstimateColumns) -> Result<(), String> {
+        let text = |e: &dyn std::fmt::Display| e.to_string();
+        while rows.len() < ROW_GROUP_ROWS {
+            let Some((reader, path)) = self.reader.as_mut() else {
+                let Some(path) = self.parts.next() else {
+                    return Ok(());
+                };
+                let file = File::open(path).map_err(|e| text(&e))?;
+                self.reader = Some((BufReader::with_capacity(256 * 1024, file), path));
+                continue;
+            };
+            match decode_estimate(reader, &mut self.id).map_err(|e| text(&e))? {
+                Some(e) => {
+                    let vehicle = std::str::from_utf8(&self.id).map_err(|e| text(&e))?;
+                    rows.push(vehicle, &wire_estimate(&e)).map_err(|e| text(&e))?;
+                }
+                None => {
+                    let path = *path;
+                    self.reader = None;
+                    std::fs::remove_file(path).map_err(|e| text(&e))?;
                 }
             }
         }
-        drop(reader);
-        std::fs::remove_file(part).map_err(|e| text(&e))?;
+        Ok(())
     }
-    if !rows.is_empty() {
-        pending.extend(writer.encoders(&mut rows).map_err(|e| text(&e))?);
-        groups += 1;
-    }
-    encode(&mut pending, &mut groups, &mut writer)?;
-    writer.finish().map_err(|e| text(&e))
 }
 
 #[cfg(test)]
@@ -291,6 +333,61 @@ mod tests {
             Some(Estimate { nis: None, ..e })
         );
         assert_eq!(decode_estimate(&mut r, &mut id).unwrap(), None);
+    }
+
+    /// The join's pipeline (waves of row groups read while the wave before
+    /// is encoded) writes the bytes of the one-thread writer, over parts
+    /// whose boundaries fall inside row groups, for several pool sizes.
+    #[cfg(feature = "parquet")]
+    #[test]
+    fn the_parquet_join_gives_the_one_thread_writer_s_bytes() {
+        use sideslip_proto::parquetlog::EstimateParquetWriter;
+        let dir = std::env::temp_dir().join(format!("sideslip-join-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let rows = 4 * ROW_GROUP_ROWS + 123;
+        let estimate = |k: usize| Estimate {
+            t_us: k as i64 * 10_000,
+            yaw_rate: (k as f64 * 0.01).sin(),
+            beta: -1e-3 * (k % 17) as f64,
+            speed: 20.0 + (k % 5) as f64,
+            covariance: [1e-4, -2e-6, 3e-6, 4e-7, -5e-8, 1e-2 + k as f64 * 1e-9],
+            nis: (!k.is_multiple_of(3)).then_some(k as f64 * 1e-3),
+            iterations: (k % 4) as u8,
+            flags: (k % 7) as u32,
+        };
+        let vehicle = |k: usize| format!("car-{}", k / 1000);
+        let mut reference = EstimateParquetWriter::new(Vec::new()).unwrap();
+        for k in 0..rows {
+            reference
+                .write_str(&vehicle(k), &wire_estimate(&estimate(k)))
+                .unwrap();
+        }
+        let reference = reference.finish().unwrap();
+        for threads in [1, 2, 3] {
+            // Parts of uneven sizes, one of them empty.
+            let bounds = [0, 5, 5, 70_000, 140_001, rows];
+            let parts: Vec<PathBuf> = bounds
+                .windows(2)
+                .enumerate()
+                .map(|(i, w)| {
+                    let path = dir.join(format!("part-{threads}-{i}"));
+                    let mut part = PartWriter::create(&path, OutputFormat::Parquet).unwrap();
+                    for k in w[0]..w[1] {
+                        part.write(&Arc::from(vehicle(k)), &estimate(k)).unwrap();
+                    }
+                    part.finish().unwrap();
+                    path
+                })
+                .collect();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let joined = pool.install(|| join_parquet(&parts, Vec::new())).unwrap();
+            assert!(joined == reference, "{threads} threads");
+            assert!(parts.iter().all(|p| !p.exists()), "parts removed");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -25,7 +25,7 @@
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
 use std::fs::File;
-use std::io::{self, BufReader, BufWriter, Read, Write};
+use std::io::{self, BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -96,20 +96,34 @@ struct Decoded {
     sample: Sample,
 }
 
-fn read_array<const N: usize>(r: &mut impl Read) -> io::Result<[u8; N]> {
+/// The next `N` bytes of `r`: copied straight out of its buffer when they
+/// are there (a fixed-size copy, the usual case), else read.
+pub(crate) fn read_array<const N: usize>(r: &mut impl BufRead) -> io::Result<[u8; N]> {
+    if let Some(Ok(b)) = r.fill_buf()?.get(..N).map(<[u8; N]>::try_from) {
+        r.consume(N);
+        return Ok(b);
+    }
     let mut b = [0; N];
     r.read_exact(&mut b)?;
     Ok(b)
 }
 
+/// The length byte of the next record; `None` at a clean end of file.
+pub(crate) fn record_start(r: &mut impl BufRead) -> io::Result<Option<u8>> {
+    let Some(&len) = r.fill_buf()?.first() else {
+        return Ok(None);
+    };
+    r.consume(1);
+    Ok(Some(len))
+}
+
 /// Reads the next record into `id` and returns the rest; `None` at a clean
 /// end of file.
-fn decode(r: &mut impl Read, id: &mut Vec<u8>) -> io::Result<Option<Decoded>> {
-    let mut len = [0u8; 1];
-    if r.read(&mut len)? == 0 {
+fn decode(r: &mut impl BufRead, id: &mut Vec<u8>) -> io::Result<Option<Decoded>> {
+    let Some(len) = record_start(r)? else {
         return Ok(None);
-    }
-    id.resize(usize::from(len[0]), 0);
+    };
+    id.resize(usize::from(len), 0);
     r.read_exact(id)?;
     let t_us = i64::from_le_bytes(read_array(r)?);
     let file = u32::from_le_bytes(read_array(r)?);
@@ -370,7 +384,7 @@ struct Chunk {
 
 /// Reads up to `max_rows` records (`expected` of them, to size the memory
 /// once) and sorts them.
-fn read_chunk(reader: &mut impl Read, max_rows: usize, expected: usize) -> io::Result<Chunk> {
+fn read_chunk(reader: &mut impl BufRead, max_rows: usize, expected: usize) -> io::Result<Chunk> {
     let mut index: HashMap<Vec<u8>, u32> = HashMap::new();
     let mut ids: Vec<Arc<str>> = Vec::new();
     let mut rows = Vec::with_capacity(expected.min(max_rows));

@@ -310,19 +310,34 @@ fn parquet_input_and_output_equal_the_csv_run() {
     let out = dir.join("estimates.parquet");
     Run::new(fleet_log(), &out).run();
     assert!(as_csv(&out) == expected);
-    // Parquet input (shuffled, with truth columns), CSV and Parquet output.
+    // Parquet input (shuffled, with truth columns, in row groups of 997
+    // rows that the workers read in parallel), CSV and Parquet output.
     let reader = SampleLogReader::new(std::io::BufReader::new(fs::File::open(fleet_log()).unwrap())).unwrap();
     let mut records: Vec<_> = reader.map(Result::unwrap).collect();
     shuffle(&mut records, 3);
     let input = dir.join("fleet.parquet");
-    let mut w = SampleParquetWriter::new(fs::File::create(&input).unwrap(), true).unwrap();
+    let mut w = SampleParquetWriter::with_row_groups(fs::File::create(&input).unwrap(), true, 997).unwrap();
     for r in &records {
         w.write(r).unwrap();
     }
     w.finish().unwrap();
     let csv_out = dir.join("from-parquet.csv");
-    Run::new(&input, &csv_out).run();
-    assert!(fs::read(&csv_out).unwrap() == expected);
+    let mut read = Vec::new();
+    for jobs in [1, 3] {
+        let summary = Run::new(&input, &csv_out).jobs(jobs).summary().unwrap();
+        assert_eq!(summary.rows, records.len() as u64);
+        read.push(summary.input.read_bytes);
+        assert!(fs::read(&csv_out).unwrap() == expected, "--jobs {jobs}");
+    }
+    // The parallel readers read the bytes one reader does, each row group's
+    // once: the footer twice (the check before the run, then the read) and
+    // the three truth columns not at all.
+    let len = fs::metadata(&input).unwrap().len();
+    assert_eq!(read[0], read[1]);
+    assert!(
+        read[0] > len / 2 && read[0] < len * 11 / 10,
+        "{read:?} bytes read of {len}"
+    );
     let pq_out = dir.join("from-parquet.out");
     Run::new(&input, &pq_out).format(OutputFormat::Parquet).run();
     let renamed = dir.join("from-parquet.parquet");

@@ -19,7 +19,11 @@
 //! measurement is read as absent. A bad row yields a [`CsvError`] whose
 //! `line` is the 1-based row number and does not stop the file. Readers
 //! decode one batch of rows at a time and writers buffer one row group, so
-//! memory does not grow with the file.
+//! memory does not grow with the file. [`SampleParquetFile`] reads a sample
+//! log's row groups apart, on as many threads as wanted. Writers keep a
+//! dictionary only for the ids and the estimate log's small integers: the
+//! floats and times are written plain (a dictionary of nearly distinct
+//! values costs time and saves nothing).
 //!
 //! The `t` column of a file read may be any of the types data tools write
 //! (SPEC §7.4), each converted once to integer microseconds:
@@ -67,7 +71,9 @@ use arrow_array::{
     Array, ArrayRef, Decimal128Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt8Array,
 };
 use arrow_schema::{DataType, Field, Schema, SchemaRef, TimeUnit};
-use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder,
+};
 use parquet::arrow::arrow_writer::{
     compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
 };
@@ -76,6 +82,7 @@ use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 use parquet::file::reader::ChunkReader;
 use parquet::file::writer::SerializedFileWriter;
+use parquet::schema::types::ColumnPath;
 
 use crate::csvlog::{
     CsvError, CsvErrorKind, EstimateRecord, SampleRecord, Truth, ESTIMATE_COLUMNS, SAMPLE_COLUMNS,
@@ -248,15 +255,27 @@ struct Rows {
     failed: bool,
 }
 
-impl Rows {
-    fn open<T: ChunkReader + 'static>(
-        input: T,
-        wanted: &[(&str, Expect, bool)],
-    ) -> Result<Rows, ParquetLogError> {
-        let builder = ParquetRecordBatchReaderBuilder::try_new(input)?;
-        let schema = builder.schema().clone();
-        let total = u64::try_from(builder.metadata().file_metadata().num_rows()).unwrap_or(0);
-        let group_starts = builder
+/// A Parquet file's footer checked against the wanted columns: what each
+/// of its readers (the whole file, or one row group) is built from.
+#[derive(Clone)]
+struct Plan {
+    metadata: ArrowReaderMetadata,
+    /// For each wanted column, its index in the decoded batches.
+    columns: Vec<Option<usize>>,
+    /// The projection of the wanted columns.
+    mask: ProjectionMask,
+    /// Rows in the file, from its footer.
+    total: u64,
+    /// The first row (from 0) of each row group after the first.
+    group_starts: Vec<u64>,
+}
+
+impl Plan {
+    fn open<T: ChunkReader>(input: &T, wanted: &[(&str, Expect, bool)]) -> Result<Plan, ParquetLogError> {
+        let metadata = ArrowReaderMetadata::load(input, ArrowReaderOptions::new())?;
+        let schema = metadata.schema().clone();
+        let total = u64::try_from(metadata.metadata().file_metadata().num_rows()).unwrap_or(0);
+        let group_starts = metadata
             .metadata()
             .row_groups()
             .iter()
@@ -297,21 +316,63 @@ impl Rows {
                 roots.iter().position(|&r| r == i)
             })
             .collect();
-        let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
-        let reader = builder
-            .with_projection(mask)
-            .with_batch_size(READ_BATCH_ROWS)
-            .build()?;
-        Ok(Rows {
-            reader,
-            batch: None,
+        let mask = ProjectionMask::roots(metadata.parquet_schema(), roots);
+        Ok(Plan {
+            metadata,
             columns,
-            pos: 0,
-            row_base: 0,
+            mask,
             total,
             group_starts,
+        })
+    }
+
+    /// The number of row groups.
+    fn row_groups(&self) -> usize {
+        self.metadata.metadata().num_row_groups()
+    }
+
+    /// The rows of the whole file (`None`), or of one row group, numbered
+    /// as in the file.
+    fn rows<T: ChunkReader + 'static>(
+        &self,
+        input: T,
+        group: Option<usize>,
+    ) -> Result<Rows, ParquetLogError> {
+        let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(input, self.metadata.clone())
+            .with_projection(self.mask.clone())
+            .with_batch_size(READ_BATCH_ROWS);
+        let (builder, row_base) = match group {
+            None => (builder, 0),
+            Some(g) if g < self.row_groups() => (
+                builder.with_row_groups(vec![g]),
+                g.checked_sub(1).map_or(0, |before| self.group_starts[before]),
+            ),
+            Some(g) => {
+                return Err(ParquetLogError::Parquet(format!(
+                    "row group {g} of a file of {} row groups",
+                    self.row_groups()
+                )))
+            }
+        };
+        Ok(Rows {
+            reader: builder.build()?,
+            batch: None,
+            columns: self.columns.clone(),
+            pos: 0,
+            row_base,
+            total: self.total,
+            group_starts: self.group_starts.clone(),
             failed: false,
         })
+    }
+}
+
+impl Rows {
+    fn open<T: ChunkReader + 'static>(
+        input: T,
+        wanted: &[(&str, Expect, bool)],
+    ) -> Result<Rows, ParquetLogError> {
+        Plan::open(&input, wanted)?.rows(input, None)
     }
 
     /// Advances to the next row: `Some(Ok(row number))` (1-based) with the
@@ -746,20 +807,69 @@ fn batch_micros(array: &ArrayRef) -> Vec<Option<i64>> {
     })
 }
 
+/// A Parquet sample log whose row groups are read apart, each by its own
+/// [`SampleParquetReader`] (on any thread): the footer is read and checked
+/// once, as [`SampleParquetReader::new`] checks it, and each row group's
+/// reader numbers its rows and names its errors as the whole file's reader
+/// does.
+///
+/// ```
+/// use sideslip_proto::csvlog::{SampleRecord, Truth};
+/// use sideslip_proto::parquetlog::{SampleParquetFile, SampleParquetWriter};
+/// use sideslip_proto::Sample;
+/// let mut writer = SampleParquetWriter::with_row_groups(Vec::new(), false, 2).unwrap();
+/// for k in 0..5 {
+///     let sample = Sample { t_us: k * 10_000, steer: 0.1, ax: 0.0, yaw_rate: None, ay: None, speed: Some(20.0) };
+///     writer.write(&SampleRecord { vehicle_id: "car-1".parse().unwrap(), sample, truth: Truth::default() }).unwrap();
+/// }
+/// let file = SampleParquetFile::open(bytes::Bytes::from(writer.finish().unwrap())).unwrap();
+/// assert_eq!(file.row_groups(), 3);
+/// let mut last = file.row_group(2).unwrap();
+/// let (row, sample) = last.next_sample().unwrap();
+/// assert_eq!((row, sample.unwrap().1.t_us), (5, 40_000));
+/// ```
+pub struct SampleParquetFile<T> {
+    input: T,
+    plan: Plan,
+}
+
+impl<T: ChunkReader + Clone + 'static> SampleParquetFile<T> {
+    /// Reads and checks the file's footer.
+    pub fn open(input: T) -> Result<Self, ParquetLogError> {
+        let plan = Plan::open(&input, &SAMPLE_READ)?;
+        Ok(Self { input, plan })
+    }
+
+    /// The number of row groups.
+    pub fn row_groups(&self) -> usize {
+        self.plan.row_groups()
+    }
+
+    /// The reader of row group `group` (from 0).
+    pub fn row_group(&self, group: usize) -> Result<SampleParquetReader, ParquetLogError> {
+        Ok(SampleParquetReader::of_rows(
+            self.plan.rows(self.input.clone(), Some(group))?,
+        ))
+    }
+}
+
 impl SampleParquetReader {
-    /// Opens the file (a [`std::fs::File`] or [`bytes::Bytes`]) and checks
-    /// its schema: the columns of [`SAMPLE_COLUMNS`] are required, the truth
-    /// columns optional.
-    pub fn new<T: ChunkReader + 'static>(input: T) -> Result<Self, ParquetLogError> {
-        debug_assert_eq!(SAMPLE_READ.map(|c| c.0)[..7], SAMPLE_COLUMNS);
-        let rows = Rows::open(input, &SAMPLE_READ)?;
-        Ok(Self {
+    fn of_rows(rows: Rows) -> Self {
+        Self {
             total: rows.total,
             rows,
             columns: None,
             valid_id: String::new(),
             fallback: None,
-        })
+        }
+    }
+
+    /// Opens the file (a [`std::fs::File`] or [`bytes::Bytes`]) and checks
+    /// its schema: the columns of [`SAMPLE_COLUMNS`] are required, the truth
+    /// columns optional.
+    pub fn new<T: ChunkReader + 'static>(input: T) -> Result<Self, ParquetLogError> {
+        debug_assert_eq!(SAMPLE_READ.map(|c| c.0)[..7], SAMPLE_COLUMNS);
+        Ok(Self::of_rows(Rows::open(input, &SAMPLE_READ)?))
     }
 
     /// The next row's number (from 1) and its vehicle id and sample, or
@@ -798,7 +908,8 @@ impl SampleParquetReader {
         }
     }
 
-    /// The number of rows in the file (from its footer).
+    /// The number of rows in the file (from its footer; the whole file's
+    /// for a reader of one row group too).
     pub fn num_rows(&self) -> u64 {
         self.total
     }
@@ -917,10 +1028,22 @@ impl Iterator for EstimateParquetReader {
 // ---------------------------------------------------------------------------
 // Writing
 
+/// The columns written with a dictionary: the ids, and the estimate log's
+/// small integers. Measured values (floats) and times are nearly all
+/// distinct, so their dictionary only costs (hashing every value until it
+/// overflows and falls back to plain) and does not compress them.
+const DICTIONARY_COLUMNS: [&str; 3] = ["vehicle_id", "iterations", "flags"];
+
 fn writer_properties(group_rows: usize) -> WriterProperties {
-    WriterProperties::builder()
-        .set_compression(Compression::SNAPPY)
-        .set_max_row_group_row_count(Some(group_rows))
+    DICTIONARY_COLUMNS
+        .iter()
+        .fold(
+            WriterProperties::builder()
+                .set_compression(Compression::SNAPPY)
+                .set_max_row_group_row_count(Some(group_rows))
+                .set_dictionary_enabled(false),
+            |builder, column| builder.set_column_dictionary_enabled(ColumnPath::from(*column), true),
+        )
         .build()
 }
 
@@ -1411,7 +1534,9 @@ mod tests {
     }
 
     /// Asserts that [`SampleParquetReader::next_sample`] gives every row's
-    /// number, id and sample, or error, as the record iterator does.
+    /// number, id and sample, or error, as the record iterator does, and
+    /// so do the readers of the row groups apart ([`SampleParquetFile`],
+    /// read last group first).
     fn assert_both_ways_agree(bytes: bytes::Bytes) {
         let mut records = SampleParquetReader::new(bytes.clone()).unwrap();
         let mut expected = Vec::new();
@@ -1421,7 +1546,7 @@ mod tests {
                 r.map(|rec| (rec.vehicle_id.into_string(), rec.sample)),
             ));
         }
-        let mut samples = SampleParquetReader::new(bytes).unwrap();
+        let mut samples = SampleParquetReader::new(bytes.clone()).unwrap();
         let mut got = Vec::new();
         while let Some((row, r)) = samples.next_sample() {
             got.push((row, r.map(|(id, sample)| (id.to_owned(), sample))));
@@ -1429,6 +1554,22 @@ mod tests {
         // Errors may hold NaN: compare their text.
         assert_eq!(format!("{got:?}"), format!("{expected:?}"));
         assert_eq!(got.len(), expected.len());
+        let file = SampleParquetFile::open(bytes).unwrap();
+        let mut groups: Vec<_> = (0..file.row_groups())
+            .rev()
+            .map(|g| {
+                let mut reader = file.row_group(g).unwrap();
+                let mut rows = Vec::new();
+                while let Some((row, r)) = reader.next_sample() {
+                    rows.push((row, r.map(|(id, sample)| (id.to_owned(), sample))));
+                }
+                rows
+            })
+            .collect();
+        groups.reverse();
+        let apart: Vec<_> = groups.into_iter().flatten().collect();
+        assert_eq!(format!("{apart:?}"), format!("{expected:?}"));
+        assert!(file.row_group(file.row_groups()).is_err());
     }
 
     #[test]
