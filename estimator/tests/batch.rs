@@ -229,12 +229,7 @@ fn every_kind_agrees_with_the_tracker_at_every_step() {
         // 13 lanes: one full block and a partial one.
         assert_fleet_agrees(linear_config(kind), 13, 100 + i as u64, kind.name());
         let label = format!("{kind}, stiffness scale");
-        assert_fleet_agrees(
-            augmented(linear_config(kind)),
-            13,
-            150 + i as u64,
-            &label,
-        );
+        assert_fleet_agrees(augmented(linear_config(kind)), 13, 150 + i as u64, &label);
     }
 }
 
@@ -450,8 +445,7 @@ fn fiala_and_roll_vehicles_run_in_the_lanes() {
             let mut rng = Rng::new(430 + i as u64);
             let configs: Vec<TrackerConfig> = (0..13)
                 .map(|l| {
-                    let mut config =
-                        mixed_tyre_config(varied_config(linear_config(kind), &mut rng), l);
+                    let mut config = mixed_tyre_config(varied_config(linear_config(kind), &mut rng), l);
                     config.vehicle.augment = scale;
                     config
                 })
@@ -490,7 +484,8 @@ fn a_fleet_of_mixed_state_counts_agrees() {
     let count = 6 * WIDTH + 3;
     let configs: Vec<TrackerConfig> = (0..count)
         .map(|l| {
-            let mut config = mixed_tyre_config(varied_config(linear_config(FilterKind::ImccAickf), &mut rng), l);
+            let mut config =
+                mixed_tyre_config(varied_config(linear_config(FilterKind::ImccAickf), &mut rng), l);
             // Blocks alternate; the third lane of every third block has the
             // other state count than its block.
             if ((l / WIDTH) % 2 == 1) != odd_one(l) {
@@ -647,8 +642,7 @@ fn clean_mixed_tyre_fleets_are_bit_identical() {
         let mut rng = Rng::new(66 + i as u64);
         let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
             .map(|l| {
-                let mut config =
-                    mixed_tyre_config(varied_config(linear_config(kind), &mut rng), l);
+                let mut config = mixed_tyre_config(varied_config(linear_config(kind), &mut rng), l);
                 config.vehicle.augment = scale;
                 config
             })
