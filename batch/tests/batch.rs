@@ -62,13 +62,14 @@ fn fleet_log() -> &'static Path {
 /// The default filter on the linear three-state model (SPEC §1.1–1.3),
 /// which the lanes kernel covers and the smoothers run on: the tracker of
 /// [`Run::new`], so that the engine's lanes path is what these tests
-/// exercise. The default model (Fiala tyre with the stiffness scale, SPEC
-/// §1.6) runs in scalar lanes:
+/// exercise on three states. The default model (Fiala tyre with the
+/// stiffness scale, SPEC §1.6) has its own test:
 /// `the_default_model_runs_by_trackers_bit_for_bit`.
 fn lanes_model() -> TrackerConfig {
-    let mut config = TrackerConfig::default();
-    config.vehicle = sideslip_estimator::VehicleParams::linear();
-    config
+    TrackerConfig {
+        vehicle: sideslip_estimator::VehicleParams::linear(),
+        ..TrackerConfig::default()
+    }
 }
 
 /// One batch run, set up as `sideslip batch` sets it up from its flags.

@@ -65,9 +65,10 @@ fn augmented_config() -> TrackerConfig {
 /// with (set explicitly: the default model has the Fiala tyre and the
 /// scale).
 fn plain_config() -> TrackerConfig {
-    let mut config = TrackerConfig::default();
-    config.vehicle = VehicleParams::linear();
-    config
+    TrackerConfig {
+        vehicle: VehicleParams::linear(),
+        ..TrackerConfig::default()
+    }
 }
 
 /// RMS of β's error over the second half of the drive.

@@ -192,7 +192,8 @@ fn a_straight_line_is_a_clear_error() {
 /// generated with (the default model has the Fiala tyre and the stiffness
 /// scale, SPEC §1.6).
 fn linear_tracker_config() -> TrackerConfig {
-    let mut config = TrackerConfig::default();
-    config.vehicle = VehicleParams::linear();
-    config
+    TrackerConfig {
+        vehicle: VehicleParams::linear(),
+        ..TrackerConfig::default()
+    }
 }

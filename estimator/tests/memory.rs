@@ -196,10 +196,9 @@ fn the_adaptation_window_keeps_only_what_the_adaptation_reads() {
 fn every_kind_reports_its_memory() {
     // On the linear three-state model, whose trackers fit half the
     // service's budget; the 4-state default is bounded above.
-    let linear = {
-        let mut c = TrackerConfig::default();
-        c.vehicle = sideslip_estimator::VehicleParams::linear();
-        c
+    let linear = TrackerConfig {
+        vehicle: sideslip_estimator::VehicleParams::linear(),
+        ..TrackerConfig::default()
     };
     let everything_adapted = {
         let mut c = linear;

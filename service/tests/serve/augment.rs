@@ -91,7 +91,6 @@ async fn augment_switches_a_live_vehicle_and_survives_a_restart() {
     drop(client);
 
     // The restored vehicle is the augmented one, where it was.
-    let mut service_config = service_config;
     let port = free_port();
     service_config.listen = vec![format!("tcp/127.0.0.1:{port}")];
     let server = Server::start(service_config).await.expect("restart");
