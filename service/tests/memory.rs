@@ -115,7 +115,7 @@ fn row(what: &str, bytes: f64) {
 }
 
 #[test]
-fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
+fn a_vehicle_in_the_workers_map_costs_at_most_5_kib() {
     println!("| part, per vehicle unless said | bytes |\n|---|---|");
     // The vehicle: its tracker (config inline), counters, last estimate.
     let (vehicle, vehicle_heap) = heap_of(full_vehicle);
@@ -237,13 +237,17 @@ fn a_vehicle_in_the_workers_map_costs_at_most_4_kib() {
 
     let in_memory = map_per_vehicle;
     println!("vehicle in the worker's map: {in_memory:.0} B; whole service {server_per_vehicle:.0} B");
-    // The service's own per-vehicle state: half the 8 KiB, the
-    // rest is Zenoh's routing state for each vehicle's keys and the
-    // store's bounded cache (docs/PERFORMANCE.md, "Memory per vehicle").
+    // The service's own per-vehicle state: at most 5/8 of the issue's
+    // 8 KiB, the rest is Zenoh's routing state for each vehicle's keys and
+    // the store's bounded cache (docs/PERFORMANCE.md, "Memory per vehicle").
+    // It was half until 2026-12-20, when the default model gained its
+    // fourth state (the stiffness scale, SPEC §1.6); measured then: 4,247 B
+    // with the default four-state tracker (its heap 1,616 B, against 240 B
+    // for the three-state one, estimator/tests/memory.rs).
     assert!(
-        in_memory <= BUDGET / 2.0,
+        in_memory <= BUDGET * 5.0 / 8.0,
         "a vehicle in the worker's map: {in_memory:.0} B > {} B",
-        BUDGET / 2.0
+        BUDGET * 5.0 / 8.0
     );
 }
 
