@@ -3,7 +3,7 @@
 //! and IMCC-AICKF, the β error, and the running mean absolute β error. The
 //! figure is data ([`sideslip_plot::Figure`]); the `sideslip` binary draws it.
 
-use sideslip_estimator::{Estimate, FilterKind, Tracker, TrackerConfig};
+use sideslip_estimator::{Estimate, FilterKind, Tracker};
 use sideslip_plot::{Colour, Figure, Panel, Series};
 use sideslip_sim::Run;
 
@@ -11,7 +11,7 @@ use sideslip_convert::sample_from_sim;
 
 /// The estimates of `kind` (default configuration) over `run`.
 fn estimates(kind: FilterKind, run: &Run) -> Result<Vec<Option<Estimate>>, String> {
-    let mut tracker = Tracker::new(TrackerConfig::with_kind(kind)).map_err(|e| e.to_string())?;
+    let mut tracker = Tracker::new(crate::paper_config(kind)).map_err(|e| e.to_string())?;
     Ok(run
         .samples
         .iter()

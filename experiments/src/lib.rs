@@ -29,6 +29,17 @@ use sideslip_sim::{
 
 use sideslip_convert::sample_from_sim;
 
+/// The configuration of filter `kind` on the paper's model, the linear
+/// single track on three states (SPEC §1.1–1.3): the experiments reproduce
+/// the paper, whatever the service's default model (since 2026-12-20 the
+/// Fiala tyre with the stiffness scale, SPEC §1.6).
+pub fn paper_config(kind: sideslip_estimator::FilterKind) -> TrackerConfig {
+    TrackerConfig {
+        vehicle: sideslip_estimator::VehicleParams::linear(),
+        ..TrackerConfig::with_kind(kind)
+    }
+}
+
 /// The base seed of every experiment: results are reproducible.
 pub const BASE_SEED: u64 = 20_261_213;
 

@@ -70,7 +70,7 @@ impl Tuning {
     /// `filter`'s default configuration under this tuning, with the
     /// process noise rate scaled by `q_scale` (as the truth's).
     pub fn config(self, filter: Filter, q_scale: f64) -> TrackerConfig {
-        let mut config = TrackerConfig::with_kind(filter.kind);
+        let mut config = crate::paper_config(filter.kind);
         config.filter.adaptation.adapt_r |= filter.adapt_r;
         config.filter.process_noise = config.filter.process_noise.map(|q| q * q_scale);
         if self == Tuning::SensorR {
@@ -276,7 +276,7 @@ type Key = (f64, &'static str, Tuning, Filter);
 fn one_seed(sim: &Truth, noises: &[&'static str], seed: u64) -> Result<Vec<[f64; 4]>, String> {
     let mut scores = Vec::new();
     for q_scale in Q_SCALES {
-        let mut truth_config = TrackerConfig::default();
+        let mut truth_config = crate::paper_config(sideslip_estimator::FilterKind::default());
         truth_config.filter.process_noise = truth_config.filter.process_noise.map(|q| q * q_scale);
         let truth = own_truth(sim, &truth_config, seed)?;
         for &noise in noises {
@@ -312,7 +312,14 @@ fn keys(noises: &[&'static str]) -> Vec<Key> {
 pub fn run(tracks: &[Track], noises: &[&'static str], seeds: u64) -> Result<Vec<Row>, String> {
     let cases: Vec<Case> = tracks
         .iter()
-        .map(|&t| Case::new(t, Road::Dry, "gaussian", TrackerConfig::default()))
+        .map(|&t| {
+            Case::new(
+                t,
+                Road::Dry,
+                "gaussian",
+                crate::paper_config(sideslip_estimator::FilterKind::default()),
+            )
+        })
         .collect();
     let truths = Truths::for_cases(&cases)?;
     let per_seed: Vec<(usize, Vec<[f64; 4]>)> = (0..tracks.len())
@@ -476,7 +483,7 @@ mod tests {
     #[test]
     fn the_truth_is_the_filters_prediction_plus_its_process_noise() {
         let sim = dlc_truth();
-        let config = TrackerConfig::default();
+        let config = crate::paper_config(sideslip_estimator::FilterKind::default());
         let model = own_model(&config);
         let truth = own_truth(&sim, &config, 3).unwrap();
         let state = |s: &TruthSample| Vector3::new(s.state.yaw_rate, s.sideslip, s.state.speed);
@@ -514,7 +521,12 @@ mod tests {
         let config = Tuning::SensorR.config(Filter::CKF, 1.0);
         let (mut actual, mut predicted) = (Vec::new(), Vec::new());
         for seed in 0..4 {
-            let truth = own_truth(&sim, &TrackerConfig::default(), seed).unwrap();
+            let truth = own_truth(
+                &sim,
+                &crate::paper_config(sideslip_estimator::FilterKind::default()),
+                seed,
+            )
+            .unwrap();
             let [_, beta, _, sigma] = score(config, &own_run(&truth, "gaussian", seed).unwrap()).unwrap();
             actual.push(beta);
             predicted.push(sigma);
@@ -530,7 +542,7 @@ mod tests {
     #[test]
     fn seeds_are_reproducible_and_the_truth_is_shared() {
         let sim = dlc_truth();
-        let config = TrackerConfig::default();
+        let config = crate::paper_config(sideslip_estimator::FilterKind::default());
         let first = own_truth(&sim, &config, 7).unwrap();
         assert_eq!(first, own_truth(&sim, &config, 7).unwrap());
         let other = own_truth(&sim, &config, 8).unwrap();

@@ -74,7 +74,7 @@ fn causal(config: TrackerConfig, run: &Run) -> Result<f64, String> {
 /// One seed: `[true, before, after, after smoothed, c_f ratio, c_r ratio,
 /// c_f covered]`, and whether identification failed.
 fn one_seed(run: &Run, scale: f64) -> Result<([f64; 7], bool), String> {
-    let truth = TrackerConfig::with_kind(FilterKind::ImccAickf);
+    let truth = crate::paper_config(FilterKind::ImccAickf);
     let mut wrong = truth;
     wrong.vehicle.cornering_front *= scale;
     wrong.vehicle.cornering_rear *= scale;
@@ -118,7 +118,14 @@ pub fn run(noises: &[&'static str], seeds: u64) -> Result<Vec<Row>, String> {
     }
     let cases: Vec<Case> = keys
         .iter()
-        .map(|&(track, noise, _)| Case::new(track, Road::Dry, noise, TrackerConfig::default()))
+        .map(|&(track, noise, _)| {
+            Case::new(
+                track,
+                Road::Dry,
+                noise,
+                crate::paper_config(sideslip_estimator::FilterKind::default()),
+            )
+        })
         .collect();
     let truths = Truths::for_cases(&cases)?;
     let outcomes: Vec<(usize, [f64; 7], bool)> = (0..keys.len())

@@ -55,8 +55,9 @@ const ROBUST: [&str; 7] = [
     "imcc-aickf fixed σ = 2 (paper)",
 ];
 
+/// Filter `kind` on the paper's model (the linear three-state single track).
 fn with_kind(kind: FilterKind) -> TrackerConfig {
-    TrackerConfig::with_kind(kind)
+    sideslip_experiments::paper_config(kind)
 }
 
 /// The per-channel-kernel variant of the default IMCC-AICKF.
