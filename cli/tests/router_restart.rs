@@ -16,10 +16,8 @@
 //! (`batches_lost`) and reported as `batches_lost` events, and the
 //! estimates that do arrive are still in order without duplicates.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::channel;
+use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -32,7 +30,10 @@ use sideslip_proto::security::Credentials;
 #[path = "../../service/tests/serve/common.rs"]
 mod common;
 
+mod process;
+
 use common::{assert_bit_identical, free_port, reference, simulated_fleet, TempDir, TIMEOUT};
+use process::Process;
 
 /// The two tests each run a router, a service and two clients: one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -48,51 +49,7 @@ const KILL_AT_ROUND: usize = 80;
 /// How long the router stays down.
 const DOWN: Duration = Duration::from_millis(400);
 
-/// A child process killed on drop; its stderr goes to the test's
-/// (`SIDESLIP_TEST_LOG` sets its `RUST_LOG`, e.g. `sideslip=debug`).
-struct Process {
-    child: Child,
-    name: &'static str,
-}
-
 impl Process {
-    /// Starts `sideslip ARGS` and waits for its readiness line starting with `ready`.
-    fn start(name: &'static str, args: &[String], ready: &str) -> Process {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_sideslip"))
-            .args(args)
-            .env(
-                "RUST_LOG",
-                std::env::var("SIDESLIP_TEST_LOG").unwrap_or_else(|_| "sideslip=info,zenoh=warn".to_owned()),
-            )
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("the sideslip binary starts");
-        let (tx, rx) = channel();
-        let out = child.stdout.take().expect("stdout");
-        std::thread::spawn(move || {
-            let mut lines = BufReader::new(out).lines();
-            let _ = tx.send(lines.next().and_then(Result::ok));
-            for _ in lines {}
-        });
-        let line = rx.recv_timeout(TIMEOUT).ok().flatten().unwrap_or_default();
-        assert!(line.starts_with(ready), "{name}: readiness line `{line}`");
-        Process { child, name }
-    }
-
-    /// `sideslip router` on `port`, with the Zenoh config file `config`.
-    fn router(port: u16, config: Option<&Path>) -> Process {
-        let mut args = vec![
-            "router".to_owned(),
-            "--listen".into(),
-            format!("tcp/127.0.0.1:{port}"),
-        ];
-        if let Some(config) = config {
-            args.extend(["--config".to_owned(), config.display().to_string()]);
-        }
-        Self::start("router", &args, "sideslip: router ")
-    }
-
     /// `sideslip serve` as a client of the router on `port`, logged in as
     /// `login` (user, password file).
     fn service(port: u16, db: &Path, login: Option<(&str, &Path)>) -> Process {
@@ -124,22 +81,6 @@ impl Process {
             ]);
         }
         Self::start("service", &args, "sideslip: serving instance rr-1")
-    }
-
-    /// `kill -9`, and waits for the exit.
-    fn kill(mut self) {
-        self.child.kill().expect("kill -9");
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-            eprintln!("{} killed at the end of the test", self.name);
-        }
     }
 }
 

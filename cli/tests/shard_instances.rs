@@ -25,10 +25,7 @@
 //! do).
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::channel;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -43,7 +40,10 @@ use sideslip_estimator::TrackerConfig;
 #[path = "../../service/tests/serve/common.rs"]
 mod common;
 
+mod process;
+
 use common::{assert_bit_identical, free_port, reference, simulated_fleet, TempDir, TIMEOUT};
+use process::Process;
 
 /// Vehicles of the fleet (both halves get some: checked).
 const VEHICLES: u64 = 8;
@@ -56,46 +56,7 @@ const OUTAGE_ROUNDS: usize = 20;
 /// Time between two rounds.
 const PERIOD: Duration = Duration::from_millis(5);
 
-/// A child process killed on drop; its stderr goes to the test's
-/// (`SIDESLIP_TEST_LOG` sets its `RUST_LOG`).
-struct Process {
-    child: Child,
-    name: String,
-}
-
 impl Process {
-    /// Starts `sideslip ARGS` and waits for its readiness line starting with `ready`.
-    fn start(name: &str, args: &[String], ready: &str) -> Process {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_sideslip"))
-            .args(args)
-            .env(
-                "RUST_LOG",
-                std::env::var("SIDESLIP_TEST_LOG").unwrap_or_else(|_| "sideslip=warn,zenoh=warn".to_owned()),
-            )
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("the sideslip binary starts");
-        let (tx, rx) = channel();
-        let out = child.stdout.take().expect("stdout");
-        std::thread::spawn(move || {
-            let mut lines = BufReader::new(out).lines();
-            let _ = tx.send(lines.next().and_then(Result::ok));
-            for _ in lines {}
-        });
-        let line = rx.recv_timeout(TIMEOUT).ok().flatten().unwrap_or_default();
-        assert!(line.starts_with(ready), "{name}: readiness line `{line}`");
-        Process {
-            child,
-            name: name.to_owned(),
-        }
-    }
-
-    fn router(port: u16) -> Process {
-        let args = ["router", "--listen", &format!("tcp/127.0.0.1:{port}")].map(str::to_owned);
-        Self::start("router", &args, "sideslip: router ")
-    }
-
     /// Instance `shards-{half}` serving `--shards {half}/2`, a client of the router.
     fn instance(port: u16, half: u32, db: &Path) -> Process {
         let name = format!("shards-{half}");
@@ -118,37 +79,6 @@ impl Process {
         ]
         .map(str::to_owned);
         Self::start(&name, &args, &format!("sideslip: serving instance {name}"))
-    }
-
-    /// SIGTERM, and the exit code.
-    fn terminate(mut self) -> Option<i32> {
-        let pid = self.child.id().to_string();
-        let sent = Command::new("kill")
-            .args(["-TERM", &pid])
-            .status()
-            .expect("kill -TERM");
-        assert!(sent.success(), "kill -TERM {pid}");
-        let deadline = Instant::now() + TIMEOUT;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                return status.code();
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{} did not exit after SIGTERM",
-                self.name
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
     }
 }
 
@@ -233,7 +163,7 @@ fn two_instances_split_a_fleet_and_a_restarted_one_resumes_from_its_checkpoints(
     let runtime = runtime();
     let dir = TempDir::new(&format!("shard-instances-{}", free_port()));
     let port = free_port();
-    let _router = Process::router(port);
+    let _router = Process::router(port, None);
     let first = Process::instance(port, 0, &dir.path("shards-0.redb"));
     let second = Process::instance(port, 1, &dir.path("shards-1.redb"));
     let halves = [

@@ -31,14 +31,15 @@ spec:
         - name: sideslip
           image: sideslip:0.1.0
           # --max-vehicles sized to the memory limit below (docs/PERFORMANCE.md,
-          # "Memory per vehicle"): 17.3 KB of heap per vehicle in memory over
-          # Zenoh today (3.3 KB the service's own state, the rest Zenoh's
-          # per-vehicle publishers and routing state), plus fixed parts: the
-          # recovery caches, 2 workers × ≤ 36 MB, the redb cache 16 MiB, and
-          # about 30 MB of process. 40,000 × 17.3 KB + 120 MB ≈ 810 MB, with
-          # about 20 % of the 1 Gi limit left for allocator overhead.
+          # "Memory per vehicle"): a release `sideslip serve` with 2 workers,
+          # fed 100,000 new vehicles × 40 samples of the default four-state
+          # model on the per-vehicle keys, had 551 MB resident (16 MB idle;
+          # 10,000 vehicles: 166 MB; 40,000: 341 MB; 3.5 KB a vehicle from
+          # 40,000 on, once the bounded recovery and redb caches are full).
+          # The default 100,000 leaves about 45 % of the 1 Gi limit; a vehicle
+          # whose config turns on the R/Q adaptation windows costs ~2 KB more.
           args: ["--instance", "$(POD_NAME)", "--metrics-listen", "0.0.0.0:9464", "--workers", "2",
-                 "--max-vehicles", "40000"]
+                 "--max-vehicles", "100000"]
           env:
             - name: POD_NAME
               valueFrom: { fieldRef: { fieldPath: metadata.name } }
