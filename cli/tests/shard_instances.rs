@@ -40,6 +40,9 @@ use sideslip_estimator::TrackerConfig;
 #[path = "../../service/tests/serve/common.rs"]
 mod common;
 
+// The sideslip child processes, shared with the other multi-process tests
+// (each uses part of it).
+#[allow(dead_code)]
 mod process;
 
 use common::{assert_bit_identical, free_port, reference, simulated_fleet, TempDir, TIMEOUT};
