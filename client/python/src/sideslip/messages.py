@@ -716,22 +716,14 @@ class VehicleSamples:
         )
 
 
-@dataclass(slots=True)
-class FleetSampleBatch(Message):
-    """Samples of several vehicles of one shard (on ``…/v1/shards/{s}/samples``).
+class _FleetBatch(Message):
+    """What the two fleet batches share: ``version`` and one entry per
+    vehicle (``_ENTRY``: :class:`VehicleSamples` or :class:`VehicleEstimates`),
+    in postcard a length and the entries, in JSON the array ``vehicles``."""
 
-    Its size for the service's batch limit is the total number of samples
-    over all vehicles (:attr:`batch_len`).
-    """
-
-    TYPE_NAME: ClassVar[str] = "FleetSampleBatch"
-    version: int = field(default=PROTOCOL_VERSION, kw_only=True)
-    vehicles: list[VehicleSamples] = field(default_factory=list)
-
-    @property
-    def batch_len(self) -> int:
-        """Samples over all vehicles."""
-        return sum(len(v.samples) for v in self.vehicles)
+    _ENTRY: ClassVar[Any]
+    _ENTRY_SHAPE: ClassVar[str]
+    vehicles: list[Any]
 
     def _write(self, w: Writer) -> None:
         w.u16(self.version)
@@ -740,18 +732,38 @@ class FleetSampleBatch(Message):
             v._write(w)
 
     @classmethod
-    def _read(cls, r: Reader) -> FleetSampleBatch:
-        return cls([VehicleSamples._read(r) for _ in range(r.length())])
+    def _read(cls, r: Reader) -> Any:
+        return cls([cls._ENTRY._read(r) for _ in range(r.length())])
 
     def _to_obj(self) -> dict[str, Any]:
         return {"version": self.version, "vehicles": [v._to_obj() for v in self.vehicles]}
 
     @classmethod
-    def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> FleetSampleBatch:
+    def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> Any:
         items = jr.field(obj, "vehicles", "")
         if not isinstance(items, list):
-            raise jr.error("vehicles", "expected an array of {vehicle_id, samples} objects")
-        return cls([VehicleSamples._from_obj(v, jr, f"vehicles[{i}]") for i, v in enumerate(items)])
+            raise jr.error("vehicles", f"expected an array of {cls._ENTRY_SHAPE} objects")
+        return cls([cls._ENTRY._from_obj(v, jr, f"vehicles[{i}]") for i, v in enumerate(items)])
+
+
+@dataclass(slots=True)
+class FleetSampleBatch(_FleetBatch):
+    """Samples of several vehicles of one shard (on ``…/v1/shards/{s}/samples``).
+
+    Its size for the service's batch limit is the total number of samples
+    over all vehicles (:attr:`batch_len`).
+    """
+
+    TYPE_NAME: ClassVar[str] = "FleetSampleBatch"
+    _ENTRY: ClassVar[Any] = VehicleSamples
+    _ENTRY_SHAPE: ClassVar[str] = "{vehicle_id, samples}"
+    version: int = field(default=PROTOCOL_VERSION, kw_only=True)
+    vehicles: list[VehicleSamples] = field(default_factory=list)
+
+    @property
+    def batch_len(self) -> int:
+        """Samples over all vehicles."""
+        return sum(len(v.samples) for v in self.vehicles)
 
 
 @dataclass(slots=True)
@@ -782,7 +794,7 @@ class VehicleEstimates:
 
 
 @dataclass(slots=True)
-class FleetEstimateBatch(Message):
+class FleetEstimateBatch(_FleetBatch):
     """Estimates of several vehicles of one shard (on ``…/v1/shards/{s}/estimates``).
 
     One ``FleetSampleBatch`` may be answered by several of these (one per
@@ -790,6 +802,8 @@ class FleetEstimateBatch(Message):
     """
 
     TYPE_NAME: ClassVar[str] = "FleetEstimateBatch"
+    _ENTRY: ClassVar[Any] = VehicleEstimates
+    _ENTRY_SHAPE: ClassVar[str] = "{vehicle_id, estimates}"
     version: int = field(default=PROTOCOL_VERSION, kw_only=True)
     vehicles: list[VehicleEstimates] = field(default_factory=list)
 
@@ -797,26 +811,6 @@ class FleetEstimateBatch(Message):
     def batch_len(self) -> int:
         """Estimates over all vehicles."""
         return sum(len(v.estimates) for v in self.vehicles)
-
-    def _write(self, w: Writer) -> None:
-        w.u16(self.version)
-        w.varint(len(self.vehicles))
-        for v in self.vehicles:
-            v._write(w)
-
-    @classmethod
-    def _read(cls, r: Reader) -> FleetEstimateBatch:
-        return cls([VehicleEstimates._read(r) for _ in range(r.length())])
-
-    def _to_obj(self) -> dict[str, Any]:
-        return {"version": self.version, "vehicles": [v._to_obj() for v in self.vehicles]}
-
-    @classmethod
-    def _from_obj(cls, obj: Mapping[str, Any], jr: JsonReader) -> FleetEstimateBatch:
-        items = jr.field(obj, "vehicles", "")
-        if not isinstance(items, list):
-            raise jr.error("vehicles", "expected an array of {vehicle_id, estimates} objects")
-        return cls([VehicleEstimates._from_obj(v, jr, f"vehicles[{i}]") for i, v in enumerate(items)])
 
 
 @dataclass(slots=True)
