@@ -10,6 +10,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod dry_limit;
 pub mod figures;
 pub mod own_model;
 pub mod reidentify;

@@ -1,8 +1,8 @@
 //! `sideslip experiments`: the paper's experiments reproduced and extended
 //! (SPEC §6), written to `results/`: Table 1 and Table 2 beside the paper's
 //! numbers, the extended table and its CSV, Figures 2 and 3, the sweep
-//! behind the filter defaults, the re-identification and the filter's own
-//! model as truth.
+//! behind the filter defaults, the re-identification, the filter's own
+//! model as truth and the saturating tyre at the dry limit.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -15,7 +15,7 @@ use sideslip_sim::Road;
 
 use sideslip_experiments::tables;
 use sideslip_experiments::{
-    figures, own_model, reidentify, run_cases, Case, CaseResult, Track, Truths, NOISES,
+    dry_limit, figures, own_model, reidentify, run_cases, Case, CaseResult, Track, Truths, NOISES,
 };
 
 /// Options of `sideslip experiments`.
@@ -40,8 +40,50 @@ pub struct Args {
 /// A table `--only` runs by itself.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Only {
+    /// `table1.md`, `table2.md`, `extended.md` with `cases.csv`, and
+    /// `sweep.md`: the paper's tables, the extended table and the sweep
+    /// behind the defaults (docs/SPEC.md §6.2).
+    Tables,
     /// `own_model.md`: the filter's own model as truth (docs/SPEC.md §6.2).
     OwnModel,
+    /// `dry_limit.md`: the linear and the saturating tyre models at the dry
+    /// limit, Gaussian noise (docs/SPEC.md §6.2).
+    DryLimit,
+}
+
+impl Args {
+    /// The line each report opens with: the command that made it (without
+    /// `--out`) and the build profile.
+    fn made_by(&self) -> String {
+        let mut command = String::from("sideslip experiments");
+        if self.quick {
+            command.push_str(" --quick");
+        } else if self.seeds != 50 {
+            command.push_str(&format!(" --seeds {}", self.seeds));
+        }
+        if let Some(only) = self.only {
+            let name = only.to_possible_value().map(|v| v.get_name().to_string());
+            command.push_str(&format!(" --only {}", name.unwrap_or_default()));
+        }
+        let profile = if cfg!(debug_assertions) { "dev" } else { "release" };
+        format!(
+            "Made by `{command}` (sideslip {}, {profile} profile{}).",
+            env!("CARGO_PKG_VERSION"),
+            if cfg!(feature = "plot") {
+                ", `--features plot`"
+            } else {
+                ""
+            }
+        )
+    }
+}
+
+/// `report` with `made_by` as a paragraph after its title line.
+fn with_made_by(report: &str, made_by: &str) -> String {
+    match report.split_once("\n\n") {
+        Some((title, rest)) => format!("{title}\n\n{made_by}\n\n{rest}"),
+        None => format!("{report}\n\n{made_by}\n"),
+    }
 }
 
 /// The robust filters whose share of removed outlier damage Table 1 reports.
@@ -294,7 +336,8 @@ impl Scope {
     }
 }
 
-/// Runs the command: every table and figure into `--out`.
+/// Runs the command: every table and figure into `--out` (or the one
+/// `--only` names), each file written as soon as its table is done.
 pub fn run(args: &Args) -> Result<(), String> {
     let started = Instant::now();
     // rayon spreads the runs over the cores; faer must not split each
@@ -303,46 +346,64 @@ pub fn run(args: &Args) -> Result<(), String> {
     let scope = Scope::of(args);
     let seeds = scope.seeds;
     fs::create_dir_all(&args.out).map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
-    let own_model = own_model::table(&own_model::run(&Track::ALL, scope.noises, seeds)?, seeds);
-    if args.only == Some(Only::OwnModel) {
-        write(&args.out, "own_model.md", &own_model)?;
-        println!("{own_model}");
-        eprintln!(
-            "wrote own_model.md to {} in {:.1} s",
-            args.out.display(),
-            started.elapsed().as_secs_f64()
-        );
-        return Ok(());
+    let made_by = args.made_by();
+    let wants = |table: Only| args.only.is_none() || args.only == Some(table);
+    let mut written: Vec<&'static str> = Vec::new();
+    let mut emit = |name: &'static str, text: &str| -> Result<(), String> {
+        write(&args.out, name, text)?;
+        eprintln!("wrote {name} after {:.1} s", started.elapsed().as_secs_f64());
+        written.push(name);
+        Ok(())
+    };
+    if wants(Only::Tables) {
+        let mut extended = run_cases(&extended_cases(&scope), seeds, "extended")?;
+        let table1 = with_made_by(&table1(&scope, &extended)?, &made_by);
+        emit("table1.md", &table1)?;
+        extended.sort_by(|a, b| {
+            (a.case.track, a.case.road.friction().to_bits(), a.case.noise).cmp(&(
+                b.case.track,
+                b.case.road.friction().to_bits(),
+                b.case.noise,
+            ))
+        });
+        emit(
+            "extended.md",
+            &with_made_by(&tables::extended(&extended, seeds), &made_by),
+        )?;
+        emit("cases.csv", &tables::cases_csv(&extended))?;
+        let table2 = tables::table2(&run_cases(&table2_cases(), seeds, "table 2")?, seeds)?;
+        let table2 = with_made_by(&table2, &made_by);
+        emit("table2.md", &table2)?;
+        let rows = sweep_configs(scope.quick);
+        let sweep = sweep_report(&rows, &run_cases(&sweep_cases(&rows), seeds, "sweep")?, seeds);
+        emit("sweep.md", &with_made_by(&sweep, &made_by))?;
+        println!("{table1}\n{table2}");
     }
-    let mut extended = run_cases(&extended_cases(&scope), seeds, "extended")?;
-    let table1 = table1(&scope, &extended)?;
-    let table2 = tables::table2(&run_cases(&table2_cases(), seeds, "table 2")?, seeds)?;
-    let rows = sweep_configs(scope.quick);
-    let sweep = sweep_report(&rows, &run_cases(&sweep_cases(&rows), seeds, "sweep")?, seeds);
-    let reidentified = reidentify::run(&["gaussian", "contaminated"], seeds)?;
-    let figures = draw_figures(&args.out)?;
-
-    extended.sort_by(|a, b| {
-        (a.case.track, a.case.road.friction().to_bits(), a.case.noise).cmp(&(
-            b.case.track,
-            b.case.road.friction().to_bits(),
-            b.case.noise,
-        ))
-    });
-    write(&args.out, "table1.md", &table1)?;
-    write(&args.out, "table2.md", &table2)?;
-    write(&args.out, "extended.md", &tables::extended(&extended, seeds))?;
-    write(&args.out, "cases.csv", &tables::cases_csv(&extended))?;
-    write(&args.out, "sweep.md", &sweep)?;
-    write(
-        &args.out,
-        "reidentification.md",
-        &reidentify::table(&reidentified, seeds),
-    )?;
-    write(&args.out, "own_model.md", &own_model)?;
-    println!("{table1}\n{table2}");
+    if wants(Only::DryLimit) {
+        let limits = dry_limit::scenarios()?;
+        let rows = dry_limit::run(&limits, seeds)?;
+        let report = with_made_by(&dry_limit::table(&limits, &rows, seeds), &made_by);
+        emit("dry_limit.md", &report)?;
+        if args.only.is_some() {
+            println!("{report}");
+        }
+    }
+    if wants(Only::OwnModel) {
+        let report = own_model::table(&own_model::run(&Track::ALL, scope.noises, seeds)?, seeds);
+        emit("own_model.md", &report)?;
+        if args.only.is_some() {
+            println!("{report}");
+        }
+    }
+    let mut figures = "";
+    if args.only.is_none() {
+        let reidentified = reidentify::run(&["gaussian", "contaminated"], seeds)?;
+        emit("reidentification.md", &reidentify::table(&reidentified, seeds))?;
+        figures = draw_figures(&args.out)?;
+    }
     eprintln!(
-        "wrote table1.md, table2.md, extended.md, cases.csv, sweep.md, reidentification.md, own_model.md{figures} to {} in {:.1} s",
+        "wrote {}{figures} to {} in {:.1} s",
+        written.join(", "),
         args.out.display(),
         started.elapsed().as_secs_f64()
     );
