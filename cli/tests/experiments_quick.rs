@@ -26,6 +26,7 @@ fn quick_experiments_write_sane_results() {
         "sweep.md",
         "reidentification.md",
         "own_model.md",
+        "dry_limit.md",
     ] {
         let text = read(&dir, name);
         let lower = text.to_lowercase();
@@ -51,6 +52,15 @@ fn quick_experiments_write_sane_results() {
     let table2 = read(&dir, "table2.md");
     assert!(table2.contains("| ckf |") && table2.contains("| imcc-aickf |"));
     assert!(read(&dir, "sweep.md").contains("| default | defaults |"));
+    let dry_limit = read(&dir, "dry_limit.md");
+    for row in [
+        "Made by `sideslip experiments --quick`",
+        "| double-lane-change 100 km/h | default R | ckf |",
+        "| constant-radius 65 km/h |",
+        "## The target",
+    ] {
+        assert!(dry_limit.contains(row), "dry_limit.md lacks {row}");
+    }
 
     let csv = read(&dir, "cases.csv");
     let mut rows = 0;

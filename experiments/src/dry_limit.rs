@@ -371,3 +371,44 @@ pub fn table(limits: &[Limit], rows: &[Row], seeds: u64) -> String {
     }
     md
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_models_are_the_ones_named() {
+        let linear = config(FilterKind::Ckf, ModelChoice::Linear, NoiseR::Default);
+        assert_eq!(linear.vehicle, VehicleParams::linear());
+        let fiala = config(FilterKind::Ckf, ModelChoice::Fiala(0.9), NoiseR::Default).vehicle;
+        assert_eq!(
+            (fiala.tyre, fiala.friction, fiala.augment),
+            (TyreModel::Fiala, 0.9, Augmentation::None)
+        );
+        let default = config(FilterKind::ImccAickf, ModelChoice::Default, NoiseR::Sensor);
+        assert_eq!(default.vehicle, VehicleParams::default());
+        assert_eq!(default.filter.kind, FilterKind::ImccAickf);
+        let std = ChannelStd::default();
+        assert_eq!(default.filter.measurement_noise[1], std.ay * std.ay);
+        assert_eq!(
+            linear.filter.measurement_noise,
+            crate::paper_config(FilterKind::Ckf).filter.measurement_noise
+        );
+    }
+
+    #[test]
+    fn the_change_is_paired_seed_by_seed() {
+        let row = |beta_per_seed: Vec<f64>| Row {
+            scenario: 0,
+            noise_r: NoiseR::Default,
+            kind: FilterKind::Ckf,
+            model: ModelChoice::Linear,
+            yaw_rate: Stat::of(&[0.0, 0.0]),
+            beta: Stat::of(&beta_per_seed),
+            speed: Stat::of(&[0.0, 0.0]),
+            beta_per_seed,
+        };
+        let c = change(&row(vec![1.0, 3.0]), &row(vec![2.0, 4.0]));
+        assert!((c.mean - (-0.5 - 0.25) / 2.0).abs() < 1e-12, "{c:?}");
+    }
+}

@@ -132,12 +132,20 @@ pub fn table1(results: &[CaseResult], seeds: u64, robust: &[&str]) -> Result<Str
 /// Table 2: β RMSE for initial R = 0.01·I and 2·I. `results` hold cases
 /// labelled `<kind> R=<scale>` on contaminated noise.
 pub fn table2(results: &[CaseResult], seeds: u64) -> Result<String, String> {
+    let defaults = crate::paper_config(sideslip_estimator::FilterKind::ImccAickf).filter;
+    let [r, ay, u] = defaults.measurement_noise.map(f64::sqrt);
+    let adaptation = if defaults.adaptation.adapt_r {
+        "The adaptive filter may move away from R₀; the CKF keeps it."
+    } else {
+        "R adaptation is off by default (SPEC §4.4), so the IMCC-AICKF keeps R₀ as the CKF does."
+    };
     let mut md = String::new();
     let _ = writeln!(
         md,
         "# Table 2 — β RMSE (rad) by initial R\n\n\
-         Contaminated noise, dry road, {seeds} seeds; R₀ = scale·I for all three channels (the nominal R is \
-         diag(2.5e-5, 2.5e-3, 2.5e-3)). The adaptive filter may move away from R₀; the CKF keeps it.\n"
+         Contaminated noise, dry road, {seeds} seeds; R₀ = scale·I for all three channels (the default R of SPEC \
+         §3.5 has σ = ({r} rad/s, {ay} m/s², {u} m/s); the sensors' nominal σ are (0.005 rad/s, 0.05 m/s², 0.05 \
+         m/s)). {adaptation}\n"
     );
     let _ = writeln!(
         md,

@@ -40,10 +40,11 @@ pub struct Args {
 /// A table `--only` runs by itself.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Only {
-    /// `table1.md`, `table2.md`, `extended.md` with `cases.csv`, and
-    /// `sweep.md`: the paper's tables, the extended table and the sweep
-    /// behind the defaults (docs/SPEC.md §6.2).
+    /// `table1.md`, `table2.md` and `extended.md` with `cases.csv`: the
+    /// paper's tables and the extended table (docs/SPEC.md §6.2).
     Tables,
+    /// `sweep.md`: the sweep around the filter defaults (docs/SPEC.md §6.2).
+    Sweep,
     /// `own_model.md`: the filter's own model as truth (docs/SPEC.md §6.2).
     OwnModel,
     /// `dry_limit.md`: the linear and the saturating tyre models at the dry
@@ -227,16 +228,14 @@ fn write(dir: &Path, name: &str, text: &str) -> Result<(), String> {
     fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
-/// The scenarios of the sweep: both manoeuvres on the dry road, and the
-/// double lane change on the wet road, where it runs near the friction limit
-/// and the linear model is most wrong while the car still follows the path.
-/// (The wet slalom and everything on snow exceed the tyres' grip: the car
-/// slides or spins, and no single-track estimate is meaningful there.)
-const SWEEP_SCENARIOS: [(Track, Road); 3] = [
-    (Track::DoubleLaneChange, Road::Dry),
-    (Track::Slalom, Road::Dry),
-    (Track::DoubleLaneChange, Road::Wet),
-];
+/// The scenarios of the sweep: both manoeuvres on the dry road. The wet
+/// double lane change of the first sweeps is left out: with the tyre
+/// relaxation of SPEC §5.8 the car spins there (β RMSE about 1.5 rad for
+/// every filter, `results/extended.md`), and two spinning cases would make
+/// the score. (The wet slalom and everything on snow exceed the tyres' grip
+/// too: no single-track estimate is meaningful there.)
+const SWEEP_SCENARIOS: [(Track, Road); 2] =
+    [(Track::DoubleLaneChange, Road::Dry), (Track::Slalom, Road::Dry)];
 
 /// Fixed scales of the sweep's score: the nominal yaw-rate and speed sensor
 /// standard deviations (SPEC §5) and 1 mrad of sideslip. Fixed, so that
@@ -273,14 +272,16 @@ fn sweep_report(
     }
     let best = scored.iter().map(|s| s.2).fold(f64::INFINITY, f64::min);
     let best_beta = scored.iter().map(|s| s.3).fold(f64::INFINITY, f64::min);
+    let cases = 2 * SWEEP_SCENARIOS.len() + 1;
     let mut md = String::new();
     let _ = writeln!(
         md,
         "# Sweep behind the defaults\n\n\
-         IMCC-AICKF around the defaults in code, one change at a time, on the double lane change (dry and \
-         wet) and the slalom (dry) × {{Gaussian, contaminated}} noise, plus the dry double lane change with \
-         contaminated noise and a wrong initial R = 2·I (Table 2), {seeds} seeds. Columns `r`, `β`, `u`: RMSE \
-         averaged over the seven cases, in units of the nominal sensor σ (0.005 rad/s, 0.05 m/s) and, for β, of 1 mrad. \
+         IMCC-AICKF around the defaults in code, one change at a time, on the double lane change and the slalom \
+         (dry road) × {{Gaussian, contaminated}} noise, plus the dry double lane change with contaminated noise and \
+         a wrong initial R = 2·I (Table 2), {seeds} seeds. (The wet double lane change of earlier sweeps is left \
+         out: with the tyre relaxation of SPEC §5.8 the car spins there.) Columns `r`, `β`, `u`: RMSE averaged \
+         over the {cases} cases, in units of the nominal sensor σ (0.005 rad/s, 0.05 m/s) and, for β, of 1 mrad. \
          `score` is the mean of the three and is what the defaults are chosen by (lower is better); no \
          setting may buy β with a worse yaw rate or speed. One set of defaults serves every case; the \
          defaults in code are the row `defaults`.\n"
@@ -298,16 +299,13 @@ fn sweep_report(
     }
     let _ = writeln!(
         md,
-        "\n## Where the defaults are not the best row\n\n\
-         - `no R adaptation` can score better here: under model error the residual-based R of SPEC §4.4 (P37) grows and \
-         the filter listens less to its gyro. R adaptation stays on because it is what the `aickf` and \
-         `imcc-aickf` kinds are, and it makes the estimate independent of a wrong initial R (Table 2); its \
-         ceiling at twice the nominal R (rows `R ceiling`) holds the cost down.\n\
-         - `with Q adaptation` (P36) has the best β but several times the speed error: off by default, as SPEC §4.4 \
-         expected.\n\
-         - The fixed kernel width of the paper (rows `fixed σ`) locks the filter out of every measurement on the \
-         wet double lane change, where the linear model is wrong near the friction limit: the adaptive width \
-         is the default.\n\
+        "\n## Reading the rows\n\n\
+         - The defaults of SPEC §3.5, §4.3 and §4.4 are no longer chosen by this score: since 2026-12-19 they \
+         come from real logs and the simulator together (`results/defaults.md`); a row that scores better here \
+         is better on the simulator only.\n\
+         - Rows equal to `defaults` change a setting that is idle with the defaults: R adaptation is off \
+         (SPEC §4.4), so the rows of its weighting, memory, floor and ceiling repeat the defaults, and the \
+         per-channel kernel is the default kernel.\n\
          - Differences below about 0.01 in score are within the seed-to-seed spread."
     );
     md
@@ -374,10 +372,12 @@ pub fn run(args: &Args) -> Result<(), String> {
         let table2 = tables::table2(&run_cases(&table2_cases(), seeds, "table 2")?, seeds)?;
         let table2 = with_made_by(&table2, &made_by);
         emit("table2.md", &table2)?;
+        println!("{table1}\n{table2}");
+    }
+    if wants(Only::Sweep) {
         let rows = sweep_configs(scope.quick);
         let sweep = sweep_report(&rows, &run_cases(&sweep_cases(&rows), seeds, "sweep")?, seeds);
         emit("sweep.md", &with_made_by(&sweep, &made_by))?;
-        println!("{table1}\n{table2}");
     }
     if wants(Only::DryLimit) {
         let limits = dry_limit::scenarios()?;
