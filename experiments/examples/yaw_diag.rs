@@ -123,6 +123,25 @@ fn main() -> Result<(), String> {
             }),
         ));
     }
+    if std::env::var("VARIANTS").as_deref() == Ok("width") {
+        for scale in [1.0, 1.5] {
+            variants.push((
+                format!("imcc-aickf, adaptive c = {scale}"),
+                with(FilterKind::ImccAickf, &|c| {
+                    c.filter.correntropy.kernel_width = KernelWidth::Adaptive {
+                        scale,
+                        min_sigma: 1.0,
+                    }
+                }),
+            ));
+        }
+        variants.push((
+            "imcc-aickf, fixed σ = 2".into(),
+            with(FilterKind::ImccAickf, &|c| {
+                c.filter.correntropy.kernel_width = KernelWidth::Fixed { sigma: 2.0 }
+            }),
+        ));
+    }
     if std::env::var("VARIANTS").as_deref() == Ok("tuning") {
         variants.extend(both("R_r × 0.25", &|c| c.filter.measurement_noise[0] *= 0.25));
         variants.extend(both("Q_ζ × 0.1", &|c| c.filter.augmented.process_noise *= 0.1));
