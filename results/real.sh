@@ -1,7 +1,8 @@
 #!/bin/sh
 # Regenerates results/real.md: `sideslip evaluate` with every filter kind on
 # the race-track log (committed) and on the 31 ME227 logs (converted from
-# their public source, not committed: see data/me227/README.md).
+# their public source, not committed: see data/me227/README.md), with the
+# default model and again with the a_y bias state (--augment ay-bias).
 #
 #   results/real.sh ME227_DIR [EXTRA EVALUATE OPTIONS...]
 #
@@ -46,6 +47,23 @@ tmp=$out.tmp
     echo
     # shellcheck disable=SC2086
     "$SIDESLIP" evaluate --input "$me227" --config data/me227/vehicle.toml --filter $kinds "$@"
+    echo
+    echo "## The a_y bias state (\`augment = \"ay-bias\"\`, SPEC §1.7)"
+    echo
+    echo "The same two runs with the fourth state an offset of the lateral accelerometer instead of the default's stiffness scale: \`--augment ay-bias\`, which overrides the vehicle file's \`augment\` as \`[vehicle] augment = \"ay-bias\"\` would (its noise is the estimator's constant, not fitted to these logs)."
+    echo
+    echo "    sideslip evaluate --input data/race-track/250lm.csv.gz --config data/race-track/vehicle.toml --filter $kinds --augment ay-bias${extra:+ $extra}"
+    echo "    sideslip evaluate --input ME227_DIR --config data/me227/vehicle.toml --filter $kinds --augment ay-bias${extra:+ $extra}"
+    echo
+    echo "### Race track, a_y bias"
+    echo
+    # shellcheck disable=SC2086
+    "$SIDESLIP" evaluate --input data/race-track/250lm.csv.gz --config data/race-track/vehicle.toml --filter $kinds --augment ay-bias "$@"
+    echo
+    echo "### ME227, a_y bias"
+    echo
+    # shellcheck disable=SC2086
+    "$SIDESLIP" evaluate --input "$me227" --config data/me227/vehicle.toml --filter $kinds --augment ay-bias "$@"
 } > "$tmp"
 mv "$tmp" "$out"
 echo "wrote $out" >&2

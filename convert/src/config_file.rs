@@ -147,6 +147,7 @@ mod tests {
                 "stiffness-scale",
                 sideslip_estimator::Augmentation::StiffnessScale,
             ),
+            ("ay-bias", sideslip_estimator::Augmentation::AyBias),
             ("none", sideslip_estimator::Augmentation::None),
         ] {
             let text = format!("[vehicle]\naugment = \"{name}\"");

@@ -91,6 +91,7 @@ pub fn augment_from_wire(augment: proto::Augmentation) -> est::Augmentation {
     match augment {
         proto::Augmentation::None => est::Augmentation::None,
         proto::Augmentation::StiffnessScale => est::Augmentation::StiffnessScale,
+        proto::Augmentation::AyBias => est::Augmentation::AyBias,
     }
 }
 
@@ -99,6 +100,7 @@ pub fn augment_to_wire(augment: est::Augmentation) -> proto::Augmentation {
     match augment {
         est::Augmentation::None => proto::Augmentation::None,
         est::Augmentation::StiffnessScale => proto::Augmentation::StiffnessScale,
+        est::Augmentation::AyBias => proto::Augmentation::AyBias,
     }
 }
 
@@ -391,6 +393,13 @@ mod tests {
         assert!(matches!(
             est::Tracker::new(augmented).unwrap().filter(),
             est::TrackerFilter::Augmented(_)
+        ));
+        change.vehicle.augment = Some(proto::Augmentation::AyBias);
+        let biased = resolve(&change, &augmented).unwrap();
+        assert_eq!(biased.vehicle.augment, est::Augmentation::AyBias);
+        assert!(matches!(
+            est::Tracker::new(biased).unwrap().filter(),
+            est::TrackerFilter::AyBias(_)
         ));
         change.vehicle.augment = Some(proto::Augmentation::None);
         let plain = resolve(&change, &augmented).unwrap();

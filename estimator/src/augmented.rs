@@ -19,7 +19,8 @@ use crate::config::ConfigError;
 use crate::model::Model;
 use crate::vehicle::{Controls, Integrator, SingleTrack, SIDESLIP, SPEED, YAW_RATE};
 
-/// Number of states of the augmented model: r, β, u and ζ.
+/// Number of states of an augmented model: r, β, u and ζ (or b_y, SPEC
+/// §1.7).
 pub const AUGMENTED_STATES: usize = 4;
 /// Index of the log stiffness scale ζ in the augmented state.
 pub const LOG_STIFFNESS_SCALE: usize = 3;
@@ -28,18 +29,22 @@ pub const LOG_STIFFNESS_SCALE: usize = 3;
 /// tyres rigid or free.
 pub const MAX_LOG_SCALE: f64 = 1.609_437_912_434_100_3; // ln 5
 
-/// The augmented state's 4-vector and 4×4 matrix.
+/// The augmented state's 4-vector (`[r, β, u, ζ]` or `[r, β, u, b_y]`).
 pub type AugmentedVector = SVector<f64, AUGMENTED_STATES>;
 /// A 4×4 matrix over the augmented state.
 pub type AugmentedMatrix = SMatrix<f64, AUGMENTED_STATES, AUGMENTED_STATES>;
 
-/// Which states the model adds to `[r, β, u]` (SPEC §1.6), named as in
-/// configs and on every command line.
+/// Which state the model adds to `[r, β, u]` (SPEC §1.6, §1.7), named as
+/// in configs and on every command line: one or none, never both (each
+/// absorbs a steady a_y error of the model, the scale in proportion to the
+/// slip, the bias as an offset; together they would trade one for the
+/// other).
 ///
 /// ```
 /// use sideslip_estimator::Augmentation;
 /// assert_eq!("stiffness-scale".parse::<Augmentation>().unwrap(), Augmentation::StiffnessScale);
-/// assert!("mu".parse::<Augmentation>().unwrap_err().to_string().contains("none, stiffness-scale"));
+/// assert_eq!("ay-bias".parse::<Augmentation>().unwrap(), Augmentation::AyBias);
+/// assert!("mu".parse::<Augmentation>().unwrap_err().to_string().contains("none, stiffness-scale, ay-bias"));
 /// ```
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -50,17 +55,21 @@ pub enum Augmentation {
     /// A fourth state, the log of a factor on both axles' cornering
     /// stiffness, estimated online (SPEC §1.6).
     StiffnessScale,
+    /// A fourth state, an offset of the lateral accelerometer, estimated
+    /// online (SPEC §1.7).
+    AyBias,
 }
 
 impl Augmentation {
     /// Every augmentation, in wire order.
-    pub const ALL: [Augmentation; 2] = [Augmentation::None, Augmentation::StiffnessScale];
+    pub const ALL: [Augmentation; 3] = [Augmentation::None, Augmentation::StiffnessScale, Augmentation::AyBias];
 
     /// The augmentation's name in configs and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Augmentation::None => "none",
             Augmentation::StiffnessScale => "stiffness-scale",
+            Augmentation::AyBias => "ay-bias",
         }
     }
 }

@@ -4,6 +4,8 @@
 //! - [`vehicle`]: the 3-DOF single-track model of SPEC §1–2 ([`SingleTrack`]).
 //! - [`augmented`]: the single track with an online cornering-stiffness
 //!   scale as a fourth state (SPEC §1.6).
+//! - [`bias`]: the single track with an online lateral-accelerometer offset
+//!   as a fourth state instead (SPEC §1.7).
 //! - [`tyre`]: the axles' lateral force laws, linear or Fiala (SPEC §1.4).
 //! - [`model`]: the [`Model`] trait every filter is written against.
 //! - [`cubature`]: CKF, SRCKF, MCC-CKF, IMCC-CKF, AICKF and IMCC-AICKF in
@@ -41,6 +43,7 @@ pub mod adaptation;
 pub mod augmented;
 pub mod baseline;
 pub mod batch;
+pub mod bias;
 pub mod config;
 pub mod cubature;
 pub mod evaluate;
@@ -59,6 +62,7 @@ pub mod vehicle;
 
 pub use augmented::{Augmentation, AugmentedSingleTrack};
 pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
+pub use bias::BiasedSingleTrack;
 pub use config::{
     AdaptationConfig, AugmentedNoise, ConfigError, CorrentropyConfig, FilterConfig, FilterKind, KernelShape,
     KernelWidth, Memory, UnscentedConfig,

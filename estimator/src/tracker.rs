@@ -35,6 +35,7 @@ use crate::augmented::{
     AUGMENTED_STATES, LOG_STIFFNESS_SCALE,
 };
 use crate::baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
+use crate::bias::{BiasedSingleTrack, AY_BIAS, AY_BIAS_INITIAL_VARIANCE, AY_BIAS_PROCESS_NOISE};
 use crate::config::{positive, ConfigError, FilterConfig, FilterKind};
 use crate::cubature::{CubatureFilter, Form, UpdateRule};
 use crate::filter::{Filter, FilterError, Measurement, UpdateReport};
@@ -434,18 +435,40 @@ impl<const N: usize> Filter<N, CHANNELS> for AnyFilter<N> {
     }
 }
 
-/// A filter on the single track with the stiffness-scale state (SPEC §1.6)
-/// and its model.
+/// Index of the fourth state of an augmented filter: ζ (SPEC §1.6) or b_y
+/// (SPEC §1.7).
+const FOURTH_STATE: usize = STATES;
+const _: () = assert!(FOURTH_STATE == LOG_STIFFNESS_SCALE && FOURTH_STATE == AY_BIAS);
+
+/// A filter on the single track with a fourth state and its model: the
+/// stiffness scale (SPEC §1.6, the default `M`) or the a_y bias
+/// ([`BiasedSingleTrack`], SPEC §1.7).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct AugmentedFilter {
-    model: AugmentedSingleTrack,
+pub struct AugmentedFilter<M = AugmentedSingleTrack> {
+    model: M,
     filter: AnyFilter<AUGMENTED_STATES>,
-    /// The prior variance of ζ, which a reset restores.
+    /// The prior variance of the fourth state, which a reset restores.
     initial_variance: f64,
 }
 
-impl AugmentedFilter {
-    /// The augmented state `[r, β, u, ζ]`.
+impl<M: Model<AUGMENTED_STATES, CHANNELS, Input = Controls>> AugmentedFilter<M> {
+    /// A filter on `model` at the initial state of `config` (the fourth
+    /// state at 0) with the fourth state's prior variance and Q rate.
+    fn new(
+        config: &TrackerConfig,
+        model: M,
+        initial_variance: f64,
+        process_noise: f64,
+    ) -> Result<Self, ConfigError> {
+        let state = AugmentedVector::new(0.0, 0.0, config.initial_speed, 0.0);
+        Ok(Self {
+            model,
+            filter: AnyFilter::build(config, state, initial_variance, process_noise)?,
+            initial_variance,
+        })
+    }
+
+    /// The augmented state `[r, β, u, ζ]` (or `[r, β, u, b_y]`).
     pub fn augmented_state(&self) -> AugmentedVector {
         self.filter.state()
     }
@@ -466,33 +489,87 @@ impl AugmentedFilter {
         &mut self.filter
     }
 
-    /// `[x, ζ]` and `blockdiag(P, σ²_ζ)`.
-    fn augment(state: &Vector3<f64>, log_scale: f64) -> AugmentedVector {
-        AugmentedVector::new(state[0], state[1], state[2], log_scale)
+    /// `[x, fourth]`.
+    fn augment(state: &Vector3<f64>, fourth: f64) -> AugmentedVector {
+        AugmentedVector::new(state[0], state[1], state[2], fourth)
     }
 
+    /// `blockdiag(P, prior variance of the fourth state)`.
     fn augment_covariance(&self, covariance: &Matrix3<f64>) -> AugmentedMatrix {
         let mut p = AugmentedMatrix::zeros();
         p.fixed_view_mut::<3, 3>(0, 0).copy_from(covariance);
-        p[(LOG_STIFFNESS_SCALE, LOG_STIFFNESS_SCALE)] = self.initial_variance;
+        p[(FOURTH_STATE, FOURTH_STATE)] = self.initial_variance;
         p
+    }
+
+    fn predict(&mut self, input: &Controls, dt: f64) -> Result<bool, FilterError> {
+        self.filter.predict(&self.model, input, dt)
+    }
+
+    fn update(
+        &mut self,
+        input: &Controls,
+        measurement: &Measurement<CHANNELS>,
+        dt: f64,
+    ) -> Result<UpdateReport, FilterError> {
+        self.filter.update(&self.model, input, measurement, dt)
+    }
+
+    /// Whether the whole state and covariance are finite and the whole
+    /// covariance factorises.
+    fn healthy(&self) -> (bool, bool) {
+        let (x, p) = (self.filter.state(), self.filter.covariance());
+        (all_finite(&x) && all_finite(&p), cholesky(&p).is_some())
+    }
+
+    /// Restarts at `state`, `covariance`, the fourth state at its prior.
+    fn reset(&mut self, state: Vector3<f64>, covariance: Matrix3<f64>) {
+        let p = self.augment_covariance(&covariance);
+        self.filter.reset(Self::augment(&state, 0.0), p);
+    }
+
+    /// Replaces the covariance, the fourth state's by its prior variance.
+    fn reset_covariance(&mut self, covariance: Matrix3<f64>) {
+        let p = self.augment_covariance(&covariance);
+        self.filter.reset_covariance(p);
+    }
+
+    /// Replaces `[r, β, u]`, keeping the fourth state.
+    fn set_state(&mut self, state: Vector3<f64>) {
+        let fourth = self.filter.state()[FOURTH_STATE];
+        self.filter.set_state(Self::augment(&state, fourth));
     }
 }
 
 /// The filter a tracker runs: on the three states of the single track, or
-/// on the four of the augmented model (SPEC §1.6). Either way the tracker
-/// sees `[r, β, u]` and its covariance block.
+/// on the four of an augmented model (SPEC §1.6, §1.7). Either way the
+/// tracker sees `[r, β, u]` and its covariance block.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 // The plain filter inline on purpose: the common case, stepped without a
-// pointer chase; the rare augmented one is boxed.
+// pointer chase; the augmented ones are boxed.
 #[allow(clippy::large_enum_variant)]
 pub enum TrackerFilter {
     /// The single track's `[r, β, u]`.
     Plain(AnyFilter),
     /// `[r, β, u, ζ]` with the stiffness scale, boxed: a tracker is as
-    /// large as its largest variant, and most vehicles run the plain one
-    /// (the memory per vehicle of the service).
+    /// large as its largest variant (the memory per vehicle of the
+    /// service).
     Augmented(Box<AugmentedFilter>),
+    /// `[r, β, u, b_y]` with the a_y bias (SPEC §1.7), boxed likewise.
+    /// Last, so that checkpoints of the other variants keep their bytes.
+    AyBias(Box<AugmentedFilter<BiasedSingleTrack>>),
+}
+
+/// `$body` with `$a` bound to the augmented filter of either fourth state,
+/// `$plain` for the three-state one.
+macro_rules! each_tracker_filter {
+    ($self:expr, $f:ident => $plain:expr, $a:ident => $body:expr) => {
+        match $self {
+            TrackerFilter::Plain($f) => $plain,
+            TrackerFilter::Augmented($a) => $body,
+            TrackerFilter::AyBias($a) => $body,
+        }
+    };
 }
 
 impl TrackerFilter {
@@ -502,21 +579,20 @@ impl TrackerFilter {
             Augmentation::None => AnyFilter::new(config).map(TrackerFilter::Plain),
             Augmentation::StiffnessScale => {
                 let a = &config.filter.augmented;
-                let state = AugmentedVector::new(0.0, 0.0, config.initial_speed, 0.0);
-                Ok(TrackerFilter::Augmented(Box::new(AugmentedFilter {
-                    model: AugmentedSingleTrack::new(*model),
-                    filter: AnyFilter::build(config, state, a.initial_variance, a.process_noise)?,
-                    initial_variance: a.initial_variance,
-                })))
+                let model = AugmentedSingleTrack::new(*model);
+                AugmentedFilter::new(config, model, a.initial_variance, a.process_noise)
+                    .map(|f| TrackerFilter::Augmented(Box::new(f)))
+            }
+            Augmentation::AyBias => {
+                let model = BiasedSingleTrack::new(*model);
+                AugmentedFilter::new(config, model, AY_BIAS_INITIAL_VARIANCE, AY_BIAS_PROCESS_NOISE)
+                    .map(|f| TrackerFilter::AyBias(Box::new(f)))
             }
         }
     }
 
     fn predict(&mut self, model: &SingleTrack, input: &Controls, dt: f64) -> Result<bool, FilterError> {
-        match self {
-            TrackerFilter::Plain(f) => f.predict(model, input, dt),
-            TrackerFilter::Augmented(a) => a.filter.predict(&a.model, input, dt),
-        }
+        each_tracker_filter!(self, f => f.predict(model, input, dt), a => a.predict(input, dt))
     }
 
     fn update(
@@ -526,83 +602,69 @@ impl TrackerFilter {
         measurement: &Measurement<CHANNELS>,
         dt: f64,
     ) -> Result<UpdateReport, FilterError> {
-        match self {
-            TrackerFilter::Plain(f) => f.update(model, input, measurement, dt),
-            TrackerFilter::Augmented(a) => a.filter.update(&a.model, input, measurement, dt),
-        }
+        each_tracker_filter!(
+            self,
+            f => f.update(model, input, measurement, dt),
+            a => a.update(input, measurement, dt)
+        )
     }
 
     /// The state `[r, β, u]`.
     pub fn state(&self) -> Vector3<f64> {
-        match self {
-            TrackerFilter::Plain(f) => f.state(),
-            TrackerFilter::Augmented(a) => vehicle_state(&a.filter.state()),
-        }
+        each_tracker_filter!(self, f => f.state(), a => vehicle_state(&a.filter.state()))
     }
 
     /// The covariance of `[r, β, u]`.
     pub fn covariance(&self) -> Matrix3<f64> {
-        match self {
-            TrackerFilter::Plain(f) => f.covariance(),
-            TrackerFilter::Augmented(a) => vehicle_block(&a.filter.covariance()),
-        }
+        each_tracker_filter!(self, f => f.covariance(), a => vehicle_block(&a.filter.covariance()))
+    }
+
+    /// The fourth state's estimate and variance, if there is one: ζ
+    /// (SPEC §1.6) or b_y in m/s² (SPEC §1.7).
+    pub fn fourth_state(&self) -> Option<(f64, f64)> {
+        each_tracker_filter!(
+            self,
+            _f => None,
+            a => Some((a.filter.state()[FOURTH_STATE], a.filter.covariance()[(FOURTH_STATE, FOURTH_STATE)]))
+        )
     }
 
     /// Whether the whole state and covariance are finite and the whole
     /// covariance factorises (augmented states included).
     fn healthy(&self) -> (bool, bool) {
-        match self {
-            TrackerFilter::Plain(f) => {
+        each_tracker_filter!(
+            self,
+            f => {
                 let (x, p) = (f.state(), f.covariance());
                 (all_finite(&x) && all_finite(&p), cholesky(&p).is_some())
-            }
-            TrackerFilter::Augmented(a) => {
-                let (x, p) = (a.filter.state(), a.filter.covariance());
-                (all_finite(&x) && all_finite(&p), cholesky(&p).is_some())
-            }
-        }
+            },
+            a => a.healthy()
+        )
     }
 
     /// Restarts at `state`, `covariance` (the augmented states at their
     /// prior), forgetting any adaptation.
     fn reset(&mut self, state: Vector3<f64>, covariance: Matrix3<f64>) {
-        match self {
-            TrackerFilter::Plain(f) => f.reset(state, covariance),
-            TrackerFilter::Augmented(a) => {
-                let p = a.augment_covariance(&covariance);
-                a.filter.reset(AugmentedFilter::augment(&state, 0.0), p);
-            }
-        }
+        each_tracker_filter!(self, f => f.reset(state, covariance), a => a.reset(state, covariance))
     }
 
     /// Replaces the covariance (the augmented states' by their prior
     /// variance), keeping the state and adapted noise.
     fn reset_covariance(&mut self, covariance: Matrix3<f64>) {
-        match self {
-            TrackerFilter::Plain(f) => f.reset_covariance(covariance),
-            TrackerFilter::Augmented(a) => {
-                let p = a.augment_covariance(&covariance);
-                a.filter.reset_covariance(p);
-            }
-        }
+        each_tracker_filter!(self, f => f.reset_covariance(covariance), a => a.reset_covariance(covariance))
     }
 
     /// Replaces `[r, β, u]`, keeping the augmented states.
     fn set_state(&mut self, state: Vector3<f64>) {
-        match self {
-            TrackerFilter::Plain(f) => f.set_state(state),
-            TrackerFilter::Augmented(a) => {
-                let log_scale = a.filter.state()[LOG_STIFFNESS_SCALE];
-                a.filter.set_state(AugmentedFilter::augment(&state, log_scale));
-            }
-        }
+        each_tracker_filter!(self, f => f.set_state(state), a => a.set_state(state))
     }
 
     fn set_adaptation_paused(&mut self, paused: bool) {
-        match self {
-            TrackerFilter::Plain(f) => f.set_adaptation_paused(paused),
-            TrackerFilter::Augmented(a) => a.filter.set_adaptation_paused(paused),
-        }
+        each_tracker_filter!(
+            self,
+            f => f.set_adaptation_paused(paused),
+            a => a.filter.set_adaptation_paused(paused)
+        )
     }
 }
 

@@ -101,6 +101,8 @@ fn a_step_allocates_nothing() {
         assert_no_allocation(config, &format!("{kind}, Fiala tyre, roll term"));
         config.vehicle.augment = Augmentation::StiffnessScale;
         assert_no_allocation(config, &format!("{kind}, stiffness scale (SPEC §1.6)"));
+        config.vehicle.augment = Augmentation::AyBias;
+        assert_no_allocation(config, &format!("{kind}, a_y bias (SPEC §1.7)"));
     }
 }
 
@@ -130,6 +132,9 @@ fn a_lanes_step_allocates_nothing() {
         scaled.vehicle.friction = 1.5;
         scaled.vehicle.augment = Augmentation::StiffnessScale;
         configs.extend([scaled; 9]);
+        // a_y-bias lanes (SPEC §1.7) beside them, on their trackers.
+        scaled.vehicle.augment = Augmentation::AyBias;
+        configs.extend([scaled; 3]);
     }
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut out = vec![None; configs.len()];

@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 use sideslip_estimator::batch::{run_fleet, Lanes, Mode, WIDTH};
 use sideslip_estimator::{
     flags, Augmentation, Controls, Estimate, FilterKind, KernelShape, KernelWidth, Memory, Model, Sample,
-    SampleError, SingleTrack, Tracker, TrackerConfig, TyreModel, VehicleParams,
+    SampleError, SingleTrack, Tracker, TrackerConfig, TrackerFilter, TyreModel, VehicleParams,
 };
 
 /// Largest relative difference allowed between a lane and its tracker.
@@ -601,6 +601,57 @@ fn clean_fleets_are_bit_identical() {
             lanes.counts().scalar,
             configs.len() as u64,
             "{kind}, {scale}: only the first samples"
+        );
+    }
+}
+
+/// A vehicle with the a_y bias state (SPEC §1.7) is four states like the
+/// stiffness scale's, but its fourth state is not the kernel's ζ: in a
+/// block of stiffness-scale lanes it runs on its own tracker, never in
+/// the kernel, and its estimates are its tracker's bit for bit (while the
+/// stiffness-scale lanes beside it stay in the kernel).
+#[test]
+fn ay_bias_vehicles_run_on_their_trackers() {
+    for kind in LANES_KINDS {
+        let mut rng = Rng::new(67);
+        let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
+            .map(|l| {
+                let mut config = varied_config(linear_config(kind), &mut rng);
+                config.vehicle.augment = match l % 2 {
+                    0 => Augmentation::StiffnessScale,
+                    _ => Augmentation::AyBias,
+                };
+                config
+            })
+            .collect();
+        let mut lanes = Lanes::new(&configs).unwrap();
+        for (l, config) in configs.iter().enumerate() {
+            let expected = match config.vehicle.augment {
+                Augmentation::AyBias => Mode::Scalar,
+                _ => Mode::Lanes,
+            };
+            assert_eq!(lanes.mode(l), expected, "{kind}, lane {l}");
+        }
+        let tracks: Vec<Vec<Sample>> = (0..configs.len())
+            .map(|l| steering_manoeuvre(300, 670 + l as u64).0)
+            .collect();
+        let mut trackers: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+        for k in 0..300 {
+            step_both(&mut lanes, &mut trackers, &tracks, k, kind);
+        }
+        let biased = configs.iter().filter(|c| c.vehicle.augment == Augmentation::AyBias).count();
+        let counts = lanes.counts();
+        assert_eq!(
+            counts.scalar,
+            (configs.len() + biased * 299) as u64,
+            "{kind}: every ay-bias step scalar, the others' first only: {counts:?}"
+        );
+        assert!(
+            trackers
+                .iter()
+                .filter(|t| t.config().vehicle.augment == Augmentation::AyBias)
+                .all(|t| matches!(t.filter(), TrackerFilter::AyBias(_))),
+            "{kind}"
         );
     }
 }

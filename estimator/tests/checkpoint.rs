@@ -78,6 +78,16 @@ fn checkpoint_round_trip_with_the_stiffness_scale() {
 }
 
 #[test]
+fn checkpoint_round_trip_with_the_ay_bias() {
+    for kind in FilterKind::ALL {
+        let mut config = TrackerConfig::with_kind(kind);
+        config.vehicle.roll_gradient = 0.008;
+        config.vehicle.augment = Augmentation::AyBias;
+        round_trip(config, &format!("{kind}, a_y bias (SPEC §1.7)"));
+    }
+}
+
+#[test]
 fn checkpoint_round_trip_with_adaptive_options() {
     let mut config = common::all_options_config();
     round_trip(config, "adaptive kernel, per channel, Q adaptation");

@@ -228,11 +228,15 @@ fn hostile_run(config: TrackerConfig, steps: usize, seed: u64) {
     assert!(resets < steps / 20, "{kind}: {resets} resets in {steps} steps");
 }
 
-/// The covariance of `[r, β, u]`, after checking the whole covariance of
-/// an augmented filter (SPEC §1.6) too.
+/// The covariance of `[r, β, u]`, after checking the whole covariance and
+/// state of an augmented filter (SPEC §1.6, §1.7) too.
 fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
-    if let TrackerFilter::Augmented(augmented) = tracker.filter() {
-        let p = augmented.augmented_covariance();
+    let whole = match tracker.filter() {
+        TrackerFilter::Augmented(augmented) => Some((augmented.augmented_covariance(), augmented.augmented_state())),
+        TrackerFilter::AyBias(biased) => Some((biased.augmented_covariance(), biased.augmented_state())),
+        TrackerFilter::Plain(_) => None,
+    };
+    if let Some((p, x)) = whole {
         assert!(p.iter().all(|v| v.is_finite()), "augmented covariance {p}");
         assert!(
             (p - p.transpose()).abs().max() <= 1e-12 * p.abs().max(),
@@ -242,7 +246,7 @@ fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
             cholesky(&p).is_some(),
             "augmented covariance not positive definite {p}"
         );
-        assert!(augmented.augmented_state().iter().all(|v| v.is_finite()));
+        assert!(x.iter().all(|v| v.is_finite()), "augmented state {x}");
     }
     tracker.filter().covariance()
 }
@@ -266,8 +270,15 @@ fn augmented(kind: FilterKind) -> TrackerConfig {
     config
 }
 
+/// The saturating model with the a_y bias state (SPEC §1.7).
+fn biased(kind: FilterKind) -> TrackerConfig {
+    let mut config = saturating(kind);
+    config.vehicle.augment = Augmentation::AyBias;
+    config
+}
+
 macro_rules! hostile_tests {
-    ($($name:ident, $saturating:ident, $augmented:ident => $kind:expr),* $(,)?) => {
+    ($($name:ident, $saturating:ident, $augmented:ident, $biased:ident => $kind:expr),* $(,)?) => {
         $(
             /// 10⁶ hostile samples keep every covariance finite, symmetric and
             /// positive definite and every estimate finite.
@@ -288,18 +299,25 @@ macro_rules! hostile_tests {
             fn $augmented() {
                 hostile_run(augmented($kind), HOSTILE_STEPS, 0x5ca1e ^ $kind as u64);
             }
+
+            /// The same with the a_y bias state: the whole 4×4 covariance
+            /// stays SPD.
+            #[test]
+            fn $biased() {
+                hostile_run(biased($kind), HOSTILE_STEPS, 0xb1a5 ^ $kind as u64);
+            }
         )*
     };
 }
 
 hostile_tests! {
-    hostile_ckf, hostile_fiala_ckf, hostile_scaled_ckf => FilterKind::Ckf,
-    hostile_srckf, hostile_fiala_srckf, hostile_scaled_srckf => FilterKind::Srckf,
-    hostile_mcc_ckf, hostile_fiala_mcc_ckf, hostile_scaled_mcc_ckf => FilterKind::MccCkf,
-    hostile_imcc_ckf, hostile_fiala_imcc_ckf, hostile_scaled_imcc_ckf => FilterKind::ImccCkf,
-    hostile_aickf, hostile_fiala_aickf, hostile_scaled_aickf => FilterKind::Aickf,
-    hostile_imcc_aickf, hostile_fiala_imcc_aickf, hostile_scaled_imcc_aickf => FilterKind::ImccAickf,
-    hostile_imcc_aickf_sqrt, hostile_fiala_imcc_aickf_sqrt, hostile_scaled_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
-    hostile_ekf, hostile_fiala_ekf, hostile_scaled_ekf => FilterKind::Ekf,
-    hostile_ukf, hostile_fiala_ukf, hostile_scaled_ukf => FilterKind::Ukf,
+    hostile_ckf, hostile_fiala_ckf, hostile_scaled_ckf, hostile_biased_ckf => FilterKind::Ckf,
+    hostile_srckf, hostile_fiala_srckf, hostile_scaled_srckf, hostile_biased_srckf => FilterKind::Srckf,
+    hostile_mcc_ckf, hostile_fiala_mcc_ckf, hostile_scaled_mcc_ckf, hostile_biased_mcc_ckf => FilterKind::MccCkf,
+    hostile_imcc_ckf, hostile_fiala_imcc_ckf, hostile_scaled_imcc_ckf, hostile_biased_imcc_ckf => FilterKind::ImccCkf,
+    hostile_aickf, hostile_fiala_aickf, hostile_scaled_aickf, hostile_biased_aickf => FilterKind::Aickf,
+    hostile_imcc_aickf, hostile_fiala_imcc_aickf, hostile_scaled_imcc_aickf, hostile_biased_imcc_aickf => FilterKind::ImccAickf,
+    hostile_imcc_aickf_sqrt, hostile_fiala_imcc_aickf_sqrt, hostile_scaled_imcc_aickf_sqrt, hostile_biased_imcc_aickf_sqrt => FilterKind::ImccAickfSqrt,
+    hostile_ekf, hostile_fiala_ekf, hostile_scaled_ekf, hostile_biased_ekf => FilterKind::Ekf,
+    hostile_ukf, hostile_fiala_ukf, hostile_scaled_ukf, hostile_biased_ukf => FilterKind::Ukf,
 }

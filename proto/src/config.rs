@@ -153,9 +153,10 @@ impl FromStr for TyreModel {
     }
 }
 
-/// The states the vehicle model adds to `[r, β, u]` (SPEC §1.6). Wire
-/// names as in configs and on every command line; in postcard discriminant
-/// 0 = none, 1 = stiffness-scale.
+/// The state the vehicle model adds to `[r, β, u]` (SPEC §1.6, §1.7): one
+/// or none. Wire names as in configs and on every command line; in
+/// postcard discriminant 0 = none, 1 = stiffness-scale, 2 = ay-bias
+/// (appended: the bytes of the first two are unchanged).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Augmentation {
@@ -165,17 +166,21 @@ pub enum Augmentation {
     /// `stiffness-scale`: a fourth state, the log of a factor on both
     /// axles' cornering stiffness, estimated online.
     StiffnessScale,
+    /// `ay-bias`: a fourth state, an offset of the lateral accelerometer
+    /// (m/s²), estimated online.
+    AyBias,
 }
 
 impl Augmentation {
     /// Every augmentation, in wire (discriminant) order.
-    pub const ALL: [Augmentation; 2] = [Augmentation::None, Augmentation::StiffnessScale];
+    pub const ALL: [Augmentation; 3] = [Augmentation::None, Augmentation::StiffnessScale, Augmentation::AyBias];
 
     /// The kebab-case name, e.g. `"stiffness-scale"`.
     pub const fn as_str(self) -> &'static str {
         match self {
             Augmentation::None => "none",
             Augmentation::StiffnessScale => "stiffness-scale",
+            Augmentation::AyBias => "ay-bias",
         }
     }
 }
@@ -193,7 +198,8 @@ impl FromStr for Augmentation {
     /// ```
     /// use sideslip_proto::Augmentation;
     /// assert_eq!("stiffness-scale".parse::<Augmentation>().unwrap(), Augmentation::StiffnessScale);
-    /// assert!("mu".parse::<Augmentation>().unwrap_err().to_string().contains("none, stiffness-scale"));
+    /// assert_eq!("ay-bias".parse::<Augmentation>().unwrap(), Augmentation::AyBias);
+    /// assert!("mu".parse::<Augmentation>().unwrap_err().to_string().contains("none, stiffness-scale, ay-bias"));
     /// ```
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Augmentation::ALL

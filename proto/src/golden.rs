@@ -172,7 +172,7 @@ pub fn vehicle_config() -> VehicleConfig {
 /// The named extra vectors: `(file stem, what they show)`. Each is a second
 /// reference value of a message type, in `proto/vectors/<stem>.bin` and
 /// `.json`, with a hex dump in docs/PROTOCOL.md like the others.
-pub const EXTRA_VECTORS: [&str; 1] = ["VehicleConfig.model"];
+pub const EXTRA_VECTORS: [&str; 2] = ["VehicleConfig.model", "VehicleConfig.ay-bias"];
 
 /// A config that uses the model extension (docs/PROTOCOL.md §4.5): both of
 /// its blocks, an absent field in the first (`roll_gradient`) and nothing
@@ -185,6 +185,21 @@ pub fn vehicle_config_model() -> VehicleConfig {
             tyre: Some(TyreModel::Fiala),
             friction: Some(1.5),
             augment: Some(Augmentation::StiffnessScale),
+            ..VehicleParamsConfig::default()
+        },
+        filter: FilterConfig::default(),
+    }
+}
+
+/// A config that sets only `augment`, to the a_y bias (SPEC §1.7): the
+/// model extension's first block written empty (`00 00 00`), then the
+/// second with discriminant 2 (`01 02`), the variant appended after
+/// `stiffness-scale`.
+pub fn vehicle_config_ay_bias() -> VehicleConfig {
+    VehicleConfig {
+        version: PROTOCOL_VERSION,
+        vehicle: VehicleParamsConfig {
+            augment: Some(Augmentation::AyBias),
             ..VehicleParamsConfig::default()
         },
         filter: FilterConfig::default(),

@@ -103,6 +103,23 @@ fn vehicle_config_model() {
     check_named(golden::vehicle_config_model(), golden::EXTRA_VECTORS[0]);
 }
 
+/// The third `VehicleConfig` vector: only `augment`, set to `ay-bias`
+/// (discriminant 2, appended to the enum); the earlier discriminants keep
+/// their bytes.
+#[test]
+fn vehicle_config_ay_bias() {
+    check_named(golden::vehicle_config_ay_bias(), golden::EXTRA_VECTORS[1]);
+    let (bytes, _) = codec::encode(&golden::vehicle_config_ay_bias()).expect("encodes");
+    let (base, _) = codec::encode(&sideslip_proto::VehicleConfig::default()).expect("encodes");
+    assert_eq!(&bytes[base.len()..], &[0, 0, 0, 1, 2]);
+    for (augment, discriminant) in sideslip_proto::Augmentation::ALL.into_iter().zip(0u8..) {
+        let mut config = sideslip_proto::VehicleConfig::default();
+        config.vehicle.augment = Some(augment);
+        let (bytes, _) = codec::encode(&config).expect("encodes");
+        assert_eq!(bytes.last(), Some(&discriminant), "{augment}");
+    }
+}
+
 /// A config written by the build before `augment` existed (the model
 /// extension's first block only) still decodes, and a config that sets
 /// none of the extension has the bytes of the version-1 base.

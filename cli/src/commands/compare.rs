@@ -51,8 +51,8 @@ pub struct Args {
     /// The filters' roll gradient k_φ, rad per m/s² (SPEC §1.5).
     #[arg(long)]
     pub roll_gradient: Option<f64>,
-    /// States the filters' model adds: none or stiffness-scale (SPEC §1.6;
-    /// default: the config's).
+    /// The state the filters' model adds: none, stiffness-scale (SPEC
+    /// §1.6) or ay-bias (an a_y offset, SPEC §1.7); default: the config's.
     #[arg(long)]
     pub augment: Option<String>,
 }

@@ -46,8 +46,8 @@ pub struct Args {
     /// ukf. The CKF is added if not named.
     #[arg(long, num_args = 1..)]
     pub filter: Vec<String>,
-    /// States the filters' model adds: none or stiffness-scale (SPEC §1.6;
-    /// default: the config's).
+    /// The state the filters' model adds: none, stiffness-scale (SPEC
+    /// §1.6) or ay-bias (an a_y offset, SPEC §1.7); default: the config's.
     #[arg(long)]
     pub augment: Option<String>,
     /// Rows whose true speed is below this are not scored, m/s.

@@ -377,6 +377,22 @@ def test_augment_is_the_second_block_of_the_model_extension() -> None:
         VehicleConfig.from_dict({"vehicle": {"augment": "mu"}})
 
 
+def test_ay_bias_is_augmentation_discriminant_2() -> None:
+    """``ay-bias`` (SPEC §1.7) was appended to the enum: discriminant 2, the
+    earlier two keep theirs, and the name round-trips through JSON."""
+    base = VehicleConfig(vehicle=VehicleParamsConfig(mass=1500.0))
+    base_bytes, _ = codec.encode(base, "postcard")
+    for discriminant, augment in enumerate(Augmentation):
+        cfg = VehicleConfig(vehicle=VehicleParamsConfig(mass=1500.0, augment=augment))
+        data, encoding = codec.encode(cfg, "postcard")
+        assert data == base_bytes + bytes([0, 0, 0, 1, discriminant])
+        assert codec.decode(VehicleConfig, data, encoding) == cfg
+    assert [a.value for a in Augmentation] == ["none", "stiffness-scale", "ay-bias"]
+    cfg = VehicleConfig.from_dict({"vehicle": {"augment": "ay-bias"}})
+    assert cfg.vehicle.augment is Augmentation.AY_BIAS
+    assert json.loads(codec.encode(cfg, "json")[0])["vehicle"]["augment"] == "ay-bias"
+
+
 def test_minimal_config_set_from_the_protocol() -> None:
     cfg = codec.from_json(VehicleConfig, b'{"version": 1, "filter": {"kind": "ckf"}}')
     assert cfg.filter.kind is FilterKind.CKF and cfg.vehicle == VehicleParamsConfig()

@@ -67,8 +67,9 @@ impl std::ops::AddAssign for StepCounts {
 
 /// The kernel plan of a configuration, or `None` when the lanes kernel
 /// does not cover it: the square-root forms, the EKF and the UKF, RK4 and
-/// Sage–Husa memory. The state count (three, or four with the stiffness
-/// scale of SPEC §1.6) is part of the plan. Either tyre law and the roll
+/// Sage–Husa memory, and the a_y bias state (SPEC §1.7: its fourth state
+/// is not the kernel's ζ). The state count (three, or four with the
+/// stiffness scale of SPEC §1.6) is part of the plan. Either tyre law and the roll
 /// term (SPEC §1.4–1.5) are per-lane numbers, not part of the plan: linear
 /// and Fiala vehicles, with and without roll, share a block's kernel.
 pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
@@ -106,6 +107,7 @@ pub(crate) fn plan_of(config: &TrackerConfig) -> Option<Plan> {
     let states = match config.vehicle.augment {
         Augmentation::None => STATES,
         Augmentation::StiffnessScale => AUGMENTED_STATES,
+        Augmentation::AyBias => return None,
     };
     Some(Plan {
         states,

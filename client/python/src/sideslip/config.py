@@ -147,8 +147,8 @@ class VehicleParamsConfig:
     """Steady-state roll gradient k_φ, rad per m/s², of the accelerometer's
     gravity term (model extension)."""
     augment: Optional[Augmentation] = None
-    """The states the model adds to ``[r, β, u]``: none or stiffness-scale
-    (model extension, SPEC §1.6)."""
+    """The state the model adds to ``[r, β, u]``: none, stiffness-scale or
+    ay-bias (model extension, SPEC §1.6, §1.7)."""
 
     FIELDS: ClassVar[tuple[tuple[str, str], ...]] = _VEHICLE_FIELDS
 

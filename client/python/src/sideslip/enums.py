@@ -114,11 +114,13 @@ class TyreModel(str, Enum):
 
 
 class Augmentation(str, Enum):
-    """The states the vehicle model adds to ``[r, β, u]`` (SPEC §1.6): none, or
-    an online scale on both axles' cornering stiffness."""
+    """The state the vehicle model adds to ``[r, β, u]``: none, an online scale
+    on both axles' cornering stiffness (SPEC §1.6), or an online offset of the
+    lateral accelerometer (SPEC §1.7). Wire discriminants in this order."""
 
     NONE = "none"
     STIFFNESS_SCALE = "stiffness-scale"
+    AY_BIAS = "ay-bias"
 
     def __str__(self) -> str:
         return self.value
