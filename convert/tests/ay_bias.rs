@@ -36,7 +36,9 @@ fn beta_rmse_and_fourth(config: TrackerConfig, run: &sideslip_sim::Run) -> (f64,
     let mut tracker = Tracker::new(config).expect("a valid config");
     let mut sum = 0.0;
     for s in &run.samples {
-        let estimate = tracker.step(&sample_from_sim(s)).expect("a simulated sample is valid");
+        let estimate = tracker
+            .step(&sample_from_sim(s))
+            .expect("a simulated sample is valid");
         sum += (estimate.beta - s.true_beta).powi(2);
     }
     let rmse = (sum / run.samples.len() as f64).sqrt();
@@ -45,7 +47,10 @@ fn beta_rmse_and_fourth(config: TrackerConfig, run: &sideslip_sim::Run) -> (f64,
 
 #[test]
 fn the_bias_converges_to_the_injected_one_and_beta_is_no_worse() {
-    for (i, manoeuvre) in ["constant-radius", "slalom", "double-lane-change"].into_iter().enumerate() {
+    for (i, manoeuvre) in ["constant-radius", "slalom", "double-lane-change"]
+        .into_iter()
+        .enumerate()
+    {
         let run = run(manoeuvre, INJECTED, 90 + i as u64);
         let (biased_rmse, bias) = beta_rmse_and_fourth(config(Augmentation::AyBias), &run);
         let (plain_rmse, none) = beta_rmse_and_fourth(config(Augmentation::None), &run);

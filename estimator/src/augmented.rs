@@ -62,7 +62,11 @@ pub enum Augmentation {
 
 impl Augmentation {
     /// Every augmentation, in wire order.
-    pub const ALL: [Augmentation; 3] = [Augmentation::None, Augmentation::StiffnessScale, Augmentation::AyBias];
+    pub const ALL: [Augmentation; 3] = [
+        Augmentation::None,
+        Augmentation::StiffnessScale,
+        Augmentation::AyBias,
+    ];
 
     /// The augmentation's name in configs and on the command line.
     pub fn name(self) -> &'static str {

@@ -639,7 +639,10 @@ fn ay_bias_vehicles_run_on_their_trackers() {
         for k in 0..300 {
             step_both(&mut lanes, &mut trackers, &tracks, k, kind);
         }
-        let biased = configs.iter().filter(|c| c.vehicle.augment == Augmentation::AyBias).count();
+        let biased = configs
+            .iter()
+            .filter(|c| c.vehicle.augment == Augmentation::AyBias)
+            .count();
         let counts = lanes.counts();
         assert_eq!(
             counts.scalar,

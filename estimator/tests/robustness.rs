@@ -232,7 +232,9 @@ fn hostile_run(config: TrackerConfig, steps: usize, seed: u64) {
 /// state of an augmented filter (SPEC §1.6, §1.7) too.
 fn tracker_covariance(tracker: &Tracker) -> Matrix3<f64> {
     let whole = match tracker.filter() {
-        TrackerFilter::Augmented(augmented) => Some((augmented.augmented_covariance(), augmented.augmented_state())),
+        TrackerFilter::Augmented(augmented) => {
+            Some((augmented.augmented_covariance(), augmented.augmented_state()))
+        }
         TrackerFilter::AyBias(biased) => Some((biased.augmented_covariance(), biased.augmented_state())),
         TrackerFilter::Plain(_) => None,
     };

@@ -173,7 +173,11 @@ pub enum Augmentation {
 
 impl Augmentation {
     /// Every augmentation, in wire (discriminant) order.
-    pub const ALL: [Augmentation; 3] = [Augmentation::None, Augmentation::StiffnessScale, Augmentation::AyBias];
+    pub const ALL: [Augmentation; 3] = [
+        Augmentation::None,
+        Augmentation::StiffnessScale,
+        Augmentation::AyBias,
+    ];
 
     /// The kebab-case name, e.g. `"stiffness-scale"`.
     pub const fn as_str(self) -> &'static str {
