@@ -91,12 +91,18 @@ pub fn fitted_config(config: &TrackerConfig, fit: &Identification) -> VehicleCon
     to_wire(&fitted)
 }
 
+/// The name and text of `vehicle`'s config file: `<vehicle>.json`, the
+/// config as pretty JSON.
+pub fn config_file(vehicle: &str, config: &VehicleConfig) -> io::Result<(String, String)> {
+    let mut text = serde_json::to_string_pretty(config).map_err(io::Error::other)?;
+    text.push('\n');
+    Ok((format!("{vehicle}.json"), text))
+}
+
 /// Writes `vehicle`'s config file into `dir` (through a temporary name, so
 /// a file there is always complete) and returns its file name.
 pub fn write_config(dir: &Path, vehicle: &str, config: &VehicleConfig) -> io::Result<String> {
-    let name = format!("{vehicle}.json");
-    let mut text = serde_json::to_string_pretty(config).map_err(io::Error::other)?;
-    text.push('\n');
+    let (name, text) = config_file(vehicle, config)?;
     let staged = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     std::fs::write(&staged, text)?;
     std::fs::rename(&staged, dir.join(&name))?;
@@ -156,16 +162,24 @@ pub fn table_row(vehicle: &str, identified: &Identified, config: Option<&str>) -
     }
 }
 
-/// One bucket's table rows, in a part file until the parts are joined.
-pub struct TablePart {
-    path: PathBuf,
-    out: BufWriter<File>,
+/// One bucket's table rows, in a part file until the parts are joined, or
+/// in memory (the Arrow path, [`crate::arrow`]).
+pub enum TablePart {
+    /// Rows in a part file.
+    File {
+        /// The part file.
+        path: PathBuf,
+        /// Its writer.
+        out: BufWriter<File>,
+    },
+    /// Rows in memory.
+    Memory(String),
 }
 
 impl TablePart {
     /// Creates the part file at `path`.
     pub fn create(path: &Path) -> io::Result<TablePart> {
-        Ok(TablePart {
+        Ok(TablePart::File {
             path: path.to_owned(),
             out: BufWriter::new(File::create(path)?),
         })
@@ -173,13 +187,32 @@ impl TablePart {
 
     /// Appends one row (from [`table_row`]).
     pub fn write(&mut self, row: &str) -> io::Result<()> {
-        self.out.write_all(row.as_bytes())
+        match self {
+            TablePart::File { out, .. } => out.write_all(row.as_bytes()),
+            TablePart::Memory(text) => {
+                text.push_str(row);
+                Ok(())
+            }
+        }
     }
 
-    /// Flushes the part and returns its path.
-    pub fn finish(mut self) -> io::Result<PathBuf> {
-        self.out.flush()?;
-        Ok(self.path)
+    /// Flushes the part and returns its path (fails for rows in memory).
+    pub fn finish(self) -> io::Result<PathBuf> {
+        match self {
+            TablePart::File { path, mut out } => {
+                out.flush()?;
+                Ok(path)
+            }
+            TablePart::Memory(_) => Err(io::Error::other("a table in memory has no part file")),
+        }
+    }
+
+    /// The rows in memory (empty for a part file).
+    pub fn into_text(self) -> String {
+        match self {
+            TablePart::File { .. } => String::new(),
+            TablePart::Memory(text) => text,
+        }
     }
 }
 

@@ -36,6 +36,8 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+#[cfg(feature = "parquet")]
+pub mod arrow;
 pub mod estimate;
 pub mod identify;
 pub mod input;
@@ -438,16 +440,33 @@ fn spill_parquet(
 /// Spills the rows of one input (or of one piece of it).
 fn spill_rows(
     source: &Source<'_>,
-    mut rows: Rows,
+    rows: Rows,
     buckets: &Buckets,
     partition: Partition,
     progress: &ProgressBar,
 ) -> Result<ReadTotals, String> {
+    let spill_error = |e: std::io::Error| format!("cannot write spill files: {e}");
+    let mut spiller = buckets.spiller();
+    let totals = read_rows(source, rows, partition, progress, &mut |id, hash, origin, sample| {
+        spiller.push(id, hash, origin, sample).map_err(spill_error)
+    })?;
+    spiller.flush().map_err(spill_error)?;
+    Ok(totals)
+}
+
+/// Reads the rows of one input (or of one piece of it): each sample of a
+/// vehicle of `partition` goes to `keep` with its id, id hash and origin;
+/// rows that do not parse are counted by reason (by the first partition).
+fn read_rows(
+    source: &Source<'_>,
+    mut rows: Rows,
+    partition: Partition,
+    progress: &ProgressBar,
+    keep: &mut dyn FnMut(&str, u64, Origin, &sideslip_estimator::Sample) -> Result<(), String>,
+) -> Result<ReadTotals, String> {
     let (index, file) = (source.index, source.file);
     let path = &file.path;
-    let spill_error = |e: std::io::Error| format!("cannot write spill files: {e}");
     let mut totals = ReadTotals::default();
-    let mut spiller = buckets.spiller();
     let mut unreported = 0;
     rows.for_each_sample(|line, row| {
         totals.rows += 1;
@@ -472,9 +491,7 @@ fn spill_rows(
                 }
                 if partition.contains(hash) {
                     let origin = Origin { file: index, line };
-                    spiller
-                        .push(id, hash, origin, &sample_from_wire(sample))
-                        .map_err(spill_error)?;
+                    keep(id, hash, origin, &sample_from_wire(sample))?;
                     totals.samples += 1;
                 }
             }
@@ -500,7 +517,6 @@ fn spill_rows(
         Ok(())
     })?;
     progress.inc(unreported);
-    spiller.flush().map_err(spill_error)?;
     Ok(totals)
 }
 
@@ -522,7 +538,11 @@ struct EstimatedBucket {
 /// A bucket's share of `--identify`: where configs go, its table part,
 /// and its failures.
 struct BucketIdentify<'a> {
-    dir: &'a Path,
+    /// Where the config files go; `None`: kept in `configs` (the Arrow
+    /// path).
+    dir: Option<&'a Path>,
+    /// The config files kept: vehicle id and JSON text.
+    configs: Vec<(String, String)>,
     config: &'a TrackerConfig,
     table: TablePart,
     /// The tuning table's part, with `--tune`.
@@ -570,20 +590,22 @@ impl EstimateSink for BucketSink<'_> {
             id.report
                 .add_failure(failure_status(error), vehicle, || error.to_string());
         }
-        let file = match tune::fitted_config(id.config, identified) {
-            Some(config) => {
-                let name = identify::write_config(id.dir, vehicle, &config).map_err(|e| {
+        let file = match (tune::fitted_config(id.config, identified), id.dir) {
+            (Some(config), Some(dir)) => {
+                let name = identify::write_config(dir, vehicle, &config).map_err(|e| {
                     io::Error::new(
                         e.kind(),
-                        format!(
-                            "cannot write the config of {vehicle} in {}: {e}",
-                            id.dir.display()
-                        ),
+                        format!("cannot write the config of {vehicle} in {}: {e}", dir.display()),
                     )
                 })?;
                 Some(name)
             }
-            None => None,
+            (Some(config), None) => {
+                let (name, text) = identify::config_file(vehicle, &config)?;
+                id.configs.push((vehicle.to_string(), text));
+                Some(name)
+            }
+            (None, _) => None,
         };
         if let (Some(table), Some(row)) = (
             id.tuning.as_mut(),
@@ -630,7 +652,8 @@ fn estimate_buckets(
             let fail = |e: io::Error| format!("bucket {} ({}): {e}", bucket.index, bucket.path.display());
             let identify = match &options.identify {
                 Some(identify) => Some(BucketIdentify {
-                    dir: &identify.dir,
+                    dir: Some(&identify.dir),
+                    configs: Vec::new(),
                     config: engine.config(),
                     table: TablePart::create(&dir.join(format!("identify-{:05}", bucket.index)))
                         .map_err(fail)?,

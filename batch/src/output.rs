@@ -67,6 +67,14 @@ pub enum PartWriter {
         /// One record, reused.
         record: Vec<u8>,
     },
+    /// Arrow record batches in memory ([`crate::arrow`]).
+    #[cfg(feature = "parquet")]
+    Batches {
+        /// The rows of the batch being filled.
+        columns: EstimateColumns,
+        /// The full batches, of [`ROW_GROUP_ROWS`] rows each.
+        batches: Vec<arrow_array::RecordBatch>,
+    },
 }
 
 impl PartWriter {
@@ -105,6 +113,42 @@ impl PartWriter {
                 encode_estimate(vehicle, e, record);
                 out.write_all(record)
             }
+            #[cfg(feature = "parquet")]
+            PartWriter::Batches { columns, batches } => {
+                columns
+                    .push(vehicle, &wire_estimate(e))
+                    .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e.to_string()))?;
+                if columns.len() >= ROW_GROUP_ROWS {
+                    batches.push(columns.finish_batch().map_err(|e| io::Error::other(e.to_string()))?);
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// A part whose estimates stay in memory as record batches.
+    #[cfg(feature = "parquet")]
+    pub fn batches() -> PartWriter {
+        PartWriter::Batches {
+            columns: EstimateColumns::default(),
+            batches: Vec::new(),
+        }
+    }
+
+    /// The record batches of a part in memory (none for a part file).
+    #[cfg(feature = "parquet")]
+    pub fn into_batches(self) -> io::Result<Vec<arrow_array::RecordBatch>> {
+        match self {
+            PartWriter::Batches {
+                mut columns,
+                mut batches,
+            } => {
+                if !columns.is_empty() {
+                    batches.push(columns.finish_batch().map_err(|e| io::Error::other(e.to_string()))?);
+                }
+                Ok(batches)
+            }
+            _ => Ok(Vec::new()),
         }
     }
 
@@ -113,6 +157,8 @@ impl PartWriter {
         match self {
             PartWriter::Csv { writer, .. } => writer.into_inner()?.flush(),
             PartWriter::Binary { mut out, .. } => out.flush(),
+            #[cfg(feature = "parquet")]
+            PartWriter::Batches { .. } => Ok(()),
         }
     }
 }

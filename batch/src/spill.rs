@@ -370,8 +370,8 @@ pub fn sort_bucket(
     Ok(stats)
 }
 
-/// One sorted chunk of a bucket, held in memory.
-struct Chunk {
+/// One sorted chunk of a bucket, held in memory ([`ChunkBuilder::sort`]).
+pub struct Chunk {
     /// Vehicle ids, by the index in [`MemoryRow::vehicle`].
     ids: Vec<Arc<str>>,
     /// The rows as read.
@@ -382,53 +382,102 @@ struct Chunk {
     stats: SortStats,
 }
 
-/// Reads up to `max_rows` records (`expected` of them, to size the memory
-/// once) and sorts them.
-fn read_chunk(reader: &mut impl BufRead, max_rows: usize, expected: usize) -> io::Result<Chunk> {
-    let mut index: HashMap<Vec<u8>, u32> = HashMap::new();
-    let mut ids: Vec<Arc<str>> = Vec::new();
-    let mut rows = Vec::with_capacity(expected.min(max_rows));
-    let mut id = Vec::with_capacity(128);
-    // The vehicle of the row before: a vehicle's rows usually come in runs.
-    let mut last: Option<(Vec<u8>, u32)> = None;
-    while rows.len() < max_rows {
-        let Some(d) = decode(reader, &mut id)? else {
-            break;
-        };
-        let vehicle = match (&last, index.get(&id)) {
-            (Some((last_id, v)), _) if *last_id == id => *v,
+/// Rows gathered in memory to be sorted into a [`Chunk`]: a bucket's spilled
+/// records, or rows that are in memory already (Arrow record batches).
+#[derive(Default)]
+pub struct ChunkBuilder {
+    /// The index in `ids` of each vehicle id seen.
+    index: HashMap<Vec<u8>, u32>,
+    ids: Vec<Arc<str>>,
+    rows: Vec<MemoryRow>,
+    /// The vehicle of the row before: a vehicle's rows usually come in runs.
+    last: Option<(Vec<u8>, u32)>,
+}
+
+impl ChunkBuilder {
+    /// An empty builder with room for `rows` rows.
+    pub fn with_capacity(rows: usize) -> Self {
+        ChunkBuilder {
+            rows: Vec::with_capacity(rows),
+            ..ChunkBuilder::default()
+        }
+    }
+
+    /// Rows gathered.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Whether no row is gathered.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// Adds one row of vehicle `id` (at most 2³² − 1 vehicles).
+    pub fn push(&mut self, id: &str, origin: Origin, sample: Sample) -> io::Result<()> {
+        self.push_bytes(id.as_bytes(), origin, sample)
+    }
+
+    /// As [`ChunkBuilder::push`], the id's UTF-8 checked once per vehicle.
+    fn push_bytes(&mut self, id: &[u8], origin: Origin, sample: Sample) -> io::Result<()> {
+        let vehicle = match (&self.last, self.index.get(id)) {
+            (Some((last_id, v)), _) if last_id.as_slice() == id => *v,
             (_, Some(&v)) => v,
             (_, None) => {
-                let v = u32::try_from(ids.len()).map_err(|_| io::Error::other("too many vehicles"))?;
-                ids.push(Arc::from(id_str(&id)?));
-                index.insert(id.clone(), v);
+                let v = u32::try_from(self.ids.len()).map_err(|_| io::Error::other("too many vehicles"))?;
+                self.ids.push(Arc::from(id_str(id)?));
+                self.index.insert(id.to_vec(), v);
                 v
             }
         };
-        if last.as_ref().is_none_or(|(last_id, _)| *last_id != id) {
-            last = Some((id.clone(), vehicle));
+        if self.last.as_ref().is_none_or(|(last_id, _)| last_id.as_slice() != id) {
+            self.last = Some((id.to_vec(), vehicle));
         }
-        rows.push(MemoryRow {
+        self.rows.push(MemoryRow {
             vehicle,
-            file: d.origin.file,
-            line: d.origin.line,
-            sample: d.sample,
+            file: origin.file,
+            line: origin.line,
+            sample,
         });
+        Ok(())
     }
-    // Rank the ids by (hash, id); then one integer compare orders vehicles.
-    let mut by_rank: Vec<u32> = (0..ids.len() as u32).collect();
-    by_rank.sort_unstable_by(|&a, &b| vehicle_order(&ids[a as usize], &ids[b as usize]));
-    let mut rank = vec![0u32; ids.len()];
-    for (r, &v) in by_rank.iter().enumerate() {
-        rank[v as usize] = r as u32;
+
+    /// Sorts the rows by (id hash, id, time, file, line); fails beyond 2³²
+    /// rows.
+    pub fn sort(self) -> io::Result<Chunk> {
+        if u32::try_from(self.rows.len()).is_err() {
+            return Err(io::Error::other("more than 2^32 rows in one chunk"));
+        }
+        let ids = self.ids;
+        // Rank the ids by (hash, id); then one integer compare orders vehicles.
+        let mut by_rank: Vec<u32> = (0..ids.len() as u32).collect();
+        by_rank.sort_unstable_by(|&a, &b| vehicle_order(&ids[a as usize], &ids[b as usize]));
+        let mut rank = vec![0u32; ids.len()];
+        for (r, &v) in by_rank.iter().enumerate() {
+            rank[v as usize] = r as u32;
+        }
+        let (order, stats) = order_rows(&self.rows, &rank);
+        Ok(Chunk {
+            ids,
+            rows: self.rows,
+            order,
+            stats,
+        })
     }
-    let (order, stats) = order_rows(&rows, &rank);
-    Ok(Chunk {
-        ids,
-        rows,
-        order,
-        stats,
-    })
+}
+
+/// Reads up to `max_rows` records (`expected` of them, to size the memory
+/// once) and sorts them.
+fn read_chunk(reader: &mut impl BufRead, max_rows: usize, expected: usize) -> io::Result<Chunk> {
+    let mut chunk = ChunkBuilder::with_capacity(expected.min(max_rows));
+    let mut id = Vec::with_capacity(128);
+    while chunk.len() < max_rows {
+        let Some(d) = decode(reader, &mut id)? else {
+            break;
+        };
+        chunk.push_bytes(&id, d.origin, d.sample)?;
+    }
+    chunk.sort()
 }
 
 /// The order of `rows` by (vehicle rank, time, file, line), as indices into
@@ -468,7 +517,13 @@ fn order_rows(rows: &[MemoryRow], rank: &[u32]) -> (Vec<u32>, SortStats) {
 }
 
 impl Chunk {
-    fn into_rows(self) -> impl Iterator<Item = io::Result<SortedRow>> {
+    /// How many of its vehicles were found in order and how many sorted.
+    pub fn stats(&self) -> SortStats {
+        self.stats
+    }
+
+    /// Its rows in sorted order.
+    pub fn into_rows(self) -> impl Iterator<Item = io::Result<SortedRow>> {
         let ids = self.ids;
         let rows = self.rows;
         self.order.into_iter().map(move |i| {

@@ -72,7 +72,7 @@ use arrow_array::{
 };
 use arrow_schema::{DataType, Field, Schema, SchemaRef, TimeUnit};
 use parquet::arrow::arrow_reader::{
-    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder,
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
 };
 use parquet::arrow::arrow_writer::{
     compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
@@ -239,7 +239,7 @@ impl Expect {
 /// A Parquet file decoded batch by batch, with the rows' columns looked up
 /// by name.
 struct Rows {
-    reader: ParquetRecordBatchReader,
+    reader: Box<dyn Iterator<Item = Result<RecordBatch, arrow_schema::ArrowError>> + Send>,
     batch: Option<RecordBatch>,
     /// For each wanted column, its index in the decoded batches (`None`:
     /// an optional column the file does not have).
@@ -285,36 +285,13 @@ impl Plan {
             })
             .collect::<Vec<_>>();
         let group_starts = group_starts[..group_starts.len().saturating_sub(1)].to_vec();
-        let mut missing = Vec::new();
-        let mut roots = Vec::new();
-        for (name, expect, required) in wanted {
-            match schema.index_of(name) {
-                Ok(i) => {
-                    let found = schema.field(i).data_type();
-                    if !expect.accepts(found) {
-                        return Err(ParquetLogError::ColumnType {
-                            column: (*name).to_owned(),
-                            found: found.to_string(),
-                            expected: expect.describe(),
-                        });
-                    }
-                    roots.push(i);
-                }
-                Err(_) if *required => missing.push((*name).to_owned()),
-                Err(_) => {}
-            }
-        }
-        if !missing.is_empty() {
-            return Err(ParquetLogError::MissingColumns(missing));
-        }
+        let found = find_columns(&schema, wanted)?;
         // The projected batches hold the selected columns in file order.
+        let mut roots: Vec<usize> = found.iter().flatten().copied().collect();
         roots.sort_unstable();
-        let columns = wanted
+        let columns = found
             .iter()
-            .map(|(name, _, _)| {
-                let i = schema.index_of(name).ok()?;
-                roots.iter().position(|&r| r == i)
-            })
+            .map(|i| roots.iter().position(|r| Some(*r) == *i))
             .collect();
         let mask = ProjectionMask::roots(metadata.parquet_schema(), roots);
         Ok(Plan {
@@ -355,7 +332,7 @@ impl Plan {
             }
         };
         Ok(Rows {
-            reader: builder.build()?,
+            reader: Box::new(builder.build()?),
             batch: None,
             columns: self.columns.clone(),
             pos: 0,
@@ -365,6 +342,34 @@ impl Plan {
             failed: false,
         })
     }
+}
+
+/// For each wanted column, its index in `schema` (`None`: an optional
+/// column `schema` lacks), each checked for a type it may have.
+fn find_columns(schema: &Schema, wanted: &[(&str, Expect, bool)]) -> Result<Vec<Option<usize>>, ParquetLogError> {
+    let mut missing = Vec::new();
+    let mut found = Vec::with_capacity(wanted.len());
+    for (name, expect, required) in wanted {
+        match schema.index_of(name) {
+            Ok(i) => {
+                let data_type = schema.field(i).data_type();
+                if !expect.accepts(data_type) {
+                    return Err(ParquetLogError::ColumnType {
+                        column: (*name).to_owned(),
+                        found: data_type.to_string(),
+                        expected: expect.describe(),
+                    });
+                }
+                found.push(Some(i));
+            }
+            Err(_) if *required => missing.push((*name).to_owned()),
+            Err(_) => found.push(None),
+        }
+    }
+    if !missing.is_empty() {
+        return Err(ParquetLogError::MissingColumns(missing));
+    }
+    Ok(found)
 }
 
 impl Rows {
@@ -872,6 +877,38 @@ impl SampleParquetReader {
         Ok(Self::of_rows(Rows::open(input, &SAMPLE_READ)?))
     }
 
+    /// Reads a sample log that is already Arrow record batches of `schema`
+    /// (from a data tool, over the Arrow C stream interface): the columns
+    /// are found and checked as in a Parquet file's schema, and the rows
+    /// are numbered from 1 across the batches. Row errors name row group 0
+    /// and the row's number.
+    pub fn from_batches(
+        schema: &Schema,
+        batches: Box<dyn Iterator<Item = Result<RecordBatch, arrow_schema::ArrowError>> + Send>,
+    ) -> Result<Self, ParquetLogError> {
+        let columns = find_columns(schema, &SAMPLE_READ)?;
+        // A batch of another schema would be read by the wrong columns.
+        let fields = schema.fields().clone();
+        let checked = batches.map(move |batch| match batch {
+            Ok(b) if b.schema().fields() != &fields => Err(arrow_schema::ArrowError::SchemaError(format!(
+                "a record batch of schema {} in a stream of schema {}",
+                b.schema(),
+                Schema::new(fields.clone())
+            ))),
+            other => other,
+        });
+        Ok(Self::of_rows(Rows {
+            reader: Box::new(checked),
+            batch: None,
+            columns,
+            pos: 0,
+            row_base: 0,
+            total: 0,
+            group_starts: Vec::new(),
+            failed: false,
+        }))
+    }
+
     /// The next row's number (from 1) and its vehicle id and sample, or
     /// the row's error: the rows, samples and errors of the iterator, which
     /// makes a [`SampleRecord`] (an owned, checked id and the truth) of
@@ -909,7 +946,7 @@ impl SampleParquetReader {
     }
 
     /// The number of rows in the file (from its footer; the whole file's
-    /// for a reader of one row group too).
+    /// for a reader of one row group too; 0 for record batches).
     pub fn num_rows(&self) -> u64 {
         self.total
     }
@@ -1193,6 +1230,11 @@ impl EstimateColumns {
 
     /// The buffered rows as a record batch of [`estimate_schema`], leaving
     /// this empty.
+    pub fn finish_batch(&mut self) -> Result<RecordBatch, ParquetLogError> {
+        self.take_batch(&estimate_schema())
+    }
+
+    /// As [`EstimateColumns::finish_batch`], with the schema at hand.
     fn take_batch(&mut self, schema: &SchemaRef) -> Result<RecordBatch, ParquetLogError> {
         let mut columns: Vec<ArrayRef> = vec![
             Arc::new(self.ids.finish()),
