@@ -1,9 +1,10 @@
 """Samples per second of the Python module against ``sideslip batch`` on
 the same rows (docs/PERFORMANCE.md, "The batch engine in Python").
 
-    python bench/bench_batch.py --sideslip target/release/sideslip --vehicles 2000 [--jobs 2] [--repeat 3]
+    python bench/bench_batch.py --sideslip target/release/sideslip --vehicles 1000 [--jobs 2] [--repeat 3]
+        [--batch-run target/release/examples/batch_run]
 
-Simulates a fleet (``sideslip simulate``; about 1,000 rows a vehicle),
+Simulates a fleet (``sideslip simulate``; 2,000 rows a vehicle, 20 s at 100 Hz),
 writes it as one Parquet sample log (``t`` as decimal128(18, 6)), then
 times, one after the other:
 
@@ -61,10 +62,16 @@ def best(repeat: int, f):
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sideslip", type=Path, required=True)
-    p.add_argument("--vehicles", type=int, default=2000)
+    p.add_argument("--vehicles", type=int, default=1000)
     p.add_argument("--jobs", type=int, default=None)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--input", type=Path, help="a Parquet sample log instead of simulating")
+    p.add_argument(
+        "--batch-run",
+        type=Path,
+        help="time this build of the batch_run example (the command's sideslip_batch::run without the CLI) "
+        "instead of `sideslip batch`",
+    )
     a = p.parse_args()
     with tempfile.TemporaryDirectory(dir=".") as tmp:
         tmp = Path(tmp)
@@ -81,14 +88,18 @@ def main() -> None:
         rows = table.num_rows
         jobs = [] if a.jobs is None else ["--jobs", str(a.jobs)]
         out = tmp / "out.parquet"
-        cli, cli_cpu, _ = best(a.repeat, lambda: subprocess.run([str(a.sideslip), "batch", "--quiet", "-i", str(samples), "-o", str(out), *jobs], check=True, capture_output=True))
+        if a.batch_run:
+            command = [str(a.batch_run), str(samples), "--output", str(out), *jobs]
+        else:
+            command = [str(a.sideslip), "batch", "--quiet", "-i", str(samples), "-o", str(out), *jobs]
+        cli, cli_cpu, _ = best(a.repeat, lambda: subprocess.run(command, check=True, capture_output=True))
         mem, mem_cpu, ours = best(a.repeat, lambda: sideslip_batch.estimate(table, jobs=a.jobs))
         file, file_cpu, _ = best(a.repeat, lambda: sideslip_batch.estimate(pq.read_table(samples), jobs=a.jobs))
         assert ours.equals(pq.read_table(out)), "the module's estimates differ from the command's"
         vehicles = len(table["vehicle_id"].unique())
         print(f"rows: {rows:,} ({vehicles} vehicles), jobs: {a.jobs or 'all cores'}, best of {a.repeat}, load {os.getloadavg()[0]:.1f}")
         for name, t, cpu in [
-            ("sideslip batch (file -> file)", cli, cli_cpu),
+            (("batch_run" if a.batch_run else "sideslip batch") + " (file -> file)", cli, cli_cpu),
             ("estimate(table) (in memory)", mem, mem_cpu),
             ("read_table + estimate (file -> table)", file, file_cpu),
         ]:

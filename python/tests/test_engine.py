@@ -155,3 +155,10 @@ def test_an_empty_table_gives_an_empty_estimate_log(fleet) -> None:
     out = sideslip_batch.estimate(table.slice(0, 0))
     assert out.num_rows == 0
     assert tuple(out.column_names) == sideslip_batch.ESTIMATE_COLUMNS
+
+
+def test_the_package_docstring_example_runs() -> None:
+    import doctest
+
+    failures, tried = doctest.testmod(sideslip_batch, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert tried > 0 and failures == 0
