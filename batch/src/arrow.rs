@@ -126,7 +126,8 @@ pub fn run_batches(schema: &Schema, batches: Batches, options: &ArrowOptions) ->
     if options.smooth.is_some() || options.identify.is_some() {
         sideslip_estimator::smoother::use_sequential_linear_algebra();
     }
-    let reader = SampleParquetReader::from_batches(schema, batches).map_err(|e| format!("sample table: {e}"))?;
+    let reader =
+        SampleParquetReader::from_batches(schema, batches).map_err(|e| format!("sample table: {e}"))?;
     let bits = (4 * options.jobs as u64)
         .next_power_of_two()
         .trailing_zeros()
@@ -149,7 +150,11 @@ pub fn run_batches(schema: &Schema, batches: Batches, options: &ArrowOptions) ->
         options.partition,
         &ProgressBar::hidden(),
         &mut |id, hash, origin, sample| {
-            let bucket = if bits == 0 { 0 } else { (hash >> (64 - bits)) as usize };
+            let bucket = if bits == 0 {
+                0
+            } else {
+                (hash >> (64 - bits)) as usize
+            };
             buckets[bucket]
                 .push(id, origin, *sample)
                 .map_err(|e| format!("sample table: {e}"))

@@ -447,9 +447,13 @@ fn spill_rows(
 ) -> Result<ReadTotals, String> {
     let spill_error = |e: std::io::Error| format!("cannot write spill files: {e}");
     let mut spiller = buckets.spiller();
-    let totals = read_rows(source, rows, partition, progress, &mut |id, hash, origin, sample| {
-        spiller.push(id, hash, origin, sample).map_err(spill_error)
-    })?;
+    let totals = read_rows(
+        source,
+        rows,
+        partition,
+        progress,
+        &mut |id, hash, origin, sample| spiller.push(id, hash, origin, sample).map_err(spill_error),
+    )?;
     spiller.flush().map_err(spill_error)?;
     Ok(totals)
 }

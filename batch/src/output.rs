@@ -119,7 +119,11 @@ impl PartWriter {
                     .push(vehicle, &wire_estimate(e))
                     .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e.to_string()))?;
                 if columns.len() >= ROW_GROUP_ROWS {
-                    batches.push(columns.finish_batch().map_err(|e| io::Error::other(e.to_string()))?);
+                    batches.push(
+                        columns
+                            .finish_batch()
+                            .map_err(|e| io::Error::other(e.to_string()))?,
+                    );
                 }
                 Ok(())
             }
@@ -144,7 +148,11 @@ impl PartWriter {
                 mut batches,
             } => {
                 if !columns.is_empty() {
-                    batches.push(columns.finish_batch().map_err(|e| io::Error::other(e.to_string()))?);
+                    batches.push(
+                        columns
+                            .finish_batch()
+                            .map_err(|e| io::Error::other(e.to_string()))?,
+                    );
                 }
                 Ok(batches)
             }

@@ -430,7 +430,11 @@ impl ChunkBuilder {
                 v
             }
         };
-        if self.last.as_ref().is_none_or(|(last_id, _)| last_id.as_slice() != id) {
+        if self
+            .last
+            .as_ref()
+            .is_none_or(|(last_id, _)| last_id.as_slice() != id)
+        {
             self.last = Some((id.to_vec(), vehicle));
         }
         self.rows.push(MemoryRow {

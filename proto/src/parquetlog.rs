@@ -346,7 +346,10 @@ impl Plan {
 
 /// For each wanted column, its index in `schema` (`None`: an optional
 /// column `schema` lacks), each checked for a type it may have.
-fn find_columns(schema: &Schema, wanted: &[(&str, Expect, bool)]) -> Result<Vec<Option<usize>>, ParquetLogError> {
+fn find_columns(
+    schema: &Schema,
+    wanted: &[(&str, Expect, bool)],
+) -> Result<Vec<Option<usize>>, ParquetLogError> {
     let mut missing = Vec::new();
     let mut found = Vec::with_capacity(wanted.len());
     for (name, expect, required) in wanted {

@@ -12,7 +12,7 @@
 
 use std::ffi::CStr;
 
-use arrow_array::ffi_stream::{RecordBatchStreamReader, FFI_ArrowArrayStream};
+use arrow_array::ffi_stream::{FFI_ArrowArrayStream, RecordBatchStreamReader};
 use arrow_array::{RecordBatch, RecordBatchIterator, RecordBatchReader};
 use arrow_schema::ArrowError;
 use pyo3::create_exception;
@@ -238,7 +238,11 @@ fn run<'py>(
 fn sideslip_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run, m)?)?;
     m.add("BatchError", m.py().get_type::<BatchError>())?;
-    let columns: Vec<String> = estimate_schema().fields().iter().map(|f| f.name().clone()).collect();
+    let columns: Vec<String> = estimate_schema()
+        .fields()
+        .iter()
+        .map(|f| f.name().clone())
+        .collect();
     m.add("ESTIMATE_COLUMNS", columns)?;
     Ok(())
 }
