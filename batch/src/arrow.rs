@@ -108,7 +108,15 @@ struct DoneBucket {
     estimated: u64,
     stats: EngineStats,
     rejections: Rejections,
-    identify: Option<(String, Option<String>, Vec<(String, String)>, IdentifyReport)>,
+    identify: Option<DoneIdentify>,
+}
+
+/// One in-memory bucket's share of the identification.
+struct DoneIdentify {
+    table: String,
+    tuning: Option<String>,
+    configs: Vec<(String, String)>,
+    report: IdentifyReport,
 }
 
 /// Runs the batch engine on `batches` (of `schema`); see the module docs.
@@ -190,14 +198,14 @@ pub fn run_batches(schema: &Schema, batches: Batches, options: &ArrowOptions) ->
         out.estimated += b.estimated;
         out.engine += b.stats;
         out.rejections.merge(b.rejections);
-        if let Some((table, tuned, configs, bucket_report)) = b.identify {
-            identification.get_or_insert_with(String::new).push_str(&table);
-            if let (Some(all), Some(part)) = (tuning.as_mut(), tuned) {
+        if let Some(id) = b.identify {
+            identification.get_or_insert_with(String::new).push_str(&id.table);
+            if let (Some(all), Some(part)) = (tuning.as_mut(), id.tuning) {
                 all.push_str(&part);
             }
-            out.configs.extend(configs);
+            out.configs.extend(id.configs);
             if let Some(r) = report.as_mut() {
-                r.merge(bucket_report);
+                r.merge(id.report);
             }
         }
     }
@@ -260,13 +268,11 @@ fn estimate_bucket(
         estimated: estimates,
         stats,
         rejections,
-        identify: identify.map(|id| {
-            (
-                id.table.into_text(),
-                id.tuning.map(TablePart::into_text),
-                id.configs,
-                id.report,
-            )
+        identify: identify.map(|id| DoneIdentify {
+            table: id.table.into_text(),
+            tuning: id.tuning.map(TablePart::into_text),
+            configs: id.configs,
+            report: id.report,
         }),
     })
 }

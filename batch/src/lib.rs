@@ -458,6 +458,9 @@ fn spill_rows(
     Ok(totals)
 }
 
+/// Where [`read_rows`] puts a sample: its vehicle id, id hash, origin.
+type KeepRow<'a> = dyn FnMut(&str, u64, Origin, &sideslip_estimator::Sample) -> Result<(), String> + 'a;
+
 /// Reads the rows of one input (or of one piece of it): each sample of a
 /// vehicle of `partition` goes to `keep` with its id, id hash and origin;
 /// rows that do not parse are counted by reason (by the first partition).
@@ -466,7 +469,7 @@ fn read_rows(
     mut rows: Rows,
     partition: Partition,
     progress: &ProgressBar,
-    keep: &mut dyn FnMut(&str, u64, Origin, &sideslip_estimator::Sample) -> Result<(), String>,
+    keep: &mut KeepRow<'_>,
 ) -> Result<ReadTotals, String> {
     let (index, file) = (source.index, source.file);
     let path = &file.path;

@@ -71,7 +71,7 @@ pub enum PartWriter {
     #[cfg(feature = "parquet")]
     Batches {
         /// The rows of the batch being filled.
-        columns: EstimateColumns,
+        columns: Box<EstimateColumns>,
         /// The full batches, of [`ROW_GROUP_ROWS`] rows each.
         batches: Vec<arrow_array::RecordBatch>,
     },
@@ -134,7 +134,7 @@ impl PartWriter {
     #[cfg(feature = "parquet")]
     pub fn batches() -> PartWriter {
         PartWriter::Batches {
-            columns: EstimateColumns::default(),
+            columns: Box::default(),
             batches: Vec::new(),
         }
     }
