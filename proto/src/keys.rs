@@ -7,6 +7,7 @@
 //! {prefix}/v1/service/{instance}/status
 //! {prefix}/v1/service/{instance}            (liveliness token)
 //! {prefix}/v1/shards/{s}/samples|estimates|events
+//! {prefix}/v1/shards/{s}/samples/{gateway}  (a gateway's own shard samples)
 //! {prefix}/v1/service/{instance}/shards      (ShardMap queryable)
 //! {prefix}/v1/service/{instance}/shards/{count}/{set}   (liveliness token)
 //! ```
@@ -175,6 +176,21 @@ id_newtype!(
     /// A service instance name: the same rules as a [`VehicleId`].
     InstanceId,
     "instance name"
+);
+
+id_newtype!(
+    /// A gateway id: the identity a gateway has in the fleet file and the
+    /// access-control rules (`docs/DEPLOY.md`), and the last chunk of its
+    /// shard samples key `{prefix}/v1/shards/{s}/samples/{gateway}`
+    /// (`docs/PROTOCOL.md` §15). The same rules as a [`VehicleId`].
+    ///
+    /// ```
+    /// use sideslip_proto::keys::GatewayId;
+    /// assert!(GatewayId::new("gw-depot-north").is_ok());
+    /// assert!(GatewayId::new("gw a").is_err());
+    /// ```
+    GatewayId,
+    "gateway id"
 );
 
 /// A key prefix: one or more non-empty chunks separated by `/`, without
@@ -484,6 +500,41 @@ impl Keys {
         format!("{}/{VERSION_CHUNK}/shards/*/{channel}", self.prefix)
     }
 
+    /// The key a gateway puts shard `shard`'s fleet batches on:
+    /// `{prefix}/v1/shards/{shard}/samples/{gateway}` with a gateway id,
+    /// the plain `{prefix}/v1/shards/{shard}/samples` without.
+    ///
+    /// ```
+    /// use sideslip_proto::keys::{GatewayId, Keys};
+    /// let gw: GatewayId = "gw-a".parse().unwrap();
+    /// assert_eq!(Keys::default().shard_samples(7, Some(&gw)), "sideslip/v1/shards/7/samples/gw-a");
+    /// assert_eq!(Keys::default().shard_samples(7, None), "sideslip/v1/shards/7/samples");
+    /// ```
+    pub fn shard_samples(&self, shard: u32, gateway: Option<&GatewayId>) -> String {
+        let plain = self.shard(shard, ShardChannel::Samples);
+        match gateway {
+            Some(gateway) => format!("{plain}/{gateway}"),
+            None => plain,
+        }
+    }
+
+    /// The service's fleet intake on shard `shard` (every shard for `None`):
+    /// `{prefix}/v1/shards/{shard|*}/samples/**`, which matches the plain
+    /// shard samples key and every gateway's, and no `@adv` key (a verbatim
+    /// chunk, `docs/PROTOCOL.md` §1.1).
+    ///
+    /// ```
+    /// use sideslip_proto::keys::Keys;
+    /// assert_eq!(Keys::default().shard_intake(None), "sideslip/v1/shards/*/samples/**");
+    /// assert_eq!(Keys::default().shard_intake(Some(3)), "sideslip/v1/shards/3/samples/**");
+    /// ```
+    pub fn shard_intake(&self, shard: Option<u32>) -> String {
+        match shard {
+            Some(shard) => format!("{}/**", self.shard(shard, ShardChannel::Samples)),
+            None => format!("{}/**", self.all_shards(ShardChannel::Samples)),
+        }
+    }
+
     /// `{prefix}/v1/service/{instance}/shards`: the instance's
     /// [`crate::ShardMap`] queryable.
     pub fn shard_map(&self, instance: &InstanceId) -> String {
@@ -567,6 +618,14 @@ pub enum KeyTarget {
         /// The channel.
         channel: ShardChannel,
     },
+    /// `…/v1/shards/{shard}/samples/{gateway}`: gateway `gateway`'s fleet
+    /// batches of shard `shard`.
+    GatewaySamples {
+        /// The shard number (as in [`KeyTarget::Shard`]).
+        shard: u32,
+        /// The gateway that puts on it.
+        gateway: GatewayId,
+    },
     /// `…/v1/service/{instance}/shards` (the shard map queryable).
     ShardMap {
         /// The instance.
@@ -648,7 +707,7 @@ impl fmt::Display for KeyError {
         match self {
             KeyError::Foreign { key } => write!(
                 f,
-                "`{key}` is not a sideslip key: expected {{prefix}}/v1/vehicles/{{id}}/{{samples|estimates|events|state|config}}, {{prefix}}/v1/service/{{instance}}/status, {{prefix}}/v1/service/{{instance}}, {{prefix}}/v1/shards/{{s}}/{{samples|estimates|events}} or {{prefix}}/v1/service/{{instance}}/shards[/{{count}}/{{set}}]"
+                "`{key}` is not a sideslip key: expected {{prefix}}/v1/vehicles/{{id}}/{{samples|estimates|events|state|config}}, {{prefix}}/v1/service/{{instance}}/status, {{prefix}}/v1/service/{{instance}}, {{prefix}}/v1/shards/{{s}}/{{samples|estimates|events}}, {{prefix}}/v1/shards/{{s}}/samples/{{gateway}} or {{prefix}}/v1/service/{{instance}}/shards[/{{count}}/{{set}}]"
             ),
             KeyError::UnsupportedVersion { key, found } => write!(
                 f,
@@ -767,8 +826,16 @@ fn shard_number(chunk: &str) -> Option<u32> {
     canonical.then(|| chunk.parse().ok()).flatten()
 }
 
+/// The shard of a shard key's chunk, or why it is none.
+fn shard_chunk(key: &str, chunk: &str) -> Result<u32, KeyError> {
+    shard_number(chunk).ok_or_else(|| KeyError::InvalidShard {
+        key: key.to_owned(),
+        detail: format!("shard `{chunk}` is not a shard number (decimal, no leading zeros)"),
+    })
+}
+
 /// The shard keys of [`parse_key`]: `…/vN/shards/{s}/{channel}`,
-/// `…/vN/service/{instance}/shards` and
+/// `…/vN/shards/{s}/samples/{gateway}`, `…/vN/service/{instance}/shards` and
 /// `…/vN/service/{instance}/shards/{count}/{set}`; `None` for other shapes.
 fn parse_shard_key(key: &str, chunks: &[&str]) -> Result<Option<ParsedKey>, KeyError> {
     let n = chunks.len();
@@ -806,16 +873,28 @@ fn parse_shard_key(key: &str, chunks: &[&str]) -> Result<Option<ParsedKey>, KeyE
             key: key.to_owned(),
             found: chunks[n - 1].to_owned(),
         })?;
-        let shard = shard_number(chunks[n - 2]).ok_or_else(|| {
-            invalid_shard(format!(
-                "shard `{}` is not a shard number (decimal, no leading zeros)",
-                chunks[n - 2]
-            ))
-        })?;
+        let shard = shard_chunk(key, chunks[n - 2])?;
         let target = KeyTarget::Shard { shard, channel };
         return Ok(Some(ParsedKey {
             prefix: prefix_of(n - 4)?,
             target,
+        }));
+    }
+    // {prefix}/vN/shards/{s}/samples/{gateway}
+    if n >= 6
+        && chunks[n - 2] == ShardChannel::Samples.as_str()
+        && chunks[n - 4] == "shards"
+        && is_version_chunk(chunks[n - 5])
+    {
+        version(chunks[n - 5])?;
+        let shard = shard_chunk(key, chunks[n - 3])?;
+        let gateway = GatewayId::new(chunks[n - 1]).map_err(|error| KeyError::InvalidId {
+            key: key.to_owned(),
+            error,
+        })?;
+        return Ok(Some(ParsedKey {
+            prefix: prefix_of(n - 5)?,
+            target: KeyTarget::GatewaySamples { shard, gateway },
         }));
     }
     // {prefix}/vN/service/{instance}/shards

@@ -53,7 +53,7 @@ pub use config::{
     VehicleParamsConfig,
 };
 pub use fleet::{FleetEstimateBatch, FleetSampleBatch, ShardMap, VehicleEstimates, VehicleSamples};
-pub use keys::{Channel, InstanceId, Keys, Prefix, ShardChannel, VehicleId};
+pub use keys::{Channel, GatewayId, InstanceId, Keys, Prefix, ShardChannel, VehicleId};
 pub use messages::{
     flags, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterHealth, Message,
     RejectReason, Sample, SampleBatch, ServiceStatus, VehicleState, MESSAGE_TYPES, PROTOCOL_VERSION,

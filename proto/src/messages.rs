@@ -314,11 +314,17 @@ pub enum RejectReason {
     /// whose shard is not `s` (counted per sample; the batch's other
     /// entries are estimated).
     WrongShard,
+    /// An entry of a fleet batch is for a vehicle that the fleet file the
+    /// service was given does not list under the gateway whose key
+    /// (`…/shards/{s}/samples/{gateway}`) the batch came in on, or the batch
+    /// came in on the plain `…/shards/{s}/samples`, which names no gateway
+    /// (counted per sample; the batch's other entries are estimated).
+    NotOwned,
 }
 
 impl RejectReason {
     /// Every reason, in wire (discriminant) order.
-    pub const ALL: [RejectReason; 16] = [
+    pub const ALL: [RejectReason; 17] = [
         RejectReason::MalformedPayload,
         RejectReason::Truncated,
         RejectReason::Oversized,
@@ -335,6 +341,7 @@ impl RejectReason {
         RejectReason::FutureTime,
         RejectReason::BatchesLost,
         RejectReason::WrongShard,
+        RejectReason::NotOwned,
     ];
 
     /// The snake_case wire name, e.g. `"out_of_order"`.
@@ -356,6 +363,7 @@ impl RejectReason {
             RejectReason::FutureTime => "future_time",
             RejectReason::BatchesLost => "batches_lost",
             RejectReason::WrongShard => "wrong_shard",
+            RejectReason::NotOwned => "not_owned",
         }
     }
 }

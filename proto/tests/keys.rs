@@ -1,7 +1,7 @@
 //! Key expressions: id and prefix validation edge cases, builders, parsing.
 
 use sideslip_proto::keys::{
-    parse_key, Channel, IdError, InstanceId, KeyError, KeyTarget, Keys, Prefix, PrefixError, ShardChannel,
+    parse_key, Channel, GatewayId, IdError, InstanceId, KeyError, KeyTarget, Keys, Prefix, PrefixError, ShardChannel,
     VehicleId,
 };
 use sideslip_proto::shards::ShardSet;
@@ -292,4 +292,77 @@ fn parse_errors() {
     assert!(e.to_string().contains("`sideslip`"), "{e}");
     let e = parse_key("x/y").unwrap_err();
     assert!(e.to_string().contains("{prefix}/v1/vehicles/{id}/"), "{e}");
+}
+
+#[test]
+fn gateway_shard_keys_round_trip_and_do_not_shadow_the_others() {
+    for prefix in ["sideslip", "fleet/eu/sideslip", "v1", "shards", "samples"] {
+        let keys = Keys::new(Prefix::new(prefix).unwrap());
+        // Gateway ids that look like protocol chunks.
+        for name in ["gw-a", "samples", "shards", "v1", "status", "estimates", "7"] {
+            let gateway = GatewayId::new(name).unwrap();
+            for shard in [0, 7, 65_535] {
+                let key = keys.shard_samples(shard, Some(&gateway));
+                assert_eq!(key, format!("{prefix}/v1/shards/{shard}/samples/{name}"));
+                assert_eq!(
+                    keys.parse(&key).unwrap(),
+                    KeyTarget::GatewaySamples {
+                        shard,
+                        gateway: gateway.clone()
+                    },
+                    "{key}"
+                );
+                let plain = keys.shard_samples(shard, None);
+                assert_eq!(plain, keys.shard(shard, ShardChannel::Samples));
+                assert_eq!(
+                    keys.parse(&plain).unwrap(),
+                    KeyTarget::Shard {
+                        shard,
+                        channel: ShardChannel::Samples
+                    }
+                );
+            }
+        }
+        // A vehicle called `samples` is still a vehicle, an instance called
+        // `samples` still an instance.
+        let id = VehicleId::new("samples").unwrap();
+        assert!(matches!(
+            keys.parse(&keys.samples(&id)).unwrap(),
+            KeyTarget::Vehicle { .. }
+        ));
+        let instance = InstanceId::new("samples").unwrap();
+        assert!(matches!(
+            keys.parse(&keys.status(&instance)).unwrap(),
+            KeyTarget::Status { .. }
+        ));
+    }
+    assert_eq!(Keys::default().shard_intake(None), "sideslip/v1/shards/*/samples/**");
+    assert_eq!(Keys::default().shard_intake(Some(9)), "sideslip/v1/shards/9/samples/**");
+}
+
+#[test]
+fn bad_gateway_shard_keys_say_why() {
+    let err = parse_key("sideslip/v1/shards/07/samples/gw-a").unwrap_err();
+    assert!(matches!(err, KeyError::InvalidShard { .. }), "{err:?}");
+    assert!(err.to_string().contains("leading zeros"), "{err}");
+    let err = parse_key("sideslip/v1/shards/3/samples/gw+a").unwrap_err();
+    assert!(matches!(err, KeyError::InvalidId { .. }), "{err:?}");
+    assert!(err.to_string().contains("gateway id has '+' at byte 2"), "{err}");
+    let long = format!("sideslip/v1/shards/3/samples/{}", "g".repeat(129));
+    assert!(matches!(parse_key(&long), Err(KeyError::InvalidId { .. })));
+    assert!(matches!(
+        parse_key("sideslip/v2/shards/3/samples/gw-a"),
+        Err(KeyError::UnsupportedVersion { .. })
+    ));
+    // Only samples have a per-gateway form; deeper keys are no sideslip keys.
+    for foreign in [
+        "sideslip/v1/shards/3/estimates/gw-a",
+        "sideslip/v1/shards/3/samples/gw-a/extra",
+    ] {
+        assert!(
+            matches!(parse_key(foreign), Err(KeyError::Foreign { .. })),
+            "{foreign}: {:?}",
+            parse_key(foreign)
+        );
+    }
 }

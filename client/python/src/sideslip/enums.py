@@ -33,6 +33,7 @@ class RejectReason(str, Enum):
     FUTURE_TIME = "future_time"
     BATCHES_LOST = "batches_lost"
     WRONG_SHARD = "wrong_shard"
+    NOT_OWNED = "not_owned"
 
     def __str__(self) -> str:
         return self.value
