@@ -77,6 +77,6 @@ pub use subscription::Subscription;
 pub use sideslip_proto::shards::{shard_of, ShardSet, DEFAULT_SHARD_COUNT};
 pub use sideslip_proto::{
     self as proto, Codec, ErrorCode, ErrorReply, Estimate, EstimateBatch, Event, EventKind, FilterKind,
-    FleetEstimateBatch, FleetSampleBatch, InstanceId, Prefix, RejectReason, Sample, SampleBatch,
+    FleetEstimateBatch, FleetSampleBatch, GatewayId, InstanceId, Prefix, RejectReason, Sample, SampleBatch,
     ServiceStatus, VehicleConfig, VehicleEstimates, VehicleId, VehicleSamples, VehicleState,
 };

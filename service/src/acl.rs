@@ -6,7 +6,12 @@
 //! Zenoh's rules name key expressions, not "the vehicles of this
 //! identity", so the one role that depends on data — a gateway may put
 //! samples for the vehicles it owns, and no others — is written out per
-//! gateway from the fleet file ([`Fleet`], `FLEET.csv`). The other roles are
+//! gateway from the fleet file ([`Fleet`], `FLEET.csv`): its vehicles' own
+//! keys, and on the shard keys only its own key of each of its shards,
+//! `…/shards/{s}/samples/{gateway}` (never the plain `…/shards/{s}/samples`,
+//! which names no gateway). What a batch on its key carries is checked by
+//! the service against the same fleet file (`sideslip serve --fleet`,
+//! [`Fleet::owner`]). The other roles are
 //! the same rules whatever the fleet: the service publishes estimates and
 //! events and answers queries, backends subscribe to estimates and events
 //! and query state and status, operators do what backends do and set
@@ -36,18 +41,22 @@
 //! let acl = access_control(&Keys::default(), &fleet, &roles, DEFAULT_SHARD_COUNT).unwrap();
 //! let text = serde_json::to_string(&acl).unwrap();
 //! assert!(text.contains("sideslip/v1/vehicles/car-2/samples"));
+//! // On the shard keys, only the gateway's own key of its vehicles' shards.
+//! let shard = sideslip_proto::shard_of("car-1", DEFAULT_SHARD_COUNT);
+//! assert!(text.contains(&format!("sideslip/v1/shards/{shard}/samples/gw-north\"")));
+//! assert!(!text.contains(&format!("sideslip/v1/shards/{shard}/samples\"")));
 //! let mut config = zenoh::Config::default();
 //! config.insert_json5("access_control", &text).unwrap();
 //! ```
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
 use serde_json::{json, Value};
 use sideslip_proto::shards::{shard_of, DEFAULT_SHARD_COUNT, MAX_SHARD_COUNT};
-use sideslip_proto::{Channel, Keys, ShardChannel, VehicleId};
+use sideslip_proto::{Channel, GatewayId, Keys, ShardChannel, VehicleId};
 
 use crate::serve::ServeConfigError;
 
@@ -132,13 +141,17 @@ pub const FLEET_HEADER: &str = "vehicle_id,gateway";
 ///
 /// The file is CSV with the header `vehicle_id,gateway` and one vehicle a
 /// line: its id (`docs/PROTOCOL.md` §2) and the identity (user name or
-/// certificate common name) of the gateway that publishes its samples. A
-/// vehicle that publishes for itself names its own identity. Each vehicle
-/// has exactly one owner; a gateway owns any number. Blank lines and lines
-/// starting with `#` are skipped; fields are trimmed.
+/// certificate common name) of the gateway that publishes its samples, which
+/// is also its [`GatewayId`] in its shard keys
+/// (`…/shards/{s}/samples/{gateway}`), so it follows the rules of a vehicle
+/// id: 1 to 128 bytes of `A-Z a-z 0-9 . _ -`. A vehicle that publishes for
+/// itself names its own identity. Each vehicle has exactly one owner; a
+/// gateway owns any number. Blank lines and lines starting with `#` are
+/// skipped; fields are trimmed.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Fleet {
-    gateways: BTreeMap<String, BTreeSet<VehicleId>>,
+    gateways: BTreeMap<GatewayId, BTreeSet<VehicleId>>,
+    owners: HashMap<VehicleId, GatewayId>,
 }
 
 impl Fleet {
@@ -166,7 +179,7 @@ impl Fleet {
             }
         }
         let mut fleet = Fleet::default();
-        let mut owner_of: BTreeMap<VehicleId, (String, usize)> = BTreeMap::new();
+        let mut line_of: HashMap<VehicleId, usize> = HashMap::new();
         for (line, text) in lines {
             let fields: Vec<&str> = text.split(',').map(str::trim).collect();
             let [vehicle, gateway] = fields[..] else {
@@ -176,22 +189,43 @@ impl Fleet {
                 ));
             };
             let id = VehicleId::new(vehicle).map_err(|e| error(line, e.to_string()))?;
-            check_identity(gateway).map_err(|e| error(line, e))?;
-            if let Some((other, first)) = owner_of.get(&id) {
+            let gateway = GatewayId::new(gateway).map_err(|e| error(line, e.to_string()))?;
+            if let (Some(other), Some(first)) = (fleet.owners.get(&id), line_of.get(&id)) {
                 return Err(error(
                     line,
                     format!("vehicle `{id}` is already owned by `{other}` (line {first}); a vehicle has one gateway"),
                 ));
             }
-            owner_of.insert(id.clone(), (gateway.to_owned(), line));
-            fleet.gateways.entry(gateway.to_owned()).or_default().insert(id);
+            line_of.insert(id.clone(), line);
+            fleet.owners.insert(id.clone(), gateway.clone());
+            fleet.gateways.entry(gateway).or_default().insert(id);
         }
         Ok(fleet)
     }
 
+    /// Reads and parses the fleet file at `path` for the option `option`
+    /// (`fleet` of `sideslip serve`); the error names the option, the file
+    /// and the line.
+    pub fn from_file(option: &'static str, path: &Path) -> Result<Fleet, ServeConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ServeConfigError::caused_by(
+                option,
+                format!("cannot read the fleet file {}", path.display()),
+                e,
+            )
+        })?;
+        Fleet::from_csv(&text)
+            .map_err(|e| ServeConfigError::caused_by(option, format!("in {}", path.display()), e))
+    }
+
     /// Each gateway identity with the vehicles it owns, by identity.
-    pub fn gateways(&self) -> impl Iterator<Item = (&str, &BTreeSet<VehicleId>)> {
-        self.gateways.iter().map(|(g, v)| (g.as_str(), v))
+    pub fn gateways(&self) -> impl Iterator<Item = (&GatewayId, &BTreeSet<VehicleId>)> {
+        self.gateways.iter()
+    }
+
+    /// The gateway that owns `vehicle`, if the fleet lists it.
+    pub fn owner(&self, vehicle: &VehicleId) -> Option<&GatewayId> {
+        self.owners.get(vehicle)
     }
 
     /// The number of vehicles.
@@ -282,8 +316,10 @@ fn heartbeats(key: &str) -> String {
 /// its estimate cache.
 ///
 /// Every data key has its shard-key twin (`docs/PROTOCOL.md` §15): samples
-/// on `…/shards/*/samples` beside `…/vehicles/*/samples` (with the same
-/// recovery rules: a gateway's fleet publishers are advanced publishers),
+/// on the service's shard intake `…/shards/*/samples/**` (the plain shard
+/// key and every gateway's `…/shards/{s}/samples/{gateway}`) beside
+/// `…/vehicles/*/samples` (with the same recovery rules: a gateway's fleet
+/// publishers are advanced publishers),
 /// estimates and events on `…/shards/*/estimates` and `…/shards/*/events`,
 /// the shard maps `…/service/*/shards` beside the status and the shard
 /// tokens `…/service/*/shards/**` beside the liveliness tokens. Estimates on
@@ -307,7 +343,9 @@ fn role_rules(keys: &Keys) -> BTreeMap<&'static str, Vec<(String, Value)>> {
     let read = [all(Channel::State), keys.all_status(), shard_maps[0].clone()];
     let config = [all(Channel::Config)];
     let liveliness = [keys.all_liveliness(), keys.all_shard_tokens()];
-    let samples = [all(Channel::Samples), shards(ShardChannel::Samples)];
+    // The service's intakes: `…/shards/*/samples/**` covers the plain shard
+    // key and every gateway's (and a per-shard intake `…/shards/{s}/samples/**`).
+    let samples = [all(Channel::Samples), keys.shard_intake(None)];
     let estimates = [all(Channel::Estimates)];
     let sample_caches = samples.each_ref().map(|k| publisher_cache(k));
     let sample_recovery = samples.each_ref().map(|k| recovery_queries(k));
@@ -444,18 +482,19 @@ pub fn shards_of(vehicles: &BTreeSet<VehicleId>, shard_count: u32) -> BTreeSet<u
 /// The rules of gateway `gateway` for its own `vehicles`: put their
 /// samples and their publishers' heartbeats, declare their publishers'
 /// cache queryables, and resend their samples from those caches — on the
-/// vehicles' own keys and on the shard keys of the shards they hash to
-/// (`shard_of` among `shard_count`).
+/// vehicles' own keys and on the gateway's own shard key
+/// `…/shards/{s}/samples/{gateway}` of each shard they hash to (`shard_of`
+/// among `shard_count`); not on the plain `…/shards/{s}/samples`.
 fn gateway_rules(
     keys: &Keys,
-    gateway: &str,
+    gateway: &GatewayId,
     vehicles: &BTreeSet<VehicleId>,
     shard_count: u32,
 ) -> Vec<(String, Value)> {
     let own = vehicles.iter().map(|v| keys.samples(v));
     let shards = shards_of(vehicles, shard_count)
         .into_iter()
-        .map(|s| keys.shard(s, ShardChannel::Samples));
+        .map(|s| keys.shard_samples(s, Some(gateway)));
     let samples: Vec<String> = own.chain(shards).collect();
     let caches: Vec<String> = samples.iter().map(|k| publisher_cache(k)).collect();
     let puts: Vec<String> = samples.iter().chain(&caches).cloned().collect();
@@ -482,7 +521,7 @@ pub fn access_control(
         )));
     }
     let mut role_of: BTreeMap<&str, &str> = BTreeMap::new();
-    let gateways = fleet.gateways().map(|(g, _)| ("gateway", g));
+    let gateways = fleet.gateways().map(|(g, _)| ("gateway", g.as_str()));
     let others = [
         ("service", &roles.services),
         ("backend", &roles.backends),
@@ -537,7 +576,7 @@ pub fn access_control(
             rules.push(value);
             ids.push(own);
         }
-        subjects.push(json!({ "id": id, field: [gateway] }));
+        subjects.push(json!({ "id": id, field: [gateway.as_str()] }));
         policies.push(json!({ "id": id, "rules": ids, "subjects": [id] }));
     }
     Ok(json!({
@@ -636,7 +675,7 @@ mod tests {
         assert_eq!(fleet.vehicles(), 3);
         let gateways: Vec<(&str, Vec<&str>)> = fleet
             .gateways()
-            .map(|(g, v)| (g, v.iter().map(VehicleId::as_str).collect()))
+            .map(|(g, v)| (g.as_str(), v.iter().map(VehicleId::as_str).collect()))
             .collect();
         assert_eq!(
             gateways,
@@ -651,8 +690,9 @@ mod tests {
             ("id,owner\n", 1, "should be `vehicle_id,gateway`"),
             ("vehicle_id,gateway\ncar-1\n", 2, "has 1 fields"),
             ("vehicle_id,gateway\ncar/1,gw\n", 2, "'/'"),
-            ("vehicle_id,gateway\ncar-1,\n", 2, "1 to 256"),
-            ("vehicle_id,gateway\ncar-1,gw:x\n", 2, "':'"),
+            ("vehicle_id,gateway\ncar-1,\n", 2, "empty gateway id"),
+            ("vehicle_id,gateway\ncar-1,gw:x\n", 2, "gateway id has ':' at byte 2"),
+            ("vehicle_id,gateway\ncar-1,gw a\n", 2, "gateway id has ' ' at byte 2"),
             (
                 "vehicle_id,gateway\ncar-1,gw-a\n# c\ncar-1,gw-b\n",
                 4,
@@ -669,15 +709,19 @@ mod tests {
     #[test]
     fn each_gateway_may_put_only_its_own_vehicles_samples() {
         // 16 shards: car-1 in shard 15, car-2 (gw-a's) and truck-9 (gw-b's)
-        // both in shard 2: both gateways may put on it, and the rules cannot
-        // keep them apart within it (docs/DEPLOY.md).
+        // both in shard 2: each gateway may put on its own key of shard 2,
+        // neither on the plain shard key (docs/DEPLOY.md).
         const SHARDS: u32 = 16;
         let fleet = Fleet::from_csv(FLEET).expect("fleet");
         let acl = access_control(&Keys::default(), &fleet, &roles(), SHARDS).expect("acl");
         assert_eq!(acl["enabled"], true);
         assert_eq!(acl["default_permission"], "deny");
+        let owner = |id: &str| {
+            let id = VehicleId::new(id).expect("an id");
+            fleet.owner(&id).expect("an owner").to_string()
+        };
         let car = |id: &str| format!("sideslip/v1/vehicles/{id}/samples");
-        let shard = |id: &str| format!("sideslip/v1/shards/{}/samples", shard_of(id, SHARDS));
+        let shard = |id: &str| format!("sideslip/v1/shards/{}/samples/{}", shard_of(id, SHARDS), owner(id));
         let cache = |key: String| format!("{key}/@adv/pub/*/*/_");
         let own = |ids: &[&str], f: &dyn Fn(&str) -> String| -> BTreeSet<String> {
             ids.iter().map(|id| f(id)).collect()
@@ -691,11 +735,21 @@ mod tests {
         assert_eq!(
             [shard("car-1"), shard("car-2"), shard("truck-9")],
             [
-                "sideslip/v1/shards/15/samples",
-                "sideslip/v1/shards/2/samples",
-                "sideslip/v1/shards/2/samples"
+                "sideslip/v1/shards/15/samples/gw-a",
+                "sideslip/v1/shards/2/samples/gw-a",
+                "sideslip/v1/shards/2/samples/gw-b"
             ]
         );
+        for gateway in ["gateway-gw-a", "gateway-gw-b"] {
+            for message in ["put", "declare_queryable", "reply"] {
+                assert!(
+                    !allowed(&acl, gateway, "ingress", message)
+                        .iter()
+                        .any(|k| k.starts_with("sideslip/v1/shards/") && !k.contains("/samples/gw-")),
+                    "{gateway} {message}: nothing on the plain shard key"
+                );
+            }
+        }
         let mut puts = keys(&["car-1", "car-2"]);
         puts.extend(caches(&["car-1", "car-2"]));
         assert_eq!(allowed(&acl, "gateway-gw-a", "ingress", "put"), puts);
@@ -738,7 +792,7 @@ mod tests {
             allowed(&acl, "gateway-gw-a", "egress", "query"),
             set(&[
                 "sideslip/v1/vehicles/*/samples/@adv/*/*/*/**",
-                "sideslip/v1/shards/*/samples/@adv/*/*/*/**"
+                "sideslip/v1/shards/*/samples/**/@adv/*/*/*/**"
             ]),
             "the service's recovery queries reach it"
         );
@@ -769,12 +823,12 @@ mod tests {
             allowed(&acl, "services", "ingress", "query"),
             set(&[
                 &format!("{v}/samples/@adv/*/*/*/**"),
-                "sideslip/v1/shards/*/samples/@adv/*/*/*/**"
+                "sideslip/v1/shards/*/samples/**/@adv/*/*/*/**"
             ])
         );
         assert_eq!(
             allowed(&acl, "services", "egress", "reply"),
-            set(&[&format!("{v}/samples"), "sideslip/v1/shards/*/samples"])
+            set(&[&format!("{v}/samples"), "sideslip/v1/shards/*/samples/**"])
         );
         for role in ["backends", "operators"] {
             assert!(allowed(&acl, role, "ingress", "query").contains(&format!("{v}/estimates/@adv/*/*/*/**")));
@@ -844,18 +898,18 @@ mod tests {
             access_control(&Keys::default(), &Fleet::default(), &roles(), DEFAULT_SHARD_COUNT).expect("acl");
         let s = "sideslip/v1/shards/*";
         for (message, flow, key) in [
-            ("declare_subscriber", "ingress", format!("{s}/samples")),
+            ("declare_subscriber", "ingress", format!("{s}/samples/**")),
             (
                 "declare_subscriber",
                 "ingress",
-                format!("{s}/samples/@adv/pub/**"),
+                format!("{s}/samples/**/@adv/pub/**"),
             ),
-            ("put", "egress", format!("{s}/samples")),
-            ("put", "egress", format!("{s}/samples/@adv/pub/*/*/_")),
+            ("put", "egress", format!("{s}/samples/**")),
+            ("put", "egress", format!("{s}/samples/**/@adv/pub/*/*/_")),
             (
                 "declare_queryable",
                 "egress",
-                format!("{s}/samples/@adv/pub/*/*/_"),
+                format!("{s}/samples/**/@adv/pub/*/*/_"),
             ),
             ("put", "ingress", format!("{s}/estimates")),
             ("put", "ingress", format!("{s}/events")),

@@ -4,7 +4,8 @@
 //! and user/password authentication (a wrong password is refused, the right
 //! one gets in), and access control by role with the identities taken from
 //! the client certificates' common names (a gateway puts only its own
-//! vehicles' samples, a backend cannot set a config). The certificates are
+//! vehicles' samples, also inside a shard it shares with another gateway;
+//! a backend cannot set a config). The certificates are
 //! made at test time (`sideslip_proto::security::throwaway`).
 
 use std::path::{Path, PathBuf};
@@ -350,20 +351,25 @@ async fn receive_until(
 }
 
 /// Access control on the shard keys (`docs/DEPLOY.md`, "Access control by
-/// role"), mutual-TLS identities, 16 shards: `gw-a` owns `car-1` (shard 15)
-/// and `car-19` (shard 2), `gw-b` owns `car-2` (shard 2) and `car-3`
-/// (shard 5). `gw-a`'s fleet publisher gets `car-1`'s and `car-19`'s
-/// samples estimated and to the backend's fleet subscriber; its fleet batch
-/// for `car-3`, on shard 5 where none of its vehicles is, is denied at the
-/// router and never counted. What the rules cannot stop, and
-/// `docs/DEPLOY.md` says so: its entry for `car-2`, on shard 2 which it may
-/// put on for `car-19`, reaches the service and is estimated.
+/// role"), mutual-TLS identities, 16 shards, the service given the fleet
+/// file: `gw-a` owns `car-1` (shard 15) and `car-19` (shard 2), `gw-b` owns
+/// `car-2` (shard 2) and `car-3` (shard 5). `gw-a`'s fleet publisher puts on
+/// its own keys `…/shards/{s}/samples/gw-a`: `car-1`'s and `car-19`'s samples
+/// are estimated and reach the backend's fleet subscriber; its entry for
+/// `car-2`, in the same batch on shard 2 which both gateways share, reaches
+/// the service and is rejected as `not_owned`, never estimated; its batch
+/// for `car-3`, on shard 5 where none of its vehicles is, and its batch on
+/// the plain key `…/shards/2/samples` are denied at the router and never
+/// counted.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
-    use sideslip_client::{FleetOptions, FleetPublisher, FleetSubscriber, FleetSubscriberOptions};
+async fn mtls_a_gateway_puts_only_its_own_vehicles_even_in_a_shared_shard() {
+    use sideslip_client::{
+        FleetOptions, FleetPublisher, FleetSubscriber, FleetSubscriberOptions, GatewayId, RejectReason,
+    };
     use sideslip_service::acl::{access_control, to_json5, Fleet, Roles, SubjectKind};
 
     const SHARDS: u32 = 16;
+    const FLEET: &str = "vehicle_id,gateway\ncar-1,gw-a\ncar-19,gw-a\ncar-2,gw-b\ncar-3,gw-b\n";
     let id = |s: &str| VehicleId::new(s).expect("a valid id");
     let [car_1, car_19, car_2, car_3] = ["car-1", "car-19", "car-2", "car-3"].map(id);
     for (car, shard) in [(&car_1, 15), (&car_19, 2), (&car_2, 2), (&car_3, 5)] {
@@ -374,8 +380,9 @@ async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
     let ca = authority.write(&dir.0.join("fleet-ca.pem")).expect("the CA file");
     let issue = |name: &str, usage| authority.issue(&dir.0, name, usage).expect("a certificate");
     let server = issue("service", Usage::Server);
-    let fleet = Fleet::from_csv("vehicle_id,gateway\ncar-1,gw-a\ncar-19,gw-a\ncar-2,gw-b\ncar-3,gw-b\n")
-        .expect("the fleet");
+    let fleet = Fleet::from_csv(FLEET).expect("the fleet");
+    let fleet_file = dir.0.join("fleet.csv");
+    std::fs::write(&fleet_file, FLEET).expect("write the fleet file");
     let roles = Roles {
         subject: SubjectKind::CertCommonName,
         backends: vec!["backend-1".to_owned()],
@@ -399,6 +406,7 @@ async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
             ..TlsConfig::default()
         },
         access_control: Some(acl),
+        fleet: Some(fleet_file),
         ..ServeConfig::default()
     };
     let service = Server::start(config).await.expect("the service starts");
@@ -427,11 +435,17 @@ async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
     let estimates = FleetSubscriber::new(&backend, options).await.expect("subscribed");
     let options = FleetOptions {
         shard_count: SHARDS,
+        gateway: Some(GatewayId::new("gw-a").expect("a gateway id")),
         ..FleetOptions::default()
     };
-    let publisher = FleetPublisher::new(&gateway, options)
+    let publisher = FleetPublisher::new(&gateway, options.clone())
         .await
         .expect("the fleet publisher");
+    let plain = FleetOptions {
+        gateway: None,
+        ..options
+    };
+    let plain = FleetPublisher::new(&gateway, plain).await.expect("a plain fleet publisher");
     let samples = straight_ahead(40);
     let mut estimated: std::collections::BTreeMap<VehicleId, usize> = Default::default();
     // The route from the gateway to the backend is up once an estimate of
@@ -449,32 +463,42 @@ async fn mtls_a_gateway_puts_only_on_the_shards_of_its_vehicles() {
         )
         .await;
     }
-    // The denied batch goes first on the link; once the own vehicles'
-    // estimates are back, it would have been counted had it passed.
+    // The denied batches go first on the link; once the own vehicles'
+    // estimates are back, they would have been counted had they passed.
     publisher
         .add(&car_3, &samples)
         .await
         .expect("a denied put is dropped, not an error");
     publisher.flush().await.expect("flush");
+    plain.add(&car_19, &samples).await.expect("add");
+    plain.flush().await.expect("a denied put is dropped, not an error");
     publisher.add(&car_1, &samples[put..]).await.expect("add");
-    publisher.add(&car_19, &samples).await.expect("add");
     publisher.add(&car_2, &samples).await.expect("add");
+    publisher.add(&car_19, &samples).await.expect("add");
     publisher.flush().await.expect("flush");
-    let want = [&car_1, &car_19, &car_2].map(|car| (car.clone(), samples.len()));
+    let want = [&car_1, &car_19].map(|car| (car.clone(), samples.len()));
     receive_until(&estimates, &mut estimated, &want).await;
     let status = service.status();
     assert_eq!(
         status.samples_in,
         3 * samples.len() as u64,
-        "car-1's, car-19's and car-2's samples reached the service, car-3's did not"
+        "car-1's, car-19's and car-2's samples on gw-a's keys reached the service; \
+         car-3's and the plain key's did not"
     );
+    assert_eq!(
+        status.counters.get(&RejectReason::NotOwned),
+        Some(&(samples.len() as u64)),
+        "car-2's entry in gw-a's batch of shard 2 is not owned"
+    );
+    assert_eq!(status.rejected_total(), samples.len() as u64, "{:?}", status.counters);
+    assert_eq!(estimated.get(&car_2), None, "car-2 was never estimated");
     assert_eq!(estimated.get(&car_3), None, "car-3 was never estimated");
-    assert!(
-        backend.state(&car_3).await.is_err(),
-        "car-3 is unknown to the service"
-    );
+    for car in [&car_2, &car_3] {
+        assert!(backend.state(car).await.is_err(), "{car} is unknown to the service");
+    }
     let stats = publisher.close().await.expect("the publisher closes");
     assert_eq!(stats.samples_put, 4 * samples.len() as u64);
+    plain.close().await.expect("the plain publisher closes");
     gateway.close().await.expect("closed");
     backend.close().await.expect("closed");
     service.shutdown().await.expect("the service stops");

@@ -149,6 +149,14 @@ pub struct Args {
     /// section (written by `sideslip acl`), enforced by the embedded router.
     #[arg(long, value_name = "FILE.json5")]
     pub access_control: Option<PathBuf>,
+    /// The fleet file (vehicle_id,gateway lines, as for `sideslip acl
+    /// --fleet`): an entry of a fleet batch on a gateway's key
+    /// PREFIX/v1/shards/S/samples/GATEWAY for a vehicle the file does not
+    /// list under GATEWAY, and every entry on the plain
+    /// PREFIX/v1/shards/S/samples, is rejected as not_owned (default: no
+    /// check).
+    #[arg(long, value_name = "FLEET.csv")]
+    pub fleet: Option<PathBuf>,
 }
 
 impl Args {
@@ -190,6 +198,9 @@ impl Args {
         self.security(&mut config);
         if self.access_control.is_some() {
             config.access_control.clone_from(&self.access_control);
+        }
+        if self.fleet.is_some() {
+            config.fleet.clone_from(&self.fleet);
         }
         if let Some(v) = &self.overload {
             config.overload = v

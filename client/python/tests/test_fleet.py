@@ -69,7 +69,7 @@ class FleetStandIn:
         self.puts: list[tuple[str, str, FleetSampleBatch]] = []
         self.lock = threading.Lock()
         self._decls = [
-            self.session.declare_subscriber("sideslip/v1/shards/*/samples", self._on_samples),
+            self.session.declare_subscriber("sideslip/v1/shards/*/samples/**", self._on_samples),
             self.session.declare_queryable("sideslip/v1/service/standin/shards", self._on_shard_map),
             self.session.liveliness().declare_token("sideslip/v1/service/standin"),
         ]
@@ -82,7 +82,9 @@ class FleetStandIn:
         if self.echo:
             answer = [VehicleEstimates(v.vehicle_id, [estimate_for(s) for s in v.samples]) for v in batch.vehicles]
             half = len(answer) // 2
-            out_key = key.rsplit("/", 1)[0] + "/estimates"
+            shard = Keys().shard_of_key(key)
+            assert shard is not None, key
+            out_key = Keys().shard(shard, "estimates")
             for part in (answer[:half], answer[half:]):
                 data, out_enc = codec.encode(FleetEstimateBatch(part), codec.parse_encoding(enc)[0])
                 self.session.put(out_key, data, encoding=out_enc, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -206,6 +208,28 @@ def test_one_put_per_shard_each_vehicle_in_its_shard_and_in_order(standin: Fleet
         assert len(ids) == len(set(ids)), "a vehicle appears once per batch"
         assert all(shard_of(v, shard_count) == shard for v in ids), f"a vehicle outside shard {shard} in {key}"
     assert regroup(standin.puts) == fleet
+
+
+def test_a_gateway_id_puts_on_its_own_shard_keys_only(standin: FleetStandIn, client: Client) -> None:
+    fleet = fleet_samples(vehicles=12, per_vehicle=3)
+    with FleetPublisher(client, shard_count=4, period_ms=NEVER_MS, gateway="gw-north") as pub:
+        for vehicle, samples in fleet.items():
+            pub.add(vehicle, samples)
+        pub.flush()
+        wait_until("every sample at the stand-in", lambda: standin.samples_received() == 36)
+    keys = Keys()
+    assert standin.puts, "puts"
+    for key, _, batch in standin.puts:
+        shard = keys.shard_of_key(key)
+        assert shard is not None, key
+        assert key == keys.shard_samples(shard, "gw-north") == f"sideslip/v1/shards/{shard}/samples/gw-north"
+        assert all(shard_of(v.vehicle_id, 4) == shard for v in batch.vehicles)
+    assert regroup(standin.puts) == fleet
+    for bad in ["gw north", "gw/a", "", "*"]:
+        with pytest.raises(ValueError, match="gateway id"):
+            FleetPublisher(client, period_ms=NEVER_MS, gateway=bad)
+    assert keys.shard_of_key("sideslip/v1/shards/3/samples/gw+a") is None
+    assert keys.shard_of_key("sideslip/v1/shards/3/estimates/gw-a") is None
 
 
 def test_a_full_shard_goes_out_before_the_tick_and_batches_never_exceed_max_samples(

@@ -21,6 +21,7 @@ pub use publisher::{FleetPublisher, FleetStats};
 pub use subscriber::{FleetSubscriber, FleetSubscriberOptions};
 
 use sideslip_proto::shards::MAX_SHARD_COUNT;
+use sideslip_proto::GatewayId;
 
 use crate::error::{Error, Result};
 
@@ -49,6 +50,14 @@ pub struct FleetOptions {
     /// without cache or sequence numbers. Memory: shards used × this × the
     /// batch size.
     pub publisher_cache: usize,
+    /// The gateway's id (its identity in the fleet file and the
+    /// access-control rules): with it, the batches go to the gateway's own
+    /// shard keys `{prefix}/v1/shards/{s}/samples/{gateway}`, the only ones
+    /// the rules of a deployment with access control let it put on, and the
+    /// ones on which a service given the fleet file takes its vehicles
+    /// (`docs/PROTOCOL.md` §15, `docs/DEPLOY.md`). Without (the default),
+    /// the plain `{prefix}/v1/shards/{s}/samples`.
+    pub gateway: Option<GatewayId>,
 }
 
 /// Refuses a shard count of 0 or above [`MAX_SHARD_COUNT`].

@@ -1,6 +1,8 @@
 //! [`FleetPublisher`]: a gateway's samples of many vehicles, grouped by shard
 //! and put as one `FleetSampleBatch` per shard per tick on
-//! `{prefix}/v1/shards/{s}/samples` (`docs/PROTOCOL.md`, shard keys).
+//! `{prefix}/v1/shards/{s}/samples/{gateway}` (with
+//! [`FleetOptions::gateway`]) or `{prefix}/v1/shards/{s}/samples`
+//! (`docs/PROTOCOL.md`, shard keys).
 
 use std::collections::hash_map::Entry;
 use std::collections::HashMap;
@@ -8,7 +10,6 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
-use sideslip_proto::keys::ShardChannel;
 use sideslip_proto::{Codec, FleetSampleBatch, Keys, Sample, VehicleId};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
@@ -28,7 +29,8 @@ use crate::error::{Error, Result};
 ///
 /// [`FleetPublisher::add`] buffers a vehicle's samples in its shard's buffer
 /// (shard `fnv1a64(id) mod shard_count`). A shard's buffer goes out as one
-/// put on `{prefix}/v1/shards/{s}/samples` as soon as it holds
+/// put on `{prefix}/v1/shards/{s}/samples/{gateway}` (the plain
+/// `{prefix}/v1/shards/{s}/samples` without [`FleetOptions::gateway`]) as soon as it holds
 /// [`FleetOptions::max_samples`] samples, and every shard's buffer goes out
 /// every [`FleetOptions::period`] (a background task), on
 /// [`FleetPublisher::flush`] and on [`FleetPublisher::close`]. A batch never
@@ -260,7 +262,7 @@ impl Shared {
     }
 
     async fn declare(&self, shard: u32) -> Result<AdvancedPublisher<'static>> {
-        let key = self.keys.shard(shard, ShardChannel::Samples);
+        let key = self.keys.shard_samples(shard, self.options.gateway.as_ref());
         let builder = self
             .session
             .declare_publisher(key.clone())
@@ -307,6 +309,7 @@ impl Default for FleetOptions {
             period: Duration::from_millis(super::DEFAULT_PERIOD_MS),
             max_samples: super::DEFAULT_MAX_SAMPLES,
             publisher_cache: super::DEFAULT_FLEET_CACHE,
+            gateway: None,
         }
     }
 }

@@ -217,6 +217,13 @@ pub struct ServeConfig {
     /// the embedded router on every link (router or peer mode; default:
     /// none, no access control). `docs/DEPLOY.md`, "Access control by role".
     pub access_control: Option<PathBuf>,
+    /// The fleet file (`FLEET.csv`, the one `sideslip acl --fleet` reads:
+    /// which gateway owns which vehicle). With it, an entry of a fleet batch
+    /// on a gateway's key `…/shards/{s}/samples/{gateway}` whose vehicle the
+    /// file does not list under that gateway, and every entry of a batch on
+    /// the plain `…/shards/{s}/samples`, is rejected as `not_owned`
+    /// (`docs/PROTOCOL.md` §15.1). Read at start. Default: none, no check.
+    pub fleet: Option<PathBuf>,
     /// User/password authentication (`[auth]`): the users file of the
     /// clients allowed in, the user and password file the service presents
     /// to a router.
@@ -263,6 +270,7 @@ impl Default for ServeConfig {
             metrics_listen: None,
             tls: TlsConfig::default(),
             access_control: None,
+            fleet: None,
             auth: AuthConfig::default(),
             vehicle: VehicleParamsConfig::default(),
             filter: FilterConfig::default(),
@@ -603,6 +611,7 @@ mod tests {
             overload: Overload::Drop,
             metrics_listen: Some("0.0.0.0:9464".parse().unwrap()),
             access_control: Some("/etc/sideslip/acl.json5".into()),
+            fleet: Some("/etc/sideslip/fleet.csv".into()),
             auth: AuthConfig {
                 users_file: Some("/etc/sideslip/users".into()),
                 ..AuthConfig::default()

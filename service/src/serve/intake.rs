@@ -22,12 +22,15 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex, PoisonError};
 
 use sideslip_proto::keys::KeyTarget;
-use sideslip_proto::{Channel, Codec, EventKind, Limits, RejectReason, SampleBatch, ShardSet, VehicleId};
+use sideslip_proto::{
+    Channel, Codec, EventKind, GatewayId, Limits, RejectReason, SampleBatch, ShardSet, VehicleId,
+};
 use zenoh::sample::Sample;
 use zenoh::session::EntityGlobalId;
 use zenoh_ext::Miss;
 
 use super::config::Overload;
+use crate::acl::Fleet;
 use super::publish::{Outbox, Route};
 use super::routing::{TrySend, WorkerQueues};
 use super::stats::Stats;
@@ -49,22 +52,32 @@ pub struct Intake {
     pub sources: Arc<Sources>,
     /// The shards this instance serves, out of the deployment's count.
     pub served: ShardSet,
+    /// Which gateway owns which vehicle (`fleet`), if the service was given
+    /// the fleet file: entries of fleet batches are checked against it
+    /// ([`super::fleet`]).
+    pub fleet: Option<Arc<Fleet>>,
 }
 
 /// What a sequenced publisher publishes for: one vehicle on its own key,
-/// or one shard's fleet batches.
+/// or one shard's fleet batches (of one gateway on its own shard key).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub enum Origin {
     /// `{prefix}/v1/vehicles/{id}/samples`.
     Vehicle(VehicleId),
-    /// `{prefix}/v1/shards/{s}/samples`.
-    Shard(u32),
+    /// `{prefix}/v1/shards/{shard}/samples`, or with a gateway
+    /// `{prefix}/v1/shards/{shard}/samples/{gateway}`.
+    Shard {
+        /// The shard.
+        shard: u32,
+        /// The gateway of the key, if it names one.
+        gateway: Option<GatewayId>,
+    },
 }
 
 /// Which vehicle or shard each sequenced publisher (source id) publishes
 /// for, and in which codec, learnt from its batches: a miss names only the
-/// source. At most one source per vehicle or shard is remembered (the
-/// latest), so the map is bounded by the vehicles and shards seen.
+/// source. At most one source per vehicle or shard key is remembered (the
+/// latest), so the map is bounded by the vehicles and shard keys seen.
 #[derive(Default)]
 pub struct Sources {
     maps: Mutex<SourceMaps>,
@@ -113,9 +126,10 @@ impl Intake {
         let batches = u64::from(miss.nb());
         let (id, codec) = match self.sources.origin(&miss.source()) {
             Some((Origin::Vehicle(id), codec)) => (id, codec),
-            Some((Origin::Shard(s), _)) => {
+            Some((Origin::Shard { shard, gateway }, _)) => {
+                let of = gateway.map_or_else(String::new, |g| format!(" of gateway `{g}`"));
                 let message =
-                    format!("{batches} fleet sample batch(es) of shard {s} lost and not recoverable");
+                    format!("{batches} fleet sample batch(es){of} on shard {shard} lost and not recoverable");
                 return self.stats.reject(RejectReason::BatchesLost, batches, &message);
             }
             None => {

@@ -4,7 +4,8 @@
 //! subscriber (a zenoh-ext advanced subscriber that recovers lost batches
 //! from the publishers' caches), the queryables (with the one that answers
 //! recovery queries for estimates), the fleet intake on the served shards'
-//! keys with the shard-map queryable, the two liveliness tokens (the
+//! keys (plain and per gateway, checked against the fleet file when one is
+//! given) with the shard-map queryable, the two liveliness tokens (the
 //! instance's and the one naming its shards), and on shutdown
 //! takes it all down in the order that loses nothing. With
 //! `metrics_listen` set, the metrics and probes endpoint is bound first, so
@@ -19,7 +20,7 @@ use std::time::Duration;
 
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    Codec, InstanceId, Keys, Limits, Prefix, SampleBatch, ServiceStatus, ShardChannel, ShardMap, ShardSet,
+    Codec, InstanceId, Keys, Limits, Prefix, SampleBatch, ServiceStatus, ShardMap, ShardSet,
     VehicleConfig, VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::key_expr::KeyExpr;
@@ -41,6 +42,7 @@ use super::stats::Stats;
 use super::store::PendingBatch;
 use super::store::Store;
 use super::worker::{Command, Context, Drain, Worker};
+use crate::acl::Fleet;
 use sideslip_convert::vehicle_config::resolve;
 
 /// A running service instance. Dropping it without [`Server::shutdown`]
@@ -74,6 +76,8 @@ struct Plan {
     estimates: String,
     /// The shards served on the shard keys.
     served: ShardSet,
+    /// The fleet file's owners, if one was given.
+    fleet: Option<Arc<Fleet>>,
 }
 
 fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
@@ -83,6 +87,10 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
         ServeConfigError::caused_by("prefix", format!("`{}` cannot be a key prefix", config.prefix), e)
     })?;
     let keys = Keys::new(prefix);
+    let fleet = match &config.fleet {
+        Some(path) => Some(Arc::new(Fleet::from_file("fleet", path)?)),
+        None => None,
+    };
     let instance = config.instance.clone().unwrap_or_else(default_instance);
     let instance = InstanceId::new(instance.clone()).map_err(|e| {
         ServeConfigError::caused_by("instance", format!("`{instance}` cannot be an instance name"), e)
@@ -124,6 +132,7 @@ fn plan(config: &ServeConfig) -> Result<Plan, ServeError> {
         estimates: format!("{base}/estimates"),
         intake,
         served,
+        fleet,
     })
 }
 
@@ -180,18 +189,18 @@ fn replay(queues: &WorkerQueues, pending: Vec<PendingBatch>) {
 }
 
 /// The fleet intake's key expressions: one wildcard for every shard when
-/// all are served, else one key per served shard. A key per shard keeps
+/// all are served, else one key per served shard, each
+/// `…/shards/{s|*}/samples/**` so that it takes the plain shard key and
+/// every gateway's `…/samples/{gateway}` alike. A key per shard keeps
 /// other instances' traffic off this instance's link (the router forwards
 /// only what is subscribed), at one advanced subscriber per shard: with
-/// S = 256 at most 256, a fixed cost at start, not one per vehicle.
+/// S = 256 at most 256, a fixed cost at start, not one per vehicle or
+/// gateway.
 fn fleet_intake_keys(keys: &Keys, served: &ShardSet) -> Vec<String> {
     if served.is_all() {
-        vec![keys.all_shards(ShardChannel::Samples)]
+        vec![keys.shard_intake(None)]
     } else {
-        served
-            .iter()
-            .map(|s| keys.shard(s, ShardChannel::Samples))
-            .collect()
+        served.iter().map(|s| keys.shard_intake(Some(s))).collect()
     }
 }
 
@@ -303,6 +312,7 @@ impl Server {
             intake = %plan.intake,
             shards = %plan.served,
             shard_count = plan.served.count(),
+            fleet = %plan.fleet.as_ref().map_or_else(|| "none".to_owned(), |f| format!("{} vehicles", f.vehicles())),
             db = %config.db.display(),
             metrics = %http.as_ref().map_or_else(|| "off".to_owned(), |h| h.addr().to_string()),
             "serving"
@@ -353,6 +363,7 @@ impl Server {
             outbox: outbox.clone(),
             sources: Arc::new(Sources::default()),
             served: plan.served.clone(),
+            fleet: plan.fleet.clone(),
         };
         let intake = Arc::new(intake);
         let on_sample = intake.clone();

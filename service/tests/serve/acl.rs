@@ -15,7 +15,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use sideslip_proto::{codec, Codec, Estimate, EstimateBatch, Keys, SampleBatch, VehicleConfig, VehicleState};
+use sideslip_proto::{
+    codec, Codec, Estimate, EstimateBatch, FleetSampleBatch, Keys, SampleBatch, VehicleConfig, VehicleSamples,
+    VehicleState,
+};
 use sideslip_service::acl::{access_control, to_json5, Fleet, Roles, SubjectKind};
 use sideslip_service::serve::{Mode, ServeConfig, Server};
 use zenoh::bytes::Encoding;
@@ -525,16 +528,27 @@ async fn publish_with_a_gap(
     resend_as: &str,
     batches: &[Vec<sideslip_proto::Sample>; 3],
 ) -> zenoh::query::Queryable<()> {
-    let encode = |samples: &Vec<sideslip_proto::Sample>| {
-        codec::encode_with(&SampleBatch::new(samples.clone()), Codec::Postcard).expect("encode")
-    };
+    let encoded = batches
+        .each_ref()
+        .map(|samples| codec::encode_with(&SampleBatch::new(samples.clone()), Codec::Postcard).expect("encode"));
+    let key = |id: &str| format!("sideslip/v1/vehicles/{id}/samples");
+    sequenced_with_a_gap(gw, eid, &key(vehicle), &key(resend_as), encoded).await
+}
+
+/// The sequenced publication of [`publish_with_a_gap`] of three `encoded`
+/// payloads (bytes, encoding) on `key`, the cache on
+/// `{key}/@adv/pub/{zid}/{eid}/_` resending batch 1 on `resend_key`.
+async fn sequenced_with_a_gap(
+    gw: &Client,
+    eid: u32,
+    key: &str,
+    resend_key: &str,
+    encoded: [(Vec<u8>, String); 3],
+) -> zenoh::query::Queryable<()> {
     let source = EntityGlobalId::new(gw.session.zid(), eid);
-    let cache_key = format!(
-        "sideslip/v1/vehicles/{vehicle}/samples/@adv/pub/{}/{eid}/_",
-        gw.session.zid().into_keyexpr()
-    );
-    let (held_back, encoding) = encode(&batches[1]);
-    let resend_key = format!("sideslip/v1/vehicles/{resend_as}/samples");
+    let cache_key = format!("{key}/@adv/pub/{}/{eid}/_", gw.session.zid().into_keyexpr());
+    let (held_back, encoding) = encoded[1].clone();
+    let resend_key = resend_key.to_owned();
     let cache = gw
         .session
         .declare_queryable(cache_key)
@@ -550,9 +564,9 @@ async fn publish_with_a_gap(
     // The declaration and the puts go over the one link in order: the
     // router knows the cache before the gap that makes the service ask.
     for sn in [0, 2] {
-        let (bytes, encoding) = encode(&batches[sn as usize]);
+        let (bytes, encoding) = encoded[sn as usize].clone();
         gw.session
-            .put(format!("sideslip/v1/vehicles/{vehicle}/samples"), bytes)
+            .put(key.to_owned(), bytes)
             .encoding(Encoding::from(encoding))
             .source_info(SourceInfo::new(source, sn))
             .congestion_control(zenoh::qos::CongestionControl::Block)
@@ -614,5 +628,65 @@ async fn a_gateway_s_cache_recovers_its_own_vehicles_batches_and_never_another_s
     let status = dash.status().await;
     assert_eq!(status.batches_lost(), 1, "nothing more was lost");
     assert_eq!(status.samples_in, 50);
+    server.shutdown().await.expect("shutdown");
+}
+
+/// Recovery on a gateway's own shard key (`docs/PROTOCOL.md` §1.1, §15)
+/// under the rules: `gw-a`'s fleet batches of `car-1` on
+/// `…/shards/{s}/samples/gw-a` with a gap are recovered from its cache by the
+/// service's intake on `…/shards/*/samples/**` and estimated once each, in
+/// order; a cache of `gw-a` that resends the batch on `gw-b`'s key of the
+/// same shard gets nothing through (counted in `batches_lost`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gateway_s_fleet_batches_are_recovered_on_its_own_shard_key_and_only_there() {
+    let dir = TempDir::new("acl-fleet-recovery");
+    let port = free_port();
+    let mut config = secured(port, &dir, Some(rules(&dir, &[])));
+    let fleet = dir.path("fleet.csv");
+    std::fs::write(&fleet, FLEET).expect("write the fleet file");
+    config.fleet = Some(fleet);
+    let server = Server::start(config).await.expect("start");
+    let dash = client_as(port, "dash", "pw-dash").await;
+    let gw_a = client_as(port, "gw-a", "pw-a").await;
+    let samples = samples(60);
+    let shard = sideslip_proto::shard_of("car-1", sideslip_proto::DEFAULT_SHARD_COUNT);
+    let key = |gateway: &str| format!("sideslip/v1/shards/{shard}/samples/{gateway}");
+    let fleet_batches = |from: usize| {
+        three_batches(&samples, from, 10).map(|batch| {
+            let entry = VehicleSamples {
+                vehicle_id: "car-1".to_owned(),
+                samples: batch,
+            };
+            codec::encode_with(&FleetSampleBatch::new(vec![entry]), Codec::Postcard).expect("encode")
+        })
+    };
+    let mut estimates = dash.subscribe("sideslip/v1/shards/*/estimates").await;
+
+    let forged = sequenced_with_a_gap(&gw_a, 9, &key("gw-a"), &key("gw-b"), fleet_batches(0)).await;
+    let status = dash
+        .status_until("the forged batch lost or taken", |s| {
+            s.batches_lost() >= 1 || s.samples_in >= 30
+        })
+        .await;
+    assert_eq!(status.samples_in, 20, "batches 0 and 2 only");
+    assert_eq!(status.batches_lost(), 1, "the batch resent on gw-b's key is lost");
+    drop(forged);
+
+    let _cache = sequenced_with_a_gap(&gw_a, 10, &key("gw-a"), &key("gw-a"), fleet_batches(30)).await;
+    let mut got = Vec::new();
+    while got.len() < 50 {
+        let batch: sideslip_proto::FleetEstimateBatch = estimates.next("fleet estimates of car-1").await.decode();
+        for entry in batch.vehicles {
+            assert_eq!(entry.vehicle_id, "car-1");
+            got.extend(entry.estimates);
+        }
+    }
+    // What went in: batches 0 and 2 of the first round, then 3, 4, 5.
+    let fed: Vec<_> = [&samples[0..10], &samples[20..60]].concat();
+    assert_bit_identical(&got, &reference(&fed, sideslip_estimator::TrackerConfig::default()), "car-1");
+    let status = dash.status().await;
+    assert_eq!(status.batches_lost(), 1, "the gap of the second round was recovered");
+    assert_eq!(status.samples_in, 50);
+    assert_eq!(status.rejected_total(), 0, "{:?}", status.counters);
     server.shutdown().await.expect("shutdown");
 }

@@ -3,7 +3,8 @@
 //! path's estimates bit for bit; per-entry validation (a wrong-shard entry
 //! and an invalid id counted per sample while the batch's other entries are
 //! estimated); shards the instance does not serve ignored; the shard map
-//! and the shard liveliness token.
+//! and the shard liveliness token; the gateways' own shard keys
+//! (`…/samples/{gateway}`) and, with the fleet file, the ownership check.
 
 use std::collections::BTreeMap;
 
@@ -22,6 +23,11 @@ const SHARDS: u32 = 4;
 
 /// Puts a fleet batch on shard `shard`'s samples key.
 async fn put_fleet(client: &Client, shard: u32, entries: Vec<(String, Vec<Sample>)>, codec: Codec) {
+    put_fleet_on(client, &format!("sideslip/v1/shards/{shard}/samples"), entries, codec).await;
+}
+
+/// Puts a fleet batch on `key`.
+async fn put_fleet_on(client: &Client, key: &str, entries: Vec<(String, Vec<Sample>)>, codec: Codec) {
     let batch = FleetSampleBatch::new(
         entries
             .into_iter()
@@ -29,13 +35,7 @@ async fn put_fleet(client: &Client, shard: u32, entries: Vec<(String, Vec<Sample
             .collect(),
     );
     let (bytes, encoding) = codec::encode_with(&batch, codec).expect("encode");
-    client
-        .put_raw(
-            &format!("sideslip/v1/shards/{shard}/samples"),
-            bytes,
-            Some(&encoding),
-        )
-        .await;
+    client.put_raw(key, bytes, Some(&encoding)).await;
 }
 
 /// Fleet estimates until `n` have arrived, by vehicle in arrival order.
@@ -301,5 +301,127 @@ async fn the_shard_map_and_the_shard_token_name_the_served_shards() {
         }
     }
     assert_eq!(tokens, ["sideslip/v1/service/test-1/shards/16/8-15"]);
+    server.shutdown().await.expect("shutdown");
+}
+
+/// With the fleet file (`fleet`): on gateway `gw-a`'s key of a shard it
+/// shares with `gw-b`, its entries for `gw-b`'s vehicle and for a vehicle in
+/// no gateway's list are rejected as `not_owned` per sample (with an event)
+/// while its own two vehicles in the same batch are estimated; every entry on
+/// the plain shard key is `not_owned`; `gw-b`'s vehicle on `gw-b`'s key is
+/// estimated.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_the_fleet_file_a_gateway_s_key_carries_only_its_own_vehicles() {
+    let dir = TempDir::new("fleet-owned");
+    let port = free_port();
+    let (shard, vehicles) = one_shard_fleet(3);
+    let [a1, a2, b1] = [0, 1, 2].map(|k| vehicles[k].0.clone());
+    let stranger = (0..)
+        .map(|k| format!("stranger-{k}"))
+        .find(|id| shard_of(id, SHARDS) == shard)
+        .expect("an id of the shard");
+    let fleet = dir.path("fleet.csv");
+    std::fs::write(&fleet, format!("vehicle_id,gateway\n{a1},gw-a\n{a2},gw-a\n{b1},gw-b\n"))
+        .expect("write the fleet file");
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.shard_count = SHARDS;
+    config.fleet = Some(fleet);
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let mut estimates = client.subscribe("sideslip/v1/shards/*/estimates").await;
+    let mut events = client
+        .subscribe(&format!("sideslip/v1/shards/{shard}/events"))
+        .await;
+    let samples = |k: usize| vehicles[k].1[..20].to_vec();
+    let gw = |name: &str| format!("sideslip/v1/shards/{shard}/samples/{name}");
+
+    put_fleet_on(
+        &client,
+        &gw("gw-a"),
+        vec![
+            (a1.clone(), samples(0)),
+            (b1.clone(), samples(2)[..7].to_vec()),
+            (stranger.clone(), samples(0)[..5].to_vec()),
+            (a2.clone(), samples(1)),
+        ],
+        Codec::Postcard,
+    )
+    .await;
+    // On the plain key, which names no gateway: not owned, even a1.
+    let later = vehicles[0].1[20..25].to_vec();
+    put_fleet(&client, shard, vec![(a1.clone(), later)], Codec::Json).await;
+    put_fleet_on(&client, &gw("gw-b"), vec![(b1.clone(), samples(2))], Codec::Postcard).await;
+
+    let got = fleet_estimates(&mut estimates, 60).await;
+    let counts: BTreeMap<&str, usize> = got.iter().map(|(id, e)| (id.as_str(), e.len())).collect();
+    assert_eq!(
+        counts,
+        BTreeMap::from([(a1.as_str(), 20), (a2.as_str(), 20), (b1.as_str(), 20)]),
+        "gw-a's own vehicles and gw-b's vehicle from gw-b, nothing else"
+    );
+    assert_bit_identical(
+        &got[&b1],
+        &reference(&samples(2), TrackerConfig::default()),
+        &b1,
+    );
+    let rejected = events
+        .event_where("not_owned event", |e| {
+            e.kind
+                == EventKind::SampleRejected {
+                    reason: RejectReason::NotOwned,
+                }
+                && e.vehicle_id == b1
+        })
+        .await;
+    assert!(rejected.message.contains("owned by gateway `gw-b`"), "{}", rejected.message);
+    let status = client
+        .status_until("the rejections counted", |s| {
+            s.counters.get(&RejectReason::NotOwned).copied().unwrap_or(0) >= 17
+        })
+        .await;
+    assert_eq!(status.counters.get(&RejectReason::NotOwned), Some(&17), "7 + 5 + 5");
+    assert_eq!(status.rejected_total(), 17, "{:?}", status.counters);
+    assert_eq!(status.samples_in, 20 + 7 + 5 + 20 + 5 + 20);
+    assert_eq!(status.estimates_out, 60);
+    assert_eq!(status.vehicles, 3, "the stranger was never admitted");
+    server.shutdown().await.expect("shutdown");
+}
+
+/// Without the fleet file a gateway's own shard key is taken like the
+/// plain one, for any vehicle of the shard; a bad gateway chunk is counted
+/// once as `not_owned`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_a_fleet_file_a_gateway_s_key_is_taken_like_the_plain_one() {
+    let dir = TempDir::new("fleet-gateway-key");
+    let port = free_port();
+    let mut config = server_config(port, &dir.path("state.redb"));
+    config.shard_count = SHARDS;
+    let server = Server::start(config).await.expect("start");
+    let client = Client::connect(port, "test-1").await;
+    let mut estimates = client.subscribe("sideslip/v1/shards/*/estimates").await;
+    let (shard, vehicles) = one_shard_fleet(2);
+    let entries: Vec<_> = vehicles.iter().map(|(id, s)| (id.clone(), s[..10].to_vec())).collect();
+    put_fleet_on(
+        &client,
+        &format!("sideslip/v1/shards/{shard}/samples/gw+bad"),
+        entries.clone(),
+        Codec::Postcard,
+    )
+    .await;
+    put_fleet_on(
+        &client,
+        &format!("sideslip/v1/shards/{shard}/samples/any-gateway"),
+        entries,
+        Codec::Postcard,
+    )
+    .await;
+    let got = fleet_estimates(&mut estimates, 20).await;
+    assert_eq!(got.len(), 2);
+    assert!(got.values().all(|e| e.len() == 10));
+    let status = client
+        .status_until("the bad key counted", |s| s.rejected_total() >= 1)
+        .await;
+    assert_eq!(status.counters.get(&RejectReason::NotOwned), Some(&1), "once, per batch");
+    assert_eq!(status.samples_in, 20, "the bad key's batch is not taken in");
     server.shutdown().await.expect("shutdown");
 }

@@ -85,7 +85,8 @@ class FleetPublisher:
     """Publishes samples of many vehicles as one ``FleetSampleBatch`` per shard per tick.
 
     :meth:`add` buffers a vehicle's samples in its shard's buffer. A shard's
-    buffer goes out as one put on ``…/v1/shards/{s}/samples`` when it holds
+    buffer goes out as one put on ``…/v1/shards/{s}/samples/{gateway}`` (with
+    ``gateway``; ``…/v1/shards/{s}/samples`` without) when it holds
     ``max_samples`` samples, and every shard's buffer goes out every
     ``period_ms`` (a background thread) and on :meth:`flush` and
     :meth:`close`. A batch never holds more than ``max_samples`` samples; a
@@ -104,6 +105,11 @@ class FleetPublisher:
         period_ms: the tick, milliseconds (> 0).
         max_samples: samples per fleet batch, 1 to 10 000 (the service's batch limit).
         publisher_cache: fleet batches kept per shard for recovery; 0 for plain publishers.
+        gateway: the gateway's id (its identity in the fleet file and the access-control
+            rules, checked like a vehicle id): put on its own shard keys
+            ``…/v1/shards/{s}/samples/{gateway}``, the only ones a deployment with access
+            control lets it put on and on which a service given the fleet file takes its
+            vehicles (docs/PROTOCOL.md §15). None (default): the plain shard keys.
 
     Errors in the background thread (e.g. the session closed under it) are
     logged on the ``sideslip`` logger and raised again by the next
@@ -118,6 +124,7 @@ class FleetPublisher:
         period_ms: float = DEFAULT_PERIOD_MS,
         max_samples: int = DEFAULT_MAX_SAMPLES,
         publisher_cache: int = DEFAULT_FLEET_CACHE,
+        gateway: Optional[str] = None,
     ) -> None:
         if not (isinstance(period_ms, (int, float)) and math.isfinite(period_ms) and period_ms > 0):
             raise ValueError(f"period_ms must be a positive number of milliseconds, not {period_ms!r}")
@@ -125,6 +132,9 @@ class FleetPublisher:
             raise ValueError(f"max_samples must be in 1..{MAX_BATCH} (the service's batch limit), not {max_samples!r}")
         if type(publisher_cache) is not int or publisher_cache < 0:
             raise ValueError(f"publisher_cache must be 0 or more, not {publisher_cache!r}")
+        if gateway is not None:
+            check_vehicle_id(gateway, "gateway id")
+        self.gateway = gateway
         self.shard_count = check_count(shard_count)
         self.period_s = float(period_ms) / 1000.0
         self.max_samples = max_samples
@@ -254,7 +264,7 @@ class FleetPublisher:
     def _publisher(self, shard: int) -> Union[zenoh.Publisher, zenoh.ext.AdvancedPublisher]:
         pub = self._publishers.get(shard)
         if pub is None:
-            key = self._client.keys.shard(shard, "samples")
+            key = self._client.keys.shard_samples(shard, self.gateway)
             encoding = zenoh.Encoding(self._encoding)
             session = self._client.session
             if self.publisher_cache > 0:

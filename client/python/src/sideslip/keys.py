@@ -86,13 +86,37 @@ class Keys:
             raise ValueError(f"shard must be an integer from 0 to 4294967295 or '*', not {shard!r}")
         return f"{self.prefix}/v1/shards/{shard}/{channel}"
 
+    def shard_samples(self, shard: int, gateway: Optional[str] = None) -> str:
+        """The key a gateway puts shard ``shard``'s fleet batches on:
+        ``{prefix}/v1/shards/{s}/samples/{gateway}`` with a gateway id (checked
+        like a vehicle id), the plain ``{prefix}/v1/shards/{s}/samples`` without.
+
+        >>> Keys().shard_samples(7, "gw-a")
+        'sideslip/v1/shards/7/samples/gw-a'
+        >>> Keys().shard_samples(7)
+        'sideslip/v1/shards/7/samples'
+        """
+        plain = self.shard(shard, "samples")
+        if gateway is None:
+            return plain
+        return f"{plain}/{check_vehicle_id(gateway, 'gateway id')}"
+
     def shard_map(self, instance: str = ALL) -> str:
         """``{prefix}/v1/service/{instance}/shards``, the queryable answering a ``ShardMap``."""
         return f"{self.prefix}/v1/service/{instance}/shards"
 
     def shard_of_key(self, key: str) -> Optional[int]:
-        """The shard number in a ``…/v1/shards/{s}/{channel}`` key, or None."""
-        parts = key.rsplit("/", 4)
+        """The shard number in a ``…/v1/shards/{s}/{channel}`` or
+        ``…/v1/shards/{s}/samples/{gateway}`` key, or None.
+
+        >>> Keys().shard_of_key("sideslip/v1/shards/7/samples/gw-a")
+        7
+        """
+        parts = key.rsplit("/", 5)
+        if len(parts) == 6 and parts[4] == "samples" and id_error(parts[5]) is None:
+            parts = parts[:5]  # a gateway's own shard samples key
+        else:
+            parts = key.rsplit("/", 4)
         if len(parts) == 5 and parts[1] == "v1" and parts[2] == "shards" and parts[4] in SHARD_CHANNELS:
             digits = parts[3]
             if digits.isascii() and digits.isdigit() and (digits == "0" or digits[0] != "0"):

@@ -19,6 +19,7 @@ use sideslip_client::proto::csvlog::{EstimateLogWriter, SampleLogReader};
 use sideslip_client::proto::RejectReason;
 use sideslip_client::replay::{group_by_vehicle, plan, wait_before, ReplayPlan};
 use sideslip_client::{
+    GatewayId,
     Client, Estimate, EstimateBatch, Event, EventKind, FleetEvents, FleetOptions, FleetPublisher,
     FleetSubscriber, FleetSubscriberOptions, Subscription, VehicleId,
 };
@@ -73,6 +74,17 @@ pub struct ReplayArgs {
     #[arg(long, value_name = "S", default_value_t = sideslip_client::DEFAULT_SHARD_COUNT, requires = "fleet",
           value_parser = clap::value_parser!(u32).range(1..))]
     pub shard_count: u32,
+    /// With --fleet: the gateway's id (its identity in the fleet file and the
+    /// access-control rules): put on its own shard keys
+    /// PREFIX/v1/shards/S/samples/ID instead of PREFIX/v1/shards/S/samples;
+    /// a deployment with access control and a service given the fleet file
+    /// take a gateway's batches only there.
+    #[arg(long, value_name = "ID", requires = "fleet", value_parser = parse_gateway)]
+    pub gateway: Option<GatewayId>,
+}
+
+fn parse_gateway(text: &str) -> Result<GatewayId, String> {
+    GatewayId::new(text).map_err(|e| e.to_string())
 }
 
 fn parse_period_ms(text: &str) -> Result<u64, String> {
@@ -135,6 +147,7 @@ pub async fn run(client: &Client, args: ReplayArgs, json: bool) -> Result<(), Fa
             shard_count: args.shard_count,
             period: Duration::from_millis(args.period_ms),
             max_samples: args.max_samples,
+            gateway: args.gateway.clone(),
             ..FleetOptions::default()
         }),
         false => None,
