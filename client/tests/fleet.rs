@@ -37,6 +37,8 @@ const NEVER: Duration = Duration::from_secs(3600);
 #[derive(Debug, Clone)]
 struct Put {
     shard: u32,
+    /// The gateway of the key (`…/samples/{gateway}`), if it names one.
+    gateway: Option<String>,
     encoding: String,
     batch: FleetSampleBatch,
 }
@@ -55,7 +57,7 @@ impl FleetStandIn {
         let session = open_router(&endpoint).await;
         let keys = Keys::default();
         let subscriber = session
-            .declare_subscriber("sideslip/v1/shards/*/samples")
+            .declare_subscriber("sideslip/v1/shards/*/samples/**")
             .await
             .expect("declare the fleet intake");
         let puts: Arc<Mutex<Vec<Put>>> = Arc::default();
@@ -63,8 +65,10 @@ impl FleetStandIn {
         tokio::spawn(async move {
             while let Ok(sample) = subscriber.recv_async().await {
                 let key = sample.key_expr().as_str().to_owned();
-                let Ok(KeyTarget::Shard { shard, .. }) = k.parse(&key) else {
-                    panic!("the intake got a put on {key}");
+                let (shard, gateway) = match k.parse(&key) {
+                    Ok(KeyTarget::Shard { shard, .. }) => (shard, None),
+                    Ok(KeyTarget::GatewaySamples { shard, gateway }) => (shard, Some(gateway.into_string())),
+                    _ => panic!("the intake got a put on {key}"),
                 };
                 let encoding = sample.encoding().to_string();
                 let batch: FleetSampleBatch = Limits::default()
@@ -75,6 +79,7 @@ impl FleetStandIn {
                 }
                 p.lock().expect("lock").push(Put {
                     shard,
+                    gateway,
                     encoding,
                     batch,
                 });
@@ -282,6 +287,42 @@ async fn one_put_per_shard_with_each_vehicle_in_its_shard_and_in_order() {
         publisher.close().await.expect("close");
         client.close().await.expect("close the client");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_gateway_id_every_batch_goes_to_the_gateway_s_own_shard_key() {
+    let standin = FleetStandIn::start(false).await;
+    let client = connect(&standin, Codec::Postcard).await;
+    let sent = fleet(40, 2);
+    let options = FleetOptions {
+        gateway: Some("gw-north".parse().expect("a gateway id")),
+        ..options(8, NEVER, 10_000)
+    };
+    let publisher = FleetPublisher::new(&client, options).await.expect("publisher");
+    for (vehicle, samples) in &sent {
+        publisher.add(&id(vehicle), samples).await.expect("add");
+    }
+    publisher.flush().await.expect("flush");
+    let got = standin.wait_samples(80).await;
+    assert!(!got.is_empty());
+    for put in &got {
+        assert_eq!(put.gateway.as_deref(), Some("gw-north"), "shard {}", put.shard);
+        assert!(put.batch.vehicles.iter().all(|v| shard_of(&v.vehicle_id, 8) == put.shard));
+    }
+    assert_eq!(regroup(&got), sent);
+    publisher.close().await.expect("close");
+    // Without one, the plain shard keys.
+    let publisher = FleetPublisher::new(&client, options(8, NEVER, 10_000))
+        .await
+        .expect("publisher");
+    publisher.add(&id("car-plain"), &sent["car-0"]).await.expect("add");
+    publisher.flush().await.expect("flush");
+    let got = standin.wait_samples(82).await;
+    let plain: Vec<&Put> = got.iter().filter(|p| p.gateway.is_none()).collect();
+    assert_eq!(plain.len(), 1);
+    assert_eq!(plain[0].shard, shard_of("car-plain", 8));
+    publisher.close().await.expect("close");
+    client.close().await.expect("close the client");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

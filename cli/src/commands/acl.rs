@@ -1,7 +1,8 @@
 //! `sideslip acl`: writes the Zenoh `access_control` section of a fleet —
 //! each gateway may put samples only for the vehicles it owns in
-//! `FLEET.csv`, on their own keys and on the shard keys of their shards
-//! (`--shard-count`), and the service, backend and operator identities get their
+//! `FLEET.csv`, on their own keys and on its own shard keys
+//! `…/shards/{s}/samples/{gateway}` of their shards (`--shard-count`), and
+//! the service, backend and operator identities get their
 //! roles' rights (`docs/DEPLOY.md`, "Access control by role"). The rules
 //! themselves are `sideslip_service::acl`.
 
@@ -16,9 +17,13 @@ const FLEET_FORMAT: &str = "\
 FLEET.csv has the header `vehicle_id,gateway` and one vehicle a line: the vehicle id and \
 the identity (user name, or certificate common name with --identity cert-common-name) of \
 the gateway that publishes its samples; a vehicle that publishes for itself names its own \
-identity. Lines starting with # are skipped. Load the output with `sideslip serve \
---access-control FILE` (embedded router) or as the access_control section of zenohd's \
-config (the service then connects as one of the --service identities).";
+identity. A gateway's identity is also its gateway id in its shard keys \
+PREFIX/v1/shards/{s}/samples/GATEWAY, the only shard keys it may put on (not the plain \
+PREFIX/v1/shards/{s}/samples), so it is 1 to 128 bytes of A-Z a-z 0-9 . _ -. Lines starting \
+with # are skipped. Load the output with `sideslip serve --access-control FILE` (embedded \
+router) or as the access_control section of zenohd's config (the service then connects as \
+one of the --service identities), and give the service the same fleet file (`sideslip serve \
+--fleet FLEET.csv`): it rejects a gateway's entries for vehicles it does not own as not_owned.";
 
 /// Options of `sideslip acl`.
 #[derive(ClapArgs, Debug)]
@@ -41,8 +46,8 @@ pub struct Args {
     #[arg(long, value_name = "NAME")]
     pub operator: Vec<String>,
     /// The deployment's shard count S (`sideslip serve --shard-count`): a
-    /// gateway may put on the shard keys of the shards its vehicles hash to,
-    /// fnv1a64(id) mod S.
+    /// gateway may put on its own shard key PREFIX/v1/shards/{s}/samples/GATEWAY
+    /// of the shards its vehicles hash to, fnv1a64(id) mod S.
     #[arg(long, value_name = "S", default_value_t = sideslip_proto::DEFAULT_SHARD_COUNT)]
     pub shard_count: u32,
     /// What the identities are: username (user/password authentication) or

@@ -151,9 +151,9 @@ pub struct Args {
     pub access_control: Option<PathBuf>,
     /// The fleet file (vehicle_id,gateway lines, as for `sideslip acl
     /// --fleet`): an entry of a fleet batch on a gateway's key
-    /// PREFIX/v1/shards/S/samples/GATEWAY for a vehicle the file does not
+    /// PREFIX/v1/shards/{s}/samples/GATEWAY for a vehicle the file does not
     /// list under GATEWAY, and every entry on the plain
-    /// PREFIX/v1/shards/S/samples, is rejected as not_owned (default: no
+    /// PREFIX/v1/shards/{s}/samples, is rejected as not_owned (default: no
     /// check).
     #[arg(long, value_name = "FLEET.csv")]
     pub fleet: Option<PathBuf>,

@@ -76,7 +76,7 @@ pub struct ReplayArgs {
     pub shard_count: u32,
     /// With --fleet: the gateway's id (its identity in the fleet file and the
     /// access-control rules): put on its own shard keys
-    /// PREFIX/v1/shards/S/samples/ID instead of PREFIX/v1/shards/S/samples;
+    /// PREFIX/v1/shards/{s}/samples/ID instead of PREFIX/v1/shards/{s}/samples;
     /// a deployment with access control and a service given the fleet file
     /// take a gateway's batches only there.
     #[arg(long, value_name = "ID", requires = "fleet", value_parser = parse_gateway)]
