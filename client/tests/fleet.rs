@@ -307,7 +307,11 @@ async fn with_a_gateway_id_every_batch_goes_to_the_gateway_s_own_shard_key() {
     assert!(!got.is_empty());
     for put in &got {
         assert_eq!(put.gateway.as_deref(), Some("gw-north"), "shard {}", put.shard);
-        assert!(put.batch.vehicles.iter().all(|v| shard_of(&v.vehicle_id, 8) == put.shard));
+        assert!(put
+            .batch
+            .vehicles
+            .iter()
+            .all(|v| shard_of(&v.vehicle_id, 8) == put.shard));
     }
     assert_eq!(regroup(&got), sent);
     publisher.close().await.expect("close");
@@ -315,7 +319,10 @@ async fn with_a_gateway_id_every_batch_goes_to_the_gateway_s_own_shard_key() {
     let publisher = FleetPublisher::new(&client, options(8, NEVER, 10_000))
         .await
         .expect("publisher");
-    publisher.add(&id("car-plain"), &sent["car-0"]).await.expect("add");
+    publisher
+        .add(&id("car-plain"), &sent["car-0"])
+        .await
+        .expect("add");
     publisher.flush().await.expect("flush");
     let got = standin.wait_samples(82).await;
     let plain: Vec<&Put> = got.iter().filter(|p| p.gateway.is_none()).collect();

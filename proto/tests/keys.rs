@@ -1,8 +1,8 @@
 //! Key expressions: id and prefix validation edge cases, builders, parsing.
 
 use sideslip_proto::keys::{
-    parse_key, Channel, GatewayId, IdError, InstanceId, KeyError, KeyTarget, Keys, Prefix, PrefixError, ShardChannel,
-    VehicleId,
+    parse_key, Channel, GatewayId, IdError, InstanceId, KeyError, KeyTarget, Keys, Prefix, PrefixError,
+    ShardChannel, VehicleId,
 };
 use sideslip_proto::shards::ShardSet;
 
@@ -336,8 +336,14 @@ fn gateway_shard_keys_round_trip_and_do_not_shadow_the_others() {
             KeyTarget::Status { .. }
         ));
     }
-    assert_eq!(Keys::default().shard_intake(None), "sideslip/v1/shards/*/samples/**");
-    assert_eq!(Keys::default().shard_intake(Some(9)), "sideslip/v1/shards/9/samples/**");
+    assert_eq!(
+        Keys::default().shard_intake(None),
+        "sideslip/v1/shards/*/samples/**"
+    );
+    assert_eq!(
+        Keys::default().shard_intake(Some(9)),
+        "sideslip/v1/shards/9/samples/**"
+    );
 }
 
 #[test]

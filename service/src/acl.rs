@@ -691,8 +691,16 @@ mod tests {
             ("vehicle_id,gateway\ncar-1\n", 2, "has 1 fields"),
             ("vehicle_id,gateway\ncar/1,gw\n", 2, "'/'"),
             ("vehicle_id,gateway\ncar-1,\n", 2, "empty gateway id"),
-            ("vehicle_id,gateway\ncar-1,gw:x\n", 2, "gateway id has ':' at byte 2"),
-            ("vehicle_id,gateway\ncar-1,gw a\n", 2, "gateway id has ' ' at byte 2"),
+            (
+                "vehicle_id,gateway\ncar-1,gw:x\n",
+                2,
+                "gateway id has ':' at byte 2",
+            ),
+            (
+                "vehicle_id,gateway\ncar-1,gw a\n",
+                2,
+                "gateway id has ' ' at byte 2",
+            ),
             (
                 "vehicle_id,gateway\ncar-1,gw-a\n# c\ncar-1,gw-b\n",
                 4,
@@ -721,7 +729,13 @@ mod tests {
             fleet.owner(&id).expect("an owner").to_string()
         };
         let car = |id: &str| format!("sideslip/v1/vehicles/{id}/samples");
-        let shard = |id: &str| format!("sideslip/v1/shards/{}/samples/{}", shard_of(id, SHARDS), owner(id));
+        let shard = |id: &str| {
+            format!(
+                "sideslip/v1/shards/{}/samples/{}",
+                shard_of(id, SHARDS),
+                owner(id)
+            )
+        };
         let cache = |key: String| format!("{key}/@adv/pub/*/*/_");
         let own = |ids: &[&str], f: &dyn Fn(&str) -> String| -> BTreeSet<String> {
             ids.iter().map(|id| f(id)).collect()

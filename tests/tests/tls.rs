@@ -445,7 +445,9 @@ async fn mtls_a_gateway_puts_only_its_own_vehicles_even_in_a_shared_shard() {
         gateway: None,
         ..options
     };
-    let plain = FleetPublisher::new(&gateway, plain).await.expect("a plain fleet publisher");
+    let plain = FleetPublisher::new(&gateway, plain)
+        .await
+        .expect("a plain fleet publisher");
     let samples = straight_ahead(40);
     let mut estimated: std::collections::BTreeMap<VehicleId, usize> = Default::default();
     // The route from the gateway to the backend is up once an estimate of
@@ -471,7 +473,10 @@ async fn mtls_a_gateway_puts_only_its_own_vehicles_even_in_a_shared_shard() {
         .expect("a denied put is dropped, not an error");
     publisher.flush().await.expect("flush");
     plain.add(&car_19, &samples).await.expect("add");
-    plain.flush().await.expect("a denied put is dropped, not an error");
+    plain
+        .flush()
+        .await
+        .expect("a denied put is dropped, not an error");
     publisher.add(&car_1, &samples[put..]).await.expect("add");
     publisher.add(&car_2, &samples).await.expect("add");
     publisher.add(&car_19, &samples).await.expect("add");
@@ -490,11 +495,19 @@ async fn mtls_a_gateway_puts_only_its_own_vehicles_even_in_a_shared_shard() {
         Some(&(samples.len() as u64)),
         "car-2's entry in gw-a's batch of shard 2 is not owned"
     );
-    assert_eq!(status.rejected_total(), samples.len() as u64, "{:?}", status.counters);
+    assert_eq!(
+        status.rejected_total(),
+        samples.len() as u64,
+        "{:?}",
+        status.counters
+    );
     assert_eq!(estimated.get(&car_2), None, "car-2 was never estimated");
     assert_eq!(estimated.get(&car_3), None, "car-3 was never estimated");
     for car in [&car_2, &car_3] {
-        assert!(backend.state(car).await.is_err(), "{car} is unknown to the service");
+        assert!(
+            backend.state(car).await.is_err(),
+            "{car} is unknown to the service"
+        );
     }
     let stats = publisher.close().await.expect("the publisher closes");
     assert_eq!(stats.samples_put, 4 * samples.len() as u64);

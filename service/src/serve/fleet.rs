@@ -123,7 +123,11 @@ impl Intake {
                 self.reject_entry(shard, &id, RejectReason::WrongShard, n, message, codec);
                 continue;
             }
-            if let Some(message) = self.fleet.as_deref().and_then(|f| not_owned(f, &id, gateway.as_ref(), shard)) {
+            if let Some(message) = self
+                .fleet
+                .as_deref()
+                .and_then(|f| not_owned(f, &id, gateway.as_ref(), shard))
+            {
                 self.reject_entry(shard, &id, RejectReason::NotOwned, n, message, codec);
                 continue;
             }
@@ -139,7 +143,6 @@ impl Intake {
             self.queue_fleet(shard, worker, vehicles, codec);
         }
     }
-
 }
 
 /// Why `fleet` does not let `gateway` (the key's, `None` for the plain shard

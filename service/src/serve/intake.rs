@@ -30,11 +30,11 @@ use zenoh::session::EntityGlobalId;
 use zenoh_ext::Miss;
 
 use super::config::Overload;
-use crate::acl::Fleet;
 use super::publish::{Outbox, Route};
 use super::routing::{TrySend, WorkerQueues};
 use super::stats::Stats;
 use super::worker::Command;
+use crate::acl::Fleet;
 
 /// The intake side of the service.
 pub struct Intake {

@@ -20,8 +20,8 @@ use std::time::Duration;
 
 use sideslip_estimator::TrackerConfig;
 use sideslip_proto::{
-    Codec, InstanceId, Keys, Limits, Prefix, SampleBatch, ServiceStatus, ShardMap, ShardSet,
-    VehicleConfig, VehicleId, PROTOCOL_VERSION,
+    Codec, InstanceId, Keys, Limits, Prefix, SampleBatch, ServiceStatus, ShardMap, ShardSet, VehicleConfig,
+    VehicleId, PROTOCOL_VERSION,
 };
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;

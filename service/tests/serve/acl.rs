@@ -16,8 +16,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use sideslip_proto::{
-    codec, Codec, Estimate, EstimateBatch, FleetSampleBatch, Keys, SampleBatch, VehicleConfig, VehicleSamples,
-    VehicleState,
+    codec, Codec, Estimate, EstimateBatch, FleetSampleBatch, Keys, SampleBatch, VehicleConfig,
+    VehicleSamples, VehicleState,
 };
 use sideslip_service::acl::{access_control, to_json5, Fleet, Roles, SubjectKind};
 use sideslip_service::serve::{Mode, ServeConfig, Server};
@@ -528,9 +528,9 @@ async fn publish_with_a_gap(
     resend_as: &str,
     batches: &[Vec<sideslip_proto::Sample>; 3],
 ) -> zenoh::query::Queryable<()> {
-    let encoded = batches
-        .each_ref()
-        .map(|samples| codec::encode_with(&SampleBatch::new(samples.clone()), Codec::Postcard).expect("encode"));
+    let encoded = batches.each_ref().map(|samples| {
+        codec::encode_with(&SampleBatch::new(samples.clone()), Codec::Postcard).expect("encode")
+    });
     let key = |id: &str| format!("sideslip/v1/vehicles/{id}/samples");
     sequenced_with_a_gap(gw, eid, &key(vehicle), &key(resend_as), encoded).await
 }
@@ -675,7 +675,8 @@ async fn a_gateway_s_fleet_batches_are_recovered_on_its_own_shard_key_and_only_t
     let _cache = sequenced_with_a_gap(&gw_a, 10, &key("gw-a"), &key("gw-a"), fleet_batches(30)).await;
     let mut got = Vec::new();
     while got.len() < 50 {
-        let batch: sideslip_proto::FleetEstimateBatch = estimates.next("fleet estimates of car-1").await.decode();
+        let batch: sideslip_proto::FleetEstimateBatch =
+            estimates.next("fleet estimates of car-1").await.decode();
         for entry in batch.vehicles {
             assert_eq!(entry.vehicle_id, "car-1");
             got.extend(entry.estimates);
@@ -683,9 +684,17 @@ async fn a_gateway_s_fleet_batches_are_recovered_on_its_own_shard_key_and_only_t
     }
     // What went in: batches 0 and 2 of the first round, then 3, 4, 5.
     let fed: Vec<_> = [&samples[0..10], &samples[20..60]].concat();
-    assert_bit_identical(&got, &reference(&fed, sideslip_estimator::TrackerConfig::default()), "car-1");
+    assert_bit_identical(
+        &got,
+        &reference(&fed, sideslip_estimator::TrackerConfig::default()),
+        "car-1",
+    );
     let status = dash.status().await;
-    assert_eq!(status.batches_lost(), 1, "the gap of the second round was recovered");
+    assert_eq!(
+        status.batches_lost(),
+        1,
+        "the gap of the second round was recovered"
+    );
     assert_eq!(status.samples_in, 50);
     assert_eq!(status.rejected_total(), 0, "{:?}", status.counters);
     server.shutdown().await.expect("shutdown");

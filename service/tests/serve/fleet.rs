@@ -23,7 +23,13 @@ const SHARDS: u32 = 4;
 
 /// Puts a fleet batch on shard `shard`'s samples key.
 async fn put_fleet(client: &Client, shard: u32, entries: Vec<(String, Vec<Sample>)>, codec: Codec) {
-    put_fleet_on(client, &format!("sideslip/v1/shards/{shard}/samples"), entries, codec).await;
+    put_fleet_on(
+        client,
+        &format!("sideslip/v1/shards/{shard}/samples"),
+        entries,
+        codec,
+    )
+    .await;
 }
 
 /// Puts a fleet batch on `key`.
@@ -321,8 +327,11 @@ async fn with_the_fleet_file_a_gateway_s_key_carries_only_its_own_vehicles() {
         .find(|id| shard_of(id, SHARDS) == shard)
         .expect("an id of the shard");
     let fleet = dir.path("fleet.csv");
-    std::fs::write(&fleet, format!("vehicle_id,gateway\n{a1},gw-a\n{a2},gw-a\n{b1},gw-b\n"))
-        .expect("write the fleet file");
+    std::fs::write(
+        &fleet,
+        format!("vehicle_id,gateway\n{a1},gw-a\n{a2},gw-a\n{b1},gw-b\n"),
+    )
+    .expect("write the fleet file");
     let mut config = server_config(port, &dir.path("state.redb"));
     config.shard_count = SHARDS;
     config.fleet = Some(fleet);
@@ -350,7 +359,13 @@ async fn with_the_fleet_file_a_gateway_s_key_carries_only_its_own_vehicles() {
     // On the plain key, which names no gateway: not owned, even a1.
     let later = vehicles[0].1[20..25].to_vec();
     put_fleet(&client, shard, vec![(a1.clone(), later)], Codec::Json).await;
-    put_fleet_on(&client, &gw("gw-b"), vec![(b1.clone(), samples(2))], Codec::Postcard).await;
+    put_fleet_on(
+        &client,
+        &gw("gw-b"),
+        vec![(b1.clone(), samples(2))],
+        Codec::Postcard,
+    )
+    .await;
 
     let got = fleet_estimates(&mut estimates, 60).await;
     let counts: BTreeMap<&str, usize> = got.iter().map(|(id, e)| (id.as_str(), e.len())).collect();
@@ -359,11 +374,7 @@ async fn with_the_fleet_file_a_gateway_s_key_carries_only_its_own_vehicles() {
         BTreeMap::from([(a1.as_str(), 20), (a2.as_str(), 20), (b1.as_str(), 20)]),
         "gw-a's own vehicles and gw-b's vehicle from gw-b, nothing else"
     );
-    assert_bit_identical(
-        &got[&b1],
-        &reference(&samples(2), TrackerConfig::default()),
-        &b1,
-    );
+    assert_bit_identical(&got[&b1], &reference(&samples(2), TrackerConfig::default()), &b1);
     let rejected = events
         .event_where("not_owned event", |e| {
             e.kind
@@ -373,13 +384,21 @@ async fn with_the_fleet_file_a_gateway_s_key_carries_only_its_own_vehicles() {
                 && e.vehicle_id == b1
         })
         .await;
-    assert!(rejected.message.contains("owned by gateway `gw-b`"), "{}", rejected.message);
+    assert!(
+        rejected.message.contains("owned by gateway `gw-b`"),
+        "{}",
+        rejected.message
+    );
     let status = client
         .status_until("the rejections counted", |s| {
             s.counters.get(&RejectReason::NotOwned).copied().unwrap_or(0) >= 17
         })
         .await;
-    assert_eq!(status.counters.get(&RejectReason::NotOwned), Some(&17), "7 + 5 + 5");
+    assert_eq!(
+        status.counters.get(&RejectReason::NotOwned),
+        Some(&17),
+        "7 + 5 + 5"
+    );
     assert_eq!(status.rejected_total(), 17, "{:?}", status.counters);
     assert_eq!(status.samples_in, 20 + 7 + 5 + 20 + 5 + 20);
     assert_eq!(status.estimates_out, 60);
@@ -400,7 +419,10 @@ async fn without_a_fleet_file_a_gateway_s_key_is_taken_like_the_plain_one() {
     let client = Client::connect(port, "test-1").await;
     let mut estimates = client.subscribe("sideslip/v1/shards/*/estimates").await;
     let (shard, vehicles) = one_shard_fleet(2);
-    let entries: Vec<_> = vehicles.iter().map(|(id, s)| (id.clone(), s[..10].to_vec())).collect();
+    let entries: Vec<_> = vehicles
+        .iter()
+        .map(|(id, s)| (id.clone(), s[..10].to_vec()))
+        .collect();
     put_fleet_on(
         &client,
         &format!("sideslip/v1/shards/{shard}/samples/gw+bad"),
@@ -421,7 +443,11 @@ async fn without_a_fleet_file_a_gateway_s_key_is_taken_like_the_plain_one() {
     let status = client
         .status_until("the bad key counted", |s| s.rejected_total() >= 1)
         .await;
-    assert_eq!(status.counters.get(&RejectReason::NotOwned), Some(&1), "once, per batch");
+    assert_eq!(
+        status.counters.get(&RejectReason::NotOwned),
+        Some(&1),
+        "once, per batch"
+    );
     assert_eq!(status.samples_in, 20, "the bad key's batch is not taken in");
     server.shutdown().await.expect("shutdown");
 }

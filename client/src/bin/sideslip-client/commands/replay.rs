@@ -19,9 +19,8 @@ use sideslip_client::proto::csvlog::{EstimateLogWriter, SampleLogReader};
 use sideslip_client::proto::RejectReason;
 use sideslip_client::replay::{group_by_vehicle, plan, wait_before, ReplayPlan};
 use sideslip_client::{
-    GatewayId,
     Client, Estimate, EstimateBatch, Event, EventKind, FleetEvents, FleetOptions, FleetPublisher,
-    FleetSubscriber, FleetSubscriberOptions, Subscription, VehicleId,
+    FleetSubscriber, FleetSubscriberOptions, GatewayId, Subscription, VehicleId,
 };
 use tokio::sync::watch;
 
