@@ -294,11 +294,11 @@ async fn with_a_gateway_id_every_batch_goes_to_the_gateway_s_own_shard_key() {
     let standin = FleetStandIn::start(false).await;
     let client = connect(&standin, Codec::Postcard).await;
     let sent = fleet(40, 2);
-    let options = FleetOptions {
+    let own_keys = FleetOptions {
         gateway: Some("gw-north".parse().expect("a gateway id")),
         ..options(8, NEVER, 10_000)
     };
-    let publisher = FleetPublisher::new(&client, options).await.expect("publisher");
+    let publisher = FleetPublisher::new(&client, own_keys).await.expect("publisher");
     for (vehicle, samples) in &sent {
         publisher.add(&id(vehicle), samples).await.expect("add");
     }
