@@ -58,3 +58,41 @@ def test_fleet_every_sample_is_answered_in_order(client: Client) -> None:
     wait_until("status to count the fleet's samples",
                lambda: client.status().samples_in >= len(vehicles) * per_vehicle)
     assert len({shard_of(v) for v in vehicles}) > 100  # the test really spans many shards
+
+
+def test_fleet_gateway_keys_and_the_fleet_file_keep_a_gateway_to_its_own_vehicles(
+    sideslip_bin: Path, tmp_path: Path
+) -> None:
+    """With ``sideslip serve --fleet``: gw-a's publisher (``gateway="gw-a"``) gets its own
+    vehicles estimated; its entries for gw-b's vehicle in a shard both share are counted as
+    ``not_owned`` and never estimated; gw-b's vehicle from gw-b's publisher is estimated."""
+    from conftest import start_service
+
+    from sideslip import RejectReason
+
+    shards = 4
+    own = [v for v in (f"a-{k}" for k in range(40)) if shard_of(v, shards) == 1][:2]
+    other = next(v for v in (f"b-{k}" for k in range(40)) if shard_of(v, shards) == 1)
+    fleet = tmp_path / "fleet.csv"
+    fleet.write_text("vehicle_id,gateway\n" + "".join(f"{v},gw-a\n" for v in own) + f"{other},gw-b\n")
+    svc = start_service(sideslip_bin, tmp_path, extra=["--fleet", str(fleet), "--shard-count", str(shards)])
+    try:
+        with Client(connect=[svc.endpoint], timeout=10.0) as client:
+            drive = samples(20)
+            sub = FleetSubscriber(client, shard_count=shards, timeout=30.0, limit=3 * len(drive))
+            with FleetPublisher(client, shard_count=shards, period_ms=10, gateway="gw-a") as gw_a:
+                for vehicle_id in [*own, other]:
+                    gw_a.add(vehicle_id, drive)
+            with FleetPublisher(client, shard_count=shards, period_ms=10, gateway="gw-b") as gw_b:
+                gw_b.add(other, drive)
+            got: dict[str, int] = {}
+            for vehicle_id, _ in sub:
+                got[vehicle_id] = got.get(vehicle_id, 0) + 1
+            assert got == {own[0]: 20, own[1]: 20, other: 20}
+            wait_until("not_owned to be counted",
+                       lambda: client.status().counters.get(RejectReason.NOT_OWNED, 0) >= 20)
+            status = client.status()
+            assert status.counters.get(RejectReason.NOT_OWNED) == 20
+            assert status.samples_in == 80
+    finally:
+        svc.stop()
