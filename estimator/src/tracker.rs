@@ -656,6 +656,12 @@ impl Tracker {
         self.last_estimate.as_ref()
     }
 
+    /// Sets the latest estimate: a lane of `batch::Lanes` keeps its own
+    /// and hands it back when it is exported as a tracker.
+    pub(crate) fn set_last_estimate(&mut self, estimate: Option<Estimate>) {
+        self.last_estimate = estimate;
+    }
+
     /// Forgets the last sample's time: the next sample starts a new track
     /// (flag INITIALISED) whatever its time, as after a gap longer than
     /// `max_gap`; the configuration and the filter's noise statistics are

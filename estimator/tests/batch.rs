@@ -826,3 +826,86 @@ fn rejections_leave_the_lane_unchanged() {
     let first = out[1].unwrap().unwrap();
     assert!(first.flags & flags::INITIALISED != 0);
 }
+
+/// A lane exported as a tracker is the tracker that saw the lane's
+/// samples (the same serialised state), and a tracker installed in a lane
+/// (a free one, or one pushed at the end) continues there as it would on
+/// its own, bit for bit: the checkpoint and restore of the service's lanes.
+#[test]
+// `k` is the sample index of every track at once.
+#[allow(clippy::needless_range_loop)]
+fn lanes_export_and_install_trackers_bit_for_bit() {
+    let kinds = [
+        FilterKind::ImccAickf,
+        FilterKind::Ckf,
+        FilterKind::Srckf,
+        FilterKind::ImccAickf,
+        FilterKind::Ekf,
+        FilterKind::Aickf,
+    ];
+    let configs: Vec<TrackerConfig> = kinds.iter().map(|k| TrackerConfig::with_kind(*k)).collect();
+    let tracks: Vec<Vec<Sample>> = (0..configs.len())
+        .map(|l| hazardous_track(7100 + l as u64, 300))
+        .collect();
+    let bytes = |t: &Tracker| postcard::to_allocvec(t).expect("encode");
+    let mut lanes = Lanes::new(&configs).unwrap();
+    let mut trackers: Vec<Tracker> = configs.iter().map(|c| Tracker::new(*c).unwrap()).collect();
+    let mut out = vec![None; configs.len()];
+    for k in 0..150 {
+        let samples: Vec<Option<Sample>> = tracks.iter().map(|t| Some(t[k])).collect();
+        lanes.step(&samples, &mut out);
+        for (l, tracker) in trackers.iter_mut().enumerate() {
+            let expected = tracker.step(&tracks[l][k]);
+            assert_eq!(
+                format!("{:?}", out[l]),
+                format!("{:?}", Some(expected)),
+                "lane {l}, {k}"
+            );
+        }
+    }
+    // Every lane exported; lanes 0 and 1 swapped through install, lane 3
+    // moved to a new lane at the end.
+    let exported: Vec<Tracker> = (0..configs.len()).map(|l| lanes.export(l)).collect();
+    for (l, (got, want)) in exported.iter().zip(&trackers).enumerate() {
+        assert_eq!(bytes(got), bytes(want), "lane {l}");
+        assert_eq!(lanes.last_estimate(l), want.last_estimate(), "lane {l}");
+    }
+    lanes.install(0, exported[1].clone());
+    lanes.install(1, exported[0].clone());
+    assert_eq!(lanes.push(exported[3].clone()), configs.len());
+    let fresh = TrackerConfig::with_kind(FilterKind::Ckf);
+    lanes.reseat(3, fresh).unwrap();
+    // Each lane's track and reference tracker now.
+    let mut lane_refs: Vec<(usize, Tracker)> = [1, 0, 2, 3, 4, 5, 3]
+        .into_iter()
+        .enumerate()
+        .map(|(l, v)| match l {
+            3 => (v, Tracker::new(fresh).unwrap()),
+            _ => (v, trackers[v].clone()),
+        })
+        .collect();
+    let mut out = vec![None; lanes.len()];
+    for k in 150..300 {
+        let samples: Vec<Option<Sample>> = lane_refs.iter().map(|(v, _)| Some(tracks[*v][k])).collect();
+        if k % 2 == 0 {
+            lanes.step_sequential(&samples, &mut out);
+        } else {
+            // One lane at a time.
+            for (l, sample) in samples.iter().enumerate() {
+                out[l] = sample.map(|s| lanes.step_lane(l, &s));
+            }
+        }
+        for (l, (v, tracker)) in lane_refs.iter_mut().enumerate() {
+            let expected = tracker.step(&tracks[*v][k]);
+            assert_eq!(
+                format!("{:?}", out[l]),
+                format!("{:?}", Some(expected)),
+                "lane {l}, {k}"
+            );
+        }
+    }
+    for (l, (_, tracker)) in lane_refs.iter().enumerate() {
+        assert_eq!(bytes(&lanes.export(l)), bytes(tracker), "lane {l} at the end");
+    }
+    assert!(lanes.counts().lanes > 400, "{:?}", lanes.counts());
+}

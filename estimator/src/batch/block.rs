@@ -3,12 +3,13 @@
 //! or to the scalar [`Tracker`] (and so to its §4.6 recovery), and the gather
 //! and scatter between the two.
 //!
-//! Every lane keeps a [`Tracker`] built from its configuration. For a lane
-//! in the block's kernel ([`Mode::Lanes`]) it is only a template: its
-//! configuration, model and buffers are right, and its dynamic state is
-//! gathered from the arrays before a scalar step and scattered back after
-//! it. For a lane the kernel does not cover ([`Mode::Scalar`]) it is the
-//! state itself.
+//! A lane in the block's kernel ([`Mode::Lanes`]) lives in the arrays
+//! alone: the block keeps its configuration and its latest estimate beside
+//! them, and no tracker. For a rare step, or when the lane is exported (a
+//! checkpoint), its state is gathered into a tracker built from its
+//! configuration; after a rare step it is scattered back and the tracker
+//! dropped. A lane the kernel does not cover ([`Mode::Scalar`]) is its own
+//! [`Tracker`].
 //!
 //! A block's arrays hold one state count, the `N` of [`StateBlock`]: three
 //! states, or four with the stiffness scale (SPEC §1.6). [`Block`] is either;
@@ -152,16 +153,52 @@ impl Checks {
     }
 }
 
-/// One lane's tracker and mode.
+/// Where a lane's filter lives.
+#[derive(Clone, Debug)]
+// The lanes variant is the common one, and holds the configuration inline
+// (a boxed one would cost a pointer and an allocation per lane).
+#[allow(clippy::large_enum_variant)]
+enum Seat {
+    /// In the block's arrays ([`Mode::Lanes`]): only its configuration is
+    /// kept here.
+    Lanes(TrackerConfig),
+    /// In its own tracker ([`Mode::Scalar`]).
+    Scalar(Box<Tracker>),
+}
+
+/// One lane: where its filter lives, and its kernel plan.
 #[derive(Clone, Debug)]
 pub(crate) struct Slot {
-    /// The lane's tracker: a template in lanes mode, the state in scalar
-    /// mode.
-    tracker: Tracker,
+    /// The lane's filter: in the arrays, or its own tracker.
+    seat: Seat,
     /// The kernel plan of its configuration, if the kernel covers it.
     plan: Option<Plan>,
-    /// How the lane is stepped.
-    mode: Mode,
+}
+
+impl Slot {
+    /// A scalar slot holding `tracker`.
+    fn scalar(tracker: Tracker) -> Self {
+        Self {
+            plan: plan_of(tracker.config()),
+            seat: Seat::Scalar(Box::new(tracker)),
+        }
+    }
+
+    /// The lane's configuration.
+    fn config(&self) -> &TrackerConfig {
+        match &self.seat {
+            Seat::Lanes(config) => config,
+            Seat::Scalar(tracker) => tracker.config(),
+        }
+    }
+
+    /// The lane's tracker, if it is a scalar lane.
+    fn tracker(&self) -> Option<&Tracker> {
+        match &self.seat {
+            Seat::Lanes(_) => None,
+            Seat::Scalar(tracker) => Some(tracker),
+        }
+    }
 }
 
 /// Up to `WIDTH` lanes whose kernel runs on `N` states, and their state.
@@ -189,6 +226,9 @@ pub(crate) struct StateBlock<const N: usize> {
     initialised: [bool; WIDTH],
     /// Whether the lane is in low-speed mode (its adaptation paused).
     low_speed: [bool; WIDTH],
+    /// The latest estimate of each lanes-mode lane (a scalar lane's
+    /// tracker keeps its own).
+    last_estimates: [Option<Estimate>; WIDTH],
     /// Each lane's mode (a copy of its slot's).
     modes: [Mode; WIDTH],
     /// Each lane's per-sample checks.
@@ -228,16 +268,20 @@ impl Block {
     /// the errors.
     pub(crate) fn new(configs: &[TrackerConfig], first_lane: usize) -> Result<Self, ConfigError> {
         debug_assert!(!configs.is_empty() && configs.len() <= WIDTH);
-        let mut slots = Vec::with_capacity(configs.len());
+        let mut slots = Vec::with_capacity(WIDTH);
         for (i, config) in configs.iter().enumerate() {
-            slots.push(Slot {
-                tracker: lane_tracker(*config, first_lane + i)?,
-                plan: plan_of(config),
-                mode: Mode::Scalar,
-            });
+            slots.push(Slot::scalar(lane_tracker(*config, first_lane + i)?));
         }
         let plan = slots.iter().find_map(|s| s.plan);
         Ok(Self::from_slots(slots, plan))
+    }
+
+    /// A block of one lane holding `tracker`, as it is.
+    pub(crate) fn with_tracker(tracker: Tracker) -> Self {
+        let mut slots = Vec::with_capacity(WIDTH);
+        slots.push(Slot::scalar(tracker));
+        let plan = slots[0].plan;
+        Self::from_slots(slots, plan)
     }
 
     /// A block of scalar-mode `slots` with the kernel `plan`, on its state
@@ -267,21 +311,37 @@ impl Block {
         config: TrackerConfig,
         index: usize,
     ) -> Result<(), ConfigError> {
-        let tracker = lane_tracker(config, index)?;
-        let plan = plan_of(&config);
-        let (block_plan, others_in_lanes) = each_block!(self, b => {
-            b.slots[lane] = Slot {
-                tracker,
-                plan,
-                mode: Mode::Scalar,
-            };
+        self.install(lane, lane_tracker(config, index)?);
+        Ok(())
+    }
+
+    /// Replaces lane `lane` with `tracker`, as it is (its state, its
+    /// configuration).
+    pub(crate) fn install(&mut self, lane: usize, tracker: Tracker) {
+        each_block!(self, b => {
+            b.slots[lane] = Slot::scalar(tracker);
             b.modes[lane] = Mode::Scalar;
-            let others = b
-                .slots
-                .iter()
-                .enumerate()
-                .any(|(i, s)| i != lane && s.mode == Mode::Lanes);
-            (b.plan, others)
+        });
+        self.settle(lane);
+    }
+
+    /// Adds a lane holding `tracker` (the block has fewer than `WIDTH`).
+    pub(crate) fn push(&mut self, tracker: Tracker) {
+        let lane = each_block!(self, b => {
+            debug_assert!(b.slots.len() < WIDTH);
+            b.slots.push(Slot::scalar(tracker));
+            b.slots.len() - 1
+        });
+        self.settle(lane);
+    }
+
+    /// Puts the scalar lane `lane` (just installed) into the block's
+    /// kernel if its plan is the block's, or makes its plan the block's if
+    /// no other lane is in the kernel.
+    fn settle(&mut self, lane: usize) {
+        let (plan, block_plan, others_in_lanes) = each_block!(self, b => {
+            let others = (0..b.slots.len()).any(|i| i != lane && b.modes[i] == Mode::Lanes);
+            (b.slots[lane].plan, b.plan, others)
         });
         if plan.is_some() && plan == block_plan {
             each_block!(self, b => b.enter_lanes(lane));
@@ -289,7 +349,33 @@ impl Block {
             let first = each_block!(self, b => b.slots.iter().find_map(|s| s.plan));
             self.replan(plan.or(first));
         }
-        Ok(())
+    }
+
+    /// The number of lanes.
+    pub(crate) fn len(&self) -> usize {
+        each_block!(self, b => b.slots.len())
+    }
+
+    /// Lane `lane`'s configuration.
+    pub(crate) fn config(&self, lane: usize) -> &TrackerConfig {
+        each_block!(self, b => b.slots[lane].config())
+    }
+
+    /// Lane `lane`'s latest estimate, as [`Tracker::last_estimate`] has it.
+    pub(crate) fn last_estimate(&self, lane: usize) -> Option<&Estimate> {
+        each_block!(self, b => match b.slots[lane].tracker() {
+            Some(tracker) => tracker.last_estimate(),
+            None => b.last_estimates[lane].as_ref(),
+        })
+    }
+
+    /// Lane `lane` as a tracker of its own, bit for bit the tracker that
+    /// has seen the lane's samples.
+    pub(crate) fn export(&self, lane: usize) -> Tracker {
+        each_block!(self, b => match b.slots[lane].tracker() {
+            Some(tracker) => tracker.clone(),
+            None => b.gather(lane),
+        })
     }
 
     /// Sets the block's kernel plan, on its state count, and moves every
@@ -319,7 +405,10 @@ impl<const N: usize> StateBlock<N> {
     /// A block of scalar-mode `slots` (at least one) with the kernel
     /// `plan` on `N` states.
     fn from_slots(slots: Vec<Slot>, plan: Option<Plan>) -> Self {
-        let template = &slots[0].tracker;
+        let template = slots
+            .iter()
+            .find_map(Slot::tracker)
+            .expect("a block is built from scalar lanes only");
         let mut block = Self {
             plan: None,
             params: broadcast_params(template),
@@ -331,9 +420,10 @@ impl<const N: usize> StateBlock<N> {
             last_ax: Pack::zero(),
             initialised: [false; WIDTH],
             low_speed: [false; WIDTH],
+            last_estimates: [None; WIDTH],
             counts: StepCounts::default(),
             modes: [Mode::Scalar; WIDTH],
-            checks: [Checks::of(&slots[0].tracker); WIDTH],
+            checks: [Checks::of(template); WIDTH],
             slots,
         };
         block.replan(plan);
@@ -360,17 +450,22 @@ impl<const N: usize> StateBlock<N> {
         }
     }
 
-    /// Moves a lane with the block's plan from its tracker into the arrays.
+    /// Moves a scalar lane with the block's plan from its tracker into the
+    /// arrays; the tracker is dropped.
     fn enter_lanes(&mut self, lane: usize) {
-        self.slots[lane].mode = Mode::Lanes;
+        let config = *self.slots[lane].config();
+        let Seat::Scalar(tracker) = std::mem::replace(&mut self.slots[lane].seat, Seat::Lanes(config)) else {
+            return;
+        };
         self.modes[lane] = Mode::Lanes;
-        self.set_params(lane);
-        self.scatter(lane);
+        self.set_params(lane, &tracker);
+        self.scatter(lane, &tracker);
+        self.last_estimates[lane] = tracker.last_estimate().copied();
     }
 
-    fn set_params(&mut self, lane: usize) {
-        self.checks[lane] = Checks::of(&self.slots[lane].tracker);
-        let tracker = &self.slots[lane].tracker;
+    /// Sets lane `lane`'s numbers and checks to `tracker`'s configuration.
+    fn set_params(&mut self, lane: usize, tracker: &Tracker) {
+        self.checks[lane] = Checks::of(tracker);
         let c = tracker.config();
         let p = &mut self.params;
         p.vehicle.set(lane, &tracker.model, c.min_speed);
@@ -396,9 +491,12 @@ impl<const N: usize> StateBlock<N> {
         }
     }
 
-    /// Copies lane `lane`'s dynamic state from the arrays into its tracker.
-    fn gather(&mut self, lane: usize) {
-        let tracker = &mut self.slots[lane].tracker;
+    /// Lane `lane` (in lanes mode) as a tracker: one built from its
+    /// configuration, with the lane's dynamic state copied from the arrays.
+    fn gather(&self, lane: usize) -> Tracker {
+        let mut tracker =
+            Tracker::new(*self.slots[lane].config()).expect("a lane's configuration was validated when it was seated");
+        tracker.set_last_estimate(self.last_estimates[lane]);
         tracker.last = self.initialised[lane].then(|| LastSample {
             t_us: self.last_t_us[lane],
             controls: Controls {
@@ -407,7 +505,7 @@ impl<const N: usize> StateBlock<N> {
             },
         });
         tracker.low_speed = self.low_speed[lane];
-        let filter = cubature_mut::<N>(tracker);
+        let filter = cubature_mut::<N>(&mut tracker);
         let lanes = &self.filter;
         filter.state = SVector::from_fn(|i, _| lanes.state[i].0[lane]);
         filter.spread = SMatrix::from_fn(|i, j| lanes.covariance[i][j].0[lane]);
@@ -436,11 +534,11 @@ impl<const N: usize> StateBlock<N> {
             kernel.next = history.next[lane];
             kernel.filled = history.filled[lane];
         }
+        tracker
     }
 
-    /// Copies lane `lane`'s dynamic state from its tracker into the arrays.
-    fn scatter(&mut self, lane: usize) {
-        let tracker = &self.slots[lane].tracker;
+    /// Copies `tracker`'s dynamic state into lane `lane`'s arrays.
+    fn scatter(&mut self, lane: usize, tracker: &Tracker) {
         match tracker.last {
             Some(last) => {
                 self.initialised[lane] = true;
@@ -524,9 +622,9 @@ impl<const N: usize> StateBlock<N> {
                 *result = None;
                 continue;
             };
-            if self.modes[lane] == Mode::Scalar {
+            if let Seat::Scalar(tracker) = &mut self.slots[lane].seat {
                 self.counts.scalar += 1;
-                *result = Some(self.slots[lane].tracker.step(sample));
+                *result = Some(tracker.step(sample));
                 continue;
             }
             if self.prepare(lane, sample, &mut input) {
@@ -556,10 +654,11 @@ impl<const N: usize> StateBlock<N> {
             }
             let Some(sample) = &samples[lane] else { continue };
             self.counts.scalar += 1;
-            self.gather(lane);
-            let result = self.slots[lane].tracker.step(sample);
-            if result.is_ok() {
-                self.scatter(lane);
+            let mut tracker = self.gather(lane);
+            let result = tracker.step(sample);
+            if let Ok(estimate) = &result {
+                self.scatter(lane, &tracker);
+                self.last_estimates[lane] = Some(*estimate);
             }
             out[lane] = Some(result);
         }
@@ -674,7 +773,7 @@ impl<const N: usize> StateBlock<N> {
             }
             let f = &self.filter;
             let nis = outcome.nis.0[lane];
-            out[lane] = Some(Ok(Estimate {
+            let estimate = Estimate {
                 t_us: sample.t_us,
                 yaw_rate: f.state[0].0[lane],
                 beta: f.state[1].0[lane],
@@ -684,7 +783,9 @@ impl<const N: usize> StateBlock<N> {
                 nis: nis.is_finite().then_some(nis),
                 iterations: outcome.iterations[lane],
                 flags,
-            }));
+            };
+            self.last_estimates[lane] = Some(estimate);
+            out[lane] = Some(Ok(estimate));
         }
     }
 }
@@ -842,8 +943,8 @@ mod tests {
             .collect()
     }
 
-    /// A lane's gathered tracker is the per-vehicle tracker's state exactly
-    /// (filter, windows, kernel history, last sample); written to a
+    /// A lane's gathered tracker is the per-vehicle tracker exactly (filter,
+    /// windows, kernel history, last sample, latest estimate); written to a
     /// checkpoint, restored and scattered back, the lane goes on as if
     /// never stopped, bit for bit.
     #[test]
@@ -871,16 +972,13 @@ mod tests {
                 unreachable!("checked above");
             };
             for (l, reference) in references.iter().enumerate() {
-                lanes.gather(l);
-                let gathered = &lanes.slots[l].tracker;
-                assert_eq!(gathered.filter, reference.filter, "lane {l}, sample {k}");
-                assert_eq!(
-                    (gathered.last, gathered.low_speed),
-                    (reference.last, reference.low_speed)
-                );
-                let checkpoint = postcard::to_allocvec(gathered).unwrap();
-                lanes.slots[l].tracker = postcard::from_bytes(&checkpoint).unwrap();
-                lanes.scatter(l);
+                assert_eq!(lanes.modes[l], Mode::Lanes);
+                assert!(lanes.slots[l].tracker().is_none(), "no tracker beside the lane");
+                let gathered = lanes.gather(l);
+                assert_eq!(gathered, *reference, "lane {l}, sample {k}");
+                let checkpoint = postcard::to_allocvec(&gathered).unwrap();
+                let restored: Tracker = postcard::from_bytes(&checkpoint).unwrap();
+                lanes.scatter(l, &restored);
             }
         }
         let counts = block.counts();

@@ -51,7 +51,13 @@
 //! per lane through their scalar tracker ([`Mode::Scalar`]): same results,
 //! without the lanes speed-up.
 //!
-//! A step allocates nothing.
+//! A lane in the kernel keeps no tracker: its state is the block's arrays
+//! (and its configuration and latest estimate beside them). A rare step
+//! builds the lane's tracker from its configuration, gathers, steps,
+//! scatters and drops it; [`Lanes::export`] gathers one for a checkpoint,
+//! and [`Lanes::install`] and [`Lanes::push`] put a tracker (a restored
+//! checkpoint) into a lane, scattered into the arrays when the kernel covers
+//! it. A kernel step allocates nothing.
 //!
 //! ```
 //! use sideslip_estimator::batch::{run_fleet, Lanes};
@@ -112,7 +118,7 @@ pub use block::{Mode, StepCounts};
 pub use pack::WIDTH;
 
 use crate::config::ConfigError;
-use crate::tracker::{Estimate, Sample, SampleError, TrackerConfig};
+use crate::tracker::{Estimate, Sample, SampleError, Tracker, TrackerConfig};
 use block::Block;
 
 /// Blocks per rayon task in [`Lanes::step`] (64 lanes).
@@ -128,7 +134,7 @@ const MIN_PARALLEL_BLOCKS: usize = 64;
 const LANES_PER_CHUNK: usize = 64;
 
 /// One filter per lane, all stepped together (see the [module docs](self)).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct Lanes {
     blocks: Vec<Block>,
     len: usize,
@@ -179,12 +185,77 @@ impl Lanes {
     /// as if built by [`Lanes::new`]; its next sample initialises it. On a
     /// configuration error the lane is unchanged. Panics if `lane ≥ len()`.
     pub fn reseat(&mut self, lane: usize, config: TrackerConfig) -> Result<(), ConfigError> {
+        self.check_lane(lane);
+        self.blocks[lane / WIDTH].reseat(lane % WIDTH, config, lane)
+    }
+
+    /// Lane `lane`'s configuration. Panics if `lane ≥ len()`.
+    pub fn config(&self, lane: usize) -> &TrackerConfig {
+        self.check_lane(lane);
+        self.blocks[lane / WIDTH].config(lane % WIDTH)
+    }
+
+    /// Lane `lane`'s latest estimate since its filter was created or
+    /// installed, as [`Tracker::last_estimate`] has it. Panics if
+    /// `lane ≥ len()`.
+    pub fn last_estimate(&self, lane: usize) -> Option<&Estimate> {
+        self.check_lane(lane);
+        self.blocks[lane / WIDTH].last_estimate(lane % WIDTH)
+    }
+
+    /// Lane `lane` as a [`Tracker`] of its own: the tracker that has seen
+    /// the lane's samples, bit for bit (what it serialises to, and the
+    /// results of every later step). The checkpoint form of a lane;
+    /// [`Lanes::install`] puts it back. Panics if `lane ≥ len()`.
+    pub fn export(&self, lane: usize) -> Tracker {
+        self.check_lane(lane);
+        self.blocks[lane / WIDTH].export(lane % WIDTH)
+    }
+
+    /// Replaces lane `lane` with `tracker`, as it is: the lane continues
+    /// from the tracker's state with the tracker's configuration (a kind
+    /// the kernel does not cover, or a plan other than the block's, keeps
+    /// the tracker and is stepped by it). Panics if `lane ≥ len()`.
+    pub fn install(&mut self, lane: usize, tracker: Tracker) {
+        self.check_lane(lane);
+        self.blocks[lane / WIDTH].install(lane % WIDTH, tracker);
+    }
+
+    /// Adds a lane holding `tracker` (as [`Lanes::install`] would) and
+    /// returns its index, `len()` before the call. Lanes are never removed:
+    /// a caller done with a lane leaves it idle and installs the next
+    /// vehicle's tracker in it.
+    pub fn push(&mut self, tracker: Tracker) -> usize {
+        let lane = self.len;
+        match self.blocks.last_mut() {
+            Some(block) if block.len() < WIDTH => block.push(tracker),
+            _ => self.blocks.push(Block::with_tracker(tracker)),
+        }
+        self.len += 1;
+        lane
+    }
+
+    /// Steps lane `lane` alone with `sample` (its block's other lanes
+    /// idle), on the calling thread: what [`Lanes::step`] gives that lane.
+    /// Panics if `lane ≥ len()`.
+    pub fn step_lane(&mut self, lane: usize, sample: &Sample) -> Result<Estimate, SampleError> {
+        self.check_lane(lane);
+        let block = &mut self.blocks[lane / WIDTH];
+        let (mut samples, mut out) = ([None; WIDTH], [None; WIDTH]);
+        let n = block.len();
+        samples[lane % WIDTH] = Some(*sample);
+        block.step(&samples[..n], &mut out[..n]);
+        out[lane % WIDTH]
+            .take()
+            .expect("a block gives a result for every lane with a sample")
+    }
+
+    fn check_lane(&self, lane: usize) {
         assert!(
             lane < self.len,
             "lane {lane} is out of range: there are {} lanes",
             self.len
         );
-        self.blocks[lane / WIDTH].reseat(lane % WIDTH, config, lane)
     }
 
     /// Steps every lane with its sample: `samples[l]` is lane `l`'s sample
