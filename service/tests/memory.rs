@@ -3,8 +3,9 @@
 //! allocator measures the heap each part holds per vehicle once the window
 //! is full, and then a whole in-process service's heap per vehicle admitted
 //! over Zenoh. Run with `--nocapture` for the breakdown (docs/PERFORMANCE.md,
-//! "Memory per vehicle"). It asserts the service's own part (the vehicle in
-//! its worker's map) within half the 8 KiB; Zenoh's per-vehicle entities and
+//! "Memory per vehicle"). It asserts the service's own part (the vehicle's
+//! entry in its worker's map and its share of the worker's lanes, where its
+//! filter lives) within 5/8 of the 8 KiB; Zenoh's per-vehicle entities and
 //! the store's cache are measured and printed.
 //!
 //! One test, so that nothing else allocates while a part is measured.
@@ -15,12 +16,13 @@ use std::mem::{size_of, MaybeUninit};
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::{Duration, Instant};
 
-use sideslip_estimator::TrackerConfig;
+use sideslip_estimator::batch::{Lanes, Mode};
+use sideslip_estimator::{Estimate, SampleError, TrackerConfig};
 use sideslip_proto::{codec, Codec, EstimateBatch, Sample, SampleBatch, ServiceStatus, VehicleId};
 use sideslip_service::serve::publish::Route;
 use sideslip_service::serve::recovery::{Cache, Sequence, CACHE_BATCHES};
 use sideslip_service::serve::store::Store;
-use sideslip_service::serve::vehicle::{ClockPolicy, Vehicle};
+use sideslip_service::serve::vehicle::{Books, ClockPolicy, Vehicle};
 use sideslip_service::serve::{ServeConfig, Server};
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::qos::CongestionControl;
@@ -93,11 +95,16 @@ fn full_vehicle() -> Vehicle {
 }
 
 /// What a worker holds per vehicle in its map (`worker::Slot`, private):
-/// the vehicle, its last activity, dirty flag, codec, the sequence of its
-/// estimates and the path of its last batch.
+/// its shard and lane, its books (counters, latest estimate), the group
+/// that last stepped it, its last activity, dirty flag, codec, the sequence
+/// of its estimates and the path of its last batch. Its filter is in the
+/// worker's lanes.
 #[allow(dead_code)]
 struct SlotLike {
-    vehicle: Vehicle,
+    shard: u32,
+    lane: usize,
+    books: Books,
+    group: u64,
     last_active: Instant,
     dirty: bool,
     codec: Codec,
@@ -117,9 +124,10 @@ fn row(what: &str, bytes: f64) {
 #[test]
 fn a_vehicle_in_the_workers_map_costs_at_most_5_kib() {
     println!("| part, per vehicle unless said | bytes |\n|---|---|");
-    // The vehicle: its tracker (config inline), counters, last estimate.
+    // The vehicle as a checkpoint holds it: its tracker (config inline),
+    // counters, last estimate.
     let (vehicle, vehicle_heap) = heap_of(full_vehicle);
-    let nis_capacity = vehicle.counters.recent_nis.capacity();
+    let nis_capacity = vehicle.books.counters.recent_nis.capacity();
     row(
         "size_of Vehicle (boxed tracker, counters, last estimate)",
         size_of::<Vehicle>() as f64,
@@ -137,17 +145,22 @@ fn a_vehicle_in_the_workers_map_costs_at_most_5_kib() {
         (nis_capacity * 8) as f64,
     );
     row(
-        "size_of worker slot (Vehicle, Instant, flags, sequence, route)",
+        "size_of worker slot (shard, lane, books, Instant, flags, sequence, route)",
         size_of::<SlotLike>() as f64,
     );
     drop(vehicle);
 
-    // The worker's map: id, slot, hash table slack.
+    // The worker's map (id, slot, hash table slack) and its lanes (the
+    // filters, one lane per vehicle, with a sample and a result slot each),
+    // all vehicles of one shard: a vehicle's filter is in the lanes only.
     let (map, map_heap) = heap_of(|| {
         let mut map: HashMap<VehicleId, SlotLike> = HashMap::new();
         for k in 0..VEHICLES {
             let slot = SlotLike {
-                vehicle: full_vehicle(),
+                shard: 0,
+                lane: k,
+                books: full_vehicle().books,
+                group: 0,
                 last_active: Instant::now(),
                 dirty: true,
                 codec: Codec::Postcard,
@@ -158,15 +171,53 @@ fn a_vehicle_in_the_workers_map_costs_at_most_5_kib() {
         }
         map
     });
-    let map_per_vehicle = map_heap as f64 / VEHICLES as f64;
+    let (lanes, lanes_heap) = heap_of(|| {
+        let mut lanes = Lanes::default();
+        for _ in 0..VEHICLES {
+            lanes.push(*full_vehicle().tracker);
+        }
+        lanes
+    });
+    let (slots, slots_heap) = heap_of(|| {
+        let samples: Vec<Option<sideslip_estimator::Sample>> = (0..VEHICLES).map(|_| None).collect();
+        let results: Vec<Option<Result<Estimate, SampleError>>> = (0..VEHICLES).map(|_| None).collect();
+        (samples, results)
+    });
+    let per_vehicle = |bytes: f64| bytes / VEHICLES as f64;
     row(
         &format!(
-            "worker map entry, all in ({VEHICLES} vehicles, {} buckets)",
+            "  of which the map entry ({} buckets; id, slot, books)",
             map.capacity()
         ),
+        per_vehicle(map_heap as f64),
+    );
+    row(
+        &format!(
+            "  of which its lane ({} lanes, {:?} for the first)",
+            lanes.len(),
+            lanes.mode(0)
+        ),
+        per_vehicle(lanes_heap as f64),
+    );
+    row(
+        "  of which its lane's sample and result slots",
+        per_vehicle(slots_heap as f64),
+    );
+    // The default filter runs in the kernel: no tracker beside the lane.
+    assert!((0..VEHICLES).all(|l| lanes.mode(l) == Mode::Lanes));
+    let map_per_vehicle = per_vehicle((map_heap + lanes_heap + slots_heap) as f64);
+    row(
+        &format!("a vehicle in its worker, all in ({VEHICLES} vehicles)"),
         map_per_vehicle,
     );
-    let vehicles: Vec<Vehicle> = map.into_values().map(|s| s.vehicle).collect();
+    let vehicles: Vec<Vehicle> = map
+        .into_values()
+        .map(|s| Vehicle {
+            tracker: Box::new(lanes.export(s.lane)),
+            books: s.books,
+        })
+        .collect();
+    drop((lanes, slots));
 
     // The checkpoint store's cache after one checkpoint of every vehicle.
     let dir = std::env::temp_dir().join(format!("sideslip-memory-{}", std::process::id()));
@@ -236,7 +287,7 @@ fn a_vehicle_in_the_workers_map_costs_at_most_5_kib() {
     let _ = std::fs::remove_dir_all(&dir);
 
     let in_memory = map_per_vehicle;
-    println!("vehicle in the worker's map: {in_memory:.0} B; whole service {server_per_vehicle:.0} B");
+    println!("vehicle in its worker (map entry and lane): {in_memory:.0} B; whole service {server_per_vehicle:.0} B");
     // The service's own per-vehicle state: at most 5/8 of the issue's
     // 8 KiB, the rest is Zenoh's routing state for each vehicle's keys and
     // the store's bounded cache (docs/PERFORMANCE.md, "Memory per vehicle").

@@ -256,6 +256,7 @@ impl Server {
             checkpoint_period: config.checkpoint_interval(),
             max_clock_skew: Duration::from_secs_f64(config.max_clock_skew),
             clock_reset_after: Duration::from_secs_f64(config.clock_reset_after),
+            shard_count: plan.served.count(),
             batch_seconds,
             drain: drain.clone(),
         });

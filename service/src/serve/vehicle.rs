@@ -1,14 +1,15 @@
 //! One vehicle as the service holds it: its [`Tracker`] (which carries its
-//! configuration), its counters and latest estimate. Pure computation, no
-//! Zenoh and no database: a worker feeds it sample batches and publishes
-//! what comes out; the store saves it whole (postcard) and restores it
-//! bit for bit.
+//! configuration) and its [`Books`] (counters, latest estimate, and the
+//! service's per-sample checks). Pure computation, no Zenoh and no
+//! database: a worker steps its vehicles' filters in its lanes and runs
+//! every sample through the books; the store saves a [`Vehicle`] whole
+//! (postcard) and restores it bit for bit.
 
 use std::collections::VecDeque;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
-use sideslip_estimator::{flags, Estimate, SampleError, Tracker, TrackerConfig};
+use sideslip_estimator::{flags, Estimate, Sample, SampleError, Tracker, TrackerConfig};
 use sideslip_proto::{EventKind, FilterHealth, RejectReason, VehicleState, PROTOCOL_VERSION};
 
 use sideslip_convert::{sample_from_wire, wire_estimate};
@@ -91,19 +92,44 @@ impl ClockPolicy {
     }
 }
 
-/// One vehicle's filter, counters and latest estimate.
+/// One vehicle's filter, counters and latest estimate: what the store
+/// saves (postcard: the tracker, then the books' fields, in this order).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Vehicle {
-    /// The filter with its configuration, boxed: a worker's hash map holds
-    /// its vehicles inline, with up to twice as many buckets as vehicles,
-    /// so the large part lives behind a pointer (docs/PERFORMANCE.md,
-    /// "Memory per vehicle"). Serialised as the tracker itself.
+    /// The filter with its configuration, boxed (docs/PERFORMANCE.md,
+    /// "Memory per vehicle"). Serialised as the tracker itself. A worker
+    /// keeps it in its lanes instead ([`super::worker`]).
     pub tracker: Box<Tracker>,
+    /// The service's books on it: counters and latest estimate.
+    pub books: Books,
+}
+
+/// What the service keeps on a vehicle beside its filter: the counters
+/// and the latest estimate (kept across config changes, which restart the
+/// filter). Its per-sample checks ([`Books::screen`]) and accounting
+/// ([`Books::record`]) are the same whichever filter steps the sample: a
+/// worker's lanes, or the vehicle's own tracker ([`Vehicle::process`]).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Books {
     /// Counters since the filter was created.
     pub counters: VehicleCounters,
-    /// The latest estimate (kept across config changes, which restart the
-    /// tracker).
+    /// The latest estimate.
     pub last: Option<Estimate>,
+}
+
+/// What the service's checks make of a sample before its filter sees it
+/// (`docs/PROTOCOL.md` §4.1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Screened {
+    /// Rejected by the service (counted, and reported in the outcome).
+    Rejected,
+    /// The filter steps it.
+    Step,
+    /// The vehicle's clock went back beyond `clock_reset_after` from this
+    /// estimate: the filter restarts its track and steps it; if it rejects
+    /// the sample anyway, the filter is left as it was before the restart
+    /// ([`step_restarted`]).
+    ClockReset(Estimate),
 }
 
 /// The reject reason of a tracker error.
@@ -116,13 +142,24 @@ pub fn reason_of(error: &SampleError) -> RejectReason {
     }
 }
 
+/// Steps `tracker` with `sample` after a clock reset: its track restarted
+/// first, and `tracker` unchanged if the sample is rejected anyway.
+pub fn step_restarted(tracker: &mut Tracker, sample: &Sample) -> Result<Estimate, SampleError> {
+    let mut restarted = tracker.clone();
+    restarted.restart_track();
+    let result = restarted.step(sample);
+    if result.is_ok() {
+        *tracker = restarted;
+    }
+    result
+}
+
 impl Vehicle {
     /// A vehicle that has seen no sample, with a validated config.
     pub fn new(config: TrackerConfig) -> Result<Self, sideslip_estimator::ConfigError> {
         Ok(Self {
             tracker: Box::new(Tracker::new(config)?),
-            counters: VehicleCounters::default(),
-            last: None,
+            books: Books::default(),
         })
     }
 
@@ -139,12 +176,9 @@ impl Vehicle {
         Ok(())
     }
 
-    /// Whether no sample was ever accepted.
-    pub fn is_fresh(&self) -> bool {
-        self.counters.samples_accepted == 0 && self.counters.samples_rejected == 0
-    }
-
-    /// Runs one batch through the tracker, in order, under `clock`.
+    /// Runs one batch through the vehicle's own tracker, in order, under
+    /// `clock` (a worker steps its vehicles' samples in its lanes, with the
+    /// same [`Books`] checks).
     pub fn process(&mut self, samples: &[sideslip_proto::Sample], clock: &ClockPolicy) -> BatchOutcome {
         let mut out = BatchOutcome {
             estimates: Vec::with_capacity(samples.len()),
@@ -152,86 +186,130 @@ impl Vehicle {
         };
         for wire in samples {
             let sample = sample_from_wire(wire);
-            if sample.t_us > clock.latest_us {
-                self.reject(&mut out, sample.t_us, RejectReason::FutureTime, format!(
-                    "sample at t_us = {} is more than max_clock_skew ahead of the service's clock; \
-                     send times in µs since the Unix epoch from a synchronised clock, or from the unit's boot",
-                    sample.t_us
-                ));
-                continue;
-            }
-            let clock_reset = self.last.filter(|last| {
-                i128::from(last.t_us) - i128::from(sample.t_us) > i128::from(clock.reset_after_us)
-            });
-            // Kept to undo the restart if this sample is rejected anyway.
-            let before_reset = clock_reset.map(|_| {
-                let before = self.tracker.clone();
-                self.tracker.restart_track();
-                before
-            });
-            // The tracker restarts on a config change; the service still
-            // keeps each vehicle's time strictly increasing (but for a
-            // clock reset, above).
-            let order = match self.last {
-                _ if clock_reset.is_some() => Ok(()),
-                Some(last) if self.tracker.last_estimate().is_none() && sample.t_us == last.t_us => {
-                    Err(SampleError::Duplicate { t_us: sample.t_us })
-                }
-                Some(last) if self.tracker.last_estimate().is_none() && sample.t_us < last.t_us => {
-                    Err(SampleError::OutOfOrder {
-                        t_us: sample.t_us,
-                        last_t_us: last.t_us,
-                    })
-                }
-                _ => Ok(()),
+            let started = self.tracker.last_estimate().is_some();
+            let result = match self.books.screen(&mut out, &sample, clock, started) {
+                Screened::Rejected => continue,
+                Screened::Step => (self.tracker.step(&sample), None),
+                Screened::ClockReset(last) => (step_restarted(&mut self.tracker, &sample), Some(last)),
             };
-            match order.and_then(|()| self.tracker.step(&sample)) {
-                Ok(estimate) => {
-                    if let Some(last) = clock_reset {
-                        out.events.push((
-                            Some(sample.t_us),
-                            EventKind::ClockReset,
-                            format!(
-                                "clock went back from t_us = {} to {} (more than clock_reset_after): \
-                                 track restarted from this sample",
-                                last.t_us, sample.t_us
-                            ),
-                        ));
-                    }
-                    self.count(&estimate);
-                    for (bit, kind, what) in [
-                        (
-                            flags::GAP_RESET,
-                            EventKind::GapReset,
-                            "gap longer than max_gap: filter re-initialised",
-                        ),
-                        (
-                            flags::COV_RESET,
-                            EventKind::CovarianceReset,
-                            "covariance reset to P0",
-                        ),
-                        (
-                            flags::NONFINITE_RESET,
-                            EventKind::NonFiniteReset,
-                            "non-finite result: filter reset",
-                        ),
-                    ] {
-                        if estimate.flags & bit != 0 {
-                            out.events.push((Some(estimate.t_us), kind, what.to_owned()));
-                        }
-                    }
-                    self.last = Some(estimate);
-                    out.estimates.push(wire_estimate(&estimate));
-                }
-                Err(error) => {
-                    if let Some(before) = before_reset {
-                        self.tracker = before;
-                    }
-                    self.reject(&mut out, sample.t_us, reason_of(&error), error.to_string());
-                }
-            }
+            self.books.record(&mut out, &sample, result.0, result.1);
         }
         out
+    }
+
+    /// The reply to a state query.
+    pub fn state(&self, vehicle_id: &str) -> VehicleState {
+        self.books.state(vehicle_id, self.config())
+    }
+}
+
+impl Books {
+    /// Whether no sample was ever accepted or rejected.
+    pub fn is_fresh(&self) -> bool {
+        self.counters.samples_accepted == 0 && self.counters.samples_rejected == 0
+    }
+
+    /// The service's checks of `sample` under `clock`, before the filter:
+    /// its time against the service's clock, a clock reset, and — while
+    /// the filter has not started a track since a config change
+    /// (`track_started` false) — the vehicle's time order, which the
+    /// service keeps strictly increasing but for a clock reset. A rejection
+    /// is counted and reported in `out`.
+    pub fn screen(
+        &mut self,
+        out: &mut BatchOutcome,
+        sample: &Sample,
+        clock: &ClockPolicy,
+        track_started: bool,
+    ) -> Screened {
+        if sample.t_us > clock.latest_us {
+            self.reject(
+                out,
+                sample.t_us,
+                RejectReason::FutureTime,
+                format!(
+                    "sample at t_us = {} is more than max_clock_skew ahead of the service's clock; \
+                 send times in µs since the Unix epoch from a synchronised clock, or from the unit's boot",
+                    sample.t_us
+                ),
+            );
+            return Screened::Rejected;
+        }
+        if let Some(last) = self
+            .last
+            .filter(|last| i128::from(last.t_us) - i128::from(sample.t_us) > i128::from(clock.reset_after_us))
+        {
+            return Screened::ClockReset(last);
+        }
+        let order = match self.last {
+            Some(last) if !track_started && sample.t_us == last.t_us => {
+                Err(SampleError::Duplicate { t_us: sample.t_us })
+            }
+            Some(last) if !track_started && sample.t_us < last.t_us => Err(SampleError::OutOfOrder {
+                t_us: sample.t_us,
+                last_t_us: last.t_us,
+            }),
+            _ => Ok(()),
+        };
+        match order {
+            Ok(()) => Screened::Step,
+            Err(error) => {
+                self.reject(out, sample.t_us, reason_of(&error), error.to_string());
+                Screened::Rejected
+            }
+        }
+    }
+
+    /// Accounts for the filter's `result` for `sample`: an estimate is
+    /// counted, its reset flags reported and it is kept as the latest (after
+    /// a clock reset from `clock_reset`, reported too); an error is counted
+    /// and reported as a rejection.
+    pub fn record(
+        &mut self,
+        out: &mut BatchOutcome,
+        sample: &Sample,
+        result: Result<Estimate, SampleError>,
+        clock_reset: Option<Estimate>,
+    ) {
+        let estimate = match result {
+            Ok(estimate) => estimate,
+            Err(error) => return self.reject(out, sample.t_us, reason_of(&error), error.to_string()),
+        };
+        if let Some(last) = clock_reset {
+            out.events.push((
+                Some(sample.t_us),
+                EventKind::ClockReset,
+                format!(
+                    "clock went back from t_us = {} to {} (more than clock_reset_after): \
+                     track restarted from this sample",
+                    last.t_us, sample.t_us
+                ),
+            ));
+        }
+        self.count(&estimate);
+        for (bit, kind, what) in [
+            (
+                flags::GAP_RESET,
+                EventKind::GapReset,
+                "gap longer than max_gap: filter re-initialised",
+            ),
+            (
+                flags::COV_RESET,
+                EventKind::CovarianceReset,
+                "covariance reset to P0",
+            ),
+            (
+                flags::NONFINITE_RESET,
+                EventKind::NonFiniteReset,
+                "non-finite result: filter reset",
+            ),
+        ] {
+            if estimate.flags & bit != 0 {
+                out.events.push((Some(estimate.t_us), kind, what.to_owned()));
+            }
+        }
+        self.last = Some(estimate);
+        out.estimates.push(wire_estimate(&estimate));
     }
 
     /// Counts a rejected sample and reports it.
@@ -265,8 +343,9 @@ impl Vehicle {
         }
     }
 
-    /// The reply to a state query.
-    pub fn state(&self, vehicle_id: &str) -> VehicleState {
+    /// The reply to a state query, for a vehicle whose filter runs with
+    /// `config`.
+    pub fn state(&self, vehicle_id: &str, config: &TrackerConfig) -> VehicleState {
         let c = &self.counters;
         let mean_nis =
             (!c.recent_nis.is_empty()).then(|| c.recent_nis.iter().sum::<f64>() / c.recent_nis.len() as f64);
@@ -276,7 +355,7 @@ impl Vehicle {
             last: self.last.as_ref().map(wire_estimate),
             samples_accepted: c.samples_accepted,
             samples_rejected: c.samples_rejected,
-            filter: kind_to_wire(self.config().filter.kind),
+            filter: kind_to_wire(config.filter.kind),
             health: FilterHealth {
                 gap_resets: c.gap_resets,
                 covariance_resets: c.covariance_resets,
@@ -355,7 +434,13 @@ mod tests {
             1,
             "a small step back after the reset is out_of_order"
         );
-        assert_eq!((v.counters.samples_accepted, v.counters.samples_rejected), (4, 2));
+        assert_eq!(
+            (
+                v.books.counters.samples_accepted,
+                v.books.counters.samples_rejected
+            ),
+            (4, 2)
+        );
     }
 
     #[test]
@@ -387,7 +472,13 @@ mod tests {
                 RejectReason::OutOfOrder
             ]
         );
-        assert_eq!((v.counters.samples_accepted, v.counters.samples_rejected), (3, 3));
+        assert_eq!(
+            (
+                v.books.counters.samples_accepted,
+                v.books.counters.samples_rejected
+            ),
+            (3, 3)
+        );
         assert_eq!(v.state("car").last.map(|e| e.t_us), Some(30_000));
     }
 

@@ -1,13 +1,49 @@
 //! A worker: one thread that owns a share of the vehicles (SPEC §8). It
 //! takes commands from its bounded queue in order — sample batches, state
 //! and config queries, recovery queries for its cached estimates, reports
-//! of lost sample batches — runs the trackers, publishes estimates and
+//! of lost sample batches — steps the filters (in lanes, below), publishes estimates and
 //! events, and every checkpoint period writes its changed vehicles to the store in
 //! one transaction and evicts the idle ones.
 //!
 //! Vehicles known only from the store (evicted, or from before a restart)
 //! are restored on their next sample or config set, and answered from the
 //! store by state and config queries.
+//!
+//! # Lanes
+//!
+//! A worker keeps the filters of its vehicles in memory in the estimator's
+//! SIMD lanes ([`Lanes`], SPEC §4.10): one set of lanes per shard
+//! (`shard_of(id, shard_count)`, the shard a fleet batch of the vehicle comes
+//! in on), a vehicle in one lane of its shard's. A vehicle's [`Slot`] holds its
+//! lane and its [`Books`] (counters, latest estimate); lanes of vehicles that
+//! left memory are reused by the next ones (a free list per shard; lanes are
+//! never removed). Every filter kind lives in the lanes. A vehicle the lanes
+//! kernel covers (the default filter among them) has no tracker in memory:
+//! its filter state is the lanes' arrays, and a tracker is built from them
+//! only for a rare branch (inside the lanes), a checkpoint, or a clock
+//! reset. Kinds and state counts the kernel does not cover (`srckf`, `ekf`,
+//! …, or a state count other than its block's) keep their own tracker in
+//! their lane and are stepped by it
+//! ([`Mode::Scalar`](sideslip_estimator::batch::Mode)).
+//!
+//! A command's vehicles (a fleet batch's entries on one shard, or the one
+//! vehicle of a batch on its own key) are stepped sample round by sample
+//! round: round k steps every vehicle's k-th sample together, after the
+//! service's checks of [`Books::screen`] (clock policy, time order since a
+//! config change) and before the accounting of [`Books::record`], the same
+//! checks and accounting as a vehicle's own tracker gets in
+//! [`Vehicle::process`]. A round with a sample for at least every
+//! `WIDTH`-th lane of the shard steps all of its lanes at once, a sparser
+//! one only the blocks of its lanes ([`Lanes::step_lane`]). A clock reset,
+//! rare, takes the lane out as a tracker, steps it and puts it back. A
+//! vehicle that comes twice in one command, or on another shard, starts a
+//! new group of rounds, so that its samples keep their order. Vehicles of
+//! the group being stepped are never displaced.
+//!
+//! A checkpoint writes a lane as the tracker it exports
+//! ([`Lanes::export`]), which is the record a per-vehicle tracker would
+//! have written, bit for bit; a restored vehicle's tracker is installed in
+//! a lane as it is. A config set installs a fresh tracker in the lane.
 
 use std::collections::{BTreeSet, HashMap};
 use std::sync::atomic::Ordering;
@@ -16,9 +52,11 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use prometheus_client::metrics::histogram::Histogram;
-use sideslip_estimator::TrackerConfig;
+use sideslip_convert::sample_from_wire;
+use sideslip_estimator::batch::{Lanes, WIDTH};
+use sideslip_estimator::{SampleError, Tracker, TrackerConfig};
 use sideslip_proto::{
-    Codec, ErrorCode, Estimate, EventKind, Keys, RejectReason, Sample, SampleBatch, VehicleConfig,
+    shard_of, Codec, ErrorCode, EventKind, Keys, RejectReason, Sample, SampleBatch, VehicleConfig,
     VehicleEstimates, VehicleId, VehicleState,
 };
 use zenoh::key_expr::KeyExpr;
@@ -28,7 +66,7 @@ use super::publish::{Outbox, Route};
 use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::{PendingBatch, Store};
-use super::vehicle::{ClockPolicy, Vehicle};
+use super::vehicle::{step_restarted, BatchOutcome, Books, ClockPolicy, Screened, Vehicle};
 use sideslip_convert::vehicle_config::{resolve, to_wire, wire_field_name};
 
 /// Whose config a vehicle that cannot be admitted would have run with.
@@ -134,7 +172,7 @@ impl std::error::Error for AdmitError {
 
 /// What a worker is asked to do.
 pub enum Command {
-    /// Run a decoded batch through the vehicle's tracker.
+    /// Run a decoded batch through the vehicle's filter.
     Samples {
         /// The vehicle (from the key).
         id: VehicleId,
@@ -243,6 +281,9 @@ pub struct Context {
     pub max_clock_skew: Duration,
     /// How far back a vehicle's clock may step before it counts as reset.
     pub clock_reset_after: Duration,
+    /// The deployment's shard count: a worker keeps one set of lanes per
+    /// shard.
+    pub shard_count: u32,
     /// Seconds from taking a sample batch off the queue to its estimates
     /// and events handed to Zenoh, when metrics are on
     /// ([`super::metrics::Metrics::batch_seconds`]).
@@ -251,12 +292,17 @@ pub struct Context {
     pub drain: Arc<Drain>,
 }
 
-/// A batch's estimates and events (time, kind, message).
-type Outcome = (Vec<Estimate>, Vec<(Option<i64>, EventKind, String)>);
-
 /// One vehicle in memory.
 struct Slot {
-    vehicle: Vehicle,
+    /// The shard whose lanes hold its filter.
+    shard: u32,
+    /// Its lane there.
+    lane: usize,
+    /// Its counters and latest estimate (taken out while a command steps
+    /// it).
+    books: Books,
+    /// The group of rounds that last stepped it ([`Worker::group`]).
+    group: u64,
     last_active: Instant,
     /// Changed since the last checkpoint.
     dirty: bool,
@@ -268,11 +314,58 @@ struct Slot {
     route: Route,
 }
 
+/// One shard's lanes on a worker.
+#[derive(Default)]
+struct ShardLanes {
+    /// A lane per vehicle of the shard in memory, and idle free ones.
+    lanes: Lanes,
+    /// Lanes of vehicles that left memory, for the next ones.
+    free: Vec<usize>,
+    /// One sample slot per lane (all `None` between steps).
+    samples: Vec<Option<sideslip_estimator::Sample>>,
+    /// One result slot per lane.
+    out: Vec<Option<Result<sideslip_estimator::Estimate, SampleError>>>,
+}
+
+impl ShardLanes {
+    /// A lane for `tracker`: a free one, or a new one.
+    fn place(&mut self, tracker: Tracker) -> usize {
+        match self.free.pop() {
+            Some(lane) => {
+                self.lanes.install(lane, tracker);
+                lane
+            }
+            None => {
+                self.samples.push(None);
+                self.out.push(None);
+                self.lanes.push(tracker)
+            }
+        }
+    }
+}
+
+/// A vehicle's part of the group of rounds being stepped.
+struct Entry {
+    id: VehicleId,
+    samples: Vec<Sample>,
+    lane: usize,
+    books: Books,
+    outcome: BatchOutcome,
+}
+
 /// A worker and its vehicles.
 pub struct Worker {
     index: usize,
     context: Arc<Context>,
     vehicles: HashMap<VehicleId, Slot>,
+    /// The lanes of its vehicles in memory, by shard.
+    shards: HashMap<u32, ShardLanes>,
+    /// The number of the group of rounds being stepped.
+    group: u64,
+    /// The entries of the group being stepped, and which of them a round
+    /// steps (kept to spare their allocation).
+    entries: Vec<Entry>,
+    stepped: Vec<usize>,
     /// Vehicles of this worker known only from the store.
     checkpointed: BTreeSet<VehicleId>,
     next_tick: Instant,
@@ -293,6 +386,10 @@ impl Worker {
             index,
             context,
             vehicles: HashMap::new(),
+            shards: HashMap::new(),
+            group: 0,
+            entries: Vec::new(),
+            stepped: Vec::new(),
             checkpointed,
             next_tick,
             sources,
@@ -451,16 +548,17 @@ impl Worker {
     /// Writes these vehicles in one transaction; false if the write failed
     /// (they stay dirty and in memory).
     fn checkpoint(&mut self, ids: &[VehicleId]) -> bool {
-        let records = ids
+        let records: Vec<(&str, Vehicle)> = ids
             .iter()
-            .filter_map(|id| self.vehicles.get(id).map(|s| (id.as_str(), &s.vehicle)));
-        match self.context.store.save(records) {
+            .filter_map(|id| self.vehicle(id).map(|v| (id.as_str(), v)))
+            .collect();
+        match self.context.store.save(records.iter().map(|(id, v)| (*id, v))) {
             Ok(n) => {
                 let mut newest_t_us = None;
                 for id in ids {
                     if let Some(slot) = self.vehicles.get_mut(id) {
                         slot.dirty = false;
-                        newest_t_us = newest_t_us.max(slot.vehicle.last.map(|e| e.t_us));
+                        newest_t_us = newest_t_us.max(slot.books.last.map(|e| e.t_us));
                     }
                 }
                 if n > 0 {
@@ -480,6 +578,22 @@ impl Worker {
         }
     }
 
+    /// Vehicle `id` in memory as the store saves it: its lane exported as a
+    /// tracker, and its books.
+    fn vehicle(&self, id: &VehicleId) -> Option<Vehicle> {
+        let (lanes, lane) = self.lane_of(id)?;
+        Some(Vehicle {
+            tracker: Box::new(lanes.export(lane)),
+            books: self.vehicles.get(id)?.books.clone(),
+        })
+    }
+
+    /// The lanes and lane of vehicle `id` in memory.
+    fn lane_of(&self, id: &VehicleId) -> Option<(&Lanes, usize)> {
+        let slot = self.vehicles.get(id)?;
+        Some((&self.shards.get(&slot.shard)?.lanes, slot.lane))
+    }
+
     /// Drops a checkpointed (not dirty) vehicle from memory and says so.
     fn evict(&mut self, id: &VehicleId, why: &str) {
         if self.drop_to_store(id, why) {
@@ -497,6 +611,9 @@ impl Worker {
         let Some(slot) = self.vehicles.remove(id) else {
             return false;
         };
+        if let Some(shard) = self.shards.get_mut(&slot.shard) {
+            shard.free.push(slot.lane);
+        }
         self.checkpointed.insert(id.clone());
         self.context
             .stats
@@ -529,6 +646,7 @@ impl Worker {
         let oldest = self
             .vehicles
             .iter()
+            .filter(|(_, s)| s.group != self.group)
             .min_by_key(|(_, s)| s.last_active)
             .filter(|(_, s)| now.duration_since(s.last_active) >= self.context.displace_after)
             .map(|(id, _)| id.clone());
@@ -604,7 +722,8 @@ impl Worker {
         Ok((vehicle, restored))
     }
 
-    /// Puts an admitted vehicle in memory and says if it was restored.
+    /// Puts an admitted vehicle in memory (its tracker in a lane of its
+    /// shard's) and says if it was restored.
     fn install(&mut self, id: &VehicleId, vehicle: Vehicle, restored: bool, codec: Codec, route: Route) {
         if restored {
             self.context.outbox.event(
@@ -616,10 +735,15 @@ impl Worker {
                 codec,
             );
         }
+        let shard = shard_of(id.as_str(), self.context.shard_count);
+        let lane = self.shards.entry(shard).or_default().place(*vehicle.tracker);
         self.vehicles.insert(
             id.clone(),
             Slot {
-                vehicle,
+                shard,
+                lane,
+                books: vehicle.books,
+                group: 0,
                 last_active: Instant::now(),
                 dirty: !restored,
                 codec,
@@ -632,45 +756,91 @@ impl Worker {
     /// A batch on the vehicle's own key: estimates on its estimates key,
     /// sequenced for recovery.
     fn samples(&mut self, id: VehicleId, batch: SampleBatch, codec: Codec) {
-        let Some((estimates, events)) = self.step(&id, &batch.samples, codec, Route::Vehicle) else {
-            return;
-        };
+        let done = self.step_vehicles(vec![(id, batch.samples)], codec, Route::Vehicle);
         let outbox = &self.context.outbox;
-        if let Some(slot) = self.vehicles.get(&id) {
-            outbox.estimates(&slot.sequence, &mut self.cache, &id, estimates, codec);
-        }
-        for (t_us, kind, message) in events {
-            outbox.event(Route::Vehicle, &id, t_us, kind, message, codec);
+        for (id, outcome) in done {
+            if let Some(slot) = self.vehicles.get(&id) {
+                outbox.estimates(&slot.sequence, &mut self.cache, &id, outcome.estimates, codec);
+            }
+            for (t_us, kind, message) in outcome.events {
+                outbox.event(Route::Vehicle, &id, t_us, kind, message, codec);
+            }
         }
     }
 
     /// This worker's entries of a fleet batch on shard `shard`: every
     /// vehicle's estimates, in entry order, in one `FleetEstimateBatch`.
     fn fleet(&mut self, shard: u32, vehicles: Vec<(VehicleId, Vec<Sample>)>, codec: Codec) {
-        let mut out = Vec::with_capacity(vehicles.len());
-        for (id, samples) in vehicles {
-            if let Some((estimates, events)) = self.step(&id, &samples, codec, Route::Shard(shard)) {
-                for (t_us, kind, message) in events {
-                    let outbox = &self.context.outbox;
-                    outbox.event(Route::Shard(shard), &id, t_us, kind, message, codec);
-                }
-                if !estimates.is_empty() {
-                    out.push(VehicleEstimates {
-                        vehicle_id: id.to_string(),
-                        estimates,
-                    });
-                }
+        let route = Route::Shard(shard);
+        let done = self.step_vehicles(vehicles, codec, route);
+        let mut out = Vec::with_capacity(done.len());
+        let outbox = &self.context.outbox;
+        for (id, outcome) in done {
+            for (t_us, kind, message) in outcome.events {
+                outbox.event(route, &id, t_us, kind, message, codec);
+            }
+            if !outcome.estimates.is_empty() {
+                out.push(VehicleEstimates {
+                    vehicle_id: id.to_string(),
+                    estimates: outcome.estimates,
+                });
             }
         }
-        self.context.outbox.fleet_estimates(shard, out, codec);
+        outbox.fleet_estimates(shard, out, codec);
     }
 
-    /// Runs `samples` through `id`'s filter (admitting it first) and
-    /// returns the estimates and the events of the batch, for the caller to
-    /// send after the estimates; admission events go out on `route` at
-    /// once. `None` if the vehicle could not be admitted (counted and
-    /// reported).
-    fn step(&mut self, id: &VehicleId, samples: &[Sample], codec: Codec, route: Route) -> Option<Outcome> {
+    /// Runs each vehicle's samples through its filter (admitting it
+    /// first), in groups of rounds (see the module docs), and returns the
+    /// outcomes of the admitted vehicles in order, for the caller to send;
+    /// admission events go out on `route` at once. A vehicle that cannot be
+    /// admitted is counted and reported.
+    fn step_vehicles(
+        &mut self,
+        vehicles: Vec<(VehicleId, Vec<Sample>)>,
+        codec: Codec,
+        route: Route,
+    ) -> Vec<(VehicleId, BatchOutcome)> {
+        let mut done = Vec::with_capacity(vehicles.len());
+        let mut entries = std::mem::take(&mut self.entries);
+        let mut group_shard = None;
+        self.group += 1;
+        for (id, samples) in vehicles {
+            let shard = shard_of(id.as_str(), self.context.shard_count);
+            let again = self.vehicles.get(&id).is_some_and(|s| s.group == self.group);
+            if again || group_shard.is_some_and(|s| s != shard) {
+                self.step_group(&mut entries, &mut done);
+                self.group += 1;
+            }
+            group_shard = Some(shard);
+            if let Some((lane, books)) = self.enter(&id, &samples, codec, route) {
+                entries.push(Entry {
+                    id,
+                    outcome: BatchOutcome {
+                        estimates: Vec::with_capacity(samples.len()),
+                        ..BatchOutcome::default()
+                    },
+                    samples,
+                    lane,
+                    books,
+                });
+            }
+        }
+        self.step_group(&mut entries, &mut done);
+        // No group is being stepped between commands.
+        self.group += 1;
+        self.entries = entries;
+        done
+    }
+
+    /// Admits `id` for a command and takes its books out for the group;
+    /// `None` if it could not be admitted (counted and reported).
+    fn enter(
+        &mut self,
+        id: &VehicleId,
+        samples: &[Sample],
+        codec: Codec,
+        route: Route,
+    ) -> Option<(usize, Books)> {
         let n = samples.len() as u64;
         if let Err(error) = self.ensure(id, codec, route, false) {
             let reason = error.reason();
@@ -688,32 +858,57 @@ impl Worker {
             return None;
         }
         let slot = self.vehicles.get_mut(id)?;
-        let context = &self.context;
-        if slot.vehicle.is_fresh() {
-            context.outbox.event(
-                route,
-                id,
-                samples.first().map(|s| s.t_us),
-                EventKind::FilterCreated,
-                format!(
-                    "new vehicle: {} filter created",
-                    slot.vehicle.config().filter.kind
-                ),
-                codec,
-            );
+        if slot.books.is_fresh() {
+            let kind = self
+                .shards
+                .get(&slot.shard)
+                .map(|s| s.lanes.config(slot.lane).filter.kind);
+            if let Some(kind) = kind {
+                self.context.outbox.event(
+                    route,
+                    id,
+                    samples.first().map(|s| s.t_us),
+                    EventKind::FilterCreated,
+                    format!("new vehicle: {kind} filter created"),
+                    codec,
+                );
+            }
         }
-        let clock = ClockPolicy::now(context.max_clock_skew, context.clock_reset_after);
-        let outcome = slot.vehicle.process(samples, &clock);
+        slot.group = self.group;
         slot.last_active = Instant::now();
         slot.dirty = true;
         slot.codec = codec;
         slot.route = route;
-        for (reason, message) in &outcome.rejected {
-            context
-                .stats
-                .reject(*reason, 1, &format!("vehicle `{id}`: {message}"));
+        Some((slot.lane, std::mem::take(&mut slot.books)))
+    }
+
+    /// Steps the group `entries` (distinct vehicles of one shard) round by
+    /// round, gives their books back and moves their outcomes to `done`.
+    fn step_group(&mut self, entries: &mut Vec<Entry>, done: &mut Vec<(VehicleId, BatchOutcome)>) {
+        let Some(first) = entries.first() else {
+            return;
+        };
+        let context = &self.context;
+        let shard = shard_of(first.id.as_str(), context.shard_count);
+        let clock = ClockPolicy::now(context.max_clock_skew, context.clock_reset_after);
+        let rounds = entries.iter().map(|e| e.samples.len()).max().unwrap_or(0);
+        if let Some(lanes) = self.shards.get_mut(&shard) {
+            for round in 0..rounds {
+                step_round(lanes, entries, round, &clock, &mut self.stepped);
+            }
         }
-        Some((outcome.estimates, outcome.events))
+        for entry in entries.drain(..) {
+            for (reason, message) in &entry.outcome.rejected {
+                let id = &entry.id;
+                context
+                    .stats
+                    .reject(*reason, 1, &format!("vehicle `{id}`: {message}"));
+            }
+            if let Some(slot) = self.vehicles.get_mut(&entry.id) {
+                slot.books = entry.books;
+            }
+            done.push((entry.id, entry.outcome));
+        }
     }
 
     /// Counts `batches` lost batches of `id` and says so on its events key.
@@ -734,8 +929,8 @@ impl Worker {
 
     /// The state of `id` from memory or from the store.
     fn state_of(&self, id: &VehicleId) -> Option<VehicleState> {
-        if let Some(slot) = self.vehicles.get(id) {
-            return Some(slot.vehicle.state(id.as_str()));
+        if let (Some(slot), Some((lanes, lane))) = (self.vehicles.get(id), self.lane_of(id)) {
+            return Some(slot.books.state(id.as_str(), lanes.config(lane)));
         }
         if self.checkpointed.contains(id) {
             match self.context.store.load(id.as_str()) {
@@ -780,8 +975,8 @@ impl Worker {
 
     /// The config in force for `id` (its own, or the default).
     fn config_of(&self, id: &VehicleId) -> TrackerConfig {
-        if let Some(slot) = self.vehicles.get(id) {
-            return *slot.vehicle.config();
+        if let Some((lanes, lane)) = self.lane_of(id) {
+            return *lanes.config(lane);
         }
         if self.checkpointed.contains(id) {
             if let Ok(Some(v)) = self.context.store.load(id.as_str()) {
@@ -818,19 +1013,24 @@ impl Worker {
             self.context.stats.reject(error.reason(), 1, &message);
             return self.context.outbox.reply_err(query, error.code(), message, codec);
         }
-        let Some(slot) = self.vehicles.get_mut(id) else {
+        let Some(slot) = self.vehicles.get(id) else {
             return;
         };
-        let changed = *slot.vehicle.config() != applied;
+        let changed = self.config_of(id) != applied;
         if changed {
-            let mut configured = slot.vehicle.clone();
-            if let Err(e) = configured.set_config(applied) {
+            let configured = match Tracker::new(applied) {
+                Ok(tracker) => Vehicle {
+                    tracker: Box::new(tracker),
+                    books: slot.books.clone(),
+                },
                 // `resolve` built a tracker with this config already.
-                return self
-                    .context
-                    .outbox
-                    .reply_err(query, ErrorCode::Internal, e.to_string(), codec);
-            }
+                Err(e) => {
+                    return self
+                        .context
+                        .outbox
+                        .reply_err(query, ErrorCode::Internal, e.to_string(), codec)
+                }
+            };
             // Persisted before it is applied and acknowledged
             // (docs/PROTOCOL.md §9): a set that cannot be written changes
             // nothing.
@@ -846,8 +1046,12 @@ impl Worker {
                     .outbox
                     .reply_err(query, ErrorCode::Unavailable, message, codec);
             }
-            slot.vehicle = configured;
-            slot.dirty = false;
+            if let Some(slot) = self.vehicles.get_mut(id) {
+                if let Some(shard) = self.shards.get_mut(&slot.shard) {
+                    shard.lanes.install(slot.lane, *configured.tracker);
+                }
+                slot.dirty = false;
+            }
         }
         self.context.outbox.reply(query, &key, &to_wire(&applied), codec);
         if changed {
@@ -862,6 +1066,64 @@ impl Worker {
                 ),
                 codec,
             );
+        }
+    }
+}
+
+/// Round `round` of a group: each entry's sample `round` through the
+/// service's checks, then the filters of those that pass stepped together
+/// (all the shard's lanes, or only the blocks of theirs when they are
+/// few), and their results accounted.
+fn step_round(
+    shard: &mut ShardLanes,
+    entries: &mut [Entry],
+    round: usize,
+    clock: &ClockPolicy,
+    stepped: &mut Vec<usize>,
+) {
+    stepped.clear();
+    for (e, entry) in entries.iter_mut().enumerate() {
+        let Some(wire) = entry.samples.get(round) else {
+            continue;
+        };
+        let sample = sample_from_wire(wire);
+        let lane = entry.lane;
+        let started = shard.lanes.last_estimate(lane).is_some();
+        match entry.books.screen(&mut entry.outcome, &sample, clock, started) {
+            Screened::Rejected => {}
+            Screened::Step => {
+                shard.samples[lane] = Some(sample);
+                stepped.push(e);
+            }
+            Screened::ClockReset(last) => {
+                let mut tracker = shard.lanes.export(lane);
+                let result = step_restarted(&mut tracker, &sample);
+                if result.is_ok() {
+                    shard.lanes.install(lane, tracker);
+                }
+                entry
+                    .books
+                    .record(&mut entry.outcome, &sample, result, Some(last));
+            }
+        }
+    }
+    let all_lanes = stepped.len() * WIDTH >= shard.lanes.len();
+    if all_lanes && !stepped.is_empty() {
+        shard.lanes.step_sequential(&shard.samples, &mut shard.out);
+    }
+    for &e in stepped.iter() {
+        let entry = &mut entries[e];
+        let lane = entry.lane;
+        let Some(sample) = shard.samples[lane].take() else {
+            continue;
+        };
+        let result = if all_lanes {
+            shard.out[lane].take()
+        } else {
+            Some(shard.lanes.step_lane(lane, &sample))
+        };
+        if let Some(result) = result {
+            entry.books.record(&mut entry.outcome, &sample, result, None);
         }
     }
 }

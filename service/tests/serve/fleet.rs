@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 
-use sideslip_estimator::TrackerConfig;
+use sideslip_estimator::{flags, FilterKind, Tracker, TrackerConfig};
 use sideslip_proto::{
     codec, shard_of, Codec, Estimate, EventKind, FleetEstimateBatch, FleetSampleBatch, RejectReason, Sample,
     SampleBatch, ShardMap, ShardRange, VehicleSamples, VehicleState,
@@ -302,4 +302,177 @@ async fn the_shard_map_and_the_shard_token_name_the_served_shards() {
     }
     assert_eq!(tokens, ["sideslip/v1/service/test-1/shards/16/8-15"]);
     server.shutdown().await.expect("shutdown");
+}
+
+/// The filter kinds of [`lanes_carry_mixed_kinds_rare_branches_config_sets_and_restarts_bit_for_bit`]'s
+/// vehicles: kinds the lanes kernel covers and kinds it does not, mixed in
+/// the blocks.
+const MIXED_KINDS: [FilterKind; 12] = [
+    FilterKind::ImccAickf,
+    FilterKind::Ckf,
+    FilterKind::Srckf,
+    FilterKind::Ekf,
+    FilterKind::Aickf,
+    FilterKind::ImccAickf,
+    FilterKind::Ckf,
+    FilterKind::Ukf,
+    FilterKind::ImccAickfSqrt,
+    FilterKind::ImccAickf,
+    FilterKind::MccCkf,
+    FilterKind::ImccAickf,
+];
+
+/// Vehicle `v`'s samples with the rare branches: a gap beyond `max_gap`, a
+/// low-speed stretch, a NaN steering angle, a duplicate time, and for
+/// vehicle 2 a clock that goes back 30 s (a clock reset).
+fn with_hazards(v: usize, mut samples: Vec<Sample>) -> Vec<Sample> {
+    for (k, s) in samples.iter_mut().enumerate() {
+        if k >= 150 {
+            s.t_us += 1_000_000;
+        }
+        if (200..215).contains(&k) {
+            s.speed = Some(1.0);
+        }
+        if v == 2 && k < 400 {
+            s.t_us += 30_000_000;
+        }
+    }
+    samples[250].steer = f64::NAN;
+    samples[260].t_us = samples[259].t_us;
+    samples
+}
+
+/// Sets vehicle `id`'s filter kind (JSON config set) and waits for the reply.
+async fn set_kind(client: &Client, id: &str, kind: FilterKind) {
+    let body = format!(r#"{{"version": 1, "filter": {{"kind": "{}"}}}}"#, kind.name());
+    client
+        .query_one::<sideslip_proto::VehicleConfig>(
+            &format!("sideslip/v1/vehicles/{id}/config"),
+            Some((body.into_bytes(), "application/json".to_owned())),
+        )
+        .await
+        .unwrap_or_else(|e| panic!("config set of {id}: {e:?}"));
+}
+
+/// The workers step their vehicles in lanes (issue 11): a fleet of one
+/// shard's vehicles of mixed filter kinds, on the shard key and (under
+/// other ids, so in other shards' lanes, one lane stepped at a time) on the
+/// per-vehicle keys, with gaps, low speed, rejections and a clock reset, a
+/// config change to another kind mid-stream, and a checkpoint and restart
+/// mid-stream: every estimate equals an in-process `Tracker`'s bit for bit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lanes_carry_mixed_kinds_rare_branches_config_sets_and_restarts_bit_for_bit() {
+    let dir = TempDir::new("fleet-lanes");
+    let db = dir.path("state.redb");
+    let (shard, fleet) = one_shard_fleet(MIXED_KINDS.len());
+    let fleet: Vec<(String, Vec<Sample>)> = fleet
+        .into_iter()
+        .enumerate()
+        .map(|(v, (id, samples))| (id, with_hazards(v, samples)))
+        .collect();
+    let len = fleet[0].1.len();
+    // Phases: [0, 200) and [200, 420) before the restart, the rest after;
+    // vehicles 0 and 3 change kind between the first two.
+    let phases = [0..200, 200..420, 420..len];
+    let changes = [(0, FilterKind::Ckf), (3, FilterKind::Srckf)];
+    let mut trackers: Vec<Tracker> = MIXED_KINDS
+        .iter()
+        .map(|k| Tracker::new(TrackerConfig::with_kind(*k)).expect("config"))
+        .collect();
+    let mut by_fleet: BTreeMap<String, Vec<Estimate>> = BTreeMap::new();
+    let mut by_vehicle: BTreeMap<String, Vec<Estimate>> = BTreeMap::new();
+    let mut want: Vec<Vec<Estimate>> = vec![Vec::new(); fleet.len()];
+    let mut server = None;
+    let mut client = None;
+    for (phase, range) in phases.iter().enumerate() {
+        if phase != 1 {
+            // The start, and the restart from the checkpoints.
+            if let Some(old) = server.take() {
+                let old: Server = old;
+                old.shutdown().await.expect("shutdown");
+            }
+            let port = free_port();
+            let mut config = server_config(port, &db);
+            config.shard_count = SHARDS;
+            server = Some(Server::start(config).await.expect("start"));
+            client = Some(Client::connect(port, "test-1").await);
+        }
+        let client = client.as_ref().expect("a client");
+        if phase == 0 {
+            for ((id, _), kind) in fleet.iter().zip(MIXED_KINDS) {
+                set_kind(client, id, kind).await;
+                set_kind(client, &format!("{id}-pv"), kind).await;
+            }
+        }
+        if phase == 1 {
+            for (v, kind) in changes {
+                set_kind(client, &fleet[v].0, kind).await;
+                set_kind(client, &format!("{}-pv", fleet[v].0), kind).await;
+                trackers[v] = Tracker::new(TrackerConfig::with_kind(kind)).expect("config");
+            }
+        }
+        let mut fleet_sub = client.subscribe("sideslip/v1/shards/*/estimates").await;
+        let mut vehicle_sub = client.subscribe("sideslip/v1/vehicles/*/estimates").await;
+        let mut expected = 0;
+        for (v, (_, samples)) in fleet.iter().enumerate() {
+            for (k, wire) in samples[range.clone()].iter().enumerate() {
+                let sample = sideslip_convert::sample_from_wire(wire);
+                if v == 2 && range.start + k == 400 {
+                    trackers[v].restart_track();
+                }
+                if let Ok(e) = trackers[v].step(&sample) {
+                    want[v].push(sideslip_convert::wire_estimate(&e));
+                    expected += 1;
+                }
+            }
+        }
+        for start in range.clone().step_by(40) {
+            let end = (start + 40).min(range.end);
+            let entries = fleet
+                .iter()
+                .map(|(id, samples)| (id.clone(), samples[start..end].to_vec()))
+                .collect();
+            put_fleet(client, shard, entries, Codec::Postcard).await;
+        }
+        for (id, samples) in &fleet {
+            client
+                .put_all(&format!("{id}-pv"), &samples[range.clone()], 40, Codec::Postcard)
+                .await;
+        }
+        for (id, got) in fleet_estimates(&mut fleet_sub, expected).await {
+            by_fleet.entry(id).or_default().extend(got);
+        }
+        for (key, got) in vehicle_sub.estimates(expected).await {
+            by_vehicle.entry(key).or_default().extend(got);
+        }
+        if phase == 1 {
+            // Each vehicle's duplicate and NaN, on both keys.
+            let status = client.status().await;
+            let n = 2 * fleet.len() as u64;
+            assert_eq!(
+                status.counters.get(&RejectReason::Duplicate),
+                Some(&n),
+                "{:?}",
+                status.counters
+            );
+            assert_eq!(
+                status.counters.get(&RejectReason::NonFiniteInput),
+                Some(&n),
+                "{:?}",
+                status.counters
+            );
+        }
+    }
+    for (v, (id, _)) in fleet.iter().enumerate() {
+        let what = format!("{id} ({})", MIXED_KINDS[v].name());
+        assert_bit_identical(&by_fleet[id], &want[v], &what);
+        let key = format!("sideslip/v1/vehicles/{id}-pv/estimates");
+        assert_bit_identical(&by_vehicle[&key], &want[v], &format!("{what}, per-vehicle key"));
+    }
+    let flagged = |bit: u32| want.iter().flatten().filter(|e| e.flags & bit != 0).count();
+    assert!(
+        flagged(flags::GAP_RESET) >= fleet.len() && flagged(flags::LOW_SPEED) >= fleet.len(),
+        "the rare branches were taken"
+    );
+    server.expect("a server").shutdown().await.expect("shutdown");
 }
