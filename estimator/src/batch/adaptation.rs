@@ -27,14 +27,23 @@ pub(crate) struct AdaptationPlan {
 
 /// The adaptation window of SPEC §4.4 for each lane: slot `s` of entry `e`
 /// is one pack over the block's vehicles.
+///
+/// As the tracker's window (`NoiseAdaptation`), it keeps only what the
+/// adaptation reads: the innovations only with `adapt_q`, the residuals
+/// only with `adapt_r`, the weights only in the weighted form of an
+/// adapting window; a part not kept is empty (and its sum zero, never
+/// read). Without R or Q adapted (the default) it keeps no slot at all,
+/// only the counters.
 #[derive(Clone, Debug)]
 pub(crate) struct WindowLanes {
-    /// The innovations v_j, SPEC §4.4 (P34).
+    /// The innovations v_j, SPEC §4.4 (P34); empty unless `adapt_q`.
     pub(crate) innovations: Vec<Vector>,
-    /// The post-fit residuals ε_j.
+    /// The post-fit residuals ε_j; empty unless `adapt_r`.
     pub(crate) residuals: Vec<Vector>,
-    /// The weights ω_j (1 in the unweighted form).
+    /// The weights ω_j; empty unless weighted and adapting (1 otherwise).
     pub(crate) weights: Vec<Pack>,
+    /// The window M: slots per lane, kept or not.
+    slots: usize,
     /// Next slot to write, per lane.
     pub(crate) next: [usize; WIDTH],
     /// Samples seen since the last reset, per lane.
@@ -42,12 +51,15 @@ pub(crate) struct WindowLanes {
 }
 
 impl WindowLanes {
-    /// An empty window of `window` slots.
-    pub(crate) fn new(window: usize) -> Self {
+    /// An empty window for `plan`.
+    pub(crate) fn new(plan: &AdaptationPlan) -> Self {
+        let adapting = plan.adapt_r || plan.adapt_q;
+        let kept = |wanted: bool| if wanted && adapting { plan.window } else { 0 };
         Self {
-            innovations: vec![[Pack::zero(); 3]; window],
-            residuals: vec![[Pack::zero(); 3]; window],
-            weights: vec![Pack::zero(); window],
+            innovations: vec![[Pack::zero(); 3]; kept(plan.adapt_q)],
+            residuals: vec![[Pack::zero(); 3]; kept(plan.adapt_r)],
+            weights: vec![Pack::zero(); kept(plan.weighted)],
+            slots: plan.window,
             next: [0; WIDTH],
             seen: [0; WIDTH],
         }
@@ -63,17 +75,25 @@ impl WindowLanes {
         residual: &Vector,
         weight: Pack,
     ) -> Mask {
-        let slots = self.weights.len();
+        let slots = self.slots;
         for l in 0..WIDTH {
             if !lanes.get(l) {
                 continue;
             }
             let slot = self.next[l];
-            for e in 0..3 {
-                self.innovations[slot][e].0[l] = innovation[e].0[l];
-                self.residuals[slot][e].0[l] = residual[e].0[l];
+            if let Some(kept) = self.innovations.get_mut(slot) {
+                for e in 0..3 {
+                    kept[e].0[l] = innovation[e].0[l];
+                }
             }
-            self.weights[slot].0[l] = weight.0[l];
+            if let Some(kept) = self.residuals.get_mut(slot) {
+                for e in 0..3 {
+                    kept[e].0[l] = residual[e].0[l];
+                }
+            }
+            if let Some(kept) = self.weights.get_mut(slot) {
+                kept.0[l] = weight.0[l];
+            }
         }
         // The counters lane by lane without a branch, so that the full mask
         // is computed in registers (a mask stored lane by lane and read
@@ -99,8 +119,9 @@ impl WindowLanes {
 
     /// E^v and E^ε of SPEC §4.4 before the division, as
     /// `NoiseAdaptation::estimates` forms them: the sums over the window, in
-    /// slot order, of `v·vᵀ·ω` (zero unless `adapt_q`), of `ε·εᵀ·ω` and of
-    /// `ω`, over the slots with ω > 0.
+    /// slot order, of `v·vᵀ·ω` (zero unless `adapt_q`), of `ε·εᵀ·ω` (zero
+    /// unless `adapt_r`) and of `ω`, over the slots with ω > 0. Read only
+    /// when R or Q is adapted.
     ///
     /// Unless `weighted`, every ω of a full window is 1 (`observe` records
     /// 1, and a window is full only once every slot has been written since
@@ -122,7 +143,7 @@ impl WindowLanes {
                 }
             }
             let mut total = Pack::zero();
-            for _ in 0..self.weights.len() {
+            for _ in 0..self.slots {
                 total = total + Pack::splat(1.0);
             }
             return (innovation_sum, residual_sum, total);
@@ -131,11 +152,12 @@ impl WindowLanes {
         for s in 0..self.weights.len() {
             let w = self.weights[s];
             let counted = w.gt(Pack::zero());
-            let e = &self.residuals[s];
-            residual_sum = by_pair!(i, k => {
-                let index = sym_index(i, k);
-                Pack::select(counted, residual_sum[index] + e[i] * e[k] * w, residual_sum[index])
-            });
+            if let Some(e) = self.residuals.get(s) {
+                residual_sum = by_pair!(i, k => {
+                    let index = sym_index(i, k);
+                    Pack::select(counted, residual_sum[index] + e[i] * e[k] * w, residual_sum[index])
+                });
+            }
             if adapt_q {
                 let v = &self.innovations[s];
                 innovation_sum = by_pair!(i, k => {

@@ -436,9 +436,7 @@ impl<const N: usize> StateBlock<N> {
     fn replan(&mut self, plan: Option<Plan>) {
         debug_assert!(plan.is_none_or(|p| p.states == N));
         self.plan = plan;
-        self.window = plan
-            .and_then(|p| p.adaptation)
-            .map(|a| WindowLanes::new(a.window));
+        self.window = plan.and_then(|p| p.adaptation).map(|a| WindowLanes::new(&a));
         self.history = plan
             .and_then(|p| p.correntropy)
             .and_then(|c| c.history_window)
@@ -494,8 +492,8 @@ impl<const N: usize> StateBlock<N> {
     /// Lane `lane` (in lanes mode) as a tracker: one built from its
     /// configuration, with the lane's dynamic state copied from the arrays.
     fn gather(&self, lane: usize) -> Tracker {
-        let mut tracker =
-            Tracker::new(*self.slots[lane].config()).expect("a lane's configuration was validated when it was seated");
+        let mut tracker = Tracker::new(*self.slots[lane].config())
+            .expect("a lane's configuration was validated when it was seated");
         tracker.set_last_estimate(self.last_estimates[lane]);
         tracker.last = self.initialised[lane].then(|| LastSample {
             t_us: self.last_t_us[lane],
@@ -514,14 +512,14 @@ impl<const N: usize> StateBlock<N> {
         filter.set_aside = Vector3::from_fn(|i, _| lanes.set_aside[i].0[lane]);
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_mut(), self.window.as_ref()) {
             // The tracker keeps only the parts its adaptation reads.
-            for (s, v) in adaptation.innovations.iter_mut().enumerate() {
-                *v = Vector3::from_fn(|i, _| window.innovations[s][i].0[lane]);
+            for (v, kept) in adaptation.innovations.iter_mut().zip(&window.innovations) {
+                *v = Vector3::from_fn(|i, _| kept[i].0[lane]);
             }
-            for (s, e) in adaptation.residuals.iter_mut().enumerate() {
-                *e = Vector3::from_fn(|i, _| window.residuals[s][i].0[lane]);
+            for (e, kept) in adaptation.residuals.iter_mut().zip(&window.residuals) {
+                *e = Vector3::from_fn(|i, _| kept[i].0[lane]);
             }
-            for (s, w) in adaptation.weights.iter_mut().enumerate() {
-                *w = window.weights[s].0[lane];
+            for (w, kept) in adaptation.weights.iter_mut().zip(&window.weights) {
+                *w = kept.0[lane];
             }
             adaptation.next = window.next[lane];
             adaptation.seen = window.seen[lane];
@@ -563,24 +561,29 @@ impl<const N: usize> StateBlock<N> {
             lanes.set_aside[i].0[lane] = filter.set_aside[i];
         }
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_ref(), self.window.as_mut()) {
-            // A part the tracker does not keep is zero (never read); an
-            // unweighted window's weights are 1.
-            for s in 0..window.weights.len() {
+            // Both keep the same parts (the tracker's own rule).
+            for (s, kept) in window.innovations.iter_mut().enumerate() {
                 let v = adaptation
                     .innovations
                     .get(s)
                     .copied()
                     .unwrap_or_else(Vector3::zeros);
+                for i in 0..3 {
+                    kept[i].0[lane] = v[i];
+                }
+            }
+            for (s, kept) in window.residuals.iter_mut().enumerate() {
                 let e = adaptation
                     .residuals
                     .get(s)
                     .copied()
                     .unwrap_or_else(Vector3::zeros);
                 for i in 0..3 {
-                    window.innovations[s][i].0[lane] = v[i];
-                    window.residuals[s][i].0[lane] = e[i];
+                    kept[i].0[lane] = e[i];
                 }
-                window.weights[s].0[lane] = adaptation.weights.get(s).copied().unwrap_or(1.0);
+            }
+            for (s, kept) in window.weights.iter_mut().enumerate() {
+                kept.0[lane] = adaptation.weights.get(s).copied().unwrap_or(1.0);
             }
             window.next[lane] = adaptation.next;
             window.seen[lane] = adaptation.seen;
