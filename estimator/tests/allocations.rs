@@ -9,7 +9,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use common::steering_manoeuvre;
-use sideslip_estimator::batch::Lanes;
+use sideslip_estimator::batch::{Lanes, WIDTH};
 use sideslip_estimator::{Augmentation, FilterKind, Memory, Sample, Tracker, TrackerConfig, TyreModel};
 
 struct Counting;
@@ -105,7 +105,12 @@ fn a_step_allocates_nothing() {
 }
 
 /// A `Lanes::step_sequential` over a fleet of mixed kinds and state counts
-/// (lanes kernel and scalar lanes) on the varied samples allocates nothing.
+/// (lanes kernel and scalar lanes) on the varied samples allocates nothing,
+/// rare branches included, when the kernel lanes of a block share one
+/// configuration (a fleet on one default config, as the service's): a rare
+/// step gathers the lane into its block's scratch tracker, which is rebuilt
+/// (allocated) only for a lane of another configuration than the last rare
+/// step's in that block.
 #[test]
 fn a_lanes_step_allocates_nothing() {
     let samples = varied_samples();
@@ -131,6 +136,8 @@ fn a_lanes_step_allocates_nothing() {
         scaled.vehicle.augment = Augmentation::StiffnessScale;
         configs.extend([scaled; 9]);
     }
+    // Each configuration on a whole block.
+    let configs: Vec<TrackerConfig> = configs.iter().flat_map(|c| [*c; WIDTH]).collect();
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut out = vec![None; configs.len()];
     let mut row = vec![None; configs.len()];

@@ -5,11 +5,11 @@
 //!
 //! A lane in the block's kernel ([`Mode::Lanes`]) lives in the arrays
 //! alone: the block keeps its configuration and its latest estimate beside
-//! them, and no tracker. For a rare step, or when the lane is exported (a
-//! checkpoint), its state is gathered into a tracker built from its
-//! configuration; after a rare step it is scattered back and the tracker
-//! dropped. A lane the kernel does not cover ([`Mode::Scalar`]) is its own
-//! [`Tracker`].
+//! them, and no tracker. For a rare step its state is gathered into the
+//! block's scratch tracker (of the lane's configuration; it holds no lane's
+//! state between steps), stepped and scattered back; for an export (a
+//! checkpoint) into a new tracker built from its configuration. A lane the
+//! kernel does not cover ([`Mode::Scalar`]) is its own [`Tracker`].
 //!
 //! A block's arrays hold one state count, the `N` of [`StateBlock`]: three
 //! states, or four with the stiffness scale (SPEC §1.6). [`Block`] is either;
@@ -229,6 +229,11 @@ pub(crate) struct StateBlock<const N: usize> {
     /// The latest estimate of each lanes-mode lane (a scalar lane's
     /// tracker keeps its own).
     last_estimates: [Option<Estimate>; WIDTH],
+    /// The tracker of the block's last rare step, kept for the next one so
+    /// that a rare step allocates nothing: it holds no lane's state between
+    /// steps (each rare step gathers into it), and is rebuilt when the next
+    /// lane's configuration differs.
+    scratch: Option<Box<Tracker>>,
     /// Each lane's mode (a copy of its slot's).
     modes: [Mode; WIDTH],
     /// Each lane's per-sample checks.
@@ -421,6 +426,7 @@ impl<const N: usize> StateBlock<N> {
             initialised: [false; WIDTH],
             low_speed: [false; WIDTH],
             last_estimates: [None; WIDTH],
+            scratch: None,
             counts: StepCounts::default(),
             modes: [Mode::Scalar; WIDTH],
             checks: [Checks::of(template); WIDTH],
@@ -492,8 +498,26 @@ impl<const N: usize> StateBlock<N> {
     /// Lane `lane` (in lanes mode) as a tracker: one built from its
     /// configuration, with the lane's dynamic state copied from the arrays.
     fn gather(&self, lane: usize) -> Tracker {
-        let mut tracker = Tracker::new(*self.slots[lane].config())
-            .expect("a lane's configuration was validated when it was seated");
+        let mut tracker = fresh_tracker(self.slots[lane].config());
+        self.gather_into(lane, &mut tracker);
+        tracker
+    }
+
+    /// Lane `lane` gathered into the block's scratch tracker (built when
+    /// there is none, or when its configuration is not the lane's).
+    fn gather_scratch(&mut self, lane: usize) -> Box<Tracker> {
+        let config = self.slots[lane].config();
+        let mut tracker = match self.scratch.take() {
+            Some(tracker) if tracker.config() == config => tracker,
+            _ => Box::new(fresh_tracker(config)),
+        };
+        self.gather_into(lane, &mut tracker);
+        tracker
+    }
+
+    /// Copies lane `lane`'s dynamic state from the arrays into `tracker`,
+    /// a tracker of the lane's configuration: every part a step can change.
+    fn gather_into(&self, lane: usize, tracker: &mut Tracker) {
         tracker.set_last_estimate(self.last_estimates[lane]);
         tracker.last = self.initialised[lane].then(|| LastSample {
             t_us: self.last_t_us[lane],
@@ -503,7 +527,7 @@ impl<const N: usize> StateBlock<N> {
             },
         });
         tracker.low_speed = self.low_speed[lane];
-        let filter = cubature_mut::<N>(&mut tracker);
+        let filter = cubature_mut::<N>(tracker);
         let lanes = &self.filter;
         filter.state = SVector::from_fn(|i, _| lanes.state[i].0[lane]);
         filter.spread = SMatrix::from_fn(|i, j| lanes.covariance[i][j].0[lane]);
@@ -532,7 +556,6 @@ impl<const N: usize> StateBlock<N> {
             kernel.next = history.next[lane];
             kernel.filled = history.filled[lane];
         }
-        tracker
     }
 
     /// Copies `tracker`'s dynamic state into lane `lane`'s arrays.
@@ -657,12 +680,13 @@ impl<const N: usize> StateBlock<N> {
             }
             let Some(sample) = &samples[lane] else { continue };
             self.counts.scalar += 1;
-            let mut tracker = self.gather(lane);
+            let mut tracker = self.gather_scratch(lane);
             let result = tracker.step(sample);
             if let Ok(estimate) = &result {
                 self.scatter(lane, &tracker);
                 self.last_estimates[lane] = Some(*estimate);
             }
+            self.scratch = Some(tracker);
             out[lane] = Some(result);
         }
     }
@@ -791,6 +815,12 @@ impl<const N: usize> StateBlock<N> {
             out[lane] = Some(Ok(estimate));
         }
     }
+}
+
+/// A fresh tracker for a lane's configuration (validated when the lane was
+/// seated).
+fn fresh_tracker(config: &TrackerConfig) -> Tracker {
+    Tracker::new(*config).expect("a lane's configuration was validated when it was seated")
 }
 
 /// A lane's tracker, its configuration error naming the lane.

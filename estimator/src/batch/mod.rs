@@ -53,8 +53,10 @@
 //!
 //! A lane in the kernel keeps no tracker: its state is the block's arrays
 //! (and its configuration and latest estimate beside them). A rare step
-//! builds the lane's tracker from its configuration, gathers, steps,
-//! scatters and drops it; [`Lanes::export`] gathers one for a checkpoint,
+//! gathers the lane into its block's scratch tracker (one per block, built
+//! at the block's first rare step and rebuilt when a lane's configuration
+//! differs from its own), steps it and scatters it back; [`Lanes::export`]
+//! gathers a new tracker for a checkpoint,
 //! and [`Lanes::install`] and [`Lanes::push`] put a tracker (a restored
 //! checkpoint) into a lane, scattered into the arrays when the kernel covers
 //! it. A kernel step allocates nothing.

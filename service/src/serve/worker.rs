@@ -19,9 +19,9 @@
 //! left memory are reused by the next ones (a free list per shard; lanes are
 //! never removed). Every filter kind lives in the lanes. A vehicle the lanes
 //! kernel covers (the default filter among them) has no tracker in memory:
-//! its filter state is the lanes' arrays, and a tracker is built from them
-//! only for a rare branch (inside the lanes), a checkpoint, or a clock
-//! reset. Kinds and state counts the kernel does not cover (`srckf`, `ekf`,
+//! its filter state is the lanes' arrays, gathered into a tracker only for
+//! a rare branch (inside the lanes, into its block's scratch tracker), a
+//! checkpoint, or a clock reset. Kinds and state counts the kernel does not cover (`srckf`, `ekf`,
 //! …, or a state count other than its block's) keep their own tracker in
 //! their lane and are stepped by it
 //! ([`Mode::Scalar`](sideslip_estimator::batch::Mode)).
