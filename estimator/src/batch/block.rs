@@ -3,12 +3,13 @@
 //! or to the scalar [`Tracker`] (and so to its §4.6 recovery), and the gather
 //! and scatter between the two.
 //!
-//! Every lane keeps a [`Tracker`] built from its configuration. For a lane
-//! in the block's kernel ([`Mode::Lanes`]) it is only a template: its
-//! configuration, model and buffers are right, and its dynamic state is
-//! gathered from the arrays before a scalar step and scattered back after
-//! it. For a lane the kernel does not cover ([`Mode::Scalar`]) it is the
-//! state itself.
+//! A lane in the block's kernel ([`Mode::Lanes`]) lives in the arrays
+//! alone: the block keeps its configuration and its latest estimate beside
+//! them, and no tracker. For a rare step its state is gathered into the
+//! block's scratch tracker (of the lane's configuration; it holds no lane's
+//! state between steps), stepped and scattered back; for an export (a
+//! checkpoint) into a new tracker built from its configuration. A lane the
+//! kernel does not cover ([`Mode::Scalar`]) is its own [`Tracker`].
 //!
 //! A block's arrays hold one state count, the `N` of [`StateBlock`]: three
 //! states, or four with the stiffness scale (SPEC §1.6). [`Block`] is either;
@@ -154,16 +155,52 @@ impl Checks {
     }
 }
 
-/// One lane's tracker and mode.
+/// Where a lane's filter lives.
+#[derive(Clone, Debug)]
+// The lanes variant is the common one, and holds the configuration inline
+// (a boxed one would cost a pointer and an allocation per lane).
+#[allow(clippy::large_enum_variant)]
+enum Seat {
+    /// In the block's arrays ([`Mode::Lanes`]): only its configuration is
+    /// kept here.
+    Lanes(TrackerConfig),
+    /// In its own tracker ([`Mode::Scalar`]).
+    Scalar(Box<Tracker>),
+}
+
+/// One lane: where its filter lives, and its kernel plan.
 #[derive(Clone, Debug)]
 pub(crate) struct Slot {
-    /// The lane's tracker: a template in lanes mode, the state in scalar
-    /// mode.
-    tracker: Tracker,
+    /// The lane's filter: in the arrays, or its own tracker.
+    seat: Seat,
     /// The kernel plan of its configuration, if the kernel covers it.
     plan: Option<Plan>,
-    /// How the lane is stepped.
-    mode: Mode,
+}
+
+impl Slot {
+    /// A scalar slot holding `tracker`.
+    fn scalar(tracker: Tracker) -> Self {
+        Self {
+            plan: plan_of(tracker.config()),
+            seat: Seat::Scalar(Box::new(tracker)),
+        }
+    }
+
+    /// The lane's configuration.
+    fn config(&self) -> &TrackerConfig {
+        match &self.seat {
+            Seat::Lanes(config) => config,
+            Seat::Scalar(tracker) => tracker.config(),
+        }
+    }
+
+    /// The lane's tracker, if it is a scalar lane.
+    fn tracker(&self) -> Option<&Tracker> {
+        match &self.seat {
+            Seat::Lanes(_) => None,
+            Seat::Scalar(tracker) => Some(tracker),
+        }
+    }
 }
 
 /// Up to `WIDTH` lanes whose kernel runs on `N` states, and their state.
@@ -191,6 +228,14 @@ pub(crate) struct StateBlock<const N: usize> {
     initialised: [bool; WIDTH],
     /// Whether the lane is in low-speed mode (its adaptation paused).
     low_speed: [bool; WIDTH],
+    /// The latest estimate of each lanes-mode lane (a scalar lane's
+    /// tracker keeps its own).
+    last_estimates: [Option<Estimate>; WIDTH],
+    /// The tracker of the block's last rare step, kept for the next one so
+    /// that a rare step allocates nothing: it holds no lane's state between
+    /// steps (each rare step gathers into it), and is rebuilt when the next
+    /// lane's configuration differs.
+    scratch: Option<Box<Tracker>>,
     /// Each lane's mode (a copy of its slot's).
     modes: [Mode; WIDTH],
     /// Each lane's per-sample checks.
@@ -230,16 +275,20 @@ impl Block {
     /// the errors.
     pub(crate) fn new(configs: &[TrackerConfig], first_lane: usize) -> Result<Self, ConfigError> {
         debug_assert!(!configs.is_empty() && configs.len() <= WIDTH);
-        let mut slots = Vec::with_capacity(configs.len());
+        let mut slots = Vec::with_capacity(WIDTH);
         for (i, config) in configs.iter().enumerate() {
-            slots.push(Slot {
-                tracker: lane_tracker(*config, first_lane + i)?,
-                plan: plan_of(config),
-                mode: Mode::Scalar,
-            });
+            slots.push(Slot::scalar(lane_tracker(*config, first_lane + i)?));
         }
         let plan = slots.iter().find_map(|s| s.plan);
         Ok(Self::from_slots(slots, plan))
+    }
+
+    /// A block of one lane holding `tracker`, as it is.
+    pub(crate) fn with_tracker(tracker: Tracker) -> Self {
+        let mut slots = Vec::with_capacity(WIDTH);
+        slots.push(Slot::scalar(tracker));
+        let plan = slots[0].plan;
+        Self::from_slots(slots, plan)
     }
 
     /// A block of scalar-mode `slots` with the kernel `plan`, on its state
@@ -269,21 +318,37 @@ impl Block {
         config: TrackerConfig,
         index: usize,
     ) -> Result<(), ConfigError> {
-        let tracker = lane_tracker(config, index)?;
-        let plan = plan_of(&config);
-        let (block_plan, others_in_lanes) = each_block!(self, b => {
-            b.slots[lane] = Slot {
-                tracker,
-                plan,
-                mode: Mode::Scalar,
-            };
+        self.install(lane, lane_tracker(config, index)?);
+        Ok(())
+    }
+
+    /// Replaces lane `lane` with `tracker`, as it is (its state, its
+    /// configuration).
+    pub(crate) fn install(&mut self, lane: usize, tracker: Tracker) {
+        each_block!(self, b => {
+            b.slots[lane] = Slot::scalar(tracker);
             b.modes[lane] = Mode::Scalar;
-            let others = b
-                .slots
-                .iter()
-                .enumerate()
-                .any(|(i, s)| i != lane && s.mode == Mode::Lanes);
-            (b.plan, others)
+        });
+        self.settle(lane);
+    }
+
+    /// Adds a lane holding `tracker` (the block has fewer than `WIDTH`).
+    pub(crate) fn push(&mut self, tracker: Tracker) {
+        let lane = each_block!(self, b => {
+            debug_assert!(b.slots.len() < WIDTH);
+            b.slots.push(Slot::scalar(tracker));
+            b.slots.len() - 1
+        });
+        self.settle(lane);
+    }
+
+    /// Puts the scalar lane `lane` (just installed) into the block's
+    /// kernel if its plan is the block's, or makes its plan the block's if
+    /// no other lane is in the kernel.
+    fn settle(&mut self, lane: usize) {
+        let (plan, block_plan, others_in_lanes) = each_block!(self, b => {
+            let others = (0..b.slots.len()).any(|i| i != lane && b.modes[i] == Mode::Lanes);
+            (b.slots[lane].plan, b.plan, others)
         });
         if plan.is_some() && plan == block_plan {
             each_block!(self, b => b.enter_lanes(lane));
@@ -291,7 +356,33 @@ impl Block {
             let first = each_block!(self, b => b.slots.iter().find_map(|s| s.plan));
             self.replan(plan.or(first));
         }
-        Ok(())
+    }
+
+    /// The number of lanes.
+    pub(crate) fn len(&self) -> usize {
+        each_block!(self, b => b.slots.len())
+    }
+
+    /// Lane `lane`'s configuration.
+    pub(crate) fn config(&self, lane: usize) -> &TrackerConfig {
+        each_block!(self, b => b.slots[lane].config())
+    }
+
+    /// Lane `lane`'s latest estimate, as [`Tracker::last_estimate`] has it.
+    pub(crate) fn last_estimate(&self, lane: usize) -> Option<&Estimate> {
+        each_block!(self, b => match b.slots[lane].tracker() {
+            Some(tracker) => tracker.last_estimate(),
+            None => b.last_estimates[lane].as_ref(),
+        })
+    }
+
+    /// Lane `lane` as a tracker of its own, bit for bit the tracker that
+    /// has seen the lane's samples.
+    pub(crate) fn export(&self, lane: usize) -> Tracker {
+        each_block!(self, b => match b.slots[lane].tracker() {
+            Some(tracker) => tracker.clone(),
+            None => b.gather(lane),
+        })
     }
 
     /// Sets the block's kernel plan, on its state count, and moves every
@@ -321,7 +412,10 @@ impl<const N: usize> StateBlock<N> {
     /// A block of scalar-mode `slots` (at least one) with the kernel
     /// `plan` on `N` states.
     fn from_slots(slots: Vec<Slot>, plan: Option<Plan>) -> Self {
-        let template = &slots[0].tracker;
+        let template = slots
+            .iter()
+            .find_map(Slot::tracker)
+            .expect("a block is built from scalar lanes only");
         let mut block = Self {
             plan: None,
             params: broadcast_params(template),
@@ -333,9 +427,11 @@ impl<const N: usize> StateBlock<N> {
             last_ax: Pack::zero(),
             initialised: [false; WIDTH],
             low_speed: [false; WIDTH],
+            last_estimates: [None; WIDTH],
+            scratch: None,
             counts: StepCounts::default(),
             modes: [Mode::Scalar; WIDTH],
-            checks: [Checks::of(&slots[0].tracker); WIDTH],
+            checks: [Checks::of(template); WIDTH],
             slots,
         };
         block.replan(plan);
@@ -348,9 +444,7 @@ impl<const N: usize> StateBlock<N> {
     fn replan(&mut self, plan: Option<Plan>) {
         debug_assert!(plan.is_none_or(|p| p.states == N));
         self.plan = plan;
-        self.window = plan
-            .and_then(|p| p.adaptation)
-            .map(|a| WindowLanes::new(a.window));
+        self.window = plan.and_then(|p| p.adaptation).map(|a| WindowLanes::new(&a));
         self.history = plan
             .and_then(|p| p.correntropy)
             .and_then(|c| c.history_window)
@@ -362,17 +456,22 @@ impl<const N: usize> StateBlock<N> {
         }
     }
 
-    /// Moves a lane with the block's plan from its tracker into the arrays.
+    /// Moves a scalar lane with the block's plan from its tracker into the
+    /// arrays; the tracker is dropped.
     fn enter_lanes(&mut self, lane: usize) {
-        self.slots[lane].mode = Mode::Lanes;
+        let config = *self.slots[lane].config();
+        let Seat::Scalar(tracker) = std::mem::replace(&mut self.slots[lane].seat, Seat::Lanes(config)) else {
+            return;
+        };
         self.modes[lane] = Mode::Lanes;
-        self.set_params(lane);
-        self.scatter(lane);
+        self.set_params(lane, &tracker);
+        self.scatter(lane, &tracker);
+        self.last_estimates[lane] = tracker.last_estimate().copied();
     }
 
-    fn set_params(&mut self, lane: usize) {
-        self.checks[lane] = Checks::of(&self.slots[lane].tracker);
-        let tracker = &self.slots[lane].tracker;
+    /// Sets lane `lane`'s numbers and checks to `tracker`'s configuration.
+    fn set_params(&mut self, lane: usize, tracker: &Tracker) {
+        self.checks[lane] = Checks::of(tracker);
         let c = tracker.config();
         let p = &mut self.params;
         p.vehicle.set(lane, &tracker.model, c.min_speed);
@@ -398,9 +497,30 @@ impl<const N: usize> StateBlock<N> {
         }
     }
 
-    /// Copies lane `lane`'s dynamic state from the arrays into its tracker.
-    fn gather(&mut self, lane: usize) {
-        let tracker = &mut self.slots[lane].tracker;
+    /// Lane `lane` (in lanes mode) as a tracker: one built from its
+    /// configuration, with the lane's dynamic state copied from the arrays.
+    fn gather(&self, lane: usize) -> Tracker {
+        let mut tracker = fresh_tracker(self.slots[lane].config());
+        self.gather_into(lane, &mut tracker);
+        tracker
+    }
+
+    /// Lane `lane` gathered into the block's scratch tracker (built when
+    /// there is none, or when its configuration is not the lane's).
+    fn gather_scratch(&mut self, lane: usize) -> Box<Tracker> {
+        let config = self.slots[lane].config();
+        let mut tracker = match self.scratch.take() {
+            Some(tracker) if tracker.config() == config => tracker,
+            _ => Box::new(fresh_tracker(config)),
+        };
+        self.gather_into(lane, &mut tracker);
+        tracker
+    }
+
+    /// Copies lane `lane`'s dynamic state from the arrays into `tracker`,
+    /// a tracker of the lane's configuration: every part a step can change.
+    fn gather_into(&self, lane: usize, tracker: &mut Tracker) {
+        tracker.set_last_estimate(self.last_estimates[lane]);
         tracker.last = self.initialised[lane].then(|| LastSample {
             t_us: self.last_t_us[lane],
             controls: Controls {
@@ -418,14 +538,14 @@ impl<const N: usize> StateBlock<N> {
         filter.set_aside = Vector3::from_fn(|i, _| lanes.set_aside[i].0[lane]);
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_mut(), self.window.as_ref()) {
             // The tracker keeps only the parts its adaptation reads.
-            for (s, v) in adaptation.innovations.iter_mut().enumerate() {
-                *v = Vector3::from_fn(|i, _| window.innovations[s][i].0[lane]);
+            for (v, kept) in adaptation.innovations.iter_mut().zip(&window.innovations) {
+                *v = Vector3::from_fn(|i, _| kept[i].0[lane]);
             }
-            for (s, e) in adaptation.residuals.iter_mut().enumerate() {
-                *e = Vector3::from_fn(|i, _| window.residuals[s][i].0[lane]);
+            for (e, kept) in adaptation.residuals.iter_mut().zip(&window.residuals) {
+                *e = Vector3::from_fn(|i, _| kept[i].0[lane]);
             }
-            for (s, w) in adaptation.weights.iter_mut().enumerate() {
-                *w = window.weights[s].0[lane];
+            for (w, kept) in adaptation.weights.iter_mut().zip(&window.weights) {
+                *w = kept.0[lane];
             }
             adaptation.next = window.next[lane];
             adaptation.seen = window.seen[lane];
@@ -440,9 +560,8 @@ impl<const N: usize> StateBlock<N> {
         }
     }
 
-    /// Copies lane `lane`'s dynamic state from its tracker into the arrays.
-    fn scatter(&mut self, lane: usize) {
-        let tracker = &self.slots[lane].tracker;
+    /// Copies `tracker`'s dynamic state into lane `lane`'s arrays.
+    fn scatter(&mut self, lane: usize, tracker: &Tracker) {
         match tracker.last {
             Some(last) => {
                 self.initialised[lane] = true;
@@ -467,24 +586,29 @@ impl<const N: usize> StateBlock<N> {
             lanes.set_aside[i].0[lane] = filter.set_aside[i];
         }
         if let (Some(adaptation), Some(window)) = (filter.adaptation.as_ref(), self.window.as_mut()) {
-            // A part the tracker does not keep is zero (never read); an
-            // unweighted window's weights are 1.
-            for s in 0..window.weights.len() {
+            // Both keep the same parts (the tracker's own rule).
+            for (s, kept) in window.innovations.iter_mut().enumerate() {
                 let v = adaptation
                     .innovations
                     .get(s)
                     .copied()
                     .unwrap_or_else(Vector3::zeros);
+                for i in 0..3 {
+                    kept[i].0[lane] = v[i];
+                }
+            }
+            for (s, kept) in window.residuals.iter_mut().enumerate() {
                 let e = adaptation
                     .residuals
                     .get(s)
                     .copied()
                     .unwrap_or_else(Vector3::zeros);
                 for i in 0..3 {
-                    window.innovations[s][i].0[lane] = v[i];
-                    window.residuals[s][i].0[lane] = e[i];
+                    kept[i].0[lane] = e[i];
                 }
-                window.weights[s].0[lane] = adaptation.weights.get(s).copied().unwrap_or(1.0);
+            }
+            for (s, kept) in window.weights.iter_mut().enumerate() {
+                kept.0[lane] = adaptation.weights.get(s).copied().unwrap_or(1.0);
             }
             window.next[lane] = adaptation.next;
             window.seen[lane] = adaptation.seen;
@@ -526,9 +650,9 @@ impl<const N: usize> StateBlock<N> {
                 *result = None;
                 continue;
             };
-            if self.modes[lane] == Mode::Scalar {
+            if let Seat::Scalar(tracker) = &mut self.slots[lane].seat {
                 self.counts.scalar += 1;
-                *result = Some(self.slots[lane].tracker.step(sample));
+                *result = Some(tracker.step(sample));
                 continue;
             }
             if self.prepare(lane, sample, &mut input) {
@@ -558,11 +682,13 @@ impl<const N: usize> StateBlock<N> {
             }
             let Some(sample) = &samples[lane] else { continue };
             self.counts.scalar += 1;
-            self.gather(lane);
-            let result = self.slots[lane].tracker.step(sample);
-            if result.is_ok() {
-                self.scatter(lane);
+            let mut tracker = self.gather_scratch(lane);
+            let result = tracker.step(sample);
+            if let Ok(estimate) = &result {
+                self.scatter(lane, &tracker);
+                self.last_estimates[lane] = Some(*estimate);
             }
+            self.scratch = Some(tracker);
             out[lane] = Some(result);
         }
     }
@@ -676,7 +802,7 @@ impl<const N: usize> StateBlock<N> {
             }
             let f = &self.filter;
             let nis = outcome.nis.0[lane];
-            out[lane] = Some(Ok(Estimate {
+            let estimate = Estimate {
                 t_us: sample.t_us,
                 yaw_rate: f.state[0].0[lane],
                 beta: f.state[1].0[lane],
@@ -686,9 +812,17 @@ impl<const N: usize> StateBlock<N> {
                 nis: nis.is_finite().then_some(nis),
                 iterations: outcome.iterations[lane],
                 flags,
-            }));
+            };
+            self.last_estimates[lane] = Some(estimate);
+            out[lane] = Some(Ok(estimate));
         }
     }
+}
+
+/// A fresh tracker for a lane's configuration (validated when the lane was
+/// seated).
+fn fresh_tracker(config: &TrackerConfig) -> Tracker {
+    Tracker::new(*config).expect("a lane's configuration was validated when it was seated")
 }
 
 /// A lane's tracker, its configuration error naming the lane.
@@ -844,8 +978,8 @@ mod tests {
             .collect()
     }
 
-    /// A lane's gathered tracker is the per-vehicle tracker's state exactly
-    /// (filter, windows, kernel history, last sample); written to a
+    /// A lane's gathered tracker is the per-vehicle tracker exactly (filter,
+    /// windows, kernel history, last sample, latest estimate); written to a
     /// checkpoint, restored and scattered back, the lane goes on as if
     /// never stopped, bit for bit.
     #[test]
@@ -873,16 +1007,13 @@ mod tests {
                 unreachable!("checked above");
             };
             for (l, reference) in references.iter().enumerate() {
-                lanes.gather(l);
-                let gathered = &lanes.slots[l].tracker;
-                assert_eq!(gathered.filter, reference.filter, "lane {l}, sample {k}");
-                assert_eq!(
-                    (gathered.last, gathered.low_speed),
-                    (reference.last, reference.low_speed)
-                );
-                let checkpoint = postcard::to_allocvec(gathered).unwrap();
-                lanes.slots[l].tracker = postcard::from_bytes(&checkpoint).unwrap();
-                lanes.scatter(l);
+                assert_eq!(lanes.modes[l], Mode::Lanes);
+                assert!(lanes.slots[l].tracker().is_none(), "no tracker beside the lane");
+                let gathered = lanes.gather(l);
+                assert_eq!(gathered, *reference, "lane {l}, sample {k}");
+                let checkpoint = postcard::to_allocvec(&gathered).unwrap();
+                let restored: Tracker = postcard::from_bytes(&checkpoint).unwrap();
+                lanes.scatter(l, &restored);
             }
         }
         let counts = block.counts();
