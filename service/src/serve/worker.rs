@@ -654,7 +654,9 @@ impl Worker {
             .min_by_key(|(_, s)| s.last_active)
             .filter(|(_, s)| now.duration_since(s.last_active) >= self.context.displace_after)
             .map(|(id, _)| id.clone());
-        oldest.is_some_and(|oldest| self.drop_to_store(&oldest, "displaced by a new vehicle at max_vehicles", false))
+        oldest.is_some_and(|oldest| {
+            self.drop_to_store(&oldest, "displaced by a new vehicle at max_vehicles", false)
+        })
     }
 
     /// Makes sure `id` is in memory: restored from the store, or created
