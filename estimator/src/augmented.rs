@@ -319,44 +319,12 @@ pub fn vehicle_block(covariance: &AugmentedMatrix) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tyre::TyreModel;
-    use crate::vehicle::VehicleParams;
-
-    /// The linear car, the Fiala car on a wet road, and the Fiala car with
-    /// a roll term.
-    fn bases() -> [SingleTrack; 3] {
-        let linear = VehicleParams::linear();
-        let fiala = VehicleParams {
-            tyre: TyreModel::Fiala,
-            friction: 0.6,
-            ..linear
-        };
-        let rolling = VehicleParams {
-            roll_gradient: 0.009,
-            ..fiala
-        };
-        [linear, fiala, rolling].map(SingleTrack::new)
-    }
-
-    fn numeric_jacobian<const R: usize>(
-        g: impl Fn(&AugmentedVector) -> SVector<f64, R>,
-        x: &AugmentedVector,
-    ) -> SMatrix<f64, R, AUGMENTED_STATES> {
-        let mut j = SMatrix::<f64, R, AUGMENTED_STATES>::zeros();
-        for c in 0..AUGMENTED_STATES {
-            let step = 1e-6 * x[c].abs().max(1e-3);
-            let (mut up, mut down) = (*x, *x);
-            up[c] += step;
-            down[c] -= step;
-            j.set_column(c, &((g(&up) - g(&down)) / (2.0 * step)));
-        }
-        j
-    }
+    use crate::test_models::{model_variants, numeric_jacobian};
 
     #[test]
     fn unit_scale_is_the_single_track() {
         let w = Controls { steer: 0.03, ax: 0.4 };
-        for base in bases() {
+        for base in model_variants() {
             let model = AugmentedSingleTrack::new(base);
             for x in [Vector3::new(0.3, 0.02, 15.0), Vector3::new(0.6, 0.2, 12.0)] {
                 let augmented = AugmentedVector::new(x[0], x[1], x[2], 0.0);
@@ -370,7 +338,7 @@ mod tests {
 
     #[test]
     fn a_scale_scales_the_linear_forces() {
-        let [linear, ..] = bases();
+        let [linear, ..] = model_variants();
         let model = AugmentedSingleTrack::new(linear);
         let x = AugmentedVector::new(0.2, 0.01, 20.0, 1.5f64.ln());
         let w = Controls { steer: 0.02, ax: 0.0 };
@@ -385,7 +353,7 @@ mod tests {
     #[test]
     fn analytic_jacobians_match_finite_differences() {
         let w = Controls { steer: 0.02, ax: 0.5 };
-        for base in bases() {
+        for base in model_variants() {
             for integrator in [Integrator::Euler, Integrator::Rk4] {
                 let model = AugmentedSingleTrack::new(base.with_discretisation(0.02, 1.0, integrator));
                 for x in [
@@ -412,7 +380,7 @@ mod tests {
 
     #[test]
     fn the_scale_is_held_within_its_range() {
-        let [linear, ..] = bases();
+        let [linear, ..] = model_variants();
         let model = AugmentedSingleTrack::new(linear);
         let w = Controls { steer: 0.02, ax: 0.0 };
         let at = |log_scale: f64| model.measure(&AugmentedVector::new(0.2, 0.01, 20.0, log_scale), &w)[1];

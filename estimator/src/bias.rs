@@ -96,45 +96,13 @@ impl Model<AUGMENTED_STATES, CHANNELS> for BiasedSingleTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tyre::TyreModel;
-    use crate::vehicle::{Integrator, VehicleParams};
-    use nalgebra::SVector;
-
-    /// The linear car, the Fiala car on a wet road, and the Fiala car with
-    /// a roll term.
-    fn bases() -> [SingleTrack; 3] {
-        let linear = VehicleParams::linear();
-        let fiala = VehicleParams {
-            tyre: TyreModel::Fiala,
-            friction: 0.6,
-            ..linear
-        };
-        let rolling = VehicleParams {
-            roll_gradient: 0.009,
-            ..fiala
-        };
-        [linear, fiala, rolling].map(SingleTrack::new)
-    }
-
-    fn numeric_jacobian<const R: usize>(
-        g: impl Fn(&AugmentedVector) -> SVector<f64, R>,
-        x: &AugmentedVector,
-    ) -> SMatrix<f64, R, AUGMENTED_STATES> {
-        let mut j = SMatrix::<f64, R, AUGMENTED_STATES>::zeros();
-        for c in 0..AUGMENTED_STATES {
-            let step = 1e-6 * x[c].abs().max(1e-3);
-            let (mut up, mut down) = (*x, *x);
-            up[c] += step;
-            down[c] -= step;
-            j.set_column(c, &((g(&up) - g(&down)) / (2.0 * step)));
-        }
-        j
-    }
+    use crate::test_models::{model_variants, numeric_jacobian};
+    use crate::vehicle::Integrator;
 
     #[test]
     fn zero_bias_is_the_single_track_and_a_bias_adds_to_a_y_only() {
         let w = Controls { steer: 0.03, ax: 0.4 };
-        for base in bases() {
+        for base in model_variants() {
             let model = BiasedSingleTrack::new(base);
             for x in [Vector3::new(0.3, 0.02, 15.0), Vector3::new(0.6, 0.2, 12.0)] {
                 for bias in [0.0, -0.4] {
@@ -154,7 +122,7 @@ mod tests {
     #[test]
     fn analytic_jacobians_match_finite_differences() {
         let w = Controls { steer: 0.02, ax: 0.5 };
-        for base in bases() {
+        for base in model_variants() {
             for integrator in [Integrator::Euler, Integrator::Rk4] {
                 let model = BiasedSingleTrack::new(base.with_discretisation(0.02, 1.0, integrator));
                 for x in [

@@ -60,6 +60,9 @@ pub mod tune;
 pub mod tyre;
 pub mod vehicle;
 
+#[cfg(test)]
+mod test_models;
+
 pub use augmented::{Augmentation, AugmentedSingleTrack};
 pub use baseline::{ExtendedKalmanFilter, UnscentedKalmanFilter};
 pub use bias::BiasedSingleTrack;

@@ -497,6 +497,7 @@ impl Model<STATES, CHANNELS> for SingleTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_models::{model_variants, numeric_jacobian};
 
     fn model() -> SingleTrack {
         SingleTrack::new(VehicleParams::linear())
@@ -523,35 +524,6 @@ mod tests {
             - k1 * steer / (p.mass * u);
         assert!((d[0] - p1).abs() < 1e-12);
         assert!((d[1] - p2).abs() < 1e-12);
-    }
-
-    fn numeric_jacobian(g: impl Fn(&Vector3<f64>) -> Vector3<f64>, x: &Vector3<f64>) -> Matrix3<f64> {
-        let mut j = Matrix3::zeros();
-        for c in 0..3 {
-            let step = 1e-6 * x[c].abs().max(1e-3);
-            let mut up = *x;
-            let mut down = *x;
-            up[c] += step;
-            down[c] -= step;
-            j.set_column(c, &((g(&up) - g(&down)) / (2.0 * step)));
-        }
-        j
-    }
-
-    /// The paper's model, the Fiala tyre on a wet road, and the Fiala tyre
-    /// with a roll term.
-    fn model_variants() -> [SingleTrack; 3] {
-        let linear = VehicleParams::linear();
-        let fiala = VehicleParams {
-            tyre: TyreModel::Fiala,
-            friction: 0.6,
-            ..linear
-        };
-        let rolling = VehicleParams {
-            roll_gradient: 0.009,
-            ..fiala
-        };
-        [linear, fiala, rolling].map(SingleTrack::new)
     }
 
     #[test]
