@@ -174,9 +174,15 @@ mod tests {
         let sharded = generate(&args(&["acl", "--fleet", &fleet, "--shard-count", "16"])).expect("16 shards");
         assert!(sharded.contains("--shard-count 16"), "{sharded}");
         assert!(sharded.contains("3 vehicles, 16 shards"), "{sharded}");
+        // car-3's gateway gw-2 puts on its own key of car-3's shard, never
+        // on the plain shard key.
         let shard = sideslip_proto::shard_of("car-3", 16);
         assert!(
-            sharded.contains(&format!("\"sideslip/v1/shards/{shard}/samples\"")),
+            sharded.contains(&format!("\"sideslip/v1/shards/{shard}/samples/gw-2\"")),
+            "{sharded}"
+        );
+        assert!(
+            !sharded.contains(&format!("\"sideslip/v1/shards/{shard}/samples\"")),
             "{sharded}"
         );
         let zero = args(&["acl", "--fleet", &fleet, "--shard-count", "0"]);
