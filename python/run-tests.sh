@@ -28,30 +28,9 @@ set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$here/.." && pwd)"
-venv="${SIDESLIP_VENV:-$repo/.venv}"
-
-python=""
-for candidate in python3.11 python3.12 python3.13 python3.10 python3; do
-    if command -v "$candidate" >/dev/null 2>&1 &&
-        "$candidate" -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; then
-        python="$candidate"
-        break
-    fi
-done
-if [[ -z "$python" ]]; then
-    echo "python/run-tests.sh: need Python 3.10 or newer (python3.11 preferred); none found on PATH" >&2
-    exit 2
-fi
-if [[ ! -x "$venv/bin/python" ]]; then
-    echo "python/run-tests.sh: creating $venv with $python" >&2
-    "$python" -m venv "$venv"
-fi
-pip=("$venv/bin/python" -m pip install --quiet --disable-pip-version-check)
-"${pip[@]}" --upgrade pip
-
-if [[ -n "${SIDESLIP_BIN:-}" && "${SIDESLIP_BIN}" != /* ]]; then
-    export SIDESLIP_BIN="$PWD/$SIDESLIP_BIN"
-fi
+who=python/run-tests.sh
+# shellcheck source=../.ci/venv.sh
+source "$repo/.ci/venv.sh"
 export SIDESLIP_BIN="${SIDESLIP_BIN:-$repo/target/debug/sideslip}"
 
 start=$(date +%s)
