@@ -96,8 +96,7 @@ impl Model<AUGMENTED_STATES, CHANNELS> for BiasedSingleTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_models::{model_variants, numeric_jacobian};
-    use crate::vehicle::Integrator;
+    use crate::test_models::{check_augmented_jacobians, model_variants};
 
     #[test]
     fn zero_bias_is_the_single_track_and_a_bias_adds_to_a_y_only() {
@@ -121,30 +120,8 @@ mod tests {
 
     #[test]
     fn analytic_jacobians_match_finite_differences() {
-        let w = Controls { steer: 0.02, ax: 0.5 };
-        for base in model_variants() {
-            for integrator in [Integrator::Euler, Integrator::Rk4] {
-                let model = BiasedSingleTrack::new(base.with_discretisation(0.02, 1.0, integrator));
-                for x in [
-                    AugmentedVector::new(0.3, 0.02, 15.0, 0.0),
-                    AugmentedVector::new(0.3, 0.11, 15.0, 0.3),
-                    AugmentedVector::new(0.6, 0.25, 12.0, -0.4),
-                    AugmentedVector::new(-0.1, -0.05, 3.0, 0.2),
-                ] {
-                    for dt in [0.01, 0.07] {
-                        let analytic = model.transition_jacobian(&x, &w, dt);
-                        let numeric = numeric_jacobian(|s| model.transition(s, &w, dt), &x);
-                        assert!((analytic - numeric).abs().max() < 1e-5, "{analytic} vs {numeric}");
-                    }
-                    let analytic = model.measurement_jacobian(&x, &w);
-                    let numeric = numeric_jacobian(|s| model.measure(s, &w), &x);
-                    assert!(
-                        (analytic - numeric).abs().max() < 1e-3 * numeric.abs().max(),
-                        "{analytic} vs {numeric}"
-                    );
-                    assert_eq!(analytic[(LATERAL_ACCELERATION, AY_BIAS)], 1.0);
-                }
-            }
+        for jacobian in check_augmented_jacobians(BiasedSingleTrack::new) {
+            assert_eq!(jacobian[(LATERAL_ACCELERATION, AY_BIAS)], 1.0);
         }
     }
 }

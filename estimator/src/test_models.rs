@@ -1,11 +1,14 @@
 //! What the models' unit tests share (`vehicle`, `augmented`, `bias`): the
 //! single-track variants every model is checked on, and the central finite
-//! differences their analytic Jacobians (SPEC §1.3) are checked against.
+//! differences their analytic Jacobians (SPEC §1.3) are checked against,
+//! and that check for the four-state models.
 
 use nalgebra::{SMatrix, SVector};
 
+use crate::augmented::{AugmentedVector, AUGMENTED_STATES};
+use crate::model::Model;
 use crate::tyre::TyreModel;
-use crate::vehicle::{SingleTrack, VehicleParams};
+use crate::vehicle::{Controls, Integrator, SingleTrack, VehicleParams, CHANNELS};
 
 /// The paper's model, the Fiala tyre on a wet road, and the Fiala tyre
 /// with a roll term.
@@ -38,4 +41,44 @@ pub fn numeric_jacobian<const R: usize, const C: usize>(
         j.set_column(c, &((g(&up) - g(&down)) / (2.0 * step)));
     }
     j
+}
+
+/// Checks a four-state model's analytic Jacobians (SPEC §1.3) against
+/// [`numeric_jacobian`] on every variant of [`model_variants`], both
+/// integrators and two step lengths, at states of small and large slip
+/// with the fourth state at zero and away from it; returns the last
+/// measurement Jacobian of each model for the caller's own checks.
+pub fn check_augmented_jacobians<M>(
+    make: impl Fn(SingleTrack) -> M,
+) -> Vec<SMatrix<f64, CHANNELS, AUGMENTED_STATES>>
+where
+    M: Model<AUGMENTED_STATES, CHANNELS, Input = Controls>,
+{
+    let w = Controls { steer: 0.02, ax: 0.5 };
+    let mut measurement_jacobians = Vec::new();
+    for base in model_variants() {
+        for integrator in [Integrator::Euler, Integrator::Rk4] {
+            let model = make(base.with_discretisation(0.02, 1.0, integrator));
+            for x in [
+                AugmentedVector::new(0.3, 0.02, 15.0, 0.0),
+                AugmentedVector::new(0.3, 0.11, 15.0, 0.3),
+                AugmentedVector::new(0.6, 0.25, 12.0, -0.4),
+                AugmentedVector::new(-0.1, -0.05, 3.0, 0.2),
+            ] {
+                for dt in [0.01, 0.07] {
+                    let analytic = model.transition_jacobian(&x, &w, dt);
+                    let numeric = numeric_jacobian(|s| model.transition(s, &w, dt), &x);
+                    assert!((analytic - numeric).abs().max() < 1e-5, "{analytic} vs {numeric}");
+                }
+                let analytic = model.measurement_jacobian(&x, &w);
+                let numeric = numeric_jacobian(|s| model.measure(s, &w), &x);
+                assert!(
+                    (analytic - numeric).abs().max() < 1e-3 * numeric.abs().max(),
+                    "{analytic} vs {numeric}"
+                );
+                measurement_jacobians.push(analytic);
+            }
+        }
+    }
+    measurement_jacobians
 }
