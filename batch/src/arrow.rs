@@ -174,8 +174,8 @@ pub fn run_batches(schema: &Schema, batches: Batches, options: &ArrowOptions) ->
         .num_threads(options.jobs)
         .build()
         .map_err(|e| format!("cannot start {} worker threads: {e}", options.jobs))?;
-    let workers: Vec<Mutex<Worker>> = (0..options.jobs).map(|_| Mutex::new(engine.worker())).collect();
     let done = pool.install(|| {
+        let workers = engine.thread_workers();
         buckets
             .into_par_iter()
             .filter(|b| !b.is_empty())
@@ -246,16 +246,10 @@ fn estimate_bucket(
         progress: &progress,
         vehicles_done: &vehicles_done,
     };
-    let slot = rayon::current_thread_index().unwrap_or(0) % workers.len().max(1);
-    let mut guard = workers[slot].try_lock().ok();
-    let mut own = None;
-    let worker = match guard.as_deref_mut() {
-        Some(worker) => worker,
-        None => own.insert(engine.worker()),
-    };
     let mut rows = bucket.sort().map_err(fail)?.into_rows();
-    let stats = engine.run(worker, &mut rows, &mut sink).map_err(fail)?;
-    drop(guard);
+    let stats = engine
+        .with_thread_worker(workers, |worker| engine.run(worker, &mut rows, &mut sink))
+        .map_err(fail)?;
     let BucketSink {
         part,
         estimates,

@@ -41,7 +41,7 @@
 //! the memory budget.
 
 use std::io;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use sideslip_estimator::batch::{Lanes, Mode};
 use sideslip_estimator::identify::{identify, Identification, IdentifyConfig, IdentifyError};
@@ -275,6 +275,13 @@ impl Engine {
         Ok(self)
     }
 
+    /// The same engine with lanes groups of at most `group_rows` rows
+    /// (raised to [`MAX_LANE_ROWS`]); the results do not depend on it.
+    pub fn with_group_rows(mut self, group_rows: usize) -> Self {
+        self.group_rows = group_rows.max(self.max_lane_rows);
+        self
+    }
+
     /// The same engine with smaller limits, to exercise them in tests:
     /// `max_log_samples` for both the smoothing pieces and the
     /// identification.
@@ -300,6 +307,28 @@ impl Engine {
     /// Fresh buffers for one worker thread.
     pub fn worker(&self) -> Worker {
         Worker::default()
+    }
+
+    /// One set of worker buffers per thread of the current rayon pool, for
+    /// [`Engine::with_thread_worker`].
+    pub fn thread_workers(&self) -> Vec<Mutex<Worker>> {
+        (0..rayon::current_num_threads().max(1))
+            .map(|_| Mutex::new(self.worker()))
+            .collect()
+    }
+
+    /// Calls `f` with this rayon thread's worker of `workers` (one per
+    /// thread, [`Engine::thread_workers`]), so that its buffers and
+    /// smoother are reused from bucket to bucket; with fresh buffers
+    /// should that worker be taken (a thread that stole another bucket
+    /// while it waited inside one) or poisoned. Which worker runs a
+    /// bucket never changes its results.
+    pub fn with_thread_worker<R>(&self, workers: &[Mutex<Worker>], f: impl FnOnce(&mut Worker) -> R) -> R {
+        let slot = rayon::current_thread_index().unwrap_or(0) % workers.len().max(1);
+        match workers.get(slot).and_then(|w| w.try_lock().ok()) {
+            Some(mut worker) => f(&mut worker),
+            None => f(&mut self.worker()),
+        }
     }
 
     /// Runs every vehicle of `rows` and hands the results to `sink`. `rows`

@@ -8,24 +8,27 @@
 //!    bucketed layout ([`repartition`], SPEC §7.6) only the buckets that can
 //!    hold the partition's vehicles, and the bytes read are counted. Rows
 //!    of the vehicles of this `--partition` are appended as compact binary
-//!    records to bucket files chosen by the top bits of the FNV-1a 64 hash
-//!    of the vehicle id ([`spill`]), in a temporary directory beside the
+//!    records to buckets chosen by the top bits of the FNV-1a 64 hash of
+//!    the vehicle id ([`spill`]): kept in memory when the log's records are
+//!    expected to fit half of `--memory-budget` (and as long as they do),
+//!    else written to bucket files in a temporary directory beside the
 //!    output. Rows that do not parse are counted by reason with their file
 //!    and line ([`report`]).
-//! 2. **Sort and estimate.** The buckets are processed in parallel
-//!    (`--jobs`). Each is sorted by (id hash, id, time, file, line): in
-//!    memory if its rows fit the worker's share of `--memory-budget`,
-//!    otherwise by an external merge sort of sorted runs. Its rows then
-//!    stream through the filters ([`estimate`]): groups of vehicles stepped
-//!    together in the estimator's lanes, or one tracker per vehicle, or
-//!    with `--smooth` the smoother over each vehicle's log; and with
-//!    `--identify` each vehicle's log through the re-identification of its
-//!    cornering stiffnesses ([`identify`]), and with `--tune` of its noise
-//!    ([`tune`]). Its estimates go to a part file
-//!    ([`output`]).
-//! 3. **Join.** The parts are joined in bucket order into the output, which
-//!    is renamed into place when complete (and the identification table
-//!    likewise).
+//! 2. **Sort, estimate and join.** The workers take the buckets in index
+//!    order (`--jobs` at a time). Each is sorted by (id hash, id, time,
+//!    file, line): in memory if its rows fit the worker's share of the
+//!    budget, otherwise by an external merge sort of sorted runs. Its rows
+//!    then stream through the filters ([`estimate`]): groups of vehicles
+//!    stepped together in the estimator's lanes, or one tracker per
+//!    vehicle, or with `--smooth` the smoother over each vehicle's log; and
+//!    with `--identify` each vehicle's log through the re-identification of
+//!    its cornering stiffnesses ([`identify`]), and with `--tune` of its
+//!    noise ([`tune`]). Its estimates ([`output`]: in memory, or in a part
+//!    file for a bucket too large to sort in memory or with no room to
+//!    wait) are joined into the output in bucket order as soon as the
+//!    buckets before it are ([`join`]), a Parquet output's row groups
+//!    encoded by the workers while others estimate; the output is renamed
+//!    into place when complete (and the identification table likewise).
 //!
 //! The output is therefore grouped by vehicle, in ascending id hash (then
 //! id), each vehicle's estimates in time order: the same bytes for any
@@ -41,6 +44,7 @@ pub mod arrow;
 pub mod estimate;
 pub mod identify;
 pub mod input;
+pub mod join;
 pub mod output;
 pub mod repartition;
 pub mod report;
@@ -49,7 +53,7 @@ pub mod tune;
 
 use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -66,9 +70,12 @@ use sideslip_proto::partition::{fnv1a64, Partition};
 use estimate::{Engine, EngineStats, EstimateSink, Identified, Worker, GROUP_BYTES_PER_ROW};
 use identify::{failure_status, TablePart};
 use input::{CsvPieces, InputFile, InputFormat, ReadCounter, Rows};
-use output::{OutputFormat, PartWriter};
+use join::OrderedJoin;
+use output::{BucketOutput, OutputFormat, PartWriter};
 use report::{reason_of_parse_error, reason_of_sample_error, IdentifyReport, InputRead, Rejections, Summary};
-use spill::{sort_bucket, Buckets, Origin, SortStats, SpilledBucket, SORT_BYTES_PER_ROW};
+use spill::{
+    sort_bucket, Buckets, Origin, SortStats, SpilledBucket, SORT_BYTES_PER_ROW, SPILL_BYTES_PER_ROW,
+};
 
 /// Everything a batch run needs.
 #[derive(Debug, Clone)]
@@ -110,8 +117,14 @@ pub struct IdentifyOptions {
 
 /// The most buckets a run spills into (2^8).
 const MAX_BUCKET_BITS: u32 = 8;
-/// Estimated CSV bytes per row, used only to choose the number of buckets.
+/// Estimated CSV bytes per row, used only to choose the number of buckets
+/// (low, so that buckets are rather too many than too large).
 const CSV_BYTES_PER_ROW: u64 = 60;
+/// CSV bytes of a typical row (a sample log without truth columns is about
+/// 110, with them about 185), used only to choose whether the spilled
+/// records are kept in memory: should there be more, the memory they are
+/// given still bounds them.
+const CSV_BYTES_PER_ROW_TYPICAL: u64 = 110;
 
 /// Runs the batch and returns its summary.
 pub fn run(options: &Options) -> Result<Summary, String> {
@@ -119,16 +132,12 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     if options.jobs == 0 {
         return Err("--jobs must be at least 1".into());
     }
-    let per_worker = (options.memory_budget / options.jobs as u64).max(1);
-    // The sort holds up to three quarters of a worker's share, the lanes
-    // group the last quarter (the spill buffers of pass 1 are gone by then).
-    let group_rows = usize::try_from(per_worker / 4 / GROUP_BYTES_PER_ROW as u64).unwrap_or(usize::MAX);
     // Every tracker (and smoother) can be made: checked before any work.
     let engine = Engine::new(
         options.tracker,
         options.smooth,
         options.identify.as_ref().map(|i| i.config),
-        group_rows,
+        0,
     )?
     .with_tuning(options.identify.as_ref().and_then(|i| i.tune))?;
     if options.smooth.is_some() || options.identify.is_some() {
@@ -142,9 +151,12 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     }
     let read_bytes = ReadCounter::default();
     // Fail before any work if an input is not a sample log at all.
+    let mut expected_rows = 0;
     for f in files {
-        Rows::open_counted(f, &read_bytes)?;
+        expected_rows += expected_rows_of(f, &Rows::open_counted(f, &read_bytes)?);
     }
+    let budget = Budget::of(options, expected_rows);
+    let engine = engine.with_group_rows(budget.group_rows);
     if let Some(identify) = &options.identify {
         identify::prepare_dir(&identify.dir)?;
     }
@@ -153,19 +165,18 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         .build()
         .map_err(|e| format!("cannot start {} worker threads: {e}", options.jobs))?;
     let scratch = Scratch::create(&options.output)?;
-    let max_rows = usize::try_from(per_worker * 3 / 4 / SORT_BYTES_PER_ROW as u64)
-        .unwrap_or(usize::MAX)
-        .max(1024);
+    let max_rows = budget.max_rows;
     let bits = options
         .bucket_bits
         .unwrap_or_else(|| choose_bucket_bits(files, max_rows, options.jobs));
     // Each reading thread holds one buffer per bucket: a quarter of its share.
-    let flush_bytes = usize::try_from(per_worker / 4 / (1u64 << bits))
+    let flush_bytes = usize::try_from(budget.per_worker / 4 / (1u64 << bits))
         .unwrap_or(usize::MAX)
         .clamp(1024, 64 * 1024);
 
     let buckets = Buckets::create(&scratch.dir, bits, flush_bytes)
-        .map_err(|e| format!("cannot create spill files in {}: {e}", scratch.dir.display()))?;
+        .map_err(|e| format!("cannot create spill files in {}: {e}", scratch.dir.display()))?
+        .hold_in_memory(budget.held_records);
     let reading = Instant::now();
     let read = pool.install(|| spill_inputs(files, &buckets, options, &read_bytes))?;
     let spilled = buckets
@@ -173,14 +184,22 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         .map_err(|e| format!("cannot write spill files in {}: {e}", scratch.dir.display()))?;
 
     let estimating = Instant::now();
-    let estimated =
-        pool.install(|| estimate_buckets(&spilled, &scratch.dir, max_rows, &engine, options, read.samples))?;
-    let joining = Instant::now();
-
-    let parts: Vec<PathBuf> = estimated.iter().map(|b| b.part.clone()).collect();
     let staged = scratch.dir.join("output");
-    // The Parquet join encodes row groups on the workers.
-    pool.install(|| output::join(&parts, options.format, &staged))?;
+    // The buckets are joined into the output as they are done.
+    let join = OrderedJoin::create(&staged, options.format, budget.waiting)?;
+    let estimated = pool.install(|| {
+        let bucket = BucketPass {
+            dir: &scratch.dir,
+            max_rows,
+            max_output_rows: budget.max_output_rows,
+            engine: &engine,
+            options,
+            join: &join,
+        };
+        estimate_buckets(&spilled, &bucket, read.samples)
+    })?;
+    let joining = Instant::now();
+    pool.install(|| join.finish(spilled.len()))?;
     std::fs::rename(&staged, &options.output)
         .map_err(|e| format!("cannot move the output to {}: {e}", options.output.display()))?;
     let identified = match &options.identify {
@@ -258,6 +277,66 @@ pub fn run(options: &Options) -> Result<Summary, String> {
         engine: stats,
         identify: identify_report,
     })
+}
+
+/// How a run shares `--memory-budget` out.
+///
+/// When the records of the expected rows fit half the budget, they are
+/// kept in memory from the reading pass to the sorting (and never written
+/// to disk), and each worker's share of the other half holds, at once, a
+/// bucket's sorted rows (a half), its estimates (a quarter; a bucket with
+/// more goes through its part file), a lanes group (an eighth) and
+/// estimates waiting for the join (an eighth). Otherwise no records are
+/// held and the shares are of the whole budget. The reading threads'
+/// buffers (a quarter of each share of the whole budget) are gone by the
+/// time the buckets are sorted.
+struct Budget {
+    /// A worker's share of the budget (the whole budget over the jobs).
+    per_worker: u64,
+    /// Most bytes of spilled records kept in memory.
+    held_records: u64,
+    /// Most rows a bucket sorts in memory.
+    max_rows: usize,
+    /// Most rows of a bucket whose estimates are held in memory.
+    max_output_rows: usize,
+    /// Most rows of a lanes group.
+    group_rows: usize,
+    /// Most bytes of estimates waiting for the join, all workers together.
+    waiting: u64,
+}
+
+impl Budget {
+    fn of(options: &Options, expected_rows: u64) -> Budget {
+        let budget = options.memory_budget;
+        let jobs = options.jobs.max(1) as u64;
+        let per_worker = (budget / jobs).max(1);
+        let records = expected_rows.saturating_mul(SPILL_BYTES_PER_ROW as u64);
+        let held_records = if records <= budget / 2 { budget / 2 } else { 0 };
+        let working = budget - held_records;
+        let share = (working / jobs).max(1);
+        let rows = |bytes: u64, per_row: usize| usize::try_from(bytes / per_row as u64).unwrap_or(usize::MAX);
+        Budget {
+            per_worker,
+            held_records,
+            max_rows: rows(share / 2, SORT_BYTES_PER_ROW).max(1024),
+            max_output_rows: rows(share / 4, output::memory_bytes_per_row(options.format)),
+            group_rows: rows(share / 8, GROUP_BYTES_PER_ROW),
+            waiting: working / 8,
+        }
+    }
+}
+
+/// The rows an input is expected to hold: a Parquet file's from its footer,
+/// a CSV file's from its size (at [`CSV_BYTES_PER_ROW_TYPICAL`]).
+fn expected_rows_of(file: &InputFile, rows: &Rows) -> u64 {
+    match rows {
+        #[cfg(feature = "parquet")]
+        Rows::Parquet(reader) => reader.num_rows(),
+        Rows::Csv(_) => match file.format {
+            InputFormat::CsvGz => file.len * 5 / CSV_BYTES_PER_ROW_TYPICAL,
+            _ => file.len / CSV_BYTES_PER_ROW_TYPICAL,
+        },
+    }
 }
 
 /// Enough buckets that each is expected to sort in memory, and at least
@@ -529,7 +608,8 @@ fn read_rows(
 
 /// One bucket after estimation.
 struct EstimatedBucket {
-    part: PathBuf,
+    /// Its index.
+    index: usize,
     estimates: u64,
     sort: SortStats,
     stats: EngineStats,
@@ -631,102 +711,152 @@ impl EstimateSink for BucketSink<'_> {
     }
 }
 
-/// Pass 2: sorts every bucket and runs its vehicles through `engine`.
+/// What pass 2 needs for every bucket.
+struct BucketPass<'a> {
+    /// The run's temporary directory.
+    dir: &'a Path,
+    /// Most rows a bucket sorts in memory.
+    max_rows: usize,
+    /// Most rows of a bucket whose estimates are held in memory.
+    max_output_rows: usize,
+    engine: &'a Engine,
+    options: &'a Options,
+    join: &'a OrderedJoin,
+}
+
+/// Pass 2: sorts every bucket, runs its vehicles through the engine and
+/// hands its estimates to the join. The workers take the buckets in index
+/// order, so that the join (in the same order) has few to hold while it
+/// waits for an earlier one.
 fn estimate_buckets(
     buckets: &[SpilledBucket],
-    dir: &Path,
-    max_rows: usize,
-    engine: &Engine,
-    options: &Options,
+    pass: &BucketPass<'_>,
     samples: u64,
 ) -> Result<Vec<EstimatedBucket>, String> {
     let progress = bar(
-        options,
+        pass.options,
         Some(samples),
         "estimating [{bar:40}] {pos}/{len} samples, {msg} vehicles done, {elapsed} elapsed, ETA {eta}",
     );
     let vehicles_done = AtomicU64::new(0);
     // One set of buffers (and smoother) per worker thread, reused by its
     // buckets.
-    let workers: Vec<Mutex<Worker>> = (0..rayon::current_num_threads())
-        .map(|_| Mutex::new(engine.worker()))
-        .collect();
-    let results = buckets
-        .par_iter()
-        .filter(|b| b.rows > 0)
-        .map(|bucket| {
-            let part = dir.join(format!("part-{:05}", bucket.index));
-            let fail = |e: io::Error| format!("bucket {} ({}): {e}", bucket.index, bucket.path.display());
-            let identify = match &options.identify {
-                Some(identify) => Some(BucketIdentify {
-                    dir: Some(&identify.dir),
-                    configs: Vec::new(),
-                    config: engine.config(),
-                    table: TablePart::create(&dir.join(format!("identify-{:05}", bucket.index)))
-                        .map_err(fail)?,
-                    tuning: match identify.tune {
-                        Some(_) => Some(
-                            TablePart::create(&dir.join(format!("tune-{:05}", bucket.index)))
-                                .map_err(fail)?,
-                        ),
-                        None => None,
-                    },
-                    report: IdentifyReport::default(),
-                }),
+    let workers = pass.engine.thread_workers();
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let threads = rayon::current_num_threads().min(buckets.len()).max(1);
+    let done = (0..threads)
+        .into_par_iter()
+        .with_max_len(1)
+        .map(|_| {
+            let mut done = Vec::new();
+            while !failed.load(Ordering::Relaxed) {
+                let Some(bucket) = buckets.get(next.fetch_add(1, Ordering::Relaxed)) else {
+                    break;
+                };
+                match estimate_bucket(bucket, pass, &workers, &progress, &vehicles_done) {
+                    Ok(b) => done.extend(b),
+                    Err(e) => {
+                        failed.store(true, Ordering::Relaxed);
+                        return Err(e);
+                    }
+                }
+            }
+            Ok(done)
+        })
+        .collect::<Result<Vec<Vec<EstimatedBucket>>, String>>();
+    progress.finish_and_clear();
+    let mut done: Vec<EstimatedBucket> = done?.into_iter().flatten().collect();
+    done.sort_by_key(|b| b.index);
+    Ok(done)
+}
+
+/// Sorts one bucket, runs its vehicles and hands its estimates to the
+/// join; `None` for an empty bucket.
+fn estimate_bucket(
+    bucket: &SpilledBucket,
+    pass: &BucketPass<'_>,
+    workers: &[Mutex<Worker>],
+    progress: &ProgressBar,
+    vehicles_done: &AtomicU64,
+) -> Result<Option<EstimatedBucket>, String> {
+    let (options, engine, dir) = (pass.options, pass.engine, pass.dir);
+    if bucket.rows == 0 {
+        std::fs::remove_file(&bucket.path).ok();
+        pass.join.deliver(bucket.index, BucketOutput::Empty)?;
+        return Ok(None);
+    }
+    let part = dir.join(format!("part-{:05}", bucket.index));
+    let fail = |e: io::Error| format!("bucket {} ({}): {e}", bucket.index, bucket.path.display());
+    let identify = match &options.identify {
+        Some(identify) => Some(BucketIdentify {
+            dir: Some(&identify.dir),
+            configs: Vec::new(),
+            config: engine.config(),
+            table: TablePart::create(&dir.join(format!("identify-{:05}", bucket.index))).map_err(fail)?,
+            tuning: match identify.tune {
+                Some(_) => {
+                    Some(TablePart::create(&dir.join(format!("tune-{:05}", bucket.index))).map_err(fail)?)
+                }
                 None => None,
-            };
-            let mut sink = BucketSink {
-                part: PartWriter::create(&part, options.format).map_err(fail)?,
-                estimates: 0,
-                rejections: Rejections::default(),
-                identify,
-                progress: &progress,
-                vehicles_done: &vehicles_done,
-            };
-            // This thread's buffers; fresh ones should they be taken (a
-            // thread that stole another bucket while waiting) or poisoned.
-            let slot = rayon::current_thread_index().unwrap_or(0) % workers.len().max(1);
-            let mut guard = workers[slot].try_lock().ok();
-            let mut own = None;
-            let worker = match guard.as_deref_mut() {
-                Some(worker) => worker,
-                None => own.insert(engine.worker()),
-            };
-            let mut stats = EngineStats::default();
-            let sorted = sort_bucket(bucket, max_rows, &mut |rows| {
+            },
+            report: IdentifyReport::default(),
+        }),
+        None => None,
+    };
+    // A bucket's estimates are held in memory, or for a larger bucket
+    // written to its part file.
+    let writer = if bucket.rows <= pass.max_output_rows as u64 {
+        PartWriter::memory(options.format)
+    } else {
+        PartWriter::create(&part, options.format)
+    };
+    let mut sink = BucketSink {
+        part: writer.map_err(fail)?,
+        estimates: 0,
+        rejections: Rejections::default(),
+        identify,
+        progress,
+        vehicles_done,
+    };
+    let mut stats = EngineStats::default();
+    let sorted = engine
+        .with_thread_worker(workers, |worker| {
+            sort_bucket(bucket, pass.max_rows, &mut |rows| {
                 stats += engine.run(worker, rows, &mut sink)?;
                 Ok(())
             })
-            .map_err(fail)?;
-            drop(guard);
-            let BucketSink {
-                part: writer,
-                estimates,
-                rejections,
-                identify,
-                ..
-            } = sink;
-            writer.finish().map_err(fail)?;
-            let (table, tuning, identify) = match identify {
-                Some(id) => (
-                    Some(id.table.finish().map_err(fail)?),
-                    id.tuning.map(TablePart::finish).transpose().map_err(fail)?,
-                    Some(id.report),
-                ),
-                None => (None, None, None),
-            };
-            Ok(EstimatedBucket {
-                part,
-                estimates,
-                sort: sorted,
-                stats,
-                rejections,
-                table,
-                tuning,
-                identify,
-            })
         })
-        .collect::<Result<Vec<_>, String>>();
-    progress.finish_and_clear();
-    results
+        .map_err(fail)?;
+    let BucketSink {
+        part: writer,
+        estimates,
+        rejections,
+        identify,
+        ..
+    } = sink;
+    let output = writer.finish().map_err(fail)?;
+    if let Some(output) = pass.join.deliver(bucket.index, output)? {
+        // No room for it to wait: through its part file.
+        let output = output.into_part(&part).map_err(fail)?;
+        pass.join.deliver(bucket.index, output)?;
+    }
+    let (table, tuning, identify) = match identify {
+        Some(id) => (
+            Some(id.table.finish().map_err(fail)?),
+            id.tuning.map(TablePart::finish).transpose().map_err(fail)?,
+            Some(id.report),
+        ),
+        None => (None, None, None),
+    };
+    Ok(Some(EstimatedBucket {
+        index: bucket.index,
+        estimates,
+        sort: sorted,
+        stats,
+        rejections,
+        table,
+        tuning,
+        identify,
+    }))
 }

@@ -1,20 +1,23 @@
-//! The estimate log a batch run writes (SPEC §7, CSV or Parquet).
+//! The estimate log a batch run writes (SPEC §7, CSV or Parquet): each
+//! bucket's part of it.
 //!
-//! Each bucket's estimates go to a part file while the buckets are
-//! estimated in parallel: CSV text for a CSV output (formatted on the
-//! workers), compact binary records for a Parquet output. The parts are
-//! then joined in bucket order into one file, written under a temporary
-//! name beside the output and renamed into place when complete.
+//! Each bucket's estimates are collected while the buckets are estimated
+//! in parallel: CSV text for a CSV output (formatted on the workers), the
+//! estimates themselves for a Parquet output, in memory when the bucket was
+//! sorted in memory, else in a part file (CSV text, or compact binary
+//! records). [`crate::join`] joins them in bucket order into one file,
+//! written under a temporary name beside the output and renamed into place
+//! when complete.
 
 use std::fs::File;
-use std::io::{self, BufRead, BufReader, BufWriter, Write};
+use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use sideslip_estimator::Estimate;
 use sideslip_proto::csvlog::EstimateLogWriter;
 #[cfg(feature = "parquet")]
-use sideslip_proto::parquetlog::{ColumnEncoder, EstimateColumns, EstimateRowGroups, ROW_GROUP_ROWS};
+use sideslip_proto::parquetlog::{EstimateColumns, ROW_GROUP_ROWS};
 use sideslip_proto::VehicleId;
 
 use sideslip_convert::wire_estimate;
@@ -47,16 +50,62 @@ impl OutputFormat {
     }
 }
 
+/// Bytes of memory one estimate takes in a part held in memory
+/// ([`PartWriter::memory`]), to size the buckets: the estimate itself for a
+/// Parquet output, its CSV text (up to 14 shortest round-trip floats and
+/// the id; about 200 bytes) for a CSV output.
+pub fn memory_bytes_per_row(format: OutputFormat) -> usize {
+    match format {
+        OutputFormat::Csv => 256,
+        OutputFormat::Parquet => std::mem::size_of::<Estimate>(),
+    }
+}
+
 /// Why a build without the `parquet` feature refuses a Parquet log.
 pub const NO_PARQUET: &str = "this build of sideslip has no Parquet support; \
     rebuild with `cargo build --release -p sideslip --features parquet`, or use CSV";
 
+/// Where a CSV part goes: a part file, or memory.
+pub enum PartText {
+    /// A part file.
+    File(BufWriter<File>, PathBuf),
+    /// Memory.
+    Memory(Vec<u8>),
+}
+
+impl Write for PartText {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        match self {
+            PartText::File(out, _) => out.write(buf),
+            PartText::Memory(text) => text.write(buf),
+        }
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> io::Result<()> {
+        match self {
+            PartText::File(out, _) => out.write_all(buf),
+            PartText::Memory(text) => {
+                text.extend_from_slice(buf);
+                Ok(())
+            }
+        }
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        match self {
+            PartText::File(out, _) => out.flush(),
+            PartText::Memory(_) => Ok(()),
+        }
+    }
+}
+
 /// One bucket's estimates on their way to the output.
 pub enum PartWriter {
-    /// CSV rows (after a header line, which [`join`] drops).
+    /// CSV rows (after a header line, which the join drops), in a part
+    /// file or in memory.
     Csv {
-        /// The part file's CSV writer.
-        writer: EstimateLogWriter<BufWriter<File>>,
+        /// The part's CSV writer.
+        writer: EstimateLogWriter<PartText>,
         /// The id of the vehicle being written, validated once.
         current: Option<(Arc<str>, VehicleId)>,
     },
@@ -64,8 +113,17 @@ pub enum PartWriter {
     Binary {
         /// The part file.
         out: BufWriter<File>,
+        /// Its path.
+        path: PathBuf,
         /// One record, reused.
         record: Vec<u8>,
+    },
+    /// The estimates of a Parquet output, in memory.
+    Estimates {
+        /// The bucket's vehicles in order, with their number of estimates.
+        vehicles: Vec<(Arc<str>, usize)>,
+        /// The estimates, vehicle after vehicle.
+        estimates: Vec<Estimate>,
     },
     /// Arrow record batches in memory ([`crate::arrow`]).
     #[cfg(feature = "parquet")]
@@ -83,12 +141,28 @@ impl PartWriter {
         let file = BufWriter::with_capacity(64 * 1024, File::create(path)?);
         Ok(match format {
             OutputFormat::Csv => PartWriter::Csv {
-                writer: EstimateLogWriter::new(file)?,
+                writer: EstimateLogWriter::new(PartText::File(file, path.to_owned()))?,
                 current: None,
             },
             OutputFormat::Parquet => PartWriter::Binary {
                 out: file,
+                path: path.to_owned(),
                 record: Vec::with_capacity(160),
+            },
+        })
+    }
+
+    /// A part held in memory until it is joined ([`crate::join`]): CSV
+    /// text, or the estimates themselves for a Parquet output.
+    pub fn memory(format: OutputFormat) -> io::Result<PartWriter> {
+        Ok(match format {
+            OutputFormat::Csv => PartWriter::Csv {
+                writer: EstimateLogWriter::new(PartText::Memory(Vec::new()))?,
+                current: None,
+            },
+            OutputFormat::Parquet => PartWriter::Estimates {
+                vehicles: Vec::new(),
+                estimates: Vec::new(),
             },
         })
     }
@@ -108,10 +182,18 @@ impl PartWriter {
                 };
                 writer.write(id, &wire_estimate(e))
             }
-            PartWriter::Binary { out, record } => {
+            PartWriter::Binary { out, record, .. } => {
                 record.clear();
                 encode_estimate(vehicle, e, record);
                 out.write_all(record)
+            }
+            PartWriter::Estimates { vehicles, estimates } => {
+                match vehicles.last_mut() {
+                    Some((v, count)) if Arc::ptr_eq(v, vehicle) => *count += 1,
+                    _ => vehicles.push((vehicle.clone(), 1)),
+                }
+                estimates.push(*e);
+                Ok(())
             }
             #[cfg(feature = "parquet")]
             PartWriter::Batches { columns, batches } => {
@@ -160,13 +242,90 @@ impl PartWriter {
         }
     }
 
-    /// Flushes and closes the part.
-    pub fn finish(self) -> io::Result<()> {
+    /// Flushes and closes the part; what it holds for the join.
+    pub fn finish(self) -> io::Result<BucketOutput> {
         match self {
-            PartWriter::Csv { writer, .. } => writer.into_inner()?.flush(),
-            PartWriter::Binary { mut out, .. } => out.flush(),
+            PartWriter::Csv { writer, .. } => match writer.into_inner()? {
+                PartText::File(mut out, path) => {
+                    out.flush()?;
+                    Ok(BucketOutput::Part(path))
+                }
+                PartText::Memory(text) => Ok(BucketOutput::Csv {
+                    body: text.iter().position(|&b| b == b'\n').map_or(0, |i| i + 1),
+                    text,
+                }),
+            },
+            PartWriter::Binary { mut out, path, .. } => {
+                out.flush()?;
+                Ok(BucketOutput::Part(path))
+            }
+            PartWriter::Estimates { vehicles, estimates } => {
+                Ok(BucketOutput::Estimates { vehicles, estimates })
+            }
             #[cfg(feature = "parquet")]
-            PartWriter::Batches { .. } => Ok(()),
+            PartWriter::Batches { .. } => Ok(BucketOutput::Empty),
+        }
+    }
+}
+
+/// One bucket's estimates, finished, for the join ([`crate::join`]).
+pub enum BucketOutput {
+    /// The bucket had no rows.
+    Empty,
+    /// A part file ([`PartWriter::create`]).
+    Part(PathBuf),
+    /// CSV text in memory: a header line, then the rows from `body` on.
+    Csv {
+        /// The text.
+        text: Vec<u8>,
+        /// Where the rows start.
+        body: usize,
+    },
+    /// The estimates of a Parquet output in memory.
+    Estimates {
+        /// The vehicles in order, with their number of estimates.
+        vehicles: Vec<(Arc<str>, usize)>,
+        /// The estimates, vehicle after vehicle.
+        estimates: Vec<Estimate>,
+    },
+}
+
+impl BucketOutput {
+    /// Bytes it holds in memory (about).
+    pub fn memory_bytes(&self) -> u64 {
+        match self {
+            BucketOutput::Empty | BucketOutput::Part(_) => 0,
+            BucketOutput::Csv { text, .. } => text.capacity() as u64,
+            BucketOutput::Estimates { vehicles, estimates } => {
+                (estimates.capacity() * std::mem::size_of::<Estimate>()
+                    + vehicles.capacity() * std::mem::size_of::<(Arc<str>, usize)>()) as u64
+            }
+        }
+    }
+
+    /// The same output in the part file at `path` (an output held in
+    /// memory is written there; a part file or nothing stays as it is).
+    pub fn into_part(self, path: &Path) -> io::Result<BucketOutput> {
+        match self {
+            BucketOutput::Empty | BucketOutput::Part(_) => Ok(self),
+            BucketOutput::Csv { text, .. } => {
+                std::fs::write(path, text)?;
+                Ok(BucketOutput::Part(path.to_owned()))
+            }
+            BucketOutput::Estimates { vehicles, estimates } => {
+                let mut out = BufWriter::with_capacity(64 * 1024, File::create(path)?);
+                let mut record = Vec::with_capacity(160);
+                let mut rows = estimates.iter();
+                for (vehicle, count) in &vehicles {
+                    for e in rows.by_ref().take(*count) {
+                        record.clear();
+                        encode_estimate(vehicle, e, &mut record);
+                        out.write_all(&record)?;
+                    }
+                }
+                out.flush()?;
+                Ok(BucketOutput::Part(path.to_owned()))
+            }
         }
     }
 }
@@ -187,9 +346,9 @@ fn encode_estimate(vehicle: &str, e: &Estimate, out: &mut Vec<u8>) {
 /// Reads back one record of [`encode_estimate`] into `id` and the
 /// estimate; `None` at the end of the part.
 #[cfg(any(feature = "parquet", test))]
-fn decode_estimate(r: &mut impl BufRead, id: &mut Vec<u8>) -> io::Result<Option<Estimate>> {
+pub(crate) fn decode_estimate(r: &mut impl io::BufRead, id: &mut Vec<u8>) -> io::Result<Option<Estimate>> {
     use crate::spill::{read_array, record_start};
-    fn f64_of(r: &mut impl BufRead) -> io::Result<f64> {
+    fn f64_of(r: &mut impl io::BufRead) -> io::Result<f64> {
         Ok(f64::from_le_bytes(read_array(r)?))
     }
     let Some(len) = record_start(r)? else {
@@ -217,146 +376,6 @@ fn decode_estimate(r: &mut impl BufRead, id: &mut Vec<u8>) -> io::Result<Option<
         iterations: iterations[0],
         flags: u32::from_le_bytes(flags),
     }))
-}
-
-/// Joins `parts` (in order) into the estimate log at `path`, removing each
-/// part once copied.
-pub fn join(parts: &[PathBuf], format: OutputFormat, path: &Path) -> Result<(), String> {
-    let fail = |e: &dyn std::fmt::Display| format!("cannot write {}: {e}", path.display());
-    let file = File::create(path).map_err(|e| fail(&e))?;
-    let mut out = BufWriter::with_capacity(256 * 1024, file);
-    match format {
-        OutputFormat::Csv => {
-            EstimateLogWriter::new(&mut out).map_err(|e| fail(&e))?;
-            for part in parts {
-                let mut reader =
-                    BufReader::with_capacity(256 * 1024, File::open(part).map_err(|e| fail(&e))?);
-                let mut header = Vec::new();
-                reader.read_until(b'\n', &mut header).map_err(|e| fail(&e))?;
-                io::copy(&mut reader, &mut out).map_err(|e| fail(&e))?;
-                drop(reader);
-                std::fs::remove_file(part).map_err(|e| fail(&e))?;
-            }
-            out.flush().map_err(|e| fail(&e))?;
-            out.get_ref().sync_all().map_err(|e| fail(&e))?;
-        }
-        #[cfg(not(feature = "parquet"))]
-        OutputFormat::Parquet => return Err(fail(&NO_PARQUET)),
-        #[cfg(feature = "parquet")]
-        OutputFormat::Parquet => {
-            let out = join_parquet(parts, out).map_err(|e| fail(&e))?;
-            let file = out.into_inner().map_err(|e| fail(&e.error()))?;
-            file.sync_all().map_err(|e| fail(&e))?;
-        }
-    }
-    Ok(())
-}
-
-/// Joins the binary `parts` into a Parquet estimate log on `out`, removing
-/// each part once read. The records are read into row groups of
-/// [`ROW_GROUP_ROWS`] rows on this thread, a wave of one row group per
-/// worker at a time; while the next wave is read, the columns of the wave
-/// before are encoded in parallel (on the current rayon pool). The bytes
-/// are those of one
-/// [`EstimateParquetWriter`](sideslip_proto::parquetlog::EstimateParquetWriter)
-/// fed the same rows.
-#[cfg(feature = "parquet")]
-fn join_parquet<W: Write + Send>(parts: &[PathBuf], out: W) -> Result<W, String> {
-    use rayon::prelude::*;
-    let text = |e: &dyn std::fmt::Display| e.to_string();
-    let mut writer = EstimateRowGroups::new(out).map_err(|e| text(&e))?;
-    let wave = rayon::current_num_threads().max(1);
-    let mut source = PartRows::new(parts);
-    let mut groups = source.read_wave(wave)?;
-    while !groups.is_empty() {
-        let encoders = groups
-            .iter_mut()
-            .map(|rows| writer.encoders(rows))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| text(&e))?;
-        let (encoded, next) = rayon::join(
-            || {
-                encoders
-                    .into_par_iter()
-                    .map(|group| {
-                        group
-                            .into_par_iter()
-                            .map(ColumnEncoder::encode)
-                            .collect::<Result<Vec<_>, _>>()
-                    })
-                    .collect::<Result<Vec<_>, _>>()
-            },
-            || source.read_wave(wave),
-        );
-        for group in encoded.map_err(|e| text(&e))? {
-            writer.append(group).map_err(|e| text(&e))?;
-        }
-        groups = next?;
-    }
-    writer.finish().map_err(|e| text(&e))
-}
-
-/// The records of the binary parts, in order, read into row groups; each
-/// part is removed once read.
-#[cfg(feature = "parquet")]
-struct PartRows<'a> {
-    parts: std::slice::Iter<'a, PathBuf>,
-    reader: Option<(BufReader<File>, &'a PathBuf)>,
-    id: Vec<u8>,
-}
-
-#[cfg(feature = "parquet")]
-impl<'a> PartRows<'a> {
-    fn new(parts: &'a [PathBuf]) -> Self {
-        PartRows {
-            parts: parts.iter(),
-            reader: None,
-            id: Vec::with_capacity(128),
-        }
-    }
-
-    /// Up to `groups` row groups: full ones of [`ROW_GROUP_ROWS`] rows but
-    /// for the file's last; none at the end.
-    fn read_wave(&mut self, groups: usize) -> Result<Vec<EstimateColumns>, String> {
-        let mut wave = Vec::with_capacity(groups);
-        while wave.len() < groups {
-            let mut rows = EstimateColumns::default();
-            self.fill(&mut rows)?;
-            if rows.is_empty() {
-                break;
-            }
-            wave.push(rows);
-        }
-        Ok(wave)
-    }
-
-    /// Reads records into `rows` until it holds [`ROW_GROUP_ROWS`] or the
-    /// parts end.
-    fn fill(&mut self, rows: &mut EstimateColumns) -> Result<(), String> {
-        let text = |e: &dyn std::fmt::Display| e.to_string();
-        while rows.len() < ROW_GROUP_ROWS {
-            let Some((reader, path)) = self.reader.as_mut() else {
-                let Some(path) = self.parts.next() else {
-                    return Ok(());
-                };
-                let file = File::open(path).map_err(|e| text(&e))?;
-                self.reader = Some((BufReader::with_capacity(256 * 1024, file), path));
-                continue;
-            };
-            match decode_estimate(reader, &mut self.id).map_err(|e| text(&e))? {
-                Some(e) => {
-                    let vehicle = std::str::from_utf8(&self.id).map_err(|e| text(&e))?;
-                    rows.push(vehicle, &wire_estimate(&e)).map_err(|e| text(&e))?;
-                }
-                None => {
-                    let path = *path;
-                    self.reader = None;
-                    std::fs::remove_file(path).map_err(|e| text(&e))?;
-                }
-            }
-        }
-        Ok(())
-    }
 }
 
 #[cfg(test)]
@@ -389,12 +408,14 @@ mod tests {
         assert_eq!(decode_estimate(&mut r, &mut id).unwrap(), None);
     }
 
-    /// The join's pipeline (waves of row groups read while the wave before
-    /// is encoded) writes the bytes of the one-thread writer, over parts
-    /// whose boundaries fall inside row groups, for several pool sizes.
+    /// The ordered join writes the bytes of the one-thread writer over
+    /// parts whose boundaries fall inside row groups, handed over in any
+    /// order, some in memory and some (no room to wait) as part files, for
+    /// several pool sizes; and a CSV log is the parts' rows in order.
     #[cfg(feature = "parquet")]
     #[test]
-    fn the_parquet_join_gives_the_one_thread_writer_s_bytes() {
+    fn the_ordered_join_gives_the_one_thread_writer_s_bytes_in_any_order() {
+        use crate::join::OrderedJoin;
         use sideslip_proto::parquetlog::EstimateParquetWriter;
         let dir = std::env::temp_dir().join(format!("sideslip-join-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -411,35 +432,64 @@ mod tests {
         };
         let vehicle = |k: usize| format!("car-{}", k / 1000);
         let mut reference = EstimateParquetWriter::new(Vec::new()).unwrap();
+        let mut csv_reference = EstimateLogWriter::new(Vec::new()).unwrap();
         for k in 0..rows {
-            reference
-                .write_str(&vehicle(k), &wire_estimate(&estimate(k)))
-                .unwrap();
+            let id = VehicleId::new(vehicle(k)).unwrap();
+            reference.write(&id, &wire_estimate(&estimate(k))).unwrap();
+            csv_reference.write(&id, &wire_estimate(&estimate(k))).unwrap();
         }
         let reference = reference.finish().unwrap();
-        for threads in [1, 2, 3] {
-            // Parts of uneven sizes, one of them empty.
-            let bounds = [0, 5, 5, 70_000, 140_001, rows];
-            let parts: Vec<PathBuf> = bounds
-                .windows(2)
-                .enumerate()
-                .map(|(i, w)| {
-                    let path = dir.join(format!("part-{threads}-{i}"));
-                    let mut part = PartWriter::create(&path, OutputFormat::Parquet).unwrap();
-                    for k in w[0]..w[1] {
-                        part.write(&Arc::from(vehicle(k)), &estimate(k)).unwrap();
-                    }
-                    part.finish().unwrap();
-                    path
-                })
-                .collect();
+        let csv_reference = csv_reference.into_inner().unwrap();
+        // Parts of uneven sizes, one of them empty, handed over in this order.
+        let bounds = [0, 5, 5, 70_000, 140_001, 200_000, rows];
+        let order = [3, 0, 5, 1, 4, 2];
+        for (format, threads, waiting_limit) in [
+            (OutputFormat::Parquet, 1, u64::MAX),
+            (OutputFormat::Parquet, 2, 0),
+            (OutputFormat::Parquet, 3, 8 << 20),
+            (OutputFormat::Csv, 2, 0),
+            (OutputFormat::Csv, 2, u64::MAX),
+        ] {
+            let label = format!("{format:?}, {threads} threads, waiting limit {waiting_limit}");
+            let path = dir.join("joined");
+            let join = OrderedJoin::create(&path, format, waiting_limit).unwrap();
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            let joined = pool.install(|| join_parquet(&parts, Vec::new())).unwrap();
-            assert!(joined == reference, "{threads} threads");
-            assert!(parts.iter().all(|p| !p.exists()), "parts removed");
+            let mut parts = Vec::new();
+            pool.install(|| {
+                for &place in &order {
+                    let (a, b) = (bounds[place], bounds[place + 1]);
+                    let mut part = PartWriter::memory(format).unwrap();
+                    let mut current: Option<Arc<str>> = None;
+                    for k in a..b {
+                        let id = vehicle(k);
+                        let v = match &current {
+                            Some(v) if **v == *id => v.clone(),
+                            _ => current.insert(Arc::from(id)).clone(),
+                        };
+                        part.write(&v, &estimate(k)).unwrap();
+                    }
+                    let output = part.finish().unwrap();
+                    if let Some(back) = join.deliver(place, output).unwrap() {
+                        let file = dir.join(format!("part-{place}"));
+                        let part = back.into_part(&file).unwrap();
+                        parts.push(file);
+                        assert!(join.deliver(place, part).unwrap().is_none(), "{label}");
+                    }
+                }
+            });
+            join.finish(order.len()).unwrap();
+            let joined = std::fs::read(&path).unwrap();
+            match format {
+                OutputFormat::Parquet => assert!(joined == reference, "{label}"),
+                OutputFormat::Csv => assert!(joined == csv_reference, "{label}"),
+            }
+            if waiting_limit == 0 {
+                assert!(parts.len() >= 3, "{label}: {} part files", parts.len());
+            }
+            assert!(parts.iter().all(|p| !p.exists()), "{label}: parts removed");
         }
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -195,7 +195,8 @@ pub struct Summary {
     /// Wall time of the whole run.
     pub wall: Duration,
     /// Wall time of the phases: reading and spilling, sorting and
-    /// estimating, joining the output.
+    /// estimating (with the join of the buckets done so far), and the rest
+    /// of the join once the last bucket is estimated.
     pub phases: [Duration; 3],
     /// The filter kind of every vehicle.
     pub filter: FilterKind,

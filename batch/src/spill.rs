@@ -27,6 +27,7 @@ use std::collections::{BinaryHeap, HashMap};
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering as AtomicOrdering};
 use std::sync::{Arc, Mutex};
 
 use sideslip_estimator::Sample;
@@ -160,6 +161,12 @@ fn id_str(bytes: &[u8]) -> io::Result<&str> {
 // Pass 1: spilling
 
 /// The bucket files of one batch run, shared by the reading threads.
+///
+/// A reading thread's full buffer of a bucket's records is kept in memory
+/// as it is, while the records kept so far stay within the buckets' memory
+/// limit ([`Buckets::hold_in_memory`], none by default), and written to the
+/// bucket's file otherwise: a log whose records fit is never written to
+/// disk and read back, and a larger one keeps memory within the limit.
 pub struct Buckets {
     dir: PathBuf,
     /// log2 of the number of buckets.
@@ -167,22 +174,120 @@ pub struct Buckets {
     files: Vec<Mutex<BucketFile>>,
     /// Local buffer size of a [`BucketSpiller`], bytes.
     flush_bytes: usize,
+    /// Most bytes of records kept in memory, all buckets together.
+    held_limit: u64,
+    /// Bytes of records kept in memory.
+    held: AtomicU64,
 }
 
 struct BucketFile {
     file: File,
     rows: u64,
+    /// Buffers of records kept in memory.
+    held: Vec<Vec<u8>>,
 }
 
-/// A bucket after spilling: its file and number of rows.
-#[derive(Debug, Clone)]
+/// A bucket after spilling: its records (in memory and in its file) and
+/// number of rows.
+#[derive(Debug)]
 pub struct SpilledBucket {
     /// The bucket's index (buckets are in ascending id-hash order).
     pub index: usize,
-    /// The file of its records.
+    /// The file of its records (those not kept in memory).
     pub path: PathBuf,
     /// Rows in it.
     pub rows: u64,
+    /// Its records kept in memory, taken by [`sort_bucket`].
+    held: Mutex<Vec<Vec<u8>>>,
+}
+
+impl SpilledBucket {
+    /// Bytes of its records kept in memory.
+    pub fn held_bytes(&self) -> u64 {
+        self.held
+            .lock()
+            .map_or(0, |held| held.iter().map(|b| b.capacity() as u64).sum())
+    }
+}
+
+/// The longest record: an id of 255 bytes and every channel.
+const MAX_RECORD_BYTES: usize = 1 + 255 + 8 + 4 + 8 + 8 + 8 + 1 + 3 * 8;
+
+/// Bytes of a spilled record of a typical row (an id of 8 bytes, every
+/// channel), to estimate whether a log's records fit in memory.
+pub const SPILL_BYTES_PER_ROW: usize = 1 + 8 + 8 + 4 + 8 + 8 + 8 + 1 + 3 * 8;
+
+/// A bucket's records read back: those kept in memory, each buffer freed
+/// once read, then those in its file.
+struct SpillReader {
+    held: std::vec::IntoIter<Vec<u8>>,
+    current: Vec<u8>,
+    pos: usize,
+    /// Reading the file: every buffer in memory has been read.
+    in_file: bool,
+    file: BufReader<File>,
+}
+
+impl SpillReader {
+    fn open(bucket: &SpilledBucket) -> io::Result<SpillReader> {
+        let held = std::mem::take(
+            &mut *bucket
+                .held
+                .lock()
+                .map_err(|_| io::Error::other("a spilling thread panicked"))?,
+        );
+        Ok(SpillReader {
+            held: held.into_iter(),
+            current: Vec::new(),
+            pos: 0,
+            in_file: false,
+            file: BufReader::with_capacity(64 * 1024, File::open(&bucket.path)?),
+        })
+    }
+}
+
+impl io::Read for SpillReader {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = {
+            let available = self.fill_buf()?;
+            let n = available.len().min(buf.len());
+            buf[..n].copy_from_slice(&available[..n]);
+            n
+        };
+        self.consume(n);
+        Ok(n)
+    }
+}
+
+impl BufRead for SpillReader {
+    fn fill_buf(&mut self) -> io::Result<&[u8]> {
+        while !self.in_file && self.pos == self.current.len() {
+            match self.held.next() {
+                Some(next) => {
+                    self.current = next;
+                    self.pos = 0;
+                }
+                None => {
+                    self.current = Vec::new();
+                    self.pos = 0;
+                    self.in_file = true;
+                }
+            }
+        }
+        if self.in_file {
+            self.file.fill_buf()
+        } else {
+            Ok(&self.current[self.pos..])
+        }
+    }
+
+    fn consume(&mut self, n: usize) {
+        if self.in_file {
+            self.file.consume(n);
+        } else {
+            self.pos = (self.pos + n).min(self.current.len());
+        }
+    }
 }
 
 impl Buckets {
@@ -192,7 +297,11 @@ impl Buckets {
         let files = (0..1usize << bits)
             .map(|b| {
                 let file = File::create(dir.join(format!("bucket-{b:05}.bin")))?;
-                Ok(Mutex::new(BucketFile { file, rows: 0 }))
+                Ok(Mutex::new(BucketFile {
+                    file,
+                    rows: 0,
+                    held: Vec::new(),
+                }))
             })
             .collect::<io::Result<Vec<_>>>()?;
         Ok(Buckets {
@@ -200,7 +309,16 @@ impl Buckets {
             bits,
             files,
             flush_bytes,
+            held_limit: 0,
+            held: AtomicU64::new(0),
         })
+    }
+
+    /// Keeps up to `limit` bytes of records in memory instead of writing
+    /// them to the bucket files.
+    pub fn hold_in_memory(mut self, limit: u64) -> Buckets {
+        self.held_limit = limit;
+        self
     }
 
     /// The bucket of an id hash: its top bits, so that buckets in index
@@ -221,6 +339,15 @@ impl Buckets {
         }
     }
 
+    /// Takes `bytes` of the memory for records, if they fit the limit.
+    fn take_memory(&self, bytes: u64) -> bool {
+        self.held
+            .fetch_update(AtomicOrdering::Relaxed, AtomicOrdering::Relaxed, |held| {
+                held.checked_add(bytes).filter(|&n| n <= self.held_limit)
+            })
+            .is_ok()
+    }
+
     /// Closes the files and lists the buckets in index order.
     pub fn finish(self) -> io::Result<Vec<SpilledBucket>> {
         self.files
@@ -230,11 +357,11 @@ impl Buckets {
                 let f = f
                     .into_inner()
                     .map_err(|_| io::Error::other("a spilling thread panicked"))?;
-                f.file.sync_data().ok();
                 Ok(SpilledBucket {
                     index,
                     path: self.dir.join(format!("bucket-{index:05}.bin")),
                     rows: f.rows,
+                    held: Mutex::new(f.held),
                 })
             })
             .collect()
@@ -253,6 +380,11 @@ impl BucketSpiller<'_> {
     pub fn push(&mut self, vehicle: &str, hash: u64, origin: Origin, sample: &Sample) -> io::Result<()> {
         let b = self.buckets.bucket_of(hash);
         let (buf, rows) = &mut self.buffers[b];
+        if buf.capacity() == 0 {
+            // Room for the last record past the flush size: a buffer kept
+            // in memory never grew.
+            buf.reserve_exact(self.buckets.flush_bytes + MAX_RECORD_BYTES);
+        }
         encode(vehicle, origin, sample, buf);
         *rows += 1;
         if buf.len() >= self.buckets.flush_bytes {
@@ -269,9 +401,27 @@ impl BucketSpiller<'_> {
         let mut file = self.buckets.files[b]
             .lock()
             .map_err(|_| io::Error::other("a spilling thread panicked"))?;
-        file.file.write_all(buf)?;
+        // A buffer far from full (the last of a thread) is kept as a copy
+        // of its length.
+        let keep = if buf.len() < buf.capacity() / 2 {
+            buf.len()
+        } else {
+            buf.capacity()
+        };
+        if self.buckets.take_memory(keep as u64) {
+            let held = if keep == buf.len() {
+                let copy = buf.clone();
+                buf.clear();
+                copy
+            } else {
+                std::mem::take(buf)
+            };
+            file.held.push(held);
+        } else {
+            file.file.write_all(buf)?;
+            buf.clear();
+        }
         file.rows += *rows;
-        buf.clear();
         *rows = 0;
         Ok(())
     }
@@ -325,7 +475,7 @@ pub fn sort_bucket(
     max_rows: usize,
     consume: &mut dyn FnMut(&mut RowStream<'_>) -> io::Result<()>,
 ) -> io::Result<SortStats> {
-    let mut reader = BufReader::with_capacity(64 * 1024, File::open(&bucket.path)?);
+    let mut reader = SpillReader::open(bucket)?;
     // A chunk's order is a list of u32 row indices.
     let max_rows = max_rows.clamp(1, u32::MAX as usize);
     let mut stats = SortStats::default();
@@ -722,8 +872,20 @@ mod tests {
         max_rows: usize,
         dir: &Path,
     ) -> (Vec<(String, i64, Origin)>, SortStats) {
+        spill_and_sort_holding(rows, bits, max_rows, 0, dir).0
+    }
+
+    /// As [`spill_and_sort`], keeping up to `held` bytes of records in
+    /// memory; also the bytes the bucket files held.
+    fn spill_and_sort_holding(
+        rows: &[(String, Origin, Sample)],
+        bits: u32,
+        max_rows: usize,
+        held: u64,
+        dir: &Path,
+    ) -> ((Vec<(String, i64, Origin)>, SortStats), u64) {
         std::fs::create_dir_all(dir).unwrap();
-        let buckets = Buckets::create(dir, bits, 100).unwrap();
+        let buckets = Buckets::create(dir, bits, 100).unwrap().hold_in_memory(held);
         let mut spiller = buckets.spiller();
         for (vehicle, origin, sample) in rows {
             spiller
@@ -734,7 +896,9 @@ mod tests {
         drop(spiller);
         let mut out = Vec::new();
         let mut stats = SortStats::default();
+        let mut on_disk = 0;
         for bucket in buckets.finish().unwrap() {
+            on_disk += std::fs::metadata(&bucket.path).unwrap().len();
             stats += sort_bucket(&bucket, max_rows, &mut |rows| {
                 for r in rows {
                     let r = r?;
@@ -743,9 +907,53 @@ mod tests {
                 Ok(())
             })
             .unwrap();
+            assert_eq!(bucket.held_bytes(), 0, "the sort takes the records in memory");
         }
         std::fs::remove_dir_all(dir).unwrap();
-        (out, stats)
+        ((out, stats), on_disk)
+    }
+
+    #[test]
+    fn records_held_in_memory_within_the_limit_give_the_same_order() {
+        let base = std::env::temp_dir().join(format!("sideslip-held-test-{}", std::process::id()));
+        let rows = shuffled_rows();
+        let (reference, on_disk) = spill_and_sort_holding(&rows, 2, usize::MAX, 0, &base.join("a"));
+        assert!(on_disk > 0);
+        // All of it in memory; a part; with the external sort too.
+        let (all, none_on_disk) = spill_and_sort_holding(&rows, 2, usize::MAX, u64::MAX, &base.join("b"));
+        assert_eq!(all.0, reference.0);
+        assert_eq!(none_on_disk, 0);
+        let limit = on_disk / 3;
+        let (part, rest_on_disk) = spill_and_sort_holding(&rows, 2, usize::MAX, limit, &base.join("c"));
+        assert_eq!(part.0, reference.0);
+        assert!(
+            rest_on_disk > 0 && rest_on_disk < on_disk,
+            "{rest_on_disk} of {on_disk}"
+        );
+        let (merged, _) = spill_and_sort_holding(&rows, 0, 97, limit, &base.join("d"));
+        assert!(merged.1.runs >= 20);
+        assert_eq!(merged.0, reference.0);
+    }
+
+    #[test]
+    fn the_records_held_stay_within_the_limit() {
+        let dir = std::env::temp_dir().join(format!("sideslip-held-limit-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let rows = shuffled_rows();
+        let limit = 5_000;
+        let buckets = Buckets::create(&dir, 3, 100).unwrap().hold_in_memory(limit);
+        let mut spiller = buckets.spiller();
+        for (vehicle, origin, sample) in &rows {
+            spiller
+                .push(vehicle, fnv1a64(vehicle.as_bytes()), *origin, sample)
+                .unwrap();
+        }
+        spiller.flush().unwrap();
+        drop(spiller);
+        let spilled = buckets.finish().unwrap();
+        let held: u64 = spilled.iter().map(SpilledBucket::held_bytes).sum();
+        assert!(held > limit / 2 && held <= limit, "{held} bytes held");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

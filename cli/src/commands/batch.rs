@@ -19,8 +19,8 @@ use sideslip_proto::partition::Partition;
 #[command(after_help = "\
 Inputs are sample logs (docs/SPEC.md §7): CSV, gzip'd CSV (*.csv.gz) or Parquet files, or directories \
 searched recursively for *.csv, *.csv.gz and *.parquet. Rows may be in any order; they are \
-grouped by vehicle and sorted by time through temporary files beside the output, so a log larger \
-than memory works.
+grouped by vehicle and sorted by time, through temporary files beside the output when they do not \
+fit --memory-budget, so a log larger than memory works.
 
 The output is grouped by vehicle, vehicles in ascending FNV-1a 64 hash of their id (then id), \
 each vehicle's estimates in time order: the same bytes whatever --jobs, --memory-budget or the \
@@ -108,8 +108,10 @@ pub struct Args {
     /// Worker threads (default: the available cores).
     #[arg(long)]
     pub jobs: Option<usize>,
-    /// Memory for sorting, MB, shared by the workers; a bucket that does
-    /// not fit its worker's share is sorted by external merge.
+    /// Memory for the spilled rows, sorting and estimates, MB, shared by
+    /// the workers; a log whose rows fit half of it is not spilled to disk,
+    /// and a bucket that does not fit its worker's share is sorted by
+    /// external merge.
     #[arg(long, default_value_t = 512)]
     pub memory_budget: u64,
     /// Number of spill buckets as a power of two (default: from the input
