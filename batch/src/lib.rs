@@ -807,7 +807,7 @@ fn estimate_bucket(
     // A bucket's estimates are held in memory, or for a larger bucket
     // written to its part file.
     let writer = if bucket.rows <= pass.max_output_rows as u64 {
-        PartWriter::memory(options.format)
+        PartWriter::memory(options.format, bucket.rows as usize)
     } else {
         PartWriter::create(&part, options.format)
     };

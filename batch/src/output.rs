@@ -153,8 +153,9 @@ impl PartWriter {
     }
 
     /// A part held in memory until it is joined ([`crate::join`]): CSV
-    /// text, or the estimates themselves for a Parquet output.
-    pub fn memory(format: OutputFormat) -> io::Result<PartWriter> {
+    /// text, or the estimates themselves for a Parquet output, with room
+    /// for `rows` of them (a bucket gives at most one estimate a row).
+    pub fn memory(format: OutputFormat, rows: usize) -> io::Result<PartWriter> {
         Ok(match format {
             OutputFormat::Csv => PartWriter::Csv {
                 writer: EstimateLogWriter::new(PartText::Memory(Vec::new()))?,
@@ -162,7 +163,7 @@ impl PartWriter {
             },
             OutputFormat::Parquet => PartWriter::Estimates {
                 vehicles: Vec::new(),
-                estimates: Vec::new(),
+                estimates: Vec::with_capacity(rows),
             },
         })
     }
@@ -461,7 +462,7 @@ mod tests {
             pool.install(|| {
                 for &place in &order {
                     let (a, b) = (bounds[place], bounds[place + 1]);
-                    let mut part = PartWriter::memory(format).unwrap();
+                    let mut part = PartWriter::memory(format, b - a).unwrap();
                     let mut current: Option<Arc<str>> = None;
                     for k in a..b {
                         let id = vehicle(k);
