@@ -866,14 +866,13 @@ mod tests {
 
     /// Spills `rows` in their order into `bits` buckets and returns the
     /// rows of every bucket in order, sorted with `max_rows`, and how.
-    fn spill_and_sort(
-        rows: &[(String, Origin, Sample)],
-        bits: u32,
-        max_rows: usize,
-        dir: &Path,
-    ) -> (Vec<(String, i64, Origin)>, SortStats) {
+    fn spill_and_sort(rows: &[(String, Origin, Sample)], bits: u32, max_rows: usize, dir: &Path) -> Sorted {
         spill_and_sort_holding(rows, bits, max_rows, 0, dir).0
     }
+
+    /// The rows of every bucket in order (vehicle, time, origin), and how
+    /// they were sorted.
+    type Sorted = (Vec<(String, i64, Origin)>, SortStats);
 
     /// As [`spill_and_sort`], keeping up to `held` bytes of records in
     /// memory; also the bytes the bucket files held.
@@ -883,7 +882,7 @@ mod tests {
         max_rows: usize,
         held: u64,
         dir: &Path,
-    ) -> ((Vec<(String, i64, Origin)>, SortStats), u64) {
+    ) -> (Sorted, u64) {
         std::fs::create_dir_all(dir).unwrap();
         let buckets = Buckets::create(dir, bits, 100).unwrap().hold_in_memory(held);
         let mut spiller = buckets.spiller();
