@@ -279,6 +279,10 @@ pub fn run(options: &Options) -> Result<Summary, String> {
     })
 }
 
+/// Below this share of the budget a worker holds no estimates in memory
+/// ([`Budget`]).
+const SMALL_SHARE: u64 = 128 << 20;
+
 /// How a run shares `--memory-budget` out.
 ///
 /// When the records of the expected rows fit half the budget, they are
@@ -287,9 +291,11 @@ pub fn run(options: &Options) -> Result<Summary, String> {
 /// bucket's sorted rows (a half), its estimates (a quarter; a bucket with
 /// more goes through its part file), a lanes group (an eighth) and
 /// estimates waiting for the join (an eighth). Otherwise no records are
-/// held and the shares are of the whole budget. The reading threads'
-/// buffers (a quarter of each share of the whole budget) are gone by the
-/// time the buckets are sorted.
+/// held and the shares are of the whole budget; a share below
+/// [`SMALL_SHARE`] goes to the sorted rows (three quarters) and the lanes
+/// group (a quarter) alone, the estimates through part files. The reading
+/// threads' buffers (a quarter of each share of the whole budget) are gone
+/// by the time the buckets are sorted.
 struct Budget {
     /// A worker's share of the budget (the whole budget over the jobs).
     per_worker: u64,
@@ -315,6 +321,20 @@ impl Budget {
         let working = budget - held_records;
         let share = (working / jobs).max(1);
         let rows = |bytes: u64, per_row: usize| usize::try_from(bytes / per_row as u64).unwrap_or(usize::MAX);
+        if held_records == 0 && share < SMALL_SHARE {
+            // A small share goes to the sort and the lanes as before the
+            // join held estimates (three quarters and a quarter), and the
+            // estimates through part files: the fixed buffers weigh more
+            // here than the page cache.
+            return Budget {
+                per_worker,
+                held_records,
+                max_rows: rows(share * 3 / 4, SORT_BYTES_PER_ROW).max(1024),
+                max_output_rows: 0,
+                group_rows: rows(share / 4, GROUP_BYTES_PER_ROW),
+                waiting: 0,
+            };
+        }
         Budget {
             per_worker,
             held_records,
