@@ -50,6 +50,13 @@ pub enum Only {
     /// `dry_limit.md`: the linear and the saturating tyre models at the dry
     /// limit, Gaussian noise (docs/SPEC.md §6.2).
     DryLimit,
+    /// `reidentification.md`: the filter with stiffnesses wrong by ±30 %,
+    /// before and after re-identifying them from each log (docs/SPEC.md
+    /// §6.2).
+    Reidentification,
+    /// `fig2_dlc.png` and `fig3_slalom.png`: Figures 2 and 3 (docs/SPEC.md
+    /// §6; a build with `--features plot` draws them, others skip them).
+    Figures,
 }
 
 impl Args {
@@ -395,10 +402,16 @@ pub fn run(args: &Args) -> Result<(), String> {
             println!("{report}");
         }
     }
-    let mut figures = "";
-    if args.only.is_none() {
+    if wants(Only::Reidentification) {
         let reidentified = reidentify::run(&["gaussian", "contaminated"], seeds)?;
-        emit("reidentification.md", &reidentify::table(&reidentified, seeds))?;
+        let report = with_made_by(&reidentify::table(&reidentified, seeds), &made_by);
+        emit("reidentification.md", &report)?;
+        if args.only.is_some() {
+            println!("{report}");
+        }
+    }
+    let mut figures = "";
+    if wants(Only::Figures) {
         figures = draw_figures(&args.out)?;
     }
     eprintln!(
