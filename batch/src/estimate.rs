@@ -681,14 +681,6 @@ mod tests {
     use sideslip_estimator::smoother::smooth;
     use sideslip_estimator::FilterKind;
 
-    /// `kind` on the linear three-state model (SPEC §1.1–1.3), which the
-    /// lanes kernel covers and the smoothers run on, set explicitly: the
-    /// default model has the Fiala tyre and the stiffness scale (SPEC §1.6).
-    fn linear(kind: FilterKind) -> TrackerConfig {
-        let mut config = TrackerConfig::with_kind(kind);
-        config.vehicle = sideslip_estimator::VehicleParams::linear();
-        config
-    }
 
     /// Everything a sink is told, in order.
     #[derive(Default, Debug)]
@@ -870,7 +862,7 @@ mod tests {
             (FilterKind::Aickf, 3),
             (FilterKind::ImccCkf, 4),
         ] {
-            let config = linear(kind);
+            let config = TrackerConfig::linear(kind);
             // 150 vehicles: several full groups of 64 and a partial one; a
             // group buffer that fills mid-vehicle; vehicles over the lanes
             // limit of 300 rows through a tracker.
@@ -898,7 +890,7 @@ mod tests {
     #[test]
     fn kinds_the_lanes_do_not_cover_run_by_trackers() {
         for kind in [FilterKind::Srckf, FilterKind::Ekf, FilterKind::Ukf] {
-            let config = linear(kind);
+            let config = TrackerConfig::linear(kind);
             let rows = hazardous_bucket(9, 12, 100);
             let mut expected = Collect::default();
             let vehicles = reference(&config, &rows, &mut expected);
@@ -936,7 +928,7 @@ mod tests {
             sample: *s,
         })
         .collect();
-        let config = linear(FilterKind::default());
+        let config = TrackerConfig::linear(FilterKind::default());
         let (sink, stats) = run(&Engine::new(config, None, None, 0).unwrap(), &rows);
         assert_eq!(stats.vehicles, 2);
         assert_eq!(sink.done, [3, 2]);
@@ -963,7 +955,7 @@ mod tests {
     #[test]
     fn smoothing_replaces_each_vehicle_s_estimates_by_the_smoother_s() {
         sideslip_estimator::smoother::use_sequential_linear_algebra();
-        let config = linear(FilterKind::default());
+        let config = TrackerConfig::linear(FilterKind::default());
         let rows = hazardous_bucket(21, 8, 200);
         for method in [SmootherMethod::Rts, SmootherMethod::gauss_newton()] {
             let engine = Engine::new(config, Some(method), None, 0)
@@ -1002,7 +994,7 @@ mod tests {
     #[test]
     fn identification_gets_each_vehicle_s_log_whichever_way_it_is_estimated() {
         sideslip_estimator::smoother::use_sequential_linear_algebra();
-        let config = linear(FilterKind::default());
+        let config = TrackerConfig::linear(FilterKind::default());
         let rows = hazardous_bucket(33, 10, 250);
         let options = IdentifyConfig {
             min_excited_samples: 10,

@@ -242,6 +242,26 @@ impl TrackerConfig {
         config
     }
 
+    /// The default configuration of filter `kind` on the paper's model
+    /// ([`VehicleParams::linear`]: the linear tyre on the three states
+    /// `[r, β, u]`, SPEC §1.1–1.3) instead of the default model (the Fiala
+    /// tyre with the stiffness scale, SPEC §1.6). For the paper's
+    /// experiments and for what holds on that model only (the linear
+    /// reductions, the lanes kernel, the smoothers' tests).
+    ///
+    /// ```
+    /// use sideslip_estimator::{FilterKind, TrackerConfig, VehicleParams};
+    /// let paper = TrackerConfig::linear(FilterKind::Ckf);
+    /// assert_eq!(paper.vehicle, VehicleParams::linear());
+    /// assert_eq!(paper.filter, TrackerConfig::with_kind(FilterKind::Ckf).filter);
+    /// ```
+    pub fn linear(kind: FilterKind) -> Self {
+        Self {
+            vehicle: VehicleParams::linear(),
+            ..Self::with_kind(kind)
+        }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.vehicle

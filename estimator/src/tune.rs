@@ -570,19 +570,12 @@ mod tests {
     const TRUE_PROCESS_NOISE: [f64; 3] = [4e-3, 1e-5, 2e-2];
     const TRUE_MEASUREMENT_NOISE: [f64; 3] = [1e-4, 4e-2, 1e-2];
 
-    /// The linear three-state model the tuning's rescoring runs on, set
-    /// explicitly (the default has the Fiala tyre and the stiffness scale).
-    fn linear(kind: FilterKind) -> TrackerConfig {
-        let mut config = TrackerConfig::with_kind(kind);
-        config.vehicle = crate::vehicle::VehicleParams::linear();
-        config
-    }
 
     /// A log of the filter's own model (the linear vehicle) with Gaussian
     /// process noise `TRUE_PROCESS_NOISE`·dt and measurement noise
     /// `TRUE_MEASUREMENT_NOISE`, 100 Hz, around 20 m/s with steering sweeps.
     fn simulated_log(seconds: f64, seed: u64) -> Vec<Sample> {
-        let config = linear(FilterKind::default());
+        let config = TrackerConfig::linear(FilterKind::default());
         let model = model_of(&config);
         let ratio = config.vehicle.steering_ratio;
         let mut noise = Normal(seed);
@@ -643,7 +636,7 @@ mod tests {
     fn the_rescored_prior_is_the_filter_s_own() {
         // The NIS of the recomputed prior equals the NIS the CKF reported.
         let log = simulated_log(5.0, 7);
-        let config = linear(FilterKind::Ckf);
+        let config = TrackerConfig::linear(FilterKind::Ckf);
         let model = model_of(&config);
         let mut tracker = Tracker::new(config).unwrap();
         let q = Matrix3::from_diagonal(&Vector3::from(config.filter.process_noise));
@@ -688,7 +681,7 @@ mod tests {
     #[test]
     fn the_fit_recovers_the_sensor_noise_of_a_simulated_log() {
         let log = simulated_log(60.0, 11);
-        let start = linear(FilterKind::default());
+        let start = TrackerConfig::linear(FilterKind::default());
         let options = TuneConfig {
             max_passes: 400,
             ..TuneConfig::default()
@@ -729,7 +722,7 @@ mod tests {
             converged: true,
             at_bound: [false; 6],
         };
-        let base = linear(FilterKind::default());
+        let base = TrackerConfig::linear(FilterKind::default());
         let tuned = tuning.apply(&base);
         tuned.validate().unwrap();
         assert_eq!(tuned.filter.measurement_noise, tuning.measurement_noise);
@@ -746,7 +739,7 @@ mod tests {
 
     #[test]
     fn bad_logs_give_a_clear_status() {
-        let config = linear(FilterKind::default());
+        let config = TrackerConfig::linear(FilterKind::default());
         let options = TuneConfig::default();
         let no_excitation =
             |log: &[Sample]| matches!(tune(&config, &options, log), Err(TuneError::NoExcitation { .. }));

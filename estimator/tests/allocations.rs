@@ -85,7 +85,7 @@ fn a_step_allocates_nothing() {
     for kind in FilterKind::ALL {
         assert_no_allocation(TrackerConfig::with_kind(kind), kind.name());
         assert_no_allocation(
-            common::linear_config(kind),
+            TrackerConfig::linear(kind),
             &format!("{kind}, linear three-state"),
         );
     }
@@ -94,7 +94,7 @@ fn a_step_allocates_nothing() {
     config.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     assert_no_allocation(config, "Sage–Husa");
     for kind in FilterKind::ALL {
-        let mut config = common::linear_config(kind);
+        let mut config = TrackerConfig::linear(kind);
         config.vehicle.tyre = TyreModel::Fiala;
         config.vehicle.friction = 0.5;
         config.vehicle.roll_gradient = 0.01;
@@ -120,12 +120,12 @@ fn a_lanes_step_allocates_nothing() {
     // the default model (Fiala tyre, four states) in the kernel.
     let mut configs: Vec<TrackerConfig> = FilterKind::ALL
         .iter()
-        .map(|k| common::linear_config(*k))
+        .map(|k| TrackerConfig::linear(*k))
         .collect();
-    configs.extend([common::linear_config(FilterKind::default()); 12]);
+    configs.extend([TrackerConfig::linear(FilterKind::default()); 12]);
     configs.push(TrackerConfig::default());
     configs.push(common::all_options_config());
-    let mut saturating = common::linear_config(FilterKind::default());
+    let mut saturating = TrackerConfig::linear(FilterKind::default());
     saturating.vehicle.tyre = TyreModel::Fiala;
     configs.push(saturating);
     // Blocks of four-state lanes (SPEC §1.6), with Q adapted on four states.

@@ -7,12 +7,12 @@
 //! `Tracker` with the lane's configuration gives: on three states and on
 //! the four of the online stiffness scale (SPEC §1.6), in blocks of one
 //! state count and in fleets that mix them. The fleets start from
-//! [`common::linear_config`] (linear tyre, three states) and set the tyre
+//! [`TrackerConfig::linear`] (linear tyre, three states) and set the tyre
 //! and the scale where a test says so.
 
 mod common;
 
-use common::{linear_config, steering_manoeuvre, Rng, SENSOR_STD};
+use common::{steering_manoeuvre, Rng, SENSOR_STD};
 use nalgebra::Vector3;
 use sideslip_estimator::batch::{run_fleet, Lanes, Mode, WIDTH};
 use sideslip_estimator::{
@@ -227,9 +227,9 @@ fn assert_fleet_agrees(base: TrackerConfig, lanes: usize, seed: u64, label: &str
 fn every_kind_agrees_with_the_tracker_at_every_step() {
     for (i, kind) in FilterKind::ALL.into_iter().enumerate() {
         // 13 lanes: one full block and a partial one.
-        assert_fleet_agrees(linear_config(kind), 13, 100 + i as u64, kind.name());
+        assert_fleet_agrees(TrackerConfig::linear(kind), 13, 100 + i as u64, kind.name());
         let label = format!("{kind}, stiffness scale");
-        assert_fleet_agrees(augmented(linear_config(kind)), 13, 150 + i as u64, &label);
+        assert_fleet_agrees(augmented(TrackerConfig::linear(kind)), 13, 150 + i as u64, &label);
     }
 }
 
@@ -237,7 +237,7 @@ fn every_kind_agrees_with_the_tracker_at_every_step() {
 fn lane_counts_that_are_not_a_multiple_of_the_width_agree() {
     for lanes in [1, WIDTH - 1, WIDTH + 1, 3 * WIDTH + 5] {
         for kind in [FilterKind::Ckf, FilterKind::ImccAickf] {
-            assert_fleet_agrees(linear_config(kind), lanes, 7 + lanes as u64, kind.name());
+            assert_fleet_agrees(TrackerConfig::linear(kind), lanes, 7 + lanes as u64, kind.name());
         }
     }
 }
@@ -252,19 +252,19 @@ fn every_option_of_the_lanes_kernel_agrees() {
         31,
         "per-channel kernel, adaptive width, Q adaptation, weighted",
     );
-    let mut fixed = linear_config(FilterKind::ImccCkf);
+    let mut fixed = TrackerConfig::linear(FilterKind::ImccCkf);
     fixed.filter.correntropy.kernel_width = KernelWidth::Fixed { sigma: 2.0 };
     assert_fleet_agrees(fixed, 9, 32, "imcc-ckf with a fixed kernel width");
-    let mut joint_q = linear_config(FilterKind::Aickf);
+    let mut joint_q = TrackerConfig::linear(FilterKind::Aickf);
     joint_q.filter.adaptation.adapt_q = true;
     joint_q.filter.adaptation.window = 5;
     assert_fleet_agrees(joint_q, 10, 33, "aickf with Q adaptation, window 5");
-    let mut many = linear_config(FilterKind::ImccAickf);
+    let mut many = TrackerConfig::linear(FilterKind::ImccAickf);
     many.filter.correntropy.max_iterations = 6;
     many.filter.correntropy.tolerance = 1e-12;
     many.filter.correntropy.kernel = KernelShape::PerChannel;
     assert_fleet_agrees(many, 10, 34, "imcc-aickf, J = 6");
-    let mut substeps = linear_config(FilterKind::ImccAickf);
+    let mut substeps = TrackerConfig::linear(FilterKind::ImccAickf);
     substeps.max_substep = 0.004;
     assert_fleet_agrees(substeps, 10, 35, "imcc-aickf with sub-steps on every sample");
     // The same options on four states (SPEC §1.6): Q adapted over r, β, u
@@ -304,7 +304,7 @@ fn readmissions_agree_with_the_tracker() {
                 .into_iter()
                 .enumerate()
             {
-                let mut config = linear_config(kind);
+                let mut config = TrackerConfig::linear(kind);
                 config.filter.correntropy.kernel_width = width;
                 config.filter.correntropy.kernel = shape;
                 config.filter.correntropy.readmit_after = 0.1;
@@ -323,10 +323,10 @@ fn readmissions_agree_with_the_tracker() {
 
 #[test]
 fn scalar_lanes_agree_too() {
-    let mut sage_husa = linear_config(FilterKind::ImccAickf);
+    let mut sage_husa = TrackerConfig::linear(FilterKind::ImccAickf);
     sage_husa.filter.adaptation.memory = Memory::SageHusa { fading: 0.97 };
     assert_fleet_agrees(sage_husa, 9, 41, "Sage–Husa");
-    let mut rk4 = linear_config(FilterKind::Ckf);
+    let mut rk4 = TrackerConfig::linear(FilterKind::Ckf);
     rk4.integrator = sideslip_estimator::Integrator::Rk4;
     assert_fleet_agrees(rk4, 9, 42, "RK4");
 }
@@ -445,7 +445,7 @@ fn fiala_and_roll_vehicles_run_in_the_lanes() {
             let mut rng = Rng::new(430 + i as u64);
             let configs: Vec<TrackerConfig> = (0..13)
                 .map(|l| {
-                    let mut config = mixed_tyre_config(varied_config(linear_config(kind), &mut rng), l);
+                    let mut config = mixed_tyre_config(varied_config(TrackerConfig::linear(kind), &mut rng), l);
                     config.vehicle.augment = scale;
                     config
                 })
@@ -485,7 +485,7 @@ fn a_fleet_of_mixed_state_counts_agrees() {
     let configs: Vec<TrackerConfig> = (0..count)
         .map(|l| {
             let mut config =
-                mixed_tyre_config(varied_config(linear_config(FilterKind::ImccAickf), &mut rng), l);
+                mixed_tyre_config(varied_config(TrackerConfig::linear(FilterKind::ImccAickf), &mut rng), l);
             // Blocks alternate; the third lane of every third block has the
             // other state count than its block.
             if ((l / WIDTH) % 2 == 1) != odd_one(l) {
@@ -516,7 +516,7 @@ fn a_fleet_of_mixed_kinds_agrees() {
     let configs: Vec<TrackerConfig> = (0..29)
         .map(|_| {
             let kind = FilterKind::ALL[(rng.next_u64() % 9) as usize];
-            varied_config(linear_config(kind), &mut rng)
+            varied_config(TrackerConfig::linear(kind), &mut rng)
         })
         .collect();
     let tracks: Vec<Vec<Sample>> = (0..29).map(|l| hazardous_track(5100 + l, 400)).collect();
@@ -527,7 +527,7 @@ fn a_fleet_of_mixed_kinds_agrees() {
 #[test]
 fn the_kernel_covers_the_cubature_covariance_forms() {
     let kinds = FilterKind::ALL;
-    let configs: Vec<TrackerConfig> = kinds.iter().map(|k| linear_config(*k)).collect();
+    let configs: Vec<TrackerConfig> = kinds.iter().map(|k| TrackerConfig::linear(*k)).collect();
     // One lane per block, so that each block takes its lane's plan.
     let spread: Vec<TrackerConfig> = configs
         .iter()
@@ -556,7 +556,7 @@ fn the_kernel_covers_the_cubature_covariance_forms() {
 #[test]
 fn clean_samples_stay_on_the_fast_path() {
     let (track, _) = steering_manoeuvre(500, 61);
-    let configs = vec![linear_config(FilterKind::default()); 2 * WIDTH];
+    let configs = vec![TrackerConfig::linear(FilterKind::default()); 2 * WIDTH];
     let mut lanes = Lanes::new(&configs).unwrap();
     let samples: Vec<Option<Sample>> = vec![None; configs.len()];
     let mut out = vec![None; configs.len()];
@@ -584,7 +584,7 @@ fn clean_fleets_are_bit_identical() {
         let mut rng = Rng::new(65);
         let configs: Vec<TrackerConfig> = (0..WIDTH + 3)
             .map(|_| {
-                let mut config = varied_config(linear_config(kind), &mut rng);
+                let mut config = varied_config(TrackerConfig::linear(kind), &mut rng);
                 config.vehicle.augment = scale;
                 config
             })
@@ -616,7 +616,7 @@ fn ay_bias_vehicles_run_on_their_trackers() {
         let mut rng = Rng::new(67);
         let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
             .map(|l| {
-                let mut config = varied_config(linear_config(kind), &mut rng);
+                let mut config = varied_config(TrackerConfig::linear(kind), &mut rng);
                 config.vehicle.augment = match l % 2 {
                     0 => Augmentation::StiffnessScale,
                     _ => Augmentation::AyBias,
@@ -696,7 +696,7 @@ fn clean_mixed_tyre_fleets_are_bit_identical() {
         let mut rng = Rng::new(66 + i as u64);
         let configs: Vec<TrackerConfig> = (0..2 * WIDTH + 1)
             .map(|l| {
-                let mut config = mixed_tyre_config(varied_config(linear_config(kind), &mut rng), l);
+                let mut config = mixed_tyre_config(varied_config(TrackerConfig::linear(kind), &mut rng), l);
                 config.vehicle.augment = scale;
                 config
             })
@@ -741,7 +741,7 @@ fn clean_mixed_tyre_fleets_are_bit_identical() {
 #[test]
 fn a_perturbed_lane_is_caught() {
     for kind in [FilterKind::Ckf, FilterKind::ImccAickf, FilterKind::Ekf] {
-        let (configs, tracks) = fleet(linear_config(kind), 10, 71);
+        let (configs, tracks) = fleet(TrackerConfig::linear(kind), 10, 71);
         let mut heavier = configs.clone();
         heavier[6].vehicle.mass *= 1.001;
         let (difference, ..) = compare(&configs, &heavier, &tracks, 71);
@@ -760,7 +760,7 @@ fn run_fleet_equals_per_vehicle_trackers() {
     let mut rng = Rng::new(81);
     // More than one rayon chunk, mixed kinds, an empty track.
     let configs: Vec<TrackerConfig> = (0..150)
-        .map(|i| varied_config(linear_config(kind_configs[i % 3]), &mut rng))
+        .map(|i| varied_config(TrackerConfig::linear(kind_configs[i % 3]), &mut rng))
         .collect();
     let tracks: Vec<Vec<Sample>> = (0..150)
         .map(|l| {
@@ -787,9 +787,9 @@ fn run_fleet_equals_per_vehicle_trackers() {
 
 #[test]
 fn run_fleet_reports_bad_input() {
-    let mut bad = linear_config(FilterKind::default());
+    let mut bad = TrackerConfig::linear(FilterKind::default());
     bad.vehicle.mass = -1.0;
-    let configs = vec![linear_config(FilterKind::default()); 70]
+    let configs = vec![TrackerConfig::linear(FilterKind::default()); 70]
         .into_iter()
         .chain([bad])
         .collect::<Vec<_>>();
@@ -802,7 +802,7 @@ fn run_fleet_reports_bad_input() {
 
 #[test]
 fn a_reseated_lane_starts_a_new_vehicle() {
-    let (configs, tracks) = fleet(linear_config(FilterKind::default()), 12, 91);
+    let (configs, tracks) = fleet(TrackerConfig::linear(FilterKind::default()), 12, 91);
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut samples = vec![None; 12];
     let mut out = vec![None; 12];
@@ -813,9 +813,9 @@ fn a_reseated_lane_starts_a_new_vehicle() {
         lanes.step(&samples, &mut out);
     }
     // Lane 5 becomes an EKF vehicle, lane 9 a lighter IMCC-AICKF vehicle.
-    let mut ekf = linear_config(FilterKind::Ekf);
+    let mut ekf = TrackerConfig::linear(FilterKind::Ekf);
     ekf.vehicle.mass = 1200.0;
-    let mut light = linear_config(FilterKind::default());
+    let mut light = TrackerConfig::linear(FilterKind::default());
     light.vehicle.mass = 1100.0;
     lanes.reseat(5, ekf).unwrap();
     lanes.reseat(9, light).unwrap();
@@ -846,7 +846,7 @@ fn a_reseated_lane_starts_a_new_vehicle() {
 #[test]
 fn rejections_leave_the_lane_unchanged() {
     let (track, _) = steering_manoeuvre(120, 95);
-    let configs = vec![linear_config(FilterKind::default()); 3];
+    let configs = vec![TrackerConfig::linear(FilterKind::default()); 3];
     let mut lanes = Lanes::new(&configs).unwrap();
     let mut tracker = Tracker::new(configs[0]).unwrap();
     let mut out = vec![None; 3];

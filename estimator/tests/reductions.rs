@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{linear_config, steering_manoeuvre, Rng};
+use common::{steering_manoeuvre, Rng};
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 use proptest::prelude::*;
 use sideslip_estimator::{
@@ -175,7 +175,7 @@ fn run_filters(
 }
 
 fn filter(kind: FilterKind, edit: impl FnOnce(&mut TrackerConfig)) -> AnyFilter {
-    let mut config = linear_config(kind);
+    let mut config = TrackerConfig::linear(kind);
     edit(&mut config);
     AnyFilter::new(&config).unwrap()
 }
@@ -302,7 +302,7 @@ impl IteratedCkf {
 /// SPEC §4.9 reduction: IMCC with σ = 1e12 and J = 3 is the iterated CKF.
 #[test]
 fn imcc_with_an_infinite_kernel_and_three_iterations_is_the_iterated_ckf() {
-    let config = linear_config(FilterKind::default());
+    let config = TrackerConfig::linear(FilterKind::default());
     let model = SingleTrack::new(config.vehicle);
     let correntropy = CorrentropyConfig {
         max_iterations: 3,

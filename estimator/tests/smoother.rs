@@ -243,7 +243,7 @@ fn causal(config: TrackerConfig, samples: &[Sample]) -> Vec<sideslip_estimator::
 fn model_data_config(kind: FilterKind) -> TrackerConfig {
     // The smoothers run on the three-state model (SPEC §1.6): the linear
     // one the data are generated with.
-    let mut config = common::linear_config(kind);
+    let mut config = TrackerConfig::linear(kind);
     config.filter.measurement_noise = SENSOR_STD.map(|std| std * std);
     config.filter.process_noise = [2.5e-3, 1e-6, 1e-4];
     config
@@ -330,7 +330,7 @@ fn smoothing_keeps_the_trackers_sample_semantics() {
     for s in &mut samples[450..470] {
         s.speed = Some(1.0);
     }
-    let config = common::linear_config(FilterKind::default());
+    let config = TrackerConfig::linear(FilterKind::default());
     let mut tracker = Tracker::new(config).unwrap();
     let forward: Vec<_> = samples.iter().map(|s| tracker.step(s)).collect();
     for method in [SmootherMethod::Rts, SmootherMethod::gauss_newton()] {
@@ -367,7 +367,7 @@ fn smoothing_keeps_the_trackers_sample_semantics() {
 
 #[test]
 fn one_symbolic_analysis_serves_every_log_of_the_same_length() {
-    let config = common::linear_config(FilterKind::default());
+    let config = TrackerConfig::linear(FilterKind::default());
     let mut smoother = Smoother::new(config, SmootherMethod::gauss_newton()).unwrap();
     smoother.prepare(500).unwrap();
     for seed in 0..3 {

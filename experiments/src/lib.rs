@@ -35,10 +35,7 @@ use sideslip_convert::sample_from_sim;
 /// the paper, whatever the service's default model (since 2026-12-20 the
 /// Fiala tyre with the stiffness scale, SPEC §1.6).
 pub fn paper_config(kind: sideslip_estimator::FilterKind) -> TrackerConfig {
-    TrackerConfig {
-        vehicle: sideslip_estimator::VehicleParams::linear(),
-        ..TrackerConfig::with_kind(kind)
-    }
+    TrackerConfig::linear(kind)
 }
 
 /// The base seed of every experiment: results are reproducible.

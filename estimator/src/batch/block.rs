@@ -955,9 +955,7 @@ mod tests {
 
     /// IMCC-AICKF on the three-state linear model.
     fn plain_config() -> TrackerConfig {
-        let mut config = TrackerConfig::with_kind(FilterKind::ImccAickf);
-        config.vehicle = crate::VehicleParams::linear();
-        config
+        TrackerConfig::linear(FilterKind::ImccAickf)
     }
 
     /// Augmented lanes of one plan (IMCC-AICKF with a kernel history and Q

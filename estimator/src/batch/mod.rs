@@ -464,11 +464,7 @@ mod tests {
     #[test]
     fn the_baseline_kernel_equals_the_avx2_kernel() {
         // Three states on the linear tyre unless set otherwise below.
-        let linear = |kind: FilterKind| {
-            let mut config = TrackerConfig::with_kind(kind);
-            config.vehicle = crate::VehicleParams::linear();
-            config
-        };
+        let linear = TrackerConfig::linear;
         let mut options = linear(FilterKind::ImccAickf);
         options.filter.adaptation.weighted = true;
         options.filter.adaptation.adapt_q = true;

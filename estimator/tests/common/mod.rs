@@ -86,20 +86,12 @@ pub fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<
     (samples, states)
 }
 
-/// The tracker of `kind` on the paper's linear three-state model
-/// ([`VehicleParams::linear`]): the model of [`steering_manoeuvre`], of the
-/// linear reductions and of the lanes kernel.
-pub fn linear_config(kind: sideslip_estimator::FilterKind) -> TrackerConfig {
-    let mut config = TrackerConfig::with_kind(kind);
-    config.vehicle = VehicleParams::linear();
-    config
-}
 
 /// The default filter on the linear three-state model with every optional
 /// mechanism switched on: the per-channel kernel, the adaptive kernel width
 /// and Q adaptation.
 pub fn all_options_config() -> TrackerConfig {
-    let mut config = linear_config(sideslip_estimator::FilterKind::default());
+    let mut config = TrackerConfig::linear(sideslip_estimator::FilterKind::default());
     config.filter.correntropy.kernel = KernelShape::PerChannel;
     config.filter.correntropy.kernel_width = KernelWidth::Adaptive {
         scale: 2.0,
