@@ -681,7 +681,6 @@ mod tests {
     use sideslip_estimator::smoother::smooth;
     use sideslip_estimator::FilterKind;
 
-
     /// Everything a sink is told, in order.
     #[derive(Default, Debug)]
     struct Collect {

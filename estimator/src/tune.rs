@@ -570,7 +570,6 @@ mod tests {
     const TRUE_PROCESS_NOISE: [f64; 3] = [4e-3, 1e-5, 2e-2];
     const TRUE_MEASUREMENT_NOISE: [f64; 3] = [1e-4, 4e-2, 1e-2];
 
-
     /// A log of the filter's own model (the linear vehicle) with Gaussian
     /// process noise `TRUE_PROCESS_NOISE`·dt and measurement noise
     /// `TRUE_MEASUREMENT_NOISE`, 100 Hz, around 20 m/s with steering sweeps.

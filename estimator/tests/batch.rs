@@ -445,7 +445,8 @@ fn fiala_and_roll_vehicles_run_in_the_lanes() {
             let mut rng = Rng::new(430 + i as u64);
             let configs: Vec<TrackerConfig> = (0..13)
                 .map(|l| {
-                    let mut config = mixed_tyre_config(varied_config(TrackerConfig::linear(kind), &mut rng), l);
+                    let mut config =
+                        mixed_tyre_config(varied_config(TrackerConfig::linear(kind), &mut rng), l);
                     config.vehicle.augment = scale;
                     config
                 })
@@ -484,8 +485,10 @@ fn a_fleet_of_mixed_state_counts_agrees() {
     let count = 6 * WIDTH + 3;
     let configs: Vec<TrackerConfig> = (0..count)
         .map(|l| {
-            let mut config =
-                mixed_tyre_config(varied_config(TrackerConfig::linear(FilterKind::ImccAickf), &mut rng), l);
+            let mut config = mixed_tyre_config(
+                varied_config(TrackerConfig::linear(FilterKind::ImccAickf), &mut rng),
+                l,
+            );
             // Blocks alternate; the third lane of every third block has the
             // other state count than its block.
             if ((l / WIDTH) % 2 == 1) != odd_one(l) {

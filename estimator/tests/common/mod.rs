@@ -86,7 +86,6 @@ pub fn steering_manoeuvre(steps: usize, seed: u64) -> (Vec<Sample>, Vec<Vector3<
     (samples, states)
 }
 
-
 /// The default filter on the linear three-state model with every optional
 /// mechanism switched on: the per-channel kernel, the adaptive kernel width
 /// and Q adaptation.
