@@ -410,12 +410,11 @@ pub fn run(args: &Args) -> Result<(), String> {
             println!("{report}");
         }
     }
-    let mut figures = "";
     if wants(Only::Figures) {
-        figures = draw_figures(&args.out)?;
+        written.extend(draw_figures(&args.out)?.iter().copied());
     }
     eprintln!(
-        "wrote {}{figures} to {} in {:.1} s",
+        "wrote {} to {} in {:.1} s",
         written.join(", "),
         args.out.display(),
         started.elapsed().as_secs_f64()
@@ -542,13 +541,13 @@ fn sweep_cases(rows: &[(&'static str, String, TrackerConfig)]) -> Vec<Case> {
 /// Figures 2 and 3 (seed 0 of contaminated noise on the dry road) into
 /// `dir`; returns the files written, for the closing line. A build without
 /// the `plot` feature writes none and says how to get them.
-fn draw_figures(dir: &Path) -> Result<&'static str, String> {
+fn draw_figures(dir: &Path) -> Result<&'static [&'static str], String> {
     if !cfg!(feature = "plot") {
         eprintln!(
             "figures skipped: this build draws none; rebuild with \
              `cargo build --release -p sideslip --features plot`"
         );
-        return Ok("");
+        return Ok(&[]);
     }
     let cases: Vec<Case> = Track::ALL
         .iter()
@@ -560,5 +559,5 @@ fn draw_figures(dir: &Path) -> Result<&'static str, String> {
         let title = format!("{} — contaminated noise, dry road (seed 0)", case.track.name());
         crate::figures::draw(&dir.join(file), &figures::figure(&title, &run)?)?;
     }
-    Ok(", fig2_dlc.png, fig3_slalom.png")
+    Ok(&["fig2_dlc.png", "fig3_slalom.png"])
 }
