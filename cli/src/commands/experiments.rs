@@ -50,6 +50,13 @@ pub enum Only {
     /// `dry_limit.md`: the linear and the saturating tyre models at the dry
     /// limit, Gaussian noise (docs/SPEC.md §6.2).
     DryLimit,
+    /// `reidentification.md`: the filter with stiffnesses wrong by ±30 %,
+    /// before and after re-identifying them from each log (docs/SPEC.md
+    /// §6.2).
+    Reidentification,
+    /// `fig2_dlc.png` and `fig3_slalom.png`: Figures 2 and 3 (docs/SPEC.md
+    /// §6; a build with `--features plot` draws them, others skip them).
+    Figures,
 }
 
 impl Args {
@@ -395,14 +402,19 @@ pub fn run(args: &Args) -> Result<(), String> {
             println!("{report}");
         }
     }
-    let mut figures = "";
-    if args.only.is_none() {
+    if wants(Only::Reidentification) {
         let reidentified = reidentify::run(&["gaussian", "contaminated"], seeds)?;
-        emit("reidentification.md", &reidentify::table(&reidentified, seeds))?;
-        figures = draw_figures(&args.out)?;
+        let report = with_made_by(&reidentify::table(&reidentified, seeds), &made_by);
+        emit("reidentification.md", &report)?;
+        if args.only.is_some() {
+            println!("{report}");
+        }
+    }
+    if wants(Only::Figures) {
+        written.extend(draw_figures(&args.out)?.iter().copied());
     }
     eprintln!(
-        "wrote {}{figures} to {} in {:.1} s",
+        "wrote {} to {} in {:.1} s",
         written.join(", "),
         args.out.display(),
         started.elapsed().as_secs_f64()
@@ -529,13 +541,13 @@ fn sweep_cases(rows: &[(&'static str, String, TrackerConfig)]) -> Vec<Case> {
 /// Figures 2 and 3 (seed 0 of contaminated noise on the dry road) into
 /// `dir`; returns the files written, for the closing line. A build without
 /// the `plot` feature writes none and says how to get them.
-fn draw_figures(dir: &Path) -> Result<&'static str, String> {
+fn draw_figures(dir: &Path) -> Result<&'static [&'static str], String> {
     if !cfg!(feature = "plot") {
         eprintln!(
             "figures skipped: this build draws none; rebuild with \
              `cargo build --release -p sideslip --features plot`"
         );
-        return Ok("");
+        return Ok(&[]);
     }
     let cases: Vec<Case> = Track::ALL
         .iter()
@@ -547,5 +559,5 @@ fn draw_figures(dir: &Path) -> Result<&'static str, String> {
         let title = format!("{} — contaminated noise, dry road (seed 0)", case.track.name());
         crate::figures::draw(&dir.join(file), &figures::figure(&title, &run)?)?;
     }
-    Ok(", fig2_dlc.png, fig3_slalom.png")
+    Ok(&["fig2_dlc.png", "fig3_slalom.png"])
 }
