@@ -15,10 +15,17 @@
 //! worker keeps them for the recovery queries of advanced subscribers
 //! ([`super::recovery`]).
 //!
+//! The shard keys are the exception, at a fixed cost: the first message on
+//! a shard's `estimates` or `events` key declares that key expression
+//! ([`ShardKeys`]), at most 2 × S of them whatever the fleet, so that Zenoh
+//! keeps its route instead of matching every put against its routing tables
+//! again.
+//!
 //! These calls are synchronous (`zenoh::Wait`): they run on the worker
 //! threads and in Zenoh callbacks, never on an async task.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use sideslip_proto::{
     Codec, ErrorCode, ErrorReply, EstimateBatch, Event, EventKind, FleetEstimateBatch, Keys, Message,
@@ -26,6 +33,7 @@ use sideslip_proto::{
 };
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::config::ZenohId;
+use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
@@ -50,6 +58,44 @@ pub struct Outbox {
     zid: ZenohId,
     keys: Keys,
     stats: Arc<Stats>,
+    shard_keys: Arc<ShardKeys>,
+}
+
+/// The shard keys the service puts on, declared to Zenoh on first use.
+///
+/// A put on an undeclared key expression makes Zenoh compute its route
+/// from the routing tables each time (`Resource::get_matches` over the
+/// tree of declared keys); a declared one is a resource whose route Zenoh
+/// keeps until the subscriptions change. A shard's estimates batch is one
+/// put per worker command (hundreds per second at a 10 ms gateway tick),
+/// and that matching showed in the workers' profile. At most one key
+/// expression per shard and channel: declared entities grow with S, not
+/// with the fleet.
+#[derive(Default)]
+struct ShardKeys {
+    declared: Mutex<HashMap<(u32, ShardChannel), KeyExpr<'static>>>,
+}
+
+impl ShardKeys {
+    /// The declared key expression of `key` (shard `shard`'s `channel`
+    /// key), declaring it on first use; `None` if Zenoh refused (then the
+    /// caller puts on the plain key).
+    fn get(&self, session: &Session, shard: u32, channel: ShardChannel, key: &str) -> Option<KeyExpr<'static>> {
+        let mut declared = self.declared.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(expr) = declared.get(&(shard, channel)) {
+            return Some(expr.clone());
+        }
+        match session.declare_keyexpr(key.to_owned()).wait() {
+            Ok(expr) => {
+                declared.insert((shard, channel), expr.clone());
+                Some(expr)
+            }
+            Err(e) => {
+                tracing::warn!("cannot declare the key expression {key}: {e}; putting on it undeclared");
+                None
+            }
+        }
+    }
 }
 
 impl Outbox {
@@ -61,6 +107,7 @@ impl Outbox {
             zid,
             keys,
             stats,
+            shard_keys: Arc::default(),
         }
     }
 
@@ -76,7 +123,7 @@ impl Outbox {
 
     /// Encodes `message` and puts it on `key`; false (and logged) if it
     /// could not be sent.
-    fn put<T: Message>(&self, key: String, message: &T, codec: Codec) -> bool {
+    fn put<T: Message>(&self, key: KeyExpr<'static>, message: &T, codec: Codec) -> bool {
         let bytes = match codec.encode(message) {
             Ok(b) => b,
             Err(e) => {
@@ -146,8 +193,27 @@ impl Outbox {
             return;
         }
         let batch = FleetEstimateBatch::new(vehicles);
-        if self.put(self.keys.shard(shard, ShardChannel::Estimates), &batch, codec) {
+        let Some(key) = self.shard_key(shard, ShardChannel::Estimates) else {
+            return;
+        };
+        if self.put(key, &batch, codec) {
             Stats::add(&self.stats.estimates_out, n);
+        }
+    }
+
+    /// Shard `shard`'s `channel` key expression, declared on first use
+    /// ([`ShardKeys`]); `None` (logged) if it is not a key expression.
+    fn shard_key(&self, shard: u32, channel: ShardChannel) -> Option<KeyExpr<'static>> {
+        let key = self.keys.shard(shard, channel);
+        if let Some(expr) = self.shard_keys.get(&self.session, shard, channel, &key) {
+            return Some(expr);
+        }
+        match KeyExpr::try_from(key) {
+            Ok(expr) => Some(expr),
+            Err(e) => {
+                tracing::error!("cannot publish on shard {shard}: {e}");
+                None
+            }
         }
     }
 
@@ -170,8 +236,14 @@ impl Outbox {
             message,
         };
         let key = match route {
-            Route::Vehicle => self.keys.events(id),
-            Route::Shard(s) => self.keys.shard(s, ShardChannel::Events),
+            Route::Vehicle => KeyExpr::try_from(self.keys.events(id)).map_err(|e| e.to_string()),
+            Route::Shard(s) => self
+                .shard_key(s, ShardChannel::Events)
+                .ok_or_else(|| "no key expression".to_owned()),
+        };
+        let key = match key {
+            Ok(key) => key,
+            Err(e) => return tracing::error!("cannot publish an event of `{id}`: {e}"),
         };
         if self.put(key, &event, codec) {
             Stats::add(&self.stats.events_out, 1);
