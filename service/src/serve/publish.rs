@@ -80,7 +80,13 @@ impl ShardKeys {
     /// The declared key expression of `key` (shard `shard`'s `channel`
     /// key), declaring it on first use; `None` if Zenoh refused (then the
     /// caller puts on the plain key).
-    fn get(&self, session: &Session, shard: u32, channel: ShardChannel, key: &str) -> Option<KeyExpr<'static>> {
+    fn get(
+        &self,
+        session: &Session,
+        shard: u32,
+        channel: ShardChannel,
+        key: &str,
+    ) -> Option<KeyExpr<'static>> {
         let mut declared = self.declared.lock().unwrap_or_else(PoisonError::into_inner);
         if let Some(expr) = declared.get(&(shard, channel)) {
             return Some(expr.clone());
