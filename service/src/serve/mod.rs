@@ -14,6 +14,7 @@
 //! | [`fleet`] | the shard-key intake: shard check, decode, per-entry validation, route |
 //! | [`routing`] | stable routing of vehicles (by their partition hash) to bounded worker queues |
 //! | [`worker`] | a worker's share of the vehicles: trackers, checkpoints, eviction, queries |
+//! | [`writer`] | a worker's checkpoint writer thread: encodes and writes its checkpoints in the background |
 //! | [`vehicle`] | one vehicle: tracker, counters, batch → estimates and events |
 //! | [`queries`] | the state, config and status queryables |
 //! | [`publish`] | estimates, events and replies in the caller's codec |
@@ -38,6 +39,7 @@ pub mod stats;
 pub mod store;
 pub mod vehicle;
 pub mod worker;
+pub mod writer;
 
 pub use config::{ConfigFileError, Mode, Overload, ServeConfig, ServeConfigError};
 pub use error::ServeError;

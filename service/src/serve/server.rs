@@ -273,7 +273,8 @@ impl Server {
         let mut handles = Vec::with_capacity(workers);
         for (index, checkpointed) in stored.into_iter().enumerate() {
             let (tx, rx) = sync_channel(config.queue_capacity);
-            let worker = Worker::new(index, context.clone(), checkpointed);
+            let worker = Worker::new(index, context.clone(), checkpointed)
+                .map_err(|source| ServeError::WorkerThread { index, source })?;
             let handle = std::thread::Builder::new()
                 .name(format!("sideslip-worker-{index}"))
                 .spawn(move || worker.run(rx))

@@ -67,6 +67,7 @@ use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::{PendingBatch, Store};
 use super::vehicle::{step_restarted, BatchOutcome, Books, ClockPolicy, Screened, Vehicle};
+use super::writer::Writer;
 use sideslip_convert::vehicle_config::{resolve, to_wire, wire_field_name};
 
 /// Whose config a vehicle that cannot be admitted would have run with.
@@ -375,14 +376,32 @@ pub struct Worker {
     cache: Cache,
     /// Batches taken after the drain deadline, stored at the end.
     pending: Vec<PendingBatch>,
+    /// Its checkpoint writer thread.
+    writer: Writer,
+    /// The vehicles of the checkpoint being gathered still to export
+    /// ([`CHECKPOINT_CHUNK`] at a time between commands).
+    to_export: Vec<VehicleId>,
 }
 
+/// Vehicles a worker exports for a checkpoint between two commands: the
+/// checkpoint of a large share is spread over many short pauses instead of
+/// one long one (the encoding and the write are the writer thread's,
+/// [`Writer`]).
+const CHECKPOINT_CHUNK: usize = 256;
+
 impl Worker {
-    /// Worker `index` with the stored vehicles `checkpointed` of its share.
-    pub fn new(index: usize, context: Arc<Context>, checkpointed: BTreeSet<VehicleId>) -> Self {
+    /// Worker `index` with the stored vehicles `checkpointed` of its share,
+    /// and its checkpoint writer thread started; fails if that thread
+    /// cannot be started.
+    pub fn new(
+        index: usize,
+        context: Arc<Context>,
+        checkpointed: BTreeSet<VehicleId>,
+    ) -> std::io::Result<Self> {
         let next_tick = Instant::now() + context.checkpoint_period;
         let sources = SourceIds::new(index, context.workers);
-        Self {
+        let writer = Writer::start(index, context.store.clone())?;
+        Ok(Self {
             index,
             context,
             vehicles: HashMap::new(),
@@ -395,14 +414,20 @@ impl Worker {
             sources,
             cache: Cache::new(CACHE_BATCHES),
             pending: Vec::new(),
-        }
+            writer,
+            to_export: Vec::new(),
+        })
     }
 
     /// Runs until [`Command::Shutdown`] (or until every sender is gone),
     /// then checkpoints every vehicle in memory.
     pub fn run(mut self, queue: Receiver<Command>) {
         loop {
-            let wait = self.next_tick.saturating_duration_since(Instant::now());
+            let wait = if self.to_export.is_empty() {
+                self.next_tick.saturating_duration_since(Instant::now())
+            } else {
+                Duration::ZERO
+            };
             let received = queue.recv_timeout(wait);
             if received.is_ok() {
                 self.context.stats.dequeued(self.index);
@@ -412,6 +437,9 @@ impl Worker {
                 Ok(command) => self.handle(command),
                 Err(RecvTimeoutError::Timeout) => {}
             }
+            if !self.to_export.is_empty() {
+                self.export_chunk();
+            }
             if Instant::now() >= self.next_tick {
                 self.tick();
                 self.next_tick = Instant::now() + self.context.checkpoint_period;
@@ -419,6 +447,7 @@ impl Worker {
         }
         let all: Vec<VehicleId> = self.vehicles.keys().cloned().collect();
         self.checkpoint(&all);
+        self.writer.flush();
         self.store_pending();
         tracing::debug!(worker = self.index, vehicles = all.len(), "worker stopped");
     }
@@ -520,8 +549,13 @@ impl Worker {
         }
     }
 
-    /// Checkpoints changed vehicles and evicts idle ones.
+    /// Evicts idle vehicles (checkpointing them first, at once) and starts
+    /// the checkpoint of the other changed ones: exported a chunk at a time
+    /// between commands ([`Worker::export_chunk`]), written by the writer
+    /// thread.
     fn tick(&mut self) {
+        self.finish_export();
+        self.take_failed();
         let now = Instant::now();
         let idle: Vec<VehicleId> = match self.context.idle_timeout {
             Some(limit) => self
@@ -532,22 +566,86 @@ impl Worker {
                 .collect(),
             None => Vec::new(),
         };
-        let dirty: Vec<VehicleId> = self
+        if !idle.is_empty() {
+            let dirty_idle: Vec<VehicleId> = idle
+                .iter()
+                .filter(|id| self.vehicles.get(*id).is_some_and(|s| s.dirty))
+                .cloned()
+                .collect();
+            if self.checkpoint(&dirty_idle) {
+                for id in idle {
+                    self.evict(&id, "idle longer than idle_timeout");
+                }
+            }
+        }
+        self.to_export = self
             .vehicles
             .iter()
             .filter(|(_, s)| s.dirty)
             .map(|(id, _)| id.clone())
             .collect();
-        if self.checkpoint(&dirty) {
-            for id in idle {
-                self.evict(&id, "idle longer than idle_timeout");
+        if self.to_export.is_empty() {
+            return;
+        }
+        self.export_chunk();
+    }
+
+    /// Exports the next [`CHECKPOINT_CHUNK`] vehicles of the checkpoint
+    /// being gathered to the writer (they count as unchanged from now: a
+    /// sample after this marks them changed again); after the last, commits
+    /// the checkpoint.
+    fn export_chunk(&mut self) {
+        let from = self.to_export.len().saturating_sub(CHECKPOINT_CHUNK);
+        let chunk: Vec<VehicleId> = self.to_export.drain(from..).collect();
+        let mut records = Vec::with_capacity(chunk.len());
+        for id in chunk {
+            let Some(vehicle) = self.vehicle(&id) else {
+                continue; // left memory meanwhile, checkpointed on its way out
+            };
+            if let Some(slot) = self.vehicles.get_mut(&id) {
+                slot.dirty = false;
+            }
+            records.push((id, vehicle));
+        }
+        self.writer.records(records);
+        if self.to_export.is_empty() {
+            self.writer.commit();
+        }
+    }
+
+    /// Exports the rest of the checkpoint being gathered at once.
+    fn finish_export(&mut self) {
+        while !self.to_export.is_empty() {
+            self.export_chunk();
+        }
+    }
+
+    /// Marks the vehicles of checkpoints the writer could not write as
+    /// changed again, for the next checkpoint.
+    fn take_failed(&mut self) {
+        for id in self.writer.take_failed() {
+            if let Some(slot) = self.vehicles.get_mut(&id) {
+                slot.dirty = true;
             }
         }
     }
 
-    /// Writes these vehicles in one transaction; false if the write failed
-    /// (they stay dirty and in memory).
+    /// Waits until the writer has written every record handed to it (the
+    /// records of a checkpoint still being gathered go in a transaction of
+    /// their own), so that the store holds the latest of them before the
+    /// worker writes or reads the store itself. Exports nothing: it may run
+    /// while a group of vehicles is being stepped (a displacement), whose
+    /// books are out of their slots.
+    fn flush_checkpoints(&mut self) {
+        self.writer.flush();
+        self.take_failed();
+    }
+
+    /// Writes these vehicles in one transaction, now, after what the
+    /// writer still had to write; false if the write failed (they stay
+    /// dirty and in memory).
     fn checkpoint(&mut self, ids: &[VehicleId]) -> bool {
+        self.flush_checkpoints();
         let records: Vec<(&str, Vehicle)> = ids
             .iter()
             .filter_map(|id| self.vehicle(id).map(|v| (id.as_str(), v)))
@@ -606,6 +704,9 @@ impl Worker {
     /// takes the room over. False if the vehicle is not in memory or could
     /// not be checkpointed (then it stays).
     fn drop_to_store(&mut self, id: &VehicleId, why: &str, give_room_back: bool) -> bool {
+        // Its last record handed to the writer is in the store before it
+        // can be restored from there.
+        self.flush_checkpoints();
         if self.vehicles.get(id).is_some_and(|s| s.dirty) && !self.checkpoint(std::slice::from_ref(id)) {
             return false;
         }
@@ -1040,6 +1141,7 @@ impl Worker {
             // Persisted before it is applied and acknowledged
             // (docs/PROTOCOL.md §9): a set that cannot be written changes
             // nothing.
+            self.flush_checkpoints();
             if let Err(e) = self.context.store.save([(id.as_str(), &configured)]) {
                 tracing::error!(
                     worker = self.index,
