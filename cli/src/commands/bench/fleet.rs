@@ -121,7 +121,9 @@ pub async fn run(runs: &Runs, case: &FleetCase) -> Result<String, String> {
     let _ = writeln!(report, "\n| phase | result |\n|---|---|\n{line}");
 
     // Paced.
+    let cpu_before = thread_cpu();
     let (lag, delivered, seconds) = rig.paced(runs, &ids, rounds, period).await?;
+    let cpu = cpu_report(&cpu_before, &thread_cpu(), rounds * case.vehicles);
     let sent = rounds * case.vehicles;
     let mut latencies = std::mem::take(&mut *lock(&rig.received.latencies));
     let [p50, p99, p999] = quantiles(&mut latencies, [0.5, 0.99, 0.999]).map(|q| q * 1e3);
@@ -134,6 +136,11 @@ pub async fn run(runs: &Runs, case: &FleetCase) -> Result<String, String> {
         rounds as f64 / case.rate_hz,
         if kept_up { "sustained" } else { "not sustained" },
         lag.as_secs_f64() * 1e3
+    );
+    eprintln!("{line}");
+    let _ = writeln!(report, "{line}");
+    let line = format!(
+        "| paced: CPU time of this process's threads (service, gateway and backend together) | {cpu} |"
     );
     eprintln!("{line}");
     let _ = writeln!(report, "{line}");
@@ -408,6 +415,71 @@ fn fleet_batch_size(runs: &Runs, case: &FleetCase) -> Result<(usize, f64), Strin
     let (bytes, _) =
         encode_with(&FleetSampleBatch::new(vehicles), Codec::Postcard).map_err(|e| e.to_string())?;
     Ok((bytes.len(), count))
+}
+
+/// The CPU seconds (user + system) of each thread of this process so far,
+/// by thread name (Linux `/proc/self/task/*/stat`; empty elsewhere).
+fn thread_cpu() -> HashMap<u64, (String, f64)> {
+    // The kernel's clock tick: 100 Hz on every Linux this runs on.
+    const TICKS_PER_SECOND: f64 = 100.0;
+    let mut threads = HashMap::new();
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return threads;
+    };
+    for task in tasks.flatten() {
+        let Ok(tid) = task.file_name().to_string_lossy().parse::<u64>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else {
+            continue;
+        };
+        // `pid (comm) state ...`: comm may hold spaces, so split at the last ')'.
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        let name = stat[open + 1..close].to_owned();
+        let fields: Vec<&str> = stat[close + 1..].split_whitespace().collect();
+        // Fields 14 and 15 of stat (utime, stime) are the 12th and 13th after comm.
+        let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(0.0);
+        threads.insert(tid, (name, (ticks(11) + ticks(12)) / TICKS_PER_SECOND));
+    }
+    threads
+}
+
+/// The CPU seconds between two [`thread_cpu`] snapshots, in total and by
+/// kind of thread (the service's workers and checkpoint writers, Zenoh's
+/// runtimes, the Tokio threads of the gateway and the backend), and per
+/// sample.
+fn cpu_report(
+    before: &HashMap<u64, (String, f64)>,
+    after: &HashMap<u64, (String, f64)>,
+    samples: u64,
+) -> String {
+    let mut groups: std::collections::BTreeMap<String, f64> = std::collections::BTreeMap::new();
+    let mut total = 0.0;
+    for (tid, (name, seconds)) in after {
+        let spent = seconds - before.get(tid).map_or(0.0, |(_, s)| *s);
+        if spent <= 0.0 {
+            continue;
+        }
+        total += spent;
+        // `sideslip-worker-0` → `sideslip-worker`, `rx-1` → `rx`.
+        let group = name
+            .trim_end_matches(|c: char| c.is_ascii_digit())
+            .trim_end_matches('-');
+        *groups.entry(group.to_owned()).or_default() += spent;
+    }
+    if total == 0.0 {
+        return "— (no /proc/self/task)".to_owned();
+    }
+    let mut groups: Vec<(String, f64)> = groups.into_iter().collect();
+    groups.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let parts: Vec<String> = groups.iter().map(|(g, s)| format!("{g} {s:.2} s")).collect();
+    format!(
+        "{total:.2} s, {:.1} µs per sample: {}",
+        total * 1e6 / samples.max(1) as f64,
+        parts.join(", ")
+    )
 }
 
 /// This process's resident memory, bytes (Linux `/proc/self/status`).
