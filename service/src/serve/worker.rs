@@ -2,8 +2,9 @@
 //! takes commands from its bounded queue in order — sample batches, state
 //! and config queries, recovery queries for its cached estimates, reports
 //! of lost sample batches — steps the filters (in lanes, below), publishes estimates and
-//! events, and every checkpoint period writes its changed vehicles to the store in
-//! one transaction and evicts the idle ones.
+//! events, and every checkpoint period evicts the idle vehicles and hands its
+//! changed ones to its checkpoint writer thread ([`Writer`]), which writes
+//! them to the store in one transaction while the worker goes on.
 //!
 //! Vehicles known only from the store (evicted, or from before a restart)
 //! are restored on their next sample or config set, and answered from the
