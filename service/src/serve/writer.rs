@@ -118,7 +118,21 @@ fn write_jobs(index: usize, store: &Store, queue: &Receiver<Job>, report: &Sende
                 if !gathered.is_empty() {
                     let records = std::mem::take(&mut gathered);
                     match store.save(records.iter().map(|(id, v)| (id.as_str(), v))) {
-                        Ok(n) => tracing::debug!(worker = index, vehicles = n, "checkpoint written"),
+                        Ok(n) => {
+                            // The newest estimate the checkpoint holds: how a
+                            // log (and cli/tests/serve_process.rs) tells that a
+                            // given sample is on disk.
+                            let newest_t_us = records
+                                .iter()
+                                .filter_map(|(_, v)| v.books.last.map(|e| e.t_us))
+                                .max();
+                            tracing::debug!(
+                                worker = index,
+                                vehicles = n,
+                                newest_t_us = newest_t_us.unwrap_or(i64::MIN),
+                                "checkpoint written"
+                            );
+                        }
                         Err(e) => {
                             tracing::error!(worker = index, "checkpoint failed, will retry: {e}");
                             let _ = report.send(records.into_iter().map(|(id, _)| id).collect());
