@@ -497,7 +497,7 @@ impl Model<STATES, CHANNELS> for SingleTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_models::{model_variants, numeric_jacobian};
+    use crate::test_models::{check_jacobians_at, model_variants};
 
     fn model() -> SingleTrack {
         SingleTrack::new(VehicleParams::linear())
@@ -528,7 +528,6 @@ mod tests {
 
     #[test]
     fn analytic_jacobians_match_finite_differences() {
-        let w = Controls { steer: 0.02, ax: 0.5 };
         for (variant, integrator) in model_variants()
             .into_iter()
             .flat_map(|m| [Integrator::Euler, Integrator::Rk4].map(|i| (m, i)))
@@ -536,21 +535,15 @@ mod tests {
             let m = variant.with_discretisation(0.02, 1.0, integrator);
             // Small slip, both axles part-saturated, both sliding (Fiala),
             // and near the speed guard.
-            for x in [
-                Vector3::new(0.3, 0.02, 15.0),
-                Vector3::new(0.3, 0.11, 15.0),
-                Vector3::new(0.6, 0.25, 12.0),
-                Vector3::new(-0.1, -0.05, 3.0),
-            ] {
-                for dt in [0.01, 0.07] {
-                    let analytic = m.transition_jacobian(&x, &w, dt);
-                    let numeric = numeric_jacobian(|s| m.transition(s, &w, dt), &x);
-                    assert!((analytic - numeric).abs().max() < 1e-5, "{analytic} vs {numeric}");
-                }
-                let analytic = m.measurement_jacobian(&x, &w);
-                let numeric = numeric_jacobian(|s| m.measure(s, &w), &x);
-                assert!((analytic - numeric).abs().max() < 1e-3 * numeric.abs().max());
-            }
+            check_jacobians_at(
+                &m,
+                &[
+                    Vector3::new(0.3, 0.02, 15.0),
+                    Vector3::new(0.3, 0.11, 15.0),
+                    Vector3::new(0.6, 0.25, 12.0),
+                    Vector3::new(-0.1, -0.05, 3.0),
+                ],
+            );
         }
     }
 
