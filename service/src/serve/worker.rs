@@ -68,7 +68,7 @@ use super::recovery::{Cache, Request, Sequence, SourceIds, CACHE_BATCHES};
 use super::stats::Stats;
 use super::store::{PendingBatch, Store};
 use super::vehicle::{step_restarted, BatchOutcome, Books, ClockPolicy, Screened, Vehicle};
-use super::writer::Writer;
+use super::writer::{log_written, Writer};
 use sideslip_convert::vehicle_config::{resolve, to_wire, wire_field_name};
 
 /// Whose config a vehicle that cannot be admitted would have run with.
@@ -448,7 +448,6 @@ impl Worker {
         }
         let all: Vec<VehicleId> = self.vehicles.keys().cloned().collect();
         self.checkpoint(&all);
-        self.writer.flush();
         self.store_pending();
         tracing::debug!(worker = self.index, vehicles = all.len(), "worker stopped");
     }
@@ -653,21 +652,12 @@ impl Worker {
             .collect();
         match self.context.store.save(records.iter().map(|(id, v)| (*id, v))) {
             Ok(n) => {
-                let mut newest_t_us = None;
                 for id in ids {
                     if let Some(slot) = self.vehicles.get_mut(id) {
                         slot.dirty = false;
-                        newest_t_us = newest_t_us.max(slot.books.last.map(|e| e.t_us));
                     }
                 }
-                if n > 0 {
-                    tracing::debug!(
-                        worker = self.index,
-                        vehicles = n,
-                        newest_t_us = newest_t_us.unwrap_or(i64::MIN),
-                        "checkpoint written"
-                    );
-                }
+                log_written(self.index, n, records.iter().map(|(_, v)| v));
                 true
             }
             Err(e) => {

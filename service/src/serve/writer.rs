@@ -118,21 +118,7 @@ fn write_jobs(index: usize, store: &Store, queue: &Receiver<Job>, report: &Sende
                 if !gathered.is_empty() {
                     let records = std::mem::take(&mut gathered);
                     match store.save(records.iter().map(|(id, v)| (id.as_str(), v))) {
-                        Ok(n) => {
-                            // The newest estimate the checkpoint holds: how a
-                            // log (and cli/tests/serve_process.rs) tells that a
-                            // given sample is on disk.
-                            let newest_t_us = records
-                                .iter()
-                                .filter_map(|(_, v)| v.books.last.map(|e| e.t_us))
-                                .max();
-                            tracing::debug!(
-                                worker = index,
-                                vehicles = n,
-                                newest_t_us = newest_t_us.unwrap_or(i64::MIN),
-                                "checkpoint written"
-                            );
-                        }
+                        Ok(n) => log_written(index, n, records.iter().map(|(_, v)| v)),
                         Err(e) => {
                             tracing::error!(worker = index, "checkpoint failed, will retry: {e}");
                             let _ = report.send(records.into_iter().map(|(id, _)| id).collect());
@@ -145,4 +131,23 @@ fn write_jobs(index: usize, store: &Store, queue: &Receiver<Job>, report: &Sende
             }
         }
     }
+}
+
+/// Logs a checkpoint of `vehicles` written by worker `worker`, with the
+/// newest estimate it holds: how a log (and cli/tests/serve_process.rs)
+/// tells that a given sample is on disk.
+pub fn log_written<'a>(worker: usize, vehicles: usize, written: impl IntoIterator<Item = &'a Vehicle>) {
+    if vehicles == 0 {
+        return;
+    }
+    let newest_t_us = written
+        .into_iter()
+        .filter_map(|v| v.books.last.map(|e| e.t_us))
+        .max();
+    tracing::debug!(
+        worker,
+        vehicles,
+        newest_t_us = newest_t_us.unwrap_or(i64::MIN),
+        "checkpoint written"
+    );
 }
